@@ -1,0 +1,312 @@
+"""Every tunable parameter of foci_ros, with its default, description and valid range.
+
+This module is the one place defaults live. ``config/planner.yaml`` (a ROS 2 parameter file)
+mirrors them (a test checks), the ``foci`` CLI reads the same file, and the ROS node declares one
+ROS parameter per field below with a descriptor built from the same metadata.
+
+Parameter names are ``group.field`` (e.g. ``limits.max_velocity``), which is how ROS 2 names
+nested YAML keys.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A parameter value is missing, of the wrong type or outside its range."""
+
+
+def param(default: Any, description: str, *, lo: float | None = None, hi: float | None = None,
+          choices: tuple[str, ...] | None = None, read_only: bool = False, length: int | None = None):
+    """Declare a dataclass field with its ROS-style descriptor metadata."""
+    meta = {"description": description, "lo": lo, "hi": hi, "choices": choices,
+            "read_only": read_only, "length": length}
+    if isinstance(default, list):
+        return field(default_factory=lambda d=tuple(default): list(d), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass
+class SceneConfig:
+    """How the splat is loaded and filtered."""
+    splat_path: str = param("corridor", "Splat PLY path, or a built-in scene name (corridor, pillars, hall).")
+    seed: int = param(0, "Seed of a built-in scene.", lo=0, hi=2**31 - 1)
+    min_opacity: float = param(0.1, "Drop Gaussians with opacity below this (floaters).", lo=0.0, hi=1.0)
+    max_scale: float = param(3.0, "Drop Gaussians whose largest std dev exceeds this, metres.", lo=1e-3, hi=1e4)
+    scale: float = param(1.0, "Uniform scale applied to the PLY (non-metric captures).", lo=1e-6, hi=1e6)
+    transform: list = param([1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+                            "Row-major 4x4 similarity transform PLY frame -> map frame.", length=16)
+    crop_min: list = param([-1e4, -1e4, -1e4], "Crop box minimum corner in the map frame, metres.", length=3)
+    crop_max: list = param([1e4, 1e4, 1e4], "Crop box maximum corner in the map frame, metres.", length=3)
+    default_sigma: float = param(0.05, "Std dev for point-only PLYs (x y z only), metres.", lo=1e-4, hi=10.0)
+    max_gaussians: int = param(5_000_000, "Refuse PLYs with more vertices than this (read from the header).",
+                               lo=1, hi=100_000_000)
+
+
+@dataclass
+class RobotConfig:
+    """The robot model and how it moves."""
+    model_file: str = param("", "Robot model YAML (Gaussians + box); empty = built-in ANYmal.")
+    legged: bool = param(True, "Legged robot: fixed planning height and 2D A*; false = flying robot, 3D.")
+    planning_height: float = param(0.55, "Base height above the map's z = 0 for legged robots, metres.",
+                                   lo=-1e3, hi=1e3)
+
+
+@dataclass
+class TrajectoryConfig:
+    """Spline discretisation."""
+    control_points: int = param(0, "Number of control points H; 0 = from the path length.", lo=0, hi=200)
+    control_point_spacing: float = param(0.6, "Path length per spline segment when control_points = 0, metres.",
+                                         lo=0.05, hi=100.0)
+    samples: int = param(0, "Collision samples K along the spline; 0 = from sample_spacing.", lo=0, hi=5000)
+    sample_spacing: float = param(0.2, "Path length per collision sample when samples = 0, metres.",
+                                  lo=0.01, hi=10.0)
+    min_samples: int = param(40, "Lower bound on K when samples = 0.", lo=2, hi=5000)
+    speed_ratio: float = param(0.7, "Duration = guess length / (speed_ratio * max_velocity).", lo=0.05, hi=1.0)
+
+
+@dataclass
+class LimitsConfig:
+    """Dynamic limits, enforced on MINVO hull vertices of every segment."""
+    max_velocity: float = param(1.0, "Maximum horizontal speed, m/s.", lo=1e-3, hi=100.0)
+    max_acceleration: float = param(1.0, "Maximum horizontal acceleration, m/s^2.", lo=1e-3, hi=100.0)
+    max_yaw_rate: float = param(1.0, "Maximum |yaw rate|, rad/s.", lo=1e-3, hi=100.0)
+    max_yaw_acceleration: float = param(2.0, "Maximum |yaw acceleration|, rad/s^2.", lo=1e-3, hi=1000.0)
+
+
+@dataclass
+class WeightsConfig:
+    """Objective weights: collision * overlap + jerk * sum |jerk|^2 + goal * |x_K - goal|^2."""
+    collision: float = param(40.0, "Weight of the collision overlap integral.", lo=0.0, hi=1e9)
+    jerk: float = param(0.1, "Weight of the squared jerk.", lo=0.0, hi=1e9)
+    goal: float = param(40.0, "Weight of the squared distance of the end point to the goal.", lo=0.0, hi=1e9)
+
+
+@dataclass
+class GoalConfig:
+    """How exactly the goal must be reached."""
+    position_tolerance: float = param(0.05, "Hard bound on the end point's distance to the goal, metres.",
+                                      lo=1e-4, hi=100.0)
+    yaw_tolerance: float = param(0.1, "Hard bound on the end yaw's difference to the goal yaw, rad.",
+                                 lo=1e-4, hi=math.pi)
+
+
+@dataclass
+class CollisionConfig:
+    """The overlap-integral evaluation."""
+    device: str = param("auto", "Warp device for the collision kernels.", choices=("auto", "cpu", "cuda"),
+                        read_only=True)
+    tolerance: float = param(1e-7, "Cull pairs whose exp(-d^2/2 lambda_max) is below this (relative cut).",
+                             lo=0.0, hi=0.1)
+    freeze_yaw: bool = param(False, "Keep yaw constant at the start yaw (fixed-orientation ablation).")
+
+
+@dataclass
+class GuessConfig:
+    """Voxel A* initial guess."""
+    voxel_size: float = param(0.2, "Occupancy voxel edge, metres.", lo=0.02, hi=10.0)
+    inflation: float = param(0.1, "Extra inflation beyond the robot's half width, metres.", lo=0.0, hi=10.0)
+    max_cells: int = param(20_000_000, "Refuse grids with more cells than this.", lo=1000, hi=1_000_000_000)
+
+
+@dataclass
+class IpoptConfig:
+    """IPOPT options (MUMPS: HSL solvers are not available)."""
+    max_iter: int = param(300, "Maximum IPOPT iterations.", lo=1, hi=100000)
+    tol: float = param(1e-3, "IPOPT tol.", lo=1e-12, hi=1e3)
+    acceptable_tol: float = param(1e-1, "IPOPT acceptable_tol.", lo=1e-12, hi=1e6)
+    acceptable_iter: int = param(5, "IPOPT acceptable_iter.", lo=0, hi=1000)
+    constr_viol_tol: float = param(1e-3, "IPOPT constr_viol_tol.", lo=1e-12, hi=1e3)
+    linear_solver: str = param("mumps", "IPOPT linear solver.", choices=("mumps",))
+    hessian_approximation: str = param("limited-memory", "IPOPT hessian_approximation.",
+                                       choices=("limited-memory",))
+    print_level: int = param(0, "IPOPT print_level.", lo=0, hi=12)
+
+
+@dataclass
+class CheckConfig:
+    """Independent clearance check of every published path."""
+    sigma_extent: float = param(2.0, "Environment Gaussians are ellipsoids of this many sigmas.", lo=0.5, hi=5.0)
+    min_clearance: float = param(0.0, "Required clearance between the box and the ellipsoids, metres.",
+                                 lo=-1.0, hi=10.0)
+    sample_spacing: float = param(0.05, "Check the box every this many metres (and 3 degrees) along the path.",
+                                  lo=0.005, hi=1.0)
+
+
+@dataclass
+class PlanningConfig:
+    """Retry policy and budgets."""
+    time_budget: float = param(30.0, "Wall-clock budget for one goal, seconds.", lo=0.1, hi=3600.0)
+    max_attempts: int = param(3, "Optimisation attempts per goal (escalating collision weight).", lo=1, hi=20)
+    weight_escalation: float = param(5.0, "Collision weight factor between attempts.", lo=1.0, hi=1000.0)
+
+
+@dataclass
+class FociConfig:
+    """All core parameters, grouped."""
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
+    weights: WeightsConfig = field(default_factory=WeightsConfig)
+    goal: GoalConfig = field(default_factory=GoalConfig)
+    collision: CollisionConfig = field(default_factory=CollisionConfig)
+    guess: GuessConfig = field(default_factory=GuessConfig)
+    ipopt: IpoptConfig = field(default_factory=IpoptConfig)
+    check: CheckConfig = field(default_factory=CheckConfig)
+    planning: PlanningConfig = field(default_factory=PlanningConfig)
+
+    # ------------------------------------------------------------------ flat views
+    def flat(self) -> dict[str, Any]:
+        """``{"group.field": value}`` for every parameter."""
+        return {f"{g.name}.{f.name}": getattr(getattr(self, g.name), f.name)
+                for g in dataclasses.fields(self) for f in dataclasses.fields(getattr(self, g.name))}
+
+    def set(self, name: str, value: Any) -> None:
+        """Validate and set one parameter by its flat name; raises ConfigError with the reason."""
+        spec = parameter_specs().get(name)
+        if spec is None:
+            raise ConfigError(f"unknown parameter '{name}'")
+        setattr(getattr(self, name.split(".")[0]), name.split(".")[1], validate(spec, value))
+
+    def updated(self, values: dict[str, Any]) -> "FociConfig":
+        """A validated copy with ``values`` (flat names) applied; self is unchanged on error."""
+        new = dataclasses.replace(self, **{g.name: dataclasses.replace(getattr(self, g.name))
+                                           for g in dataclasses.fields(self)})
+        for k, v in values.items():
+            new.set(k, v)
+        return new
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter's name, default and descriptor."""
+    name: str
+    default: Any
+    type: type
+    description: str
+    lo: float | None
+    hi: float | None
+    choices: tuple[str, ...] | None
+    read_only: bool
+    length: int | None
+
+
+def parameter_specs() -> dict[str, ParamSpec]:
+    """Specs of every core parameter, keyed by flat name, in declaration order."""
+    specs: dict[str, ParamSpec] = {}
+    default = FociConfig()
+    for g in dataclasses.fields(FociConfig):
+        group = getattr(default, g.name)
+        for f in dataclasses.fields(group):
+            value = getattr(group, f.name)
+            m = f.metadata
+            specs[f"{g.name}.{f.name}"] = ParamSpec(
+                f"{g.name}.{f.name}", value, type(value), m["description"], m["lo"], m["hi"],
+                m["choices"], m["read_only"], m["length"])
+    return specs
+
+
+def validate(spec: ParamSpec, value: Any) -> Any:
+    """Coerce ``value`` to the spec's type and check its range; raises ConfigError."""
+    name = spec.name
+    if spec.type is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{name}: expected true/false, got {value!r}")
+        return value
+    if spec.type is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{name}: expected an integer, got {value!r}")
+    elif spec.type is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{name}: expected a number, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"{name}: must be finite, got {value}")
+    elif spec.type is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{name}: expected a string, got {value!r}")
+        if spec.choices and value not in spec.choices:
+            raise ConfigError(f"{name}: must be one of {list(spec.choices)}, got '{value}'")
+        return value
+    elif spec.type is list:
+        try:
+            value = [float(v) for v in value]
+        except (TypeError, ValueError):
+            raise ConfigError(f"{name}: expected a list of numbers, got {value!r}") from None
+        if spec.length is not None and len(value) != spec.length:
+            raise ConfigError(f"{name}: expected {spec.length} numbers, got {len(value)}")
+        if not all(math.isfinite(v) for v in value):
+            raise ConfigError(f"{name}: values must be finite")
+        return value
+    if spec.lo is not None and value < spec.lo:
+        raise ConfigError(f"{name}: {value} is below the minimum {spec.lo}")
+    if spec.hi is not None and value > spec.hi:
+        raise ConfigError(f"{name}: {value} is above the maximum {spec.hi}")
+    return value
+
+
+def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def default_config_path() -> Path:
+    """``config/planner.yaml`` of the source tree, or of the installed share directory."""
+    src = Path(__file__).resolve().parent.parent / "config" / "planner.yaml"
+    if src.exists():
+        return src
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return Path(get_package_share_directory("foci_ros")) / "config" / "planner.yaml"
+    except Exception:  # noqa: BLE001 - ament index absent outside ROS installs
+        return src
+
+
+def read_parameter_file(path: str | Path) -> dict[str, Any]:
+    """Flat ``{name: value}`` from a ROS 2 parameter YAML (``node: {ros__parameters: {...}}``).
+
+    Keys of every node section are merged (``/**`` first), nested keys joined with dots.
+    """
+    p = Path(path)
+    try:
+        data = yaml.safe_load(p.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"cannot read parameter file {p}: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"{p}: expected a mapping")
+    flat: dict[str, Any] = {}
+    for node in sorted(data, key=lambda n: n != "/**"):
+        section = data[node]
+        if isinstance(section, dict) and isinstance(section.get("ros__parameters"), dict):
+            flat.update(_flatten(section["ros__parameters"]))
+    if not flat:
+        raise ConfigError(f"{p}: no 'ros__parameters' section")
+    return flat
+
+
+def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> FociConfig:
+    """Defaults, then the core parameters found in ``path`` (ROS params YAML), then overrides.
+
+    Parameters in the file that are not core parameters (the node's own, e.g. frames) are ignored
+    here. Raises ConfigError naming the offending parameter.
+    """
+    cfg = FociConfig()
+    values: dict[str, Any] = {}
+    if path is not None:
+        specs = parameter_specs()
+        values.update({k: v for k, v in read_parameter_file(path).items() if k in specs})
+    values.update(overrides or {})
+    return cfg.updated(values)

@@ -1,0 +1,276 @@
+"""The FOCI nonlinear program: CasADi over the spline control points, solved by IPOPT.
+
+Decision variables: control points ``Q: (H, 4)`` of a uniform cubic B-spline over
+(x, y, z, yaw), map frame, metres / rad. With ``X = PHI Q`` the K collision samples::
+
+    min  w_c * overlap(X) + w_j * sum_k |jerk_k|^2 + w_g * |x_K - x_goal|^2
+    s.t. x(0) = x_start                                   (4 equalities)
+         z control points = h                             (legged robots: bounds, exact for all s)
+         |p_K - p_goal| <= position_tolerance, |psi_K - psi_goal| <= yaw_tolerance
+         |m v_l|  <= v_max,   |m^2 a_l| <= a_max          (MINVO vertices of every segment)
+         |m psi'_l| <= w_max, |m^2 psi''_l| <= alpha_max  (MINVO vertices, linear)
+
+``overlap`` is a :class:`casadi.Callback` backed by :class:`foci_ros.collision.OverlapField`:
+one Warp launch returns value and gradient together; the value is cached so IPOPT's gradient
+request at the same point costs nothing. The jerk and goal terms are squared (smooth) where the
+paper writes norms. The solver is built once per problem shape (H, K, options) and reused with
+the start, goal and time scale as NLP parameters.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import spline
+from .collision import OverlapField
+from .config import FociConfig
+
+
+@dataclass
+class SolveResult:
+    """Outcome of one IPOPT solve.
+
+    Attributes:
+        control: (H, 4) optimised control points, map frame.
+        success: IPOPT converged (to tolerance or acceptable level).
+        status: IPOPT's return status string.
+        iterations: IPOPT iterations.
+        solve_time_s: wall time of the solve, seconds.
+        cost_evaluations: overlap kernel launches during the solve.
+        eval_time_s: wall time spent inside the overlap evaluations.
+        objective: final objective terms {"collision", "jerk", "goal"} (unweighted).
+    """
+    control: np.ndarray
+    success: bool
+    status: str
+    iterations: int
+    solve_time_s: float
+    cost_evaluations: int
+    eval_time_s: float
+    objective: dict = field(default_factory=dict)
+
+
+def _collision_callback_classes():
+    import casadi as ca
+
+    class CollisionCallback(ca.Callback):
+        """CasADi function X (K x 4) -> overlap cost (1 x 1), with an exact Jacobian."""
+
+        def __init__(self, name: str, overlap: OverlapField, n_points: int, cancel_check=None):
+            ca.Callback.__init__(self)
+            self.overlap = overlap
+            self.cancel_check = cancel_check
+            self.n_points = n_points
+            self._key: bytes | None = None
+            self._value = 0.0
+            self._grad = np.zeros((n_points, 4))
+            self._jac = None
+            self.construct(name, {"enable_fd": False})
+
+        def get_n_in(self):
+            return 1
+
+        def get_n_out(self):
+            return 1
+
+        def get_sparsity_in(self, i):
+            return ca.Sparsity.dense(self.n_points, 4)
+
+        def get_sparsity_out(self, i):
+            return ca.Sparsity.dense(1, 1)
+
+        def value_and_grad(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+            if self.cancel_check is not None:
+                self.cancel_check()  # raises to abort the solve (a newer goal arrived)
+            key = x.tobytes()
+            if key != self._key:
+                self._value, self._grad = self.overlap.evaluate(x, gradient=True)
+                self._key = key
+            return self._value, self._grad
+
+        def eval(self, arg):
+            value, _ = self.value_and_grad(np.asarray(arg[0], dtype=np.float64))
+            return [value]
+
+        def has_jacobian(self):
+            return True
+
+        def get_jacobian(self, name, inames, onames, opts):
+            self._jac = CollisionJacobian(name, self, opts)
+            return self._jac
+
+    class CollisionJacobian(ca.Callback):
+        """d overlap / d vec(X): (1 x 4K), CasADi's column-major vectorisation."""
+
+        def __init__(self, name: str, parent: "CollisionCallback", opts: dict):
+            ca.Callback.__init__(self)
+            self.parent = parent
+            self.construct(name, opts)
+
+        def get_n_in(self):
+            return 2
+
+        def get_n_out(self):
+            return 1
+
+        def get_sparsity_in(self, i):
+            if i == 0:
+                return ca.Sparsity.dense(self.parent.n_points, 4)
+            return ca.Sparsity(1, 1)  # nominal output: not used
+
+        def get_sparsity_out(self, i):
+            return ca.Sparsity.dense(1, 4 * self.parent.n_points)
+
+        def eval(self, arg):
+            _, grad = self.parent.value_and_grad(np.asarray(arg[0], dtype=np.float64))
+            return [grad.ravel(order="F")[None, :]]
+
+    return CollisionCallback
+
+
+@dataclass
+class ProblemShape:
+    """What fixes the NLP's structure (a solver is cached per shape)."""
+    n_control: int
+    n_samples: int
+    legged: bool
+    freeze_yaw: bool
+
+
+class TrajectoryOptimizer:
+    """Builds (once per shape) and solves the FOCI NLP for one scene's overlap field."""
+
+    def __init__(self, overlap: OverlapField, config: FociConfig) -> None:
+        self.overlap = overlap
+        self.config = config
+        self._solvers: dict[tuple, tuple] = {}
+        #: called before every cost evaluation; raise inside it to abort a solve
+        self.cancel_check = None
+
+    # ------------------------------------------------------------------ build
+    def _build(self, shape: ProblemShape):
+        import casadi as ca
+
+        cfg = self.config
+        h, k = shape.n_control, shape.n_samples
+        s = spline.sample_progress(h, k)
+        phi0 = spline.basis_matrix(h, s, 0)
+        phi3 = spline.basis_matrix(h, s, 3)
+        v_mat = spline.minvo_vertex_matrix(1)  # (3, 4)
+        a_mat = spline.minvo_vertex_matrix(2)  # (2, 4)
+
+        q = ca.MX.sym("Q", h, 4)
+        p = ca.MX.sym("p", 4 + 4 + 1 + 3)  # start, goal, m, weights (collision, jerk, goal)
+        x_start, x_goal, m = p[0:4], p[4:8], p[8]
+        w_c, w_j, w_g = p[9], p[10], p[11]
+
+        cb = _collision_callback_classes()("overlap", self.overlap, k,
+                                           lambda: self.cancel_check and self.cancel_check())
+        x = ca.mtimes(ca.DM(phi0), q)  # (K, 4)
+        collision = cb(x)
+        jerk = ca.mtimes(ca.DM(phi3), q) * m ** 3
+        jerk_cost = ca.sumsqr(jerk)
+        x_end = x[k - 1, :].T
+        goal_cost = ca.sumsqr(x_end - x_goal)
+        objective = w_c * collision + w_j * jerk_cost + w_g * goal_cost
+
+        g, lbg, ubg = [], [], []
+
+        def add(expr, lo, hi):
+            g.append(expr)
+            n = expr.numel()
+            lbg.extend([lo] * n)
+            ubg.extend([hi] * n)
+
+        add(x[0, :].T - x_start, 0.0, 0.0)
+        pos_dims = [0, 1] if shape.legged else [0, 1, 2]
+        dp = x_end[pos_dims] - x_goal[pos_dims]
+        add(ca.sumsqr(dp), -ca.inf, cfg.goal.position_tolerance ** 2)
+        if not shape.freeze_yaw:
+            add(x_end[3] - x_goal[3], -cfg.goal.yaw_tolerance, cfg.goal.yaw_tolerance)
+        lim = cfg.limits
+        for seg in range(h - 3):
+            qs = q[seg:seg + 4, :]
+            vel = ca.mtimes(ca.DM(v_mat), qs) * m  # (3, 4) velocity vertices
+            acc = ca.mtimes(ca.DM(a_mat), qs) * m ** 2  # (2, 4)
+            for r in range(3):
+                add(ca.sumsqr(vel[r, pos_dims]), -ca.inf, lim.max_velocity ** 2)
+            for r in range(2):
+                add(ca.sumsqr(acc[r, pos_dims]), -ca.inf, lim.max_acceleration ** 2)
+            if not shape.freeze_yaw:
+                add(vel[:, 3], -lim.max_yaw_rate, lim.max_yaw_rate)
+                add(acc[:, 3], -lim.max_yaw_acceleration, lim.max_yaw_acceleration)
+
+        ip = cfg.ipopt
+        opts = {
+            "ipopt.max_iter": ip.max_iter, "ipopt.tol": ip.tol,
+            "ipopt.acceptable_tol": ip.acceptable_tol, "ipopt.acceptable_iter": ip.acceptable_iter,
+            "ipopt.constr_viol_tol": ip.constr_viol_tol, "ipopt.linear_solver": ip.linear_solver,
+            "ipopt.hessian_approximation": ip.hessian_approximation,
+            "ipopt.print_level": ip.print_level, "print_time": False,
+            "ipopt.sb": "yes", "ipopt.max_wall_time": cfg.planning.time_budget,
+        }
+        nlp = {"x": ca.vec(q), "p": p, "f": objective, "g": ca.vertcat(*g)}
+        solver = ca.nlpsol("foci", "ipopt", nlp, opts)
+        terms = ca.Function("terms", [ca.vec(q), p], [collision, jerk_cost, goal_cost])
+        return solver, cb, terms, np.array(lbg), np.array(ubg)
+
+    def solver_for(self, shape: ProblemShape):
+        """The cached solver tuple for a shape (built on first use)."""
+        key = (shape.n_control, shape.n_samples, shape.legged, shape.freeze_yaw)
+        if key not in self._solvers:
+            self._solvers[key] = self._build(shape)
+        return self._solvers[key]
+
+    # ------------------------------------------------------------------ solve
+    def solve(self, initial: np.ndarray, start: np.ndarray, goal: np.ndarray, duration: float, *,
+              n_samples: int, collision_weight: float | None = None, legged: bool | None = None,
+              freeze_yaw: bool | None = None, height: float | None = None) -> SolveResult:
+        """Optimise the control points from a warm start.
+
+        Args:
+            initial: (H, 4) initial control points (the fitted A* guess), map frame.
+            start: (4,) start pose [x, y, z, yaw]; x(0) is constrained to it.
+            goal: (4,) goal pose; its yaw already unwrapped to the guess's branch.
+            duration: trajectory duration T, seconds (m = (H - 3) / T).
+            n_samples: K collision samples.
+            collision_weight: overrides ``weights.collision`` (the retry escalates it).
+            legged / freeze_yaw / height: override the config.
+        """
+        cfg = self.config
+        legged = cfg.robot.legged if legged is None else legged
+        freeze_yaw = cfg.collision.freeze_yaw if freeze_yaw is None else freeze_yaw
+        height = cfg.robot.planning_height if height is None else height
+        initial = np.asarray(initial, dtype=np.float64).copy()
+        n_control = initial.shape[0]
+        shape = ProblemShape(n_control, n_samples, legged, freeze_yaw)
+        solver, cb, terms, lbg, ubg = self.solver_for(shape)
+        m = (n_control - 3) / duration
+        wc = cfg.weights.collision if collision_weight is None else collision_weight
+        p = np.concatenate([start, goal, [m, wc, cfg.weights.jerk, cfg.weights.goal]])
+        lbx = np.full((n_control, 4), -np.inf)
+        ubx = np.full((n_control, 4), np.inf)
+        if legged:
+            lbx[:, 2] = ubx[:, 2] = height
+            initial[:, 2] = height
+        if freeze_yaw:
+            lbx[:, 3] = ubx[:, 3] = start[3]
+            initial[:, 3] = start[3]
+        vec = lambda a: a.ravel(order="F")  # noqa: E731 - CasADi's column-major vec
+        before_evals, before_time = self.overlap.stats.evaluations, self.overlap.stats.time_s
+        t0 = time.perf_counter()
+        sol = solver(x0=vec(initial), p=p, lbx=vec(lbx), ubx=vec(ubx), lbg=lbg, ubg=ubg)
+        elapsed = time.perf_counter() - t0
+        stats = solver.stats()
+        control = np.asarray(sol["x"]).reshape((n_control, 4), order="F")
+        status = str(stats.get("return_status", "unknown"))
+        c, j, g = (float(v) for v in terms(vec(control), p))
+        return SolveResult(
+            control=control,
+            success=bool(stats.get("success", False)) or status == "Solved_To_Acceptable_Level",
+            status=status, iterations=int(stats.get("iter_count", -1)), solve_time_s=elapsed,
+            cost_evaluations=self.overlap.stats.evaluations - before_evals,
+            eval_time_s=self.overlap.stats.time_s - before_time,
+            objective={"collision": c, "jerk": j, "goal": g})

@@ -1,0 +1,144 @@
+"""Warp overlap kernels against the plain numpy reference and central finite differences."""
+import math
+
+import numpy as np
+import pytest
+
+from foci_ros.collision import CullGrid, OverlapField, overlap_reference
+from foci_ros.robot import RobotModel, anymal, yaw_rotation
+
+
+def random_scene(rng, n, spread=3.0):
+    means = rng.uniform([-spread, -spread, 0.0], [spread, spread, 1.5], size=(n, 3))
+    a = rng.normal(size=(n, 3, 3)) * rng.uniform(0.02, 0.15, size=(n, 1, 1))
+    covs = a @ a.transpose(0, 2, 1) + np.eye(3) * 1e-4
+    return means, covs
+
+
+def rotated_robot(rng):
+    """Anisotropic robot Gaussians, rotated in the base frame (not only axis-aligned)."""
+    means = np.array([[0.35, 0.05, 0.0], [0.0, 0.0, 0.05], [-0.3, -0.05, 0.0]])
+    covs = []
+    for _ in range(3):
+        r = yaw_rotation(rng.uniform(-1, 1)) @ np.array(
+            [[1, 0, 0], [0, math.cos(0.3), -math.sin(0.3)], [0, math.sin(0.3), math.cos(0.3)]])
+        covs.append(r @ np.diag(rng.uniform(0.08, 0.22, 3) ** 2) @ r.T)
+    return RobotModel(means, np.array(covs), np.array([1.0, 0.5, 0.3]), np.zeros(3))
+
+
+def random_points(rng, k):
+    return np.c_[rng.uniform(-2, 2, (k, 2)), rng.uniform(0.4, 0.7, k), rng.uniform(-4, 4, k)]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("brute", [True, False])
+def test_value_matches_numpy_reference(seed, brute):
+    rng = np.random.default_rng(seed)
+    means, covs = random_scene(rng, 1500)
+    robot = rotated_robot(rng)
+    pts = random_points(rng, 25)
+    ref, ref_pp = overlap_reference(pts, robot, means, covs)
+    field = OverlapField(means, covs, robot, brute_force=brute, tolerance=1e-9, device="cpu")
+    value, _ = field.evaluate(pts, gradient=False)
+    assert ref > 1.0  # the test is not vacuous: the robot overlaps the scene
+    assert abs(value - ref) / ref < 1e-5
+    np.testing.assert_allclose(field.per_point(pts), ref_pp, rtol=1e-4, atol=1e-9 * ref)
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_gradient_matches_central_differences(seed):
+    rng = np.random.default_rng(seed)
+    means, covs = random_scene(rng, 600, spread=2.0)
+    robot = rotated_robot(rng)
+    pts = random_points(rng, 8)
+    field = OverlapField(means, covs, robot, brute_force=True, device="cpu")
+    _, grad = field.evaluate(pts)
+    eps = 1e-5
+    fd = np.zeros_like(grad)
+    for k in range(len(pts)):
+        for a in range(4):
+            p1, p2 = pts.copy(), pts.copy()
+            p1[k, a] += eps
+            p2[k, a] -= eps
+            fd[k, a] = (overlap_reference(p1, robot, means, covs)[0]
+                        - overlap_reference(p2, robot, means, covs)[0]) / (2 * eps)
+    assert np.abs(fd).max() > 1.0
+    rel = np.abs(grad - fd).max() / np.abs(fd).max()
+    assert rel < 1e-3
+    # every yaw component individually (the rotation of means AND covariances)
+    np.testing.assert_allclose(grad[:, 3], fd[:, 3], rtol=1e-3, atol=1e-3 * np.abs(fd).max())
+
+
+def test_culled_gradient_matches_brute_force():
+    rng = np.random.default_rng(7)
+    means, covs = random_scene(rng, 3000, spread=4.0)
+    robot = anymal()
+    pts = random_points(rng, 40)
+    brute = OverlapField(means, covs, robot, brute_force=True, device="cpu")
+    culled = OverlapField(means, covs, robot, tolerance=1e-7, device="cpu")
+    vb, gb = brute.evaluate(pts)
+    vc, gc = culled.evaluate(pts)
+    assert culled.grid.items.size < 3000 * culled.grid.cell_start.size  # actually culls
+    assert abs(vc - vb) / vb < 1e-5
+    assert np.linalg.norm(gc - gb) / np.linalg.norm(gb) < 1e-4
+
+
+def test_yaw_rotates_the_robot_covariances():
+    # one elongated robot Gaussian at the base: its mean does not move with yaw, so any change
+    # of cost with yaw comes from the rotated covariance
+    robot = RobotModel(np.zeros((1, 3)), np.diag([0.4, 0.05, 0.05])[None] ** 2,
+                       np.array([1.0, 0.5, 0.3]), np.zeros(3))
+    means = np.array([[0.6, 0.0, 0.0]])
+    covs = np.eye(3)[None] * 0.01
+    field = OverlapField(means, covs, robot, brute_force=True, device="cpu")
+    along, g_along = field.evaluate(np.array([[0.0, 0.0, 0.0, 0.0]]))
+    across, _ = field.evaluate(np.array([[0.0, 0.0, 0.0, math.pi / 2]]))
+    assert along > 50 * across
+    ref_along, _ = overlap_reference(np.array([[0.0, 0.0, 0.0, 0.0]]), robot, means, covs)
+    assert abs(along - ref_along) / ref_along < 1e-9
+
+
+def test_large_gaussians_are_not_lost_by_the_cut():
+    rng = np.random.default_rng(8)
+    means, covs = random_scene(rng, 500)
+    means = np.vstack([means, [[8.0, 0.0, 0.5]]])  # a big Gaussian far from the rest
+    covs = np.vstack([covs, (np.eye(3) * 2.0 ** 2)[None]])
+    robot = anymal()
+    pts = np.array([[5.0, 0.0, 0.5, 0.3], [6.0, 1.0, 0.5, 1.0]])  # far from the small ones
+    ref, _ = overlap_reference(pts, robot, means, covs)
+    value, _ = OverlapField(means, covs, robot, tolerance=1e-7, device="cpu").evaluate(pts)
+    assert ref > 1e-4
+    assert abs(value - ref) / ref < 1e-5
+
+
+def test_points_outside_the_grid_cost_nothing():
+    rng = np.random.default_rng(9)
+    means, covs = random_scene(rng, 300)
+    field = OverlapField(means, covs, anymal(), tolerance=1e-7, device="cpu")
+    value, grad = field.evaluate(np.array([[100.0, 100.0, 0.5, 0.0]]))
+    assert value == 0.0 and np.all(grad == 0.0)
+
+
+def test_cull_grid_cut_is_sound():
+    # every pair the grid skips has exp(-q/2) below the tolerance
+    rng = np.random.default_rng(10)
+    means, covs = random_scene(rng, 400)
+    robot = anymal()
+    tol = 1e-5
+    grid = CullGrid.build(means, covs, robot, tol)
+    pts = random_points(rng, 60)
+    rm, rc = robot.world_gaussians(pts)
+    for k in range(len(pts)):
+        for j in range(robot.n_gaussians):
+            mu = rm[k, j]
+            cell = np.floor((mu - grid.origin) / grid.cell_size).astype(int)
+            listed = set()
+            if np.all(cell >= 0) and np.all(cell < grid.dims):
+                c = (cell[0] * grid.dims[1] + cell[1]) * grid.dims[2] + cell[2]
+                listed = set(grid.items[grid.cell_start[c]:grid.cell_start[c + 1]].tolist())
+            d = mu - means
+            inside = np.all(np.abs(d) <= grid.half_extent, axis=1) & (np.sum(d * d, 1) <= grid.radius2)
+            s = covs + rc[k, j]
+            q = np.einsum("na,na->n", d, np.linalg.solve(s, d[..., None])[..., 0])
+            skipped = ~np.isin(np.arange(len(means)), list(listed)) | ~inside
+            assert np.all(np.exp(-0.5 * q[skipped]) < tol)
