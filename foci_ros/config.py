@@ -126,6 +126,8 @@ class IpoptConfig:
     linear_solver: str = param("mumps", "IPOPT linear solver.", choices=("mumps",))
     hessian_approximation: str = param("limited-memory", "IPOPT hessian_approximation.",
                                        choices=("limited-memory",))
+    mu_strategy: str = param("adaptive", "IPOPT mu_strategy.", choices=("monotone", "adaptive"))
+    limited_memory_max_history: int = param(20, "IPOPT L-BFGS history length.", lo=1, hi=500)
     print_level: int = param(0, "IPOPT print_level.", lo=0, hi=12)
 
 
@@ -148,6 +150,34 @@ class PlanningConfig:
 
 
 @dataclass
+class LocalizationParams:
+    """LiDAR localization in the splat (KISS-ICP odometry + ICP against the Gaussian means)."""
+    enabled: bool = param(True, "Localize from LiDAR scans on 'points'.")
+    voxel_size: float = param(0.25, "Map and scan downsampling voxel, metres.", lo=0.01, hi=10.0)
+    min_range: float = param(0.5, "Ignore LiDAR returns closer than this, metres.", lo=0.0, hi=100.0)
+    max_range: float = param(30.0, "Ignore LiDAR returns farther than this, metres.", lo=0.1, hi=1000.0)
+    max_correspondence: float = param(0.5, "ICP correspondence distance, metres.", lo=0.01, hi=10.0)
+    max_iterations: int = param(30, "ICP iterations.", lo=1, hi=1000)
+    min_fitness: float = param(0.5, "Gate: minimum ICP inlier fraction.", lo=0.0, hi=1.0)
+    max_rmse: float = param(0.08, "Gate: maximum ICP inlier RMSE, metres.", lo=1e-4, hi=10.0)
+    use_odometry: bool = param(True, "KISS-ICP odometry between scans.")
+    lidar_to_base: list = param([1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+                                "Row-major 4x4 T_base_lidar (LiDAR pose in the base frame).", length=16)
+
+
+@dataclass
+class NodeParams:
+    """ROS-facing settings of the planner node (frames and start pose)."""
+    global_frame: str = param("map", "Frame of goals, paths and the splat.", read_only=True)
+    base_frame: str = param("base", "Robot base frame (ANYmal stacks call it 'base').", read_only=True)
+    start_pose: list = param([0.0, 0.0, 0.55, 0.0], "Fallback start [x, y, z, yaw] without localization "
+                             "or initialpose.", length=4)
+    use_scene_start: bool = param(True, "For a built-in scene, use its default start as the fallback.")
+    publish_markers: bool = param(True, "Publish plan_markers (robot Gaussians along the path, A* guess).")
+    marker_every_s: float = param(0.5, "Robot Gaussians drawn every this many seconds.", lo=0.01, hi=100.0)
+
+
+@dataclass
 class FociConfig:
     """All core parameters, grouped."""
     scene: SceneConfig = field(default_factory=SceneConfig)
@@ -161,6 +191,8 @@ class FociConfig:
     ipopt: IpoptConfig = field(default_factory=IpoptConfig)
     check: CheckConfig = field(default_factory=CheckConfig)
     planning: PlanningConfig = field(default_factory=PlanningConfig)
+    localization: LocalizationParams = field(default_factory=LocalizationParams)
+    node: NodeParams = field(default_factory=NodeParams)
 
     # ------------------------------------------------------------------ flat views
     def flat(self) -> dict[str, Any]:
@@ -310,3 +342,28 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
         values.update({k: v for k, v in read_parameter_file(path).items() if k in specs})
     values.update(overrides or {})
     return cfg.updated(values)
+
+
+def render_parameter_file(config: FociConfig | None = None, node_name: str = "planner") -> str:
+    """The ROS 2 parameter YAML for ``config`` (default values), each key with its description."""
+    cfg = config or FociConfig()
+    specs = parameter_specs()
+    lines = [f"# foci_ros parameters (generated from foci_ros/config.py; `foci config` rewrites it).",
+             f"# ros2 run foci_ros planner --ros-args --params-file config/planner.yaml",
+             f"{node_name}:", "  ros__parameters:"]
+    group = None
+    for name, spec in specs.items():
+        g, key = name.split(".")
+        if g != group:
+            lines.append(f"    {g}:")
+            group = g
+        value = getattr(getattr(cfg, g), key)
+        rng = ""
+        if spec.lo is not None or spec.hi is not None:
+            rng = f" [{spec.lo}, {spec.hi}]"
+        if spec.choices:
+            rng = f" {{{', '.join(spec.choices)}}}"
+        ro = " (read-only)" if spec.read_only else ""
+        lines.append(f"      # {spec.description}{rng}{ro}")
+        lines.append(f"      {key}: {yaml.safe_dump(value, default_flow_style=True).strip().removesuffix('...').strip()}")
+    return "\n".join(lines) + "\n"

@@ -209,6 +209,8 @@ class TrajectoryOptimizer:
             "ipopt.acceptable_tol": ip.acceptable_tol, "ipopt.acceptable_iter": ip.acceptable_iter,
             "ipopt.constr_viol_tol": ip.constr_viol_tol, "ipopt.linear_solver": ip.linear_solver,
             "ipopt.hessian_approximation": ip.hessian_approximation,
+            "ipopt.mu_strategy": ip.mu_strategy,
+            "ipopt.limited_memory_max_history": ip.limited_memory_max_history,
             "ipopt.print_level": ip.print_level, "print_time": False,
             "ipopt.sb": "yes", "ipopt.max_wall_time": cfg.planning.time_budget,
         }

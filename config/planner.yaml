@@ -1,0 +1,149 @@
+# foci_ros parameters (generated from foci_ros/config.py; `foci config` rewrites it).
+# ros2 run foci_ros planner --ros-args --params-file config/planner.yaml
+planner:
+  ros__parameters:
+    scene:
+      # Splat PLY path, or a built-in scene name (corridor, pillars, hall).
+      splat_path: corridor
+      # Seed of a built-in scene. [0, 2147483647]
+      seed: 0
+      # Drop Gaussians with opacity below this (floaters). [0.0, 1.0]
+      min_opacity: 0.1
+      # Drop Gaussians whose largest std dev exceeds this, metres. [0.001, 10000.0]
+      max_scale: 3.0
+      # Uniform scale applied to the PLY (non-metric captures). [1e-06, 1000000.0]
+      scale: 1.0
+      # Row-major 4x4 similarity transform PLY frame -> map frame.
+      transform: [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+      # Crop box minimum corner in the map frame, metres.
+      crop_min: [-10000.0, -10000.0, -10000.0]
+      # Crop box maximum corner in the map frame, metres.
+      crop_max: [10000.0, 10000.0, 10000.0]
+      # Std dev for point-only PLYs (x y z only), metres. [0.0001, 10.0]
+      default_sigma: 0.05
+      # Refuse PLYs with more vertices than this (read from the header). [1, 100000000]
+      max_gaussians: 5000000
+    robot:
+      # Robot model YAML (Gaussians + box); empty = built-in ANYmal.
+      model_file: ''
+      # Legged robot: fixed planning height and 2D A*; false = flying robot, 3D.
+      legged: true
+      # Base height above the map's z = 0 for legged robots, metres. [-1000.0, 1000.0]
+      planning_height: 0.55
+    trajectory:
+      # Number of control points H; 0 = from the path length. [0, 200]
+      control_points: 0
+      # Path length per spline segment when control_points = 0, metres. [0.05, 100.0]
+      control_point_spacing: 0.6
+      # Collision samples K along the spline; 0 = from sample_spacing. [0, 5000]
+      samples: 0
+      # Path length per collision sample when samples = 0, metres. [0.01, 10.0]
+      sample_spacing: 0.2
+      # Lower bound on K when samples = 0. [2, 5000]
+      min_samples: 40
+      # Duration = guess length / (speed_ratio * max_velocity). [0.05, 1.0]
+      speed_ratio: 0.7
+    limits:
+      # Maximum horizontal speed, m/s. [0.001, 100.0]
+      max_velocity: 1.0
+      # Maximum horizontal acceleration, m/s^2. [0.001, 100.0]
+      max_acceleration: 1.0
+      # Maximum |yaw rate|, rad/s. [0.001, 100.0]
+      max_yaw_rate: 1.0
+      # Maximum |yaw acceleration|, rad/s^2. [0.001, 1000.0]
+      max_yaw_acceleration: 2.0
+    weights:
+      # Weight of the collision overlap integral. [0.0, 1000000000.0]
+      collision: 40.0
+      # Weight of the squared jerk. [0.0, 1000000000.0]
+      jerk: 0.1
+      # Weight of the squared distance of the end point to the goal. [0.0, 1000000000.0]
+      goal: 40.0
+    goal:
+      # Hard bound on the end point's distance to the goal, metres. [0.0001, 100.0]
+      position_tolerance: 0.05
+      # Hard bound on the end yaw's difference to the goal yaw, rad. [0.0001, 3.141592653589793]
+      yaw_tolerance: 0.1
+    collision:
+      # Warp device for the collision kernels. {auto, cpu, cuda} (read-only)
+      device: auto
+      # Cull pairs whose exp(-d^2/2 lambda_max) is below this (relative cut). [0.0, 0.1]
+      tolerance: 1.0e-07
+      # Keep yaw constant at the start yaw (fixed-orientation ablation).
+      freeze_yaw: false
+    guess:
+      # Occupancy voxel edge, metres. [0.02, 10.0]
+      voxel_size: 0.2
+      # Extra inflation beyond the robot's half width, metres. [0.0, 10.0]
+      inflation: 0.1
+      # Refuse grids with more cells than this. [1000, 1000000000]
+      max_cells: 20000000
+    ipopt:
+      # Maximum IPOPT iterations. [1, 100000]
+      max_iter: 300
+      # IPOPT tol. [1e-12, 1000.0]
+      tol: 0.001
+      # IPOPT acceptable_tol. [1e-12, 1000000.0]
+      acceptable_tol: 0.1
+      # IPOPT acceptable_iter. [0, 1000]
+      acceptable_iter: 5
+      # IPOPT constr_viol_tol. [1e-12, 1000.0]
+      constr_viol_tol: 0.001
+      # IPOPT linear solver. {mumps}
+      linear_solver: mumps
+      # IPOPT hessian_approximation. {limited-memory}
+      hessian_approximation: limited-memory
+      # IPOPT mu_strategy. {monotone, adaptive}
+      mu_strategy: adaptive
+      # IPOPT L-BFGS history length. [1, 500]
+      limited_memory_max_history: 20
+      # IPOPT print_level. [0, 12]
+      print_level: 0
+    check:
+      # Environment Gaussians are ellipsoids of this many sigmas. [0.5, 5.0]
+      sigma_extent: 2.0
+      # Required clearance between the box and the ellipsoids, metres. [-1.0, 10.0]
+      min_clearance: 0.0
+      # Check the box every this many metres (and 3 degrees) along the path. [0.005, 1.0]
+      sample_spacing: 0.05
+    planning:
+      # Wall-clock budget for one goal, seconds. [0.1, 3600.0]
+      time_budget: 30.0
+      # Optimisation attempts per goal (escalating collision weight). [1, 20]
+      max_attempts: 3
+      # Collision weight factor between attempts. [1.0, 1000.0]
+      weight_escalation: 5.0
+    localization:
+      # Localize from LiDAR scans on 'points'.
+      enabled: true
+      # Map and scan downsampling voxel, metres. [0.01, 10.0]
+      voxel_size: 0.25
+      # Ignore LiDAR returns closer than this, metres. [0.0, 100.0]
+      min_range: 0.5
+      # Ignore LiDAR returns farther than this, metres. [0.1, 1000.0]
+      max_range: 30.0
+      # ICP correspondence distance, metres. [0.01, 10.0]
+      max_correspondence: 0.5
+      # ICP iterations. [1, 1000]
+      max_iterations: 30
+      # Gate: minimum ICP inlier fraction. [0.0, 1.0]
+      min_fitness: 0.5
+      # Gate: maximum ICP inlier RMSE, metres. [0.0001, 10.0]
+      max_rmse: 0.08
+      # KISS-ICP odometry between scans.
+      use_odometry: true
+      # Row-major 4x4 T_base_lidar (LiDAR pose in the base frame).
+      lidar_to_base: [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+    node:
+      # Frame of goals, paths and the splat. (read-only)
+      global_frame: map
+      # Robot base frame (ANYmal stacks call it 'base'). (read-only)
+      base_frame: base
+      # Fallback start [x, y, z, yaw] without localization or initialpose.
+      start_pose: [0.0, 0.0, 0.55, 0.0]
+      # For a built-in scene, use its default start as the fallback.
+      use_scene_start: true
+      # Publish plan_markers (robot Gaussians along the path, A* guess).
+      publish_markers: true
+      # Robot Gaussians drawn every this many seconds. [0.01, 100.0]
+      marker_every_s: 0.5
