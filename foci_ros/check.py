@@ -1,0 +1,276 @@
+"""Independent clearance check of a trajectory: the robot's body box against the splat.
+
+This never uses the optimiser's overlap cost. Every environment Gaussian i (opacity >=
+``min_opacity``) is the ellipsoid ``{x : (x - mu_i)^T Sigma_i^-1 (x - mu_i) <= k^2}`` with
+``k = sigma_extent``. For a pose, the body box has its centre at ``base + R(yaw) box_offset``, its
+axes rotated by yaw and half extents ``box_size / 2``. With ``p`` the point of the box nearest to
+``mu_i``, ``d = |mu_i - p|`` and ``u = (p - mu_i) / d``, the plane through ``p`` normal to ``u``
+separates the box from ``mu_i``; the ellipsoid reaches ``k sqrt(u^T Sigma_i u)`` towards it, so
+
+    clearance_i = d - k sqrt(u^T Sigma_i u)
+
+is a sound lower bound on the gap between box and ellipsoid (positive => disjoint). A mean inside
+the box gives ``clearance_i = -(depth to the nearest face) - k sigma_min,i`` (negative).
+
+Candidates: every Gaussian with a clearance below ``search_margin`` lies within
+``r_box + k sigma_max,i + search_margin`` of the box centre (``r_box`` the box's 3D
+circumradius). The Gaussians are split into buckets by their largest std dev; each bucket is
+searched with a KD-tree (radius from the bucket's largest sigma) or, when it holds only a few
+Gaussians, brute force, so large Gaussians are never lost. Per-sample clearances are exact where
+they are below ``search_margin``; above it they are some value > ``search_margin`` (or +inf).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .robot import RobotModel
+
+__all__ = ["ClearanceReport", "ClearanceChecker", "densify", "box_clearance"]
+
+
+@dataclass
+class ClearanceReport:
+    """Result of :meth:`ClearanceChecker.check`.
+
+    Attributes:
+        collision_free: ``min_clearance_m > min_clearance`` of the checker.
+        min_clearance_m: smallest clearance over all samples, metres (+inf if nothing is near).
+        worst_sample: index of the sample with that clearance (-1 if nothing is near).
+        worst_pose: (4,) [x, y, z, yaw] of that sample, metres / rad, map frame (NaN if none).
+        worst_gaussian: index of the offending Gaussian in the scene passed to the checker
+            (-1 if none).
+        clearances: (S,) float64 per-sample minimum clearance, metres; exact where below the
+            checker's search margin, +inf where no Gaussian is near.
+        n_samples: S.
+    """
+
+    collision_free: bool
+    min_clearance_m: float
+    worst_sample: int
+    worst_pose: np.ndarray
+    worst_gaussian: int
+    clearances: np.ndarray
+    n_samples: int
+
+    def to_dict(self) -> dict:
+        """Plain summary (for JSON reports)."""
+        return {"collision_free": bool(self.collision_free),
+                "min_clearance_m": float(self.min_clearance_m),
+                "worst_sample": int(self.worst_sample),
+                "worst_pose": [float(v) for v in self.worst_pose],
+                "worst_gaussian": int(self.worst_gaussian), "n_samples": int(self.n_samples)}
+
+
+def _sym6(cov: np.ndarray) -> np.ndarray:
+    """(K, 3, 3) -> (K, 6) [xx, yy, zz, xy, xz, yz] float64."""
+    return np.stack([cov[:, 0, 0], cov[:, 1, 1], cov[:, 2, 2],
+                     0.5 * (cov[:, 0, 1] + cov[:, 1, 0]), 0.5 * (cov[:, 0, 2] + cov[:, 2, 0]),
+                     0.5 * (cov[:, 1, 2] + cov[:, 2, 1])], axis=1)
+
+
+def box_clearance(mu: np.ndarray, cov6: np.ndarray, sigma_min: np.ndarray, centre: np.ndarray,
+                  yaw: np.ndarray, half: np.ndarray, sigma_extent: float) -> np.ndarray:
+    """Separating-plane clearance of Gaussian/box pairs (vectorised over pairs).
+
+    Args:
+        mu: (K, 3) float64 Gaussian means, metres, map frame.
+        cov6: (K, 6) float64 covariances [xx, yy, zz, xy, xz, yz], m^2, map frame.
+        sigma_min: (K,) float64 smallest std dev of each Gaussian, metres.
+        centre: (K, 3) float64 box centres, metres, map frame.
+        yaw: (K,) float64 box yaw, radians.
+        half: (3,) float64 box half extents, metres.
+        sigma_extent: k, the ellipsoid's size in std devs.
+    Returns:
+        (K,) float64 clearance, metres (negative = possible contact).
+    """
+    c, s = np.cos(yaw), np.sin(yaw)
+    rel = mu - centre
+    lx = c * rel[:, 0] + s * rel[:, 1]       # R^T (mu - centre)
+    ly = -s * rel[:, 0] + c * rel[:, 1]
+    lz = rel[:, 2]
+    dx = np.clip(lx, -half[0], half[0]) - lx   # p - mu in the box frame
+    dy = np.clip(ly, -half[1], half[1]) - ly
+    dz = np.clip(lz, -half[2], half[2]) - lz
+    d = np.sqrt(dx * dx + dy * dy + dz * dz)
+    outside = d > 1e-12
+    inv = np.where(outside, 1.0 / np.where(outside, d, 1.0), 0.0)
+    ux, uy, uz = dx * inv, dy * inv, dz * inv
+    wx = c * ux - s * uy                      # u rotated back to the map frame
+    wy = s * ux + c * uy
+    var = (cov6[:, 0] * wx * wx + cov6[:, 1] * wy * wy + cov6[:, 2] * uz * uz
+           + 2.0 * (cov6[:, 3] * wx * wy + cov6[:, 4] * wx * uz + cov6[:, 5] * wy * uz))
+    out = d - sigma_extent * np.sqrt(np.maximum(var, 0.0))
+    depth = np.minimum(np.minimum(half[0] - np.abs(lx), half[1] - np.abs(ly)), half[2] - np.abs(lz))
+    inside = -np.maximum(depth, 0.0) - sigma_extent * sigma_min
+    return np.where(outside, out, inside)
+
+
+class ClearanceChecker:
+    """Clearance of the robot's body box along densely sampled poses; built once per scene.
+
+    Args:
+        scene: a GaussianScene-like object with ``means (N, 3)`` (metres, map frame),
+            ``covariances (N, 3, 3)`` (m^2, map frame) and ``opacities (N,)``.
+        robot: gives ``box_size`` and ``box_offset`` (base frame).
+        sigma_extent: ellipsoid size in std devs.
+        min_opacity: Gaussians below are ignored.
+        min_clearance: a path is collision free if its min clearance exceeds this, metres.
+        search_margin: clearances below this are exact, metres (raised to ``min_clearance +
+            0.05`` if smaller, so the collision decision is always exact).
+        max_pairs: candidate pairs evaluated per chunk (bounds memory).
+        brute_force_max: buckets of at most this many Gaussians are checked against every pose.
+    """
+
+    def __init__(self, scene, robot: RobotModel, *, sigma_extent: float = 2.0,
+                 min_opacity: float = 0.1, min_clearance: float = 0.0,
+                 search_margin: float = 0.5, max_pairs: int = 2_000_000,
+                 brute_force_max: int = 256) -> None:
+        if sigma_extent <= 0:
+            raise ValueError(f"sigma_extent must be positive, got {sigma_extent}")
+        self.sigma_extent = float(sigma_extent)
+        self.min_opacity = float(min_opacity)
+        self.min_clearance = float(min_clearance)
+        self.search_margin = max(float(search_margin), self.min_clearance + 0.05)
+        self.max_pairs = int(max_pairs)
+        self.box_half = 0.5 * np.asarray(robot.box_size, dtype=np.float64)
+        self.box_offset = np.asarray(robot.box_offset, dtype=np.float64)
+        self.box_radius = float(np.linalg.norm(self.box_half))
+
+        means = np.asarray(scene.means, dtype=np.float64).reshape(-1, 3)
+        opac = np.asarray(scene.opacities, dtype=np.float64).reshape(-1)
+        keep = np.flatnonzero((opac >= self.min_opacity) & np.all(np.isfinite(means), axis=1))
+        cov = np.asarray(scene.covariances, dtype=np.float64).reshape(-1, 3, 3)[keep]
+        cov = 0.5 * (cov + cov.transpose(0, 2, 1))
+        ev = np.linalg.eigvalsh(cov) if len(cov) else np.zeros((0, 3))
+        self.index = keep                         # filtered -> scene index
+        self.means = means[keep]
+        self.cov6 = _sym6(cov) if len(cov) else np.zeros((0, 6))
+        self.sigma_min = np.sqrt(np.maximum(ev[:, 0], 0.0))
+        self.sigma_max = np.sqrt(np.maximum(ev[:, 2], 0.0))
+        self.buckets = self._make_buckets(int(brute_force_max))
+
+    def _make_buckets(self, brute_force_max: int) -> list[tuple[np.ndarray, cKDTree | None, float]]:
+        """(indices, tree or None for brute force, largest sigma) per sigma bucket."""
+        n = len(self.means)
+        if n == 0:
+            return []
+        smax = self.sigma_max
+        cap = max(float(np.percentile(smax, 99.0)), 1e-6)
+        edges = [0.0, cap]
+        top = float(smax.max())
+        while edges[-1] < top:
+            edges.append(edges[-1] * 2.0)
+        buckets = []
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            sel = np.flatnonzero((smax > lo) & (smax <= hi)) if lo > 0 else np.flatnonzero(smax <= hi)
+            if len(sel) == 0:
+                continue
+            tree = cKDTree(self.means[sel]) if len(sel) > brute_force_max else None
+            buckets.append((sel, tree, float(smax[sel].max())))
+        return buckets
+
+    @property
+    def n_gaussians(self) -> int:
+        """Number of Gaussians that pass the opacity filter."""
+        return len(self.means)
+
+    def box_centres(self, poses: np.ndarray) -> np.ndarray:
+        """(S, 3) box centres, metres, map frame, for poses (S, 4)."""
+        c, s = np.cos(poses[:, 3]), np.sin(poses[:, 3])
+        o = self.box_offset
+        return poses[:, :3] + np.column_stack([c * o[0] - s * o[1], s * o[0] + c * o[1],
+                                               np.full(len(poses), o[2])])
+
+    def _pairs(self, centres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Candidate (sample, gaussian) pairs over all buckets: flat int64 arrays."""
+        si, gi = [], []
+        n_s = len(centres)
+        pose_tree = None
+        for sel, tree, smax in self.buckets:
+            r = self.box_radius + self.sigma_extent * smax + self.search_margin
+            if tree is None:
+                si.append(np.repeat(np.arange(n_s), len(sel)))
+                gi.append(np.tile(sel, n_s))
+                continue
+            if pose_tree is None:
+                pose_tree = cKDTree(centres)
+            m = pose_tree.sparse_distance_matrix(tree, r, output_type="ndarray")
+            si.append(m["i"].astype(np.int64))
+            gi.append(sel[m["j"]])
+        if not si:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        return np.concatenate(si), np.concatenate(gi)
+
+    def check(self, poses: np.ndarray) -> ClearanceReport:
+        """Clearance of the box at every pose.
+
+        Args:
+            poses: (S, 4) [x, y, z, yaw] metres / rad, map frame, already densely sampled (see
+                :func:`densify`).
+        Returns:
+            The report; ``worst_gaussian`` indexes the scene given to the constructor.
+        """
+        poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4)
+        if not np.all(np.isfinite(poses)):
+            raise ValueError("poses contain non-finite values")
+        n_s = len(poses)
+        clear = np.full(n_s, np.inf)
+        best_val, best_g, best_s = np.inf, -1, -1
+        centres = self.box_centres(poses)
+        # chunk the poses so that the pair arrays stay bounded
+        brute = sum(len(sel) for sel, tree, _ in self.buckets if tree is None)
+        step = max(1, min(256, self.max_pairs // (brute + 2000)))
+        for a in range(0, n_s, step):
+            b = min(n_s, a + step)
+            si, gi = self._pairs(centres[a:b])
+            if len(si) == 0:
+                continue
+            for p0 in range(0, len(si), self.max_pairs):
+                s_, g_ = si[p0:p0 + self.max_pairs], gi[p0:p0 + self.max_pairs]
+                val = box_clearance(self.means[g_], self.cov6[g_], self.sigma_min[g_],
+                                    centres[a:b][s_], poses[a:b, 3][s_], self.box_half,
+                                    self.sigma_extent)
+                np.minimum.at(clear, s_ + a, val)
+                k = int(np.argmin(val))
+                if val[k] < best_val:
+                    best_val, best_g, best_s = float(val[k]), int(g_[k]), int(s_[k]) + a
+        if np.isfinite(best_val):
+            worst = best_s
+            worst_pose = poses[worst].copy()
+            worst_g = int(self.index[best_g])
+        else:
+            worst, worst_pose, worst_g = -1, np.full(4, np.nan), -1
+        min_c = float(clear.min()) if n_s else math.inf
+        return ClearanceReport(collision_free=bool(min_c > self.min_clearance), min_clearance_m=min_c,
+                               worst_sample=worst, worst_pose=worst_pose, worst_gaussian=worst_g,
+                               clearances=clear, n_samples=n_s)
+
+
+def densify(poses: np.ndarray, spacing_m: float, spacing_rad: float = math.radians(3)) -> np.ndarray:
+    """Insert linearly interpolated poses so neighbours are at most spacing_m / spacing_rad apart.
+
+    Args:
+        poses: (S, 4) [x, y, z, yaw] metres / rad, map frame; yaw is interpolated as given
+            (pass unwrapped yaw; no wrapping to [-pi, pi) is done).
+        spacing_m: maximum 3D distance between consecutive poses, metres.
+        spacing_rad: maximum |yaw difference| between consecutive poses, radians.
+    Returns:
+        (T, 4) float64, T >= S, containing every input pose (in order).
+    """
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4)
+    if spacing_m <= 0 or spacing_rad <= 0:
+        raise ValueError("spacings must be positive")
+    if len(poses) < 2:
+        return poses.copy()
+    diff = np.diff(poses, axis=0)
+    n = np.maximum(np.ceil(np.linalg.norm(diff[:, :3], axis=1) / spacing_m - 1e-9),
+                   np.ceil(np.abs(diff[:, 3]) / spacing_rad - 1e-9))
+    n = np.maximum(n.astype(np.int64), 1)
+    sid = np.repeat(np.arange(len(diff)), n)
+    frac = (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)) / np.repeat(n, n)
+    out = poses[sid] + frac[:, None] * diff[sid]
+    return np.vstack([out, poses[-1:]])

@@ -1,0 +1,224 @@
+"""Tests of the independent clearance check (foci_ros.check)."""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from foci_ros.check import ClearanceChecker, densify
+from foci_ros.robot import anymal
+from foci_ros.splat import GaussianScene
+
+ROBOT = anymal()          # box 1.0 x 0.5 x 0.3 m centred on the base
+H = 0.55
+
+
+def make_scene(means, scales, rotations=None, opacities=None) -> GaussianScene:
+    means = np.asarray(means, np.float32).reshape(-1, 3)
+    n = len(means)
+    scales = np.broadcast_to(np.asarray(scales, np.float32), (n, 3)).copy()
+    if rotations is None:
+        rotations = np.tile(np.array([1, 0, 0, 0], np.float32), (n, 1))
+    if opacities is None:
+        opacities = np.ones(n, np.float32)
+    return GaussianScene(means, scales, np.asarray(rotations, np.float32),
+                         np.asarray(opacities, np.float32), name="test")
+
+
+def random_scene(rng: np.random.Generator, n: int, n_large: int = 0) -> GaussianScene:
+    means = rng.uniform([-3, -3, 0], [3, 3, 2], size=(n, 3))
+    scales = np.exp(rng.normal(np.log(0.04), 0.6, size=(n, 3)))
+    scales[:n_large] = rng.uniform(0.3, 2.0, size=(n_large, 3))
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    opac = rng.uniform(0.0, 1.0, size=n)
+    return make_scene(means, scales, q, opac)
+
+
+def brute_force(scene, robot, poses, sigma_extent=2.0, min_opacity=0.1):
+    """Reference: the same bound over ALL Gaussians, one pose at a time, written plainly.
+
+    Returns (S,) per-pose minimum clearance and (S,) index of the minimising Gaussian.
+    """
+    keep = np.flatnonzero(np.asarray(scene.opacities, np.float64) >= min_opacity)
+    mu = np.asarray(scene.means, np.float64)[keep]
+    cov = np.asarray(scene.covariances, np.float64)[keep]
+    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+    sig_min = np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, 0], 0))
+    half = np.asarray(robot.box_size, np.float64) / 2
+    out, arg = np.full(len(poses), np.inf), np.full(len(poses), -1)
+    for k, (x, y, z, yaw) in enumerate(poses):
+        r = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]])
+        centre = np.array([x, y, z]) + r @ robot.box_offset
+        local = (mu - centre) @ r                      # rows: R^T (mu - centre)
+        near = np.clip(local, -half, half)
+        diff = near - local
+        d = np.linalg.norm(diff, axis=1)
+        clear = np.empty(len(mu))
+        out_ = d > 1e-12
+        u = (diff[out_] / d[out_, None]) @ r.T         # back to the map frame
+        clear[out_] = d[out_] - sigma_extent * np.sqrt(np.einsum("ka,kab,kb->k", u, cov[out_], u))
+        depth = np.min(half - np.abs(local[~out_]), axis=1)
+        clear[~out_] = -depth - sigma_extent * sig_min[~out_]
+        if len(clear):
+            j = int(np.argmin(clear))
+            out[k], arg[k] = clear[j], keep[j]
+    return out, arg
+
+
+def random_poses(rng, s):
+    return np.column_stack([rng.uniform(-3, 3, s), rng.uniform(-3, 3, s), rng.uniform(0.2, 1.8, s),
+                            rng.uniform(-4, 4, s)])
+
+
+def compare(scene, poses, **kw):
+    chk = ClearanceChecker(scene, ROBOT, **kw)
+    rep = chk.check(poses)
+    ref, arg = brute_force(scene, ROBOT, poses, sigma_extent=kw.get("sigma_extent", 2.0))
+    margin = chk.search_margin
+    exact = ref <= margin
+    np.testing.assert_allclose(rep.clearances[exact], ref[exact], rtol=0, atol=1e-9)
+    assert np.all(rep.clearances[~exact] > margin)
+    if ref.min() <= margin:
+        assert rep.min_clearance_m == pytest.approx(ref.min(), abs=1e-9)
+        assert rep.worst_sample == int(np.argmin(ref))
+        assert rep.worst_gaussian == arg[rep.worst_sample]
+        np.testing.assert_array_equal(rep.worst_pose, poses[rep.worst_sample])
+    assert rep.collision_free == bool(ref.min() > chk.min_clearance)
+    assert rep.n_samples == len(poses)
+    return rep, ref
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_matches_brute_force_random(seed):
+    rng = np.random.default_rng(seed)
+    scene = random_scene(rng, 5000, n_large=30)       # KD-tree bucket plus brute-force large ones
+    poses = random_poses(rng, 60)
+    rep, ref = compare(scene, poses)
+    assert np.isfinite(ref).all()
+    # many buckets searched with trees (small brute-force threshold), chunked pairs
+    compare(scene, poses, brute_force_max=8, max_pairs=5000)
+    compare(scene, poses, sigma_extent=3.0, search_margin=2.0, min_clearance=0.1)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 300), n_large=st.integers(0, 5),
+       s=st.integers(1, 20))
+def test_matches_brute_force_hypothesis(seed, n, n_large, s):
+    rng = np.random.default_rng(seed)
+    scene = random_scene(rng, n, n_large=min(n_large, n))
+    compare(scene, random_poses(rng, s), brute_force_max=int(rng.integers(1, 50)))
+
+
+def test_known_answer_isotropic():
+    # box face at x = 0.5; a sigma 0.1 Gaussian 1.0 m beyond it: clearance 1.0 - 2 * 0.1
+    scene = make_scene([[1.5, 0.0, H]], [0.1, 0.1, 0.1])
+    pose = np.array([[0.0, 0.0, H, 0.0]])
+    rep = ClearanceChecker(scene, ROBOT, search_margin=1.0).check(pose)
+    assert rep.min_clearance_m == pytest.approx(0.8, abs=1e-6)
+    assert rep.collision_free and rep.worst_gaussian == 0 and rep.worst_sample == 0
+    # beyond the default 0.5 m search margin the value is only known to exceed the margin
+    rep = ClearanceChecker(scene, ROBOT).check(pose)
+    assert rep.min_clearance_m > 0.5 and rep.collision_free
+    # required clearance above the true one -> not collision free
+    rep = ClearanceChecker(scene, ROBOT, min_clearance=0.9).check(pose)
+    assert rep.min_clearance_m == pytest.approx(0.8, abs=1e-6) and not rep.collision_free
+
+
+def test_mean_inside_box():
+    scene = make_scene([[0.3, 0.1, H + 0.05]], [0.02, 0.05, 0.04])
+    rep = ClearanceChecker(scene, ROBOT).check(np.array([[0.0, 0.0, H, 0.0]]))
+    depth = min(0.5 - 0.3, 0.25 - 0.1, 0.15 - 0.05)
+    assert rep.min_clearance_m == pytest.approx(-depth - 2 * 0.02, abs=1e-6)
+    assert not rep.collision_free
+
+
+def test_flat_floor_gaussian_is_not_a_collision():
+    # box bottom at H - 0.15 = 0.4 m; floor Gaussian at z = 0, in-plane 0.1, sigma_z 0.005
+    flat = make_scene([[0.2, -0.1, 0.0]], [0.1, 0.1, 0.005])
+    rep = ClearanceChecker(flat, ROBOT).check(np.array([[0.0, 0.0, H, 0.7]]))
+    assert rep.collision_free
+    assert rep.min_clearance_m == pytest.approx(0.4 - 2 * 0.005, abs=1e-6)
+    blob = make_scene([[0.2, -0.1, 0.0]], [0.3, 0.3, 0.3])
+    rep = ClearanceChecker(blob, ROBOT).check(np.array([[0.0, 0.0, H, 0.7]]))
+    assert not rep.collision_free
+    assert rep.min_clearance_m == pytest.approx(0.4 - 0.6, abs=1e-6)
+
+
+def test_box_rotates_with_yaw():
+    # a small Gaussian 0.4 m to the left (+y) of the base
+    scene = make_scene([[0.0, 0.4, H]], [0.02, 0.02, 0.02])
+    chk = ClearanceChecker(scene, ROBOT)
+    rep = chk.check(np.array([[0.0, 0.0, H, 0.0], [0.0, 0.0, H, math.pi / 2]]))
+    assert rep.clearances[0] == pytest.approx(0.4 - 0.25 - 0.04, abs=1e-6)   # half width
+    assert rep.clearances[1] < 0                                            # half length 0.5
+    assert not rep.collision_free and rep.worst_sample == 1
+    assert chk.check(np.array([[0.0, 0.0, H, 0.0]])).collision_free
+
+
+def test_box_offset_is_rotated():
+    robot = type(ROBOT)(ROBOT.means, ROBOT.covariances, ROBOT.box_size, np.array([0.3, 0.0, 0.0]))
+    scene = make_scene([[0.0, 0.9, H]], [0.01, 0.01, 0.01])
+    rep = ClearanceChecker(scene, robot, search_margin=1.0).check(np.array([[0.0, 0.0, H, math.pi / 2]]))
+    # box centre at (0, 0.3); far face (length 1.0 along y) at y = 0.8
+    assert rep.min_clearance_m == pytest.approx(0.1 - 0.02, abs=1e-6)
+
+
+def test_large_gaussian_far_away_is_found():
+    rng = np.random.default_rng(3)
+    small = rng.uniform([-20, -20, 0], [20, 20, 2], size=(20000, 3))
+    means = np.vstack([small, [[6.0, 0.0, H]]])
+    scales = np.vstack([np.full((20000, 3), 0.03), [[3.0, 3.0, 3.0]]])
+    scene = make_scene(means, scales)
+    pose = np.array([[0.0, 0.0, H, 0.0]])
+    rep = ClearanceChecker(scene, ROBOT).check(pose)
+    assert rep.worst_gaussian == 20000
+    assert rep.min_clearance_m == pytest.approx(5.5 - 6.0, abs=1e-5)
+
+
+def test_low_opacity_ignored_and_empty():
+    scene = make_scene([[0.0, 0.0, H]], [0.1, 0.1, 0.1], opacities=[0.05])
+    rep = ClearanceChecker(scene, ROBOT, min_opacity=0.1).check(np.array([[0.0, 0.0, H, 0.0]] * 3))
+    assert rep.collision_free and rep.min_clearance_m == math.inf
+    assert rep.worst_sample == -1 and rep.worst_gaussian == -1 and np.all(np.isnan(rep.worst_pose))
+    assert np.all(np.isinf(rep.clearances)) and rep.n_samples == 3
+    assert rep.to_dict()["collision_free"] is True
+
+
+def test_densify_spacing():
+    poses = np.array([[0, 0, H, 0], [1, 0, H, 0], [1, 0, H, 1.0], [1, 0, H, 1.0], [1, 2, H + 0.5, -1.0]])
+    out = densify(poses, 0.05, math.radians(3))
+    d = np.diff(out, axis=0)
+    assert np.all(np.linalg.norm(d[:, :3], axis=1) <= 0.05 + 1e-12)
+    assert np.all(np.abs(d[:, 3]) <= math.radians(3) + 1e-12)
+    np.testing.assert_array_equal(out[0], poses[0])
+    np.testing.assert_array_equal(out[-1], poses[-1])
+    for p in poses:
+        assert np.any(np.all(out == p, axis=1))
+    assert len(out) == 1 + 20 + math.ceil(1.0 / math.radians(3)) + 1 + max(
+        math.ceil(math.sqrt(4.25) / 0.05), math.ceil(2.0 / math.radians(3)))
+    assert densify(poses[:1], 0.1).shape == (1, 4)
+
+
+def test_check_time_many_poses():
+    """500 poses against 200k Gaussians (timing target lives in the benchmarks)."""
+    rng = np.random.default_rng(0)
+    n = 200_000
+    fx = rng.uniform([0, 0, 0], [40, 25, 0.0], size=(n // 2, 3))
+    wall = np.column_stack([rng.uniform(0, 40, n // 2), rng.choice([0.0, 12.5, 25.0], n // 2),
+                            rng.uniform(0, 2, n // 2)])
+    scales = np.exp(rng.normal(np.log(0.05), 0.4, size=(n, 3)))
+    scales[: n // 2, 2] = 0.005
+    scene = make_scene(np.vstack([fx, wall]), scales)
+    chk = ClearanceChecker(scene, ROBOT)
+    poses = np.column_stack([np.linspace(2, 38, 500), np.full(500, 6.0), np.full(500, H), np.zeros(500)])
+    chk.check(poses[:10])
+    t0 = time.perf_counter()
+    rep = chk.check(poses)
+    dt = time.perf_counter() - t0
+    print(f"\ncheck 500 poses / {n} Gaussians: {dt * 1e3:.1f} ms")
+    assert rep.collision_free
+    assert dt < 3.0

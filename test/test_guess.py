@@ -1,0 +1,276 @@
+"""Tests of the voxel-grid initial guess (foci_ros.guess)."""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from foci_ros.guess import (GridTooLargeError, GuessError, OccupancyGrid, build_occupancy,
+                            path_length, path_yaw, plan_path, resample_polyline)
+
+H = 0.55            # planning height, metres
+Z_BAND = (0.35, 0.75)
+VOXEL = 0.1
+INFLATE = 0.25      # robot half width
+
+
+def floor(x0: float, x1: float, y0: float, y1: float, step: float = 0.1) -> np.ndarray:
+    """Flat floor Gaussian means at z = 0, (K, 3)."""
+    x, y = np.meshgrid(np.arange(x0, x1 + 1e-9, step), np.arange(y0, y1 + 1e-9, step))
+    return np.column_stack([x.ravel(), y.ravel(), np.zeros(x.size)])
+
+
+def wall(p0, p1, z1: float = 2.0, step: float = 0.02) -> np.ndarray:
+    """Means of a vertical wall from p0 to p1 (x, y), z in [0, z1], (K, 3)."""
+    p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+    n = max(int(np.ceil(np.linalg.norm(p1 - p0) / step)), 1) + 1
+    t = np.linspace(0.0, 1.0, n)
+    xy = p0 + t[:, None] * (p1 - p0)
+    z = np.arange(0.0, z1 + 1e-9, 0.1)
+    return np.column_stack([np.repeat(xy, len(z), axis=0), np.tile(z, n)])
+
+
+def grid2d(means: np.ndarray, **kw) -> OccupancyGrid:
+    args = dict(voxel_size=VOXEL, inflation_radius=INFLATE, min_opacity=0.1, planar_height=H,
+                z_band=Z_BAND, max_cells=10_000_000)
+    args.update(kw)
+    return build_occupancy(means, np.ones(len(means)), **args)
+
+
+def gap_scene(gap: float = 0.8) -> np.ndarray:
+    """Cross wall at x = 0 from y = -4 to 4 with a doorway of width ``gap`` centred at y = 0."""
+    return np.vstack([floor(-4, 4, -5, 5), wall((0, -4), (0, -gap / 2)), wall((0, gap / 2), (0, 4))])
+
+
+def assert_never_blocked(grid: OccupancyGrid, path: np.ndarray, step: float = 0.005,
+                         skip_start: float = 0.0) -> None:
+    """Sample the polyline finely; no sample (beyond ``skip_start`` metres) is in a blocked cell."""
+    dense = resample_polyline(path[:, : grid.ndim], step)
+    s = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
+    dense = dense[s >= skip_start]
+    cells = np.floor((dense - grid.origin[: grid.ndim]) / grid.voxel_size).astype(int)
+    assert np.all(cells >= 0) and np.all(cells < np.asarray(grid.shape))
+    assert not grid.blocked[tuple(cells.T)].any()
+
+
+def test_path_through_doorway():
+    grid = grid2d(gap_scene(0.8))
+    start, goal = np.array([-2.0, 1.5, H]), np.array([2.0, 1.5, H])   # around the ends is longer
+    path = plan_path(grid, start, goal)
+    assert path.shape[1] == 3
+    np.testing.assert_array_equal(path[0], start)
+    np.testing.assert_array_equal(path[-1], goal)
+    assert np.all(np.linalg.norm(np.diff(path, axis=0), axis=1) <= VOXEL + 1e-9)
+    # crosses x = 0 inside the doorway
+    i = np.flatnonzero(np.diff(np.sign(path[:, 0])) != 0)
+    assert len(i) >= 1
+    assert np.all(np.abs(path[i, 1]) < 0.4)
+    assert_never_blocked(grid, path)
+    # shortcutting removed the staircase: the path is nearly the two straight legs via the door
+    legs = np.linalg.norm(start[:2] - [0, 0]) + np.linalg.norm(goal[:2] - [0, 0])
+    assert path_length(path) < 1.02 * legs
+    assert np.allclose(path[:, 2], H)
+
+
+def test_doorway_narrower_than_inflation_is_closed():
+    # 0.4 m doorway: free width 0.4 - 2 * 0.25 < 0, the only way is around the wall's ends
+    grid = grid2d(gap_scene(0.4))
+    path = plan_path(grid, [-2.0, 0.0, H], [2.0, 0.0, H])
+    assert np.max(np.abs(path[:, 1])) > 4.0
+    assert_never_blocked(grid, path)
+
+
+def test_closed_room_no_valid_path():
+    room = np.vstack([floor(-4, 4, -4, 4), wall((-1, -1), (1, -1)), wall((1, -1), (1, 1)),
+                      wall((1, 1), (-1, 1)), wall((-1, 1), (-1, -1))])
+    grid = grid2d(room)
+    with pytest.raises(GuessError) as exc:
+        plan_path(grid, [0.0, 0.0, H], [3.0, 3.0, H])
+    assert exc.value.code == "NO_VALID_PATH"
+    with pytest.raises(GuessError) as exc:
+        plan_path(grid, [3.0, 3.0, H], [0.0, 0.0, H])
+    assert exc.value.code == "NO_VALID_PATH"
+    # inside the room is fine
+    path = plan_path(grid, [-0.3, -0.3, H], [0.3, 0.3, H])
+    assert path_length(path) == pytest.approx(math.hypot(0.6, 0.6))
+
+
+def test_start_goal_errors():
+    grid = grid2d(gap_scene())
+    cases = [([0.0, 2.0, H], [2.0, 2.0, H], "START_OCCUPIED"),
+             ([-2.0, 2.0, H], [0.0, -2.0, H], "GOAL_OCCUPIED"),
+             ([50.0, 0.0, H], [2.0, 2.0, H], "START_OUTSIDE_MAP"),
+             ([-2.0, 2.0, H], [2.0, -40.0, H], "GOAL_OUTSIDE_MAP")]
+    for start, goal, code in cases:
+        with pytest.raises(GuessError) as exc:
+            plan_path(grid, start, goal)
+        assert exc.value.code == code
+        assert isinstance(exc.value, ValueError)
+
+
+def test_start_in_inflated_zone_connects():
+    grid = grid2d(gap_scene())
+    start = np.array([-0.15, 2.0, H])          # 0.15 m from the wall: blocked but not occupied
+    assert grid.blocked[grid.cell_of(start)] and not grid.occupied[grid.cell_of(start)]
+    path = plan_path(grid, start, [2.0, -2.0, H])
+    np.testing.assert_array_equal(path[0], start)
+    assert_never_blocked(grid, path, skip_start=0.5)
+    # the connecting segment may cross the inflated zone but never an occupied cell
+    dense = resample_polyline(path[:, :2], 0.005)
+    cells = np.floor((dense - grid.origin[:2]) / VOXEL).astype(int)
+    assert not grid.occupied[tuple(cells.T)].any()
+    # same near the goal, on the far side of the wall
+    path = plan_path(grid, [-2.0, 2.0, H], [0.12, 2.5, H])
+    assert path[-1, 0] == 0.12 and np.all(path[-3:, 0] > 0)
+
+
+def test_detour_length_near_optimal():
+    # a 2 m x 2 m box obstacle centred at the origin; the optimal detour hugs the inflated box
+    box = np.vstack([floor(-4, 4, -3, 3), wall((-1, -1), (1, -1)), wall((1, -1), (1, 1)),
+                     wall((1, 1), (-1, 1)), wall((-1, 1), (-1, -1))])
+    grid = grid2d(box)
+    path = plan_path(grid, [-3.0, 0.0, H], [3.0, 0.0, H])
+    assert_never_blocked(grid, path)
+    a = 1.0 + INFLATE                               # half side of the inflated square
+    optimal = 2 * math.hypot(3.0 - a, a) + 2 * a    # via its two corners
+    length = path_length(path)
+    assert abs(length - optimal) / optimal < 0.10, (length, optimal)
+
+
+def test_floor_does_not_block_2d():
+    means = floor(-3, 3, -3, 3)
+    grid = grid2d(means)
+    assert not grid.occupied.any() and not grid.blocked.any()
+    start, goal = np.array([-2.5, -2.0, H]), np.array([2.5, 1.7, H])
+    path = plan_path(grid, start, goal)
+    assert path_length(path) == pytest.approx(np.linalg.norm(goal - start), abs=1e-9)
+    # the same means in 3D: the floor blocks its own layer, but not the plane at H
+    g3 = build_occupancy(means, np.ones(len(means)), voxel_size=VOXEL, inflation_radius=INFLATE,
+                         planar_height=None, z_band=None, max_cells=10_000_000)
+    assert g3.ndim == 3 and g3.occupied.any()
+
+
+def test_opacity_and_band_filter():
+    pillar = wall((0, 0), (0, 0.02))
+    means = np.vstack([floor(-2, 2, -2, 2), pillar])
+    opac = np.ones(len(means))
+    opac[-len(pillar):] = 0.05                      # transparent pillar: ignored
+    g = build_occupancy(means, opac, voxel_size=VOXEL, inflation_radius=INFLATE, min_opacity=0.1,
+                        planar_height=H, z_band=Z_BAND, max_cells=10**6)
+    assert not g.occupied.any()
+    g = build_occupancy(means, np.ones(len(means)), voxel_size=VOXEL, inflation_radius=INFLATE,
+                        min_opacity=0.1, planar_height=H, z_band=(2.5, 3.0), max_cells=10**6)
+    assert not g.occupied.any()                     # the pillar stays below the band
+    g = build_occupancy(means, np.ones(len(means)), voxel_size=VOXEL, inflation_radius=INFLATE,
+                        min_opacity=0.1, planar_height=H, z_band=Z_BAND, max_cells=10**6)
+    assert g.occupied.sum() >= 1
+    # inflation: every blocked cell centre is within the radius of an occupied one
+    occ = g.cell_centres(np.argwhere(g.occupied))
+    blk = g.cell_centres(np.argwhere(g.blocked))
+    d = np.min(np.linalg.norm(blk[:, None] - occ[None], axis=2), axis=1)
+    assert np.all(d <= INFLATE + 1e-9)
+    free = g.cell_centres(np.argwhere(~g.blocked))
+    d = np.min(np.linalg.norm(free[:, None] - occ[None], axis=2), axis=1)
+    assert np.all(d > INFLATE)
+
+
+def test_max_cells():
+    with pytest.raises(GridTooLargeError) as exc:
+        grid2d(gap_scene(), max_cells=1000)
+    assert exc.value.code == "GRID_TOO_LARGE" and isinstance(exc.value, GuessError)
+
+
+def test_3d_window():
+    # flying robot: a 4 m x 4 m wall at x = 0 with a 1.2 m x 1.2 m window centred at (y, z) = (0, 0)
+    yz = np.stack(np.meshgrid(np.arange(-2, 2.001, 0.05), np.arange(-2, 2.001, 0.05)), -1).reshape(-1, 2)
+    yz = yz[np.max(np.abs(yz), axis=1) > 0.6]
+    means = np.column_stack([np.zeros(len(yz)), yz])
+    means = np.vstack([means, [[-2.5, 0, 0], [2.5, 0, 0]]])   # widen the map along x
+    grid = build_occupancy(means, np.ones(len(means)), voxel_size=0.2, inflation_radius=0.3,
+                           min_opacity=0.1, planar_height=None, z_band=None, max_cells=10**6)
+    assert grid.ndim == 3
+    start, goal = np.array([-2.0, 0.8, -0.9]), np.array([2.0, -0.7, 1.1])
+    path = plan_path(grid, start, goal)
+    np.testing.assert_array_equal(path[0], start)
+    np.testing.assert_array_equal(path[-1], goal)
+    i = np.flatnonzero(np.diff(np.sign(path[:, 0])) != 0)
+    assert np.all(np.max(np.abs(path[i, 1:]), axis=1) < 0.6)   # through the window
+    assert_never_blocked(grid, path)
+    with pytest.raises(GuessError) as exc:
+        plan_path(grid, [0.0, 1.0, 1.0], goal)
+    assert exc.value.code == "START_OCCUPIED"
+
+
+def test_path_yaw_blends_and_is_continuous():
+    grid = grid2d(gap_scene())
+    path = plan_path(grid, [-2.0, 1.5, H], [2.0, 1.5, H])
+    for start_yaw, goal_yaw in [(0.0, 0.0), (3.0, -3.0), (-3.1, 1.5), (math.pi, math.pi / 2)]:
+        yaw = path_yaw(path, start_yaw, goal_yaw)
+        assert yaw.shape == (len(path),)
+        assert yaw[0] == start_yaw
+        k = (yaw[-1] - goal_yaw) / (2 * math.pi)
+        assert abs(k - round(k)) < 1e-12
+        assert np.max(np.abs(np.diff(yaw))) < 0.5
+    # away from the ends the yaw follows the travel direction
+    yaw = path_yaw(path, 0.0, 0.0)
+    s = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(path[:, :2], axis=0), axis=1))])
+    mid = (s > 1.1) & (s < 1.8)                     # first leg, heading to the door
+    want = math.atan2(path[len(path) // 2, 1] - 1.5, path[len(path) // 2, 0] + 2.0)
+    assert np.allclose(np.cos(yaw[mid] - want), 1.0, atol=1e-3)
+
+
+def test_path_yaw_straight_and_degenerate():
+    path = np.column_stack([np.linspace(0, 5, 51), np.zeros(51), np.full(51, H)])
+    np.testing.assert_allclose(path_yaw(path, 0.0, 0.0), 0.0, atol=1e-12)
+    yaw = path_yaw(path, 0.0, 2 * math.pi)            # goal unwrapped to 0
+    assert yaw[-1] == pytest.approx(0.0)
+    yaw = path_yaw(path[::-1], 0.0, math.pi)           # travelling along -x
+    assert np.max(np.abs(np.diff(yaw))) < 0.5
+    assert abs(math.cos(yaw[25] - math.pi) - 1) < 1e-9
+    rev = path_yaw(path[::-1], 0.0, 0.0, allow_reverse=True)   # walk backwards, no turn
+    np.testing.assert_allclose(np.cos(rev), 1.0, atol=1e-9)
+    # start == goal
+    yaw = path_yaw(np.array([[1.0, 1.0, H], [1.0, 1.0, H]]), 0.2, 1.0)
+    assert yaw[0] == 0.2 and yaw[-1] == pytest.approx(1.0)
+
+
+def test_path_length_and_resample():
+    p = np.array([[0, 0, 0], [3, 4, 0], [3, 4, 1]], float)
+    assert path_length(p) == pytest.approx(6.0)
+    assert path_length(p[:1]) == 0.0
+    r = resample_polyline(p, 0.3)
+    assert np.all(np.linalg.norm(np.diff(r, axis=0), axis=1) <= 0.3 + 1e-12)
+    assert path_length(r) == pytest.approx(6.0)
+    for v in p:
+        assert np.any(np.all(r == v, axis=1))
+
+
+def test_query_time_large_grid():
+    """40 m x 25 m hall at 0.1 m (about 100k cells) with pillars: one query well under a second."""
+    rng = np.random.default_rng(0)
+    parts = [floor(0, 40, 0, 25, step=0.25), wall((0, 0), (40, 0), step=0.1), wall((40, 0), (40, 25), step=0.1),
+             wall((40, 25), (0, 25), step=0.1), wall((0, 25), (0, 0), step=0.1)]
+    for cx, cy in rng.uniform([3, 3], [37, 22], size=(60, 2)):
+        ang = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+        ring = np.column_stack([cx + 0.3 * np.cos(ang), cy + 0.3 * np.sin(ang)])
+        parts.append(np.column_stack([np.repeat(ring, 5, axis=0), np.tile(np.linspace(0, 2, 5), len(ring))]))
+    means = np.vstack(parts)
+    t0 = time.perf_counter()
+    grid = grid2d(means)
+    build = time.perf_counter() - t0
+    assert grid.n_cells > 100_000
+    start, goal = np.array([1.0, 1.0, H]), np.array([39.0, 24.0, H])
+    for p in (start, goal):
+        assert not grid.blocked[grid.cell_of(p)]
+    plan_path(grid, start, goal)                     # warm-up
+    t0 = time.perf_counter()
+    n = 5
+    for _ in range(n):
+        path = plan_path(grid, start, goal)
+    per_query = (time.perf_counter() - t0) / n
+    print(f"\n40x25 m grid {grid.shape}: build {build * 1e3:.1f} ms, query {per_query * 1e3:.1f} ms")
+    assert per_query < 1.0
+    assert_never_blocked(grid, path)
+    assert path_length(path) < 1.1 * np.linalg.norm(goal - start)
