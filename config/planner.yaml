@@ -83,12 +83,16 @@ planner:
       max_iter: 300
       # IPOPT tol. [1e-12, 1000.0]
       tol: 0.001
-      # IPOPT acceptable_tol. [1e-12, 1000000.0]
-      acceptable_tol: 0.1
+      # IPOPT acceptable_tol. [1e-12, 1000000000.0]
+      acceptable_tol: 1000.0
       # IPOPT acceptable_iter. [0, 1000]
-      acceptable_iter: 5
+      acceptable_iter: 3
       # IPOPT constr_viol_tol. [1e-12, 1000.0]
       constr_viol_tol: 0.001
+      # IPOPT acceptable_constr_viol_tol. [1e-12, 1000.0]
+      acceptable_constr_viol_tol: 0.001
+      # IPOPT acceptable_obj_change_tol: stop once the objective stagnates (relative change) while feasible. [0.0, 1000.0]
+      acceptable_obj_change_tol: 0.001
       # IPOPT linear solver. {mumps}
       linear_solver: mumps
       # IPOPT hessian_approximation. {limited-memory}

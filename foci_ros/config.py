@@ -120,9 +120,12 @@ class IpoptConfig:
     """IPOPT options (MUMPS: HSL solvers are not available)."""
     max_iter: int = param(300, "Maximum IPOPT iterations.", lo=1, hi=100000)
     tol: float = param(1e-3, "IPOPT tol.", lo=1e-12, hi=1e3)
-    acceptable_tol: float = param(1e-1, "IPOPT acceptable_tol.", lo=1e-12, hi=1e6)
-    acceptable_iter: int = param(5, "IPOPT acceptable_iter.", lo=0, hi=1000)
+    acceptable_tol: float = param(1e3, "IPOPT acceptable_tol.", lo=1e-12, hi=1e9)
+    acceptable_iter: int = param(3, "IPOPT acceptable_iter.", lo=0, hi=1000)
     constr_viol_tol: float = param(1e-3, "IPOPT constr_viol_tol.", lo=1e-12, hi=1e3)
+    acceptable_constr_viol_tol: float = param(1e-3, "IPOPT acceptable_constr_viol_tol.", lo=1e-12, hi=1e3)
+    acceptable_obj_change_tol: float = param(1e-3, "IPOPT acceptable_obj_change_tol: stop once the objective "
+                                             "stagnates (relative change) while feasible.", lo=0.0, hi=1e3)
     linear_solver: str = param("mumps", "IPOPT linear solver.", choices=("mumps",))
     hessian_approximation: str = param("limited-memory", "IPOPT hessian_approximation.",
                                        choices=("limited-memory",))

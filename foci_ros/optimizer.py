@@ -6,7 +6,7 @@ Decision variables: control points ``Q: (H, 4)`` of a uniform cubic B-spline ove
     min  w_c * overlap(X) + w_j * sum_k |jerk_k|^2 + w_g * |x_K - x_goal|^2
     s.t. x(0) = x_start                                   (4 equalities)
          z control points = h                             (legged robots: bounds, exact for all s)
-         |p_K - p_goal| <= position_tolerance, |psi_K - psi_goal| <= yaw_tolerance
+         |p_K - p_goal|_inf <= position_tolerance / sqrt(dims), |psi_K - psi_goal| <= yaw_tolerance
          |m v_l|  <= v_max,   |m^2 a_l| <= a_max          (MINVO vertices of every segment)
          |m psi'_l| <= w_max, |m^2 psi''_l| <= alpha_max  (MINVO vertices, linear)
 
@@ -186,8 +186,9 @@ class TrajectoryOptimizer:
 
         add(x[0, :].T - x_start, 0.0, 0.0)
         pos_dims = [0, 1] if shape.legged else [0, 1, 2]
-        dp = x_end[pos_dims] - x_goal[pos_dims]
-        add(ca.sumsqr(dp), -ca.inf, cfg.goal.position_tolerance ** 2)
+        # a square (cube) inscribed in the tolerance circle (sphere): linear, never degenerate
+        box = cfg.goal.position_tolerance / np.sqrt(len(pos_dims))
+        add(x_end[pos_dims] - x_goal[pos_dims], -box, box)
         if not shape.freeze_yaw:
             add(x_end[3] - x_goal[3], -cfg.goal.yaw_tolerance, cfg.goal.yaw_tolerance)
         lim = cfg.limits
@@ -207,7 +208,9 @@ class TrajectoryOptimizer:
         opts = {
             "ipopt.max_iter": ip.max_iter, "ipopt.tol": ip.tol,
             "ipopt.acceptable_tol": ip.acceptable_tol, "ipopt.acceptable_iter": ip.acceptable_iter,
-            "ipopt.constr_viol_tol": ip.constr_viol_tol, "ipopt.linear_solver": ip.linear_solver,
+            "ipopt.constr_viol_tol": ip.constr_viol_tol,
+            "ipopt.acceptable_constr_viol_tol": ip.acceptable_constr_viol_tol,
+            "ipopt.acceptable_obj_change_tol": ip.acceptable_obj_change_tol, "ipopt.linear_solver": ip.linear_solver,
             "ipopt.hessian_approximation": ip.hessian_approximation,
             "ipopt.mu_strategy": ip.mu_strategy,
             "ipopt.limited_memory_max_history": ip.limited_memory_max_history,

@@ -148,16 +148,20 @@ class Planner:
         if self._cancel.is_set():
             raise PlanCanceled()
 
-    def _shape(self, length: float) -> tuple[int, int]:
+    def _shape(self, length: float, yaw_change: float) -> tuple[int, int]:
+        """(H, K) for a guess of ``length`` metres turning ``yaw_change`` rad in total."""
         tc = self.config.trajectory
-        h = tc.control_points or int(np.clip(math.ceil(length / tc.control_point_spacing) + 3, 10, 80))
+        extent = max(length / tc.control_point_spacing, yaw_change / 0.5)  # 0.5 rad per segment
+        h = tc.control_points or int(np.clip(math.ceil(extent) + 4, 6, 80))
         k = tc.samples or int(max(tc.min_samples, math.ceil(length / tc.sample_spacing)))
         return h, k
 
     def _duration(self, length: float, yaw_change: float) -> float:
         tc, lim = self.config.trajectory, self.config.limits
-        return max(length / (tc.speed_ratio * lim.max_velocity),
-                   yaw_change / (tc.speed_ratio * lim.max_yaw_rate), 1.0)
+        r = tc.speed_ratio
+        return max(length / (r * lim.max_velocity), yaw_change / (r * lim.max_yaw_rate),
+                   2.0 * math.sqrt(length / (r * lim.max_acceleration)),
+                   2.0 * math.sqrt(yaw_change / (r * lim.max_yaw_acceleration)), 1.0)
 
     def sample(self, control: np.ndarray, duration: float, rate_hz: float = 20.0) -> dict[str, np.ndarray]:
         """Dense samples of a spline: times (S,), poses (S, 4), velocity / acceleration (S, 4)."""
@@ -184,6 +188,7 @@ class Planner:
         ``success=True`` for a path that fails the independent clearance check.
         """
         self._cancel.clear()
+        self.attempt_log: list[tuple] = []
         t_total = time.perf_counter()
         cfg = self.config
         start = np.asarray(start, dtype=np.float64).reshape(-1)
@@ -227,8 +232,9 @@ class Planner:
                               collision_free=rep.collision_free, min_clearance_m=rep.min_clearance_m,
                               goal_error_m=float(np.linalg.norm(goal[:2] - start[:2])),
                               limits_ok=True, total_time_s=time.perf_counter() - t_total)
-        n_control, n_samples = self._shape(length)
-        duration = self._duration(length, float(np.sum(np.abs(np.diff(yaw)))))
+        yaw_change = float(np.sum(np.abs(np.diff(yaw))))
+        n_control, n_samples = self._shape(length, yaw_change)
+        duration = self._duration(length, yaw_change)
         guess_pts = np.c_[path, yaw]
         guess_control = spline.fit_control_points(guess_pts, n_control, start=start, end=goal_u)
         guess_time = time.perf_counter() - t0
@@ -259,6 +265,7 @@ class Planner:
             solve_time += sol.solve_time_s
             eval_time += sol.eval_time_s
             result = self._evaluate(sol, start, goal, duration)
+            self.attempt_log.append((n_control, n_samples, weight, sol.status, sol.iterations, result.message))
             if result.success or time.perf_counter() > deadline:
                 break
             weight *= cfg.planning.weight_escalation

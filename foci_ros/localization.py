@@ -1,0 +1,754 @@
+"""LiDAR localization in a Gaussian splat: KISS-ICP odometry + point-to-plane ICP to the means.
+
+Frames (REP 105 style):
+
+* ``map``  -- the splat's frame (metres).
+* ``odom`` -- KISS-ICP's world frame: the pose of the lidar at the first scan KISS-ICP saw. It
+  drifts slowly with respect to ``map``; :attr:`MapLocalizer.map_to_odom` is the correction
+  ``T_map_odom`` that a ROS node publishes as the ``map -> odom`` transform.
+* ``base`` -- the robot base; ``lidar`` -- the sensor. ``T_base_lidar`` is the fixed extrinsic
+  (:attr:`LocalizationConfig.lidar_to_base`).
+
+``T_a_b`` is a (4, 4) homogeneous transform taking coordinates in frame ``b`` to frame ``a``
+(``p_a = T_a_b @ p_b``), i.e. the pose of ``b`` in ``a``.
+
+One :meth:`MapLocalizer.update`:
+
+1. range-filters the scan in the lidar frame and maps it to the base frame with the extrinsic;
+2. KISS-ICP odometry (``kiss_icp.kiss_icp.KissICP``) gives ``T_odom_base``; the prediction is
+   ``T_map_base = T_map_odom @ T_odom_base`` (without odometry: a constant-velocity prediction
+   from the last two accepted poses);
+3. the voxel-subsampled scan is aligned to the map target (opacity-filtered, voxel-subsampled
+   Gaussian means with the splat's own normals) with Open3D point-to-plane ICP, seeded by the
+   prediction;
+4. a gate (fitness = inlier fraction >= ``min_fitness`` and inlier RMSE <= ``max_rmse``) accepts
+   the alignment -- then ``T_map_odom`` is re-anchored -- or rejects it: ``T_map_odom`` is kept
+   and the returned pose is the odometry prediction.
+
+Open3D and kiss-icp are imported lazily inside the functions/classes that need them, so this
+module imports with numpy alone.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+__all__ = [
+    "LocalizationConfig",
+    "LocalizationResult",
+    "MapLocalizer",
+    "load_scan",
+    "localize_once",
+    "localize_cli",
+    "xyzyaw_to_matrix",
+    "matrix_to_xyzyaw",
+    "voxel_subsample",
+]
+
+_IDENTITY16 = (1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+
+
+def _p(default: Any, description: str, *, lo: float | None = None, hi: float | None = None,
+       length: int | None = None, choices: tuple[str, ...] | None = None) -> Any:
+    """A dataclass field with ROS-parameter-descriptor metadata (same keys as ``config.param``)."""
+    return field(default=default, metadata={"description": description, "lo": lo, "hi": hi,
+                                            "choices": choices, "read_only": False, "length": length})
+
+
+@dataclass
+class LocalizationConfig:
+    """Parameters of :class:`MapLocalizer` (each field carries a description and range in its
+    ``dataclasses.field`` metadata, for ROS parameter descriptors)."""
+
+    voxel_size: float = _p(0.25, "Scan voxel subsampling for map ICP, and KISS-ICP's voxel size, metres.",
+                           lo=0.01, hi=5.0)
+    map_voxel_size: float = _p(0.1, "Map target voxel subsampling (one Gaussian kept per voxel), metres. "
+                               "0 keeps every Gaussian.", lo=0.0, hi=5.0)
+    max_range: float = _p(30.0, "Drop scan points farther than this from the lidar, metres.", lo=0.1, hi=1000.0)
+    min_range: float = _p(0.5, "Drop scan points closer than this to the lidar (robot body), metres.",
+                          lo=0.0, hi=100.0)
+    max_correspondence: float = _p(0.5, "ICP correspondence distance (also defines inliers), metres.",
+                                   lo=0.01, hi=10.0)
+    max_iterations: int = _p(30, "Maximum ICP iterations.", lo=1, hi=1000)
+    icp_method: str = _p("gauss_newton", "Map ICP: 'gauss_newton' (point-to-plane Gauss-Newton over an Open3D "
+                         "NNS index built once) or 'open3d' (registration_icp, which rebuilds a KD-tree "
+                         "over the whole map on every call).", choices=("gauss_newton", "open3d"))
+    min_fitness: float = _p(0.5, "Gate: inlier fraction of the scan must be >= this.", lo=0.0, hi=1.0)
+    max_rmse: float = _p(0.08, "Gate: inlier RMSE must be <= this, metres.", lo=0.0, hi=10.0)
+    use_odometry: bool = _p(True, "KISS-ICP odometry between scans (else constant-velocity prediction).")
+    odom_convergence: float = _p(1e-3, "KISS-ICP registration convergence criterion (norm of the last ICP "
+                                 "step); kiss-icp's default 1e-4 roughly doubles its time for no gain "
+                                 "once the map ICP refines every scan.", lo=1e-8, hi=1.0)
+    deskew: bool = _p(False, "KISS-ICP motion compensation; needs per-point timestamps in update().")
+    lidar_to_base: tuple = _p(_IDENTITY16, "Row-major 4x4 extrinsic T_base_lidar (lidar -> base).", length=16)
+    min_opacity: float = _p(0.1, "Map target: ignore Gaussians with opacity below this.", lo=0.0, hi=1.0)
+    min_points: int = _p(100, "Reject scans with fewer points than this after filtering.", lo=3, hi=10**7)
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first field whose value is out of range."""
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            lo, hi, n = f.metadata.get("lo"), f.metadata.get("hi"), f.metadata.get("length")
+            if n is not None:
+                a = np.asarray(v, dtype=float)
+                if a.size != n or not np.all(np.isfinite(a)):
+                    raise ValueError(f"{f.name}: expected {n} finite numbers, got {v!r}")
+                continue
+            if f.metadata.get("choices"):
+                if v not in f.metadata["choices"]:
+                    raise ValueError(f"{f.name}={v!r} not one of {f.metadata['choices']}")
+                continue
+            if isinstance(f.default, bool):
+                if not isinstance(v, (bool, np.bool_)):
+                    raise ValueError(f"{f.name}: expected a bool, got {v!r}")
+                continue
+            if not isinstance(v, (int, float, np.number)) or not math.isfinite(float(v)):
+                raise ValueError(f"{f.name}: expected a finite number, got {v!r}")
+            if (lo is not None and v < lo) or (hi is not None and v > hi):
+                raise ValueError(f"{f.name}={v} outside [{lo}, {hi}]")
+        if self.min_range >= self.max_range:
+            raise ValueError(f"min_range ({self.min_range}) must be < max_range ({self.max_range})")
+        T = self.T_base_lidar()
+        if not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-5) or \
+                not np.allclose(T[3], [0, 0, 0, 1]) or np.linalg.det(T[:3, :3]) < 0:
+            raise ValueError("lidar_to_base is not a rigid transform (rotation + translation)")
+
+    def T_base_lidar(self) -> np.ndarray:
+        """The extrinsic as a (4, 4) float64 matrix (lidar -> base)."""
+        return np.asarray(self.lidar_to_base, dtype=np.float64).reshape(4, 4).copy()
+
+
+@dataclass
+class LocalizationResult:
+    """Outcome of one scan.
+
+    Attributes:
+        accepted: the map alignment passed the gate.
+        pose: (4, 4) float64 ``T_map_base``: the ICP estimate if accepted, else the prediction
+            (odometry, or constant velocity) from the last good ``T_map_odom``.
+        pose_xyzyaw: (4,) float64 ``[x, y, z, yaw]`` of ``pose`` (metres, radians).
+        fitness: inlier fraction of the ICP source points (Open3D ``fitness``), in [0, 1].
+        inlier_rmse: RMS point-to-point distance of the inliers (Open3D ``inlier_rmse``), metres.
+        reason: ``"ok"`` or why the scan was rejected.
+        covariance: (6, 6) float64 pose covariance, order (x, y, z, rot_x, rot_y, rot_z), map-aligned
+            axes about the base origin (ROS ``PoseWithCovariance`` convention), from the
+            point-to-plane Gauss-Newton Hessian scaled by the residual variance; m^2 / rad^2.
+            Large (1e3 on the diagonal) when no alignment was computed.
+        time_s: wall-clock duration of ``update``, seconds.
+        n_points: points of the scan used for the map ICP (after filtering and subsampling).
+        stamp: the stamp passed to ``update`` (seconds) or None.
+        odom_pose: (4, 4) ``T_odom_base`` from KISS-ICP (None without odometry).
+    """
+
+    accepted: bool
+    pose: np.ndarray
+    pose_xyzyaw: np.ndarray
+    fitness: float
+    inlier_rmse: float
+    reason: str
+    covariance: np.ndarray
+    time_s: float
+    n_points: int = 0
+    stamp: float | None = None
+    odom_pose: np.ndarray | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly dict (arrays as nested lists; non-finite numbers as None)."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, np.ndarray):
+                v = v.tolist()
+            elif isinstance(v, float) and not math.isfinite(v):
+                v = None
+            out[f.name] = v
+        return out
+
+
+# ----------------------------------------------------------------------------- pose helpers
+def xyzyaw_to_matrix(xyzyaw: Sequence[float] | np.ndarray) -> np.ndarray:
+    """``[x, y, z, yaw]`` (metres, radians; roll = pitch = 0) -> (4, 4) float64 transform."""
+    x, y, z, yaw = (float(v) for v in np.asarray(xyzyaw, dtype=np.float64).reshape(4))
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0, x], [s, c, 0.0, y], [0.0, 0.0, 1.0, z], [0.0, 0.0, 0.0, 1.0]])
+
+
+def matrix_to_xyzyaw(T: np.ndarray) -> np.ndarray:
+    """(4, 4) transform -> (4,) ``[x, y, z, yaw]``; yaw = heading of the x axis in the xy plane."""
+    T = np.asarray(T, dtype=np.float64)
+    return np.array([T[0, 3], T[1, 3], T[2, 3], math.atan2(T[1, 0], T[0, 0])])
+
+
+def _as_pose(pose: np.ndarray | Sequence[float]) -> np.ndarray:
+    """(4, 4) or (4,) xyzyaw -> validated (4, 4) rigid transform (rotation re-orthonormalised)."""
+    a = np.asarray(pose, dtype=np.float64)
+    if a.shape == (4,):
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"pose must be finite, got {a}")
+        return xyzyaw_to_matrix(a)
+    if a.shape != (4, 4) or not np.all(np.isfinite(a)):
+        raise ValueError(f"pose must be a finite (4, 4) matrix or (4,) [x, y, z, yaw], got shape {a.shape}")
+    if not np.allclose(a[3], [0, 0, 0, 1]) or not np.allclose(a[:3, :3] @ a[:3, :3].T, np.eye(3), atol=1e-4):
+        raise ValueError("pose is not a rigid transform")
+    u, _, vt = np.linalg.svd(a[:3, :3])
+    out = a.copy()
+    out[:3, :3] = u @ vt
+    return out
+
+
+def _inv(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid (4, 4) transform."""
+    out = np.eye(4)
+    out[:3, :3] = T[:3, :3].T
+    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return out
+
+
+def _se3_exp(omega: np.ndarray, v: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """(4, 4) rigid motion: rotation ``exp([omega]x)`` about ``centre`` followed by translation ``v``."""
+    th = float(np.linalg.norm(omega))
+    K = np.array([[0.0, -omega[2], omega[1]], [omega[2], 0.0, -omega[0]], [-omega[1], omega[0], 0.0]])
+    if th < 1e-12:
+        R = np.eye(3) + K
+    else:
+        R = np.eye(3) + math.sin(th) / th * K + (1.0 - math.cos(th)) / th ** 2 * (K @ K)
+    out = np.eye(4)
+    out[:3, :3] = R
+    out[:3, 3] = centre - R @ centre + v
+    return out
+
+
+def voxel_subsample(points: np.ndarray, voxel: float, priority: np.ndarray | None = None) -> np.ndarray:
+    """Indices of one point per occupied voxel (a real point, not the voxel centroid).
+
+    Unlike centroid averaging, this never creates points off the surface (at corners, or between
+    the two faces of a thin wall).
+
+    Args:
+        points: (N, 3) float, metres.
+        voxel: voxel edge, metres (> 0).
+        priority: optional (N,) float; the point with the largest priority wins its voxel
+            (default: the first point in input order).
+
+    Returns:
+        (M,) int64 sorted indices into ``points``.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) == 0:
+        return np.zeros(0, dtype=np.int64)
+    keys = np.floor(pts / voxel).astype(np.int64)
+    keys -= keys.min(axis=0)
+    dims = keys.max(axis=0) + 1
+    order = None
+    if priority is not None:
+        order = np.argsort(-np.asarray(priority, dtype=np.float64), kind="stable")
+        keys = keys[order]
+    if float(dims[0]) * float(dims[1]) * float(dims[2]) < 2.0 ** 62:
+        lin = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
+        _, first = np.unique(lin, return_index=True)
+    else:  # absurd extents: fall back to row-unique (slower, no overflow)
+        _, first = np.unique(keys, axis=0, return_index=True)
+    idx = first if order is None else order[first]
+    return np.sort(idx).astype(np.int64)
+
+
+# ----------------------------------------------------------------------------- localizer
+class MapLocalizer:
+    """Localizes LiDAR scans against a Gaussian splat.
+
+    Args:
+        scene: the map; anything with ``means`` (N, 3) metres map frame, ``opacities`` (N,) and
+            ``normals()`` -> (N, 3) (e.g. :class:`foci_ros.splat.GaussianScene`).
+        config: parameters (validated).
+
+    The map target is prepared once here: Gaussians with opacity >= ``min_opacity``, one per
+    ``map_voxel_size`` voxel (the most opaque), with the splat's own normals (smallest axis of
+    each Gaussian). Near-isotropic Gaussians, whose smallest axis is not a meaningful normal (e.g.
+    a point-only PLY), get normals estimated from their neighbours instead.
+
+    Raises:
+        ValueError: bad config, or fewer than 10 usable Gaussians.
+    """
+
+    def __init__(self, scene: Any, config: LocalizationConfig | None = None) -> None:
+        import open3d as o3d  # lazy
+
+        self.config = config if config is not None else LocalizationConfig()
+        self.config.validate()
+        self._o3d = o3d
+        self._reg = o3d.pipelines.registration
+        self._T_base_lidar = self.config.T_base_lidar()
+        self._T_lidar_base = _inv(self._T_base_lidar)
+
+        means = np.asarray(scene.means, dtype=np.float64)
+        opac = np.asarray(scene.opacities, dtype=np.float64).reshape(-1)
+        normals = np.asarray(scene.normals(), dtype=np.float64)
+        keep = (opac >= self.config.min_opacity) & np.all(np.isfinite(means), axis=1)
+        if hasattr(scene, "scales"):
+            sc = np.sort(np.asarray(scene.scales, dtype=np.float64), axis=1)
+            flat = sc[:, 0] < 0.7 * sc[:, 1]        # a clear smallest axis -> a real normal
+        else:
+            flat = np.ones(len(means), dtype=bool)
+        flat &= np.all(np.isfinite(normals), axis=1) & (np.linalg.norm(normals, axis=1) > 0.5)
+        means, normals, opac, flat = means[keep], normals[keep], opac[keep], flat[keep]
+        if self.config.map_voxel_size > 0:
+            sel = voxel_subsample(means, self.config.map_voxel_size, priority=opac)
+            means, normals, flat = means[sel], normals[sel], flat[sel]
+        if len(means) < 10:
+            raise ValueError(f"map has only {len(means)} Gaussians with opacity >= "
+                             f"{self.config.min_opacity}; cannot localize")
+        normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+        target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(means))
+        target.normals = o3d.utility.Vector3dVector(np.where(flat[:, None], normals, 0.0))
+        if not flat.all():
+            est = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(means))
+            radius = max(3.0 * self.config.map_voxel_size, 2.0 * self.config.voxel_size)
+            est.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=30))
+            n_est = np.asarray(est.normals)
+            normals = np.where(flat[:, None], normals, n_est)
+            target.normals = o3d.utility.Vector3dVector(normals)
+        self._target = target
+        self._target_np = np.asarray(target.points).copy()
+        self._target_normals = np.asarray(target.normals).copy()
+        self._nns = None
+        if self.config.icp_method == "gauss_newton":
+            self._nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(self._target_np))
+            self._nns.knn_index()
+        self.n_map_points = len(means)
+        self.n_estimated_normals = int((~flat).sum())
+
+        self._kiss: Any = None
+        self.reset()
+
+    # ---------------------------------------------------------------- KISS-ICP
+    def _make_kiss(self) -> Any:
+        """A fresh ``KissICP`` pipeline configured from ``self.config``."""
+        from kiss_icp.config import KISSConfig
+        from kiss_icp.config.config import (AdaptiveThresholdConfig, DataConfig, MappingConfig,
+                                            RegistrationConfig)
+        from kiss_icp.kiss_icp import KissICP
+
+        c = self.config
+        # Build the pydantic models explicitly: KISSConfig() leaves mapping.voxel_size = None (only
+        # kiss_icp.config.load_config fills it in) and would otherwise read KISS_ICP_* env vars.
+        kcfg = KISSConfig(
+            data=DataConfig(max_range=float(c.max_range), min_range=float(c.min_range),
+                            deskew=bool(c.deskew)),
+            mapping=MappingConfig(voxel_size=float(c.voxel_size), max_points_per_voxel=20),
+            registration=RegistrationConfig(max_num_iterations=500,
+                                            convergence_criterion=float(c.odom_convergence),
+                                            max_num_threads=0),
+            adaptive_threshold=AdaptiveThresholdConfig(),
+        )
+        return KissICP(kcfg)
+
+    # ---------------------------------------------------------------- public API
+    @property
+    def map_to_odom(self) -> np.ndarray:
+        """(4, 4) ``T_map_odom`` (copy): the correction a ROS node publishes as map -> odom."""
+        return self._T_map_odom.copy()
+
+    @property
+    def odom_to_base(self) -> np.ndarray:
+        """(4, 4) ``T_odom_base`` (copy): KISS-ICP's pose after the last scan (composed with the
+        extrinsic); without odometry (odom == map) the last accepted or seeded pose."""
+        return self._T_odom_base.copy()
+
+    @property
+    def last_good(self) -> LocalizationResult | None:
+        """The last accepted result, or None."""
+        return self._last_good
+
+    @property
+    def target_points(self) -> np.ndarray:
+        """(M, 3) float64 map target points (map frame, metres), e.g. for visualisation."""
+        return np.asarray(self._target.points).copy()
+
+    def set_pose(self, pose: np.ndarray | Sequence[float]) -> None:
+        """Seed the localizer (e.g. from RViz ``initialpose``).
+
+        Args:
+            pose: (4, 4) ``T_map_base`` or (4,) ``[x, y, z, yaw]`` (metres, radians), map frame.
+
+        With odometry, ``T_map_odom`` is set so that the current odometry pose maps to ``pose``
+        (odometry itself keeps running). Without odometry the pose is taken as the last pose and
+        the constant-velocity model is reset.
+        """
+        T = _as_pose(pose)
+        if self._kiss is not None:
+            self._T_map_odom = T @ _inv(self._T_odom_base)
+        else:
+            self._T_odom_base = T
+        self._velocity = np.eye(4)
+        self._velocity_valid = False
+
+    def reset(self) -> None:
+        """Back to the state after construction: fresh KISS-ICP, identity pose and correction,
+        no last good result."""
+        self._kiss = self._make_kiss() if self.config.use_odometry else None
+        self._T_map_odom = np.eye(4)
+        # KISS-ICP's odom frame is the lidar pose of the first scan, so before any scan the base
+        # sits at T_odom_base = T_lidar_base. Without odometry odom == map and this is the pose.
+        self._T_odom_base = self._T_lidar_base.copy() if self._kiss is not None else np.eye(4)
+        self._velocity = np.eye(4)
+        self._velocity_valid = False
+        self._last_good: LocalizationResult | None = None
+
+    def predict(self) -> np.ndarray:
+        """(4, 4) predicted ``T_map_base`` for the next scan before it arrives.
+
+        With odometry: ``T_map_odom @ T_odom_base`` at the last scan. Without: the last pose
+        advanced by the last accepted inter-scan motion (constant velocity).
+        """
+        if self._kiss is not None:
+            return self._T_map_odom @ self._T_odom_base
+        return self._T_odom_base @ self._velocity
+
+    def update(self, points_lidar: np.ndarray, stamp: float | None = None,
+               timestamps: np.ndarray | None = None) -> LocalizationResult:
+        """Localize one scan.
+
+        Args:
+            points_lidar: (N, 3) float, metres, lidar frame (extra columns are ignored;
+                non-finite rows are dropped).
+            stamp: scan time, seconds (recorded in the result; KISS-ICP needs none).
+            timestamps: optional (N,) per-point times normalised to [0, 1] over the sweep, used by
+                KISS-ICP's deskewing when ``config.deskew``; ignored otherwise.
+
+        Returns:
+            The :class:`LocalizationResult`. On acceptance ``map_to_odom`` is re-anchored so that
+            odometry reproduces the ICP pose; on rejection it is unchanged.
+        """
+        t0 = time.perf_counter()
+        c = self.config
+        pts = np.asarray(points_lidar, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] < 3:
+            raise ValueError(f"points_lidar must be (N, 3), got shape {pts.shape}")
+        pts = pts[:, :3]
+        r = np.linalg.norm(pts, axis=1)
+        ok = np.isfinite(r) & (r >= c.min_range) & (r <= c.max_range)
+        ts = None
+        if timestamps is not None:
+            ts = np.asarray(timestamps, dtype=np.float64).reshape(-1)
+            if ts.shape[0] != pts.shape[0]:
+                raise ValueError(f"timestamps must be ({pts.shape[0]},), got {ts.shape}")
+            ts = ts[ok]
+        pts = pts[ok]
+
+        if len(pts) < c.min_points:
+            pred = self.predict()
+            return self._rejected(pred, f"too few points ({len(pts)} < {c.min_points}) in "
+                                        f"[{c.min_range}, {c.max_range}] m", t0, stamp, len(pts))
+
+        # 2) odometry -> prediction
+        if self._kiss is not None:
+            frame = np.ascontiguousarray(pts)
+            kts = ts if (ts is not None and c.deskew) else np.zeros(0)
+            self._kiss.register_frame(frame, kts)
+            self._T_odom_base = np.asarray(self._kiss.last_pose, dtype=np.float64) @ self._T_lidar_base
+            pred = self._T_map_odom @ self._T_odom_base
+        else:
+            pred = self.predict()
+
+        # 3) scan -> base frame, voxel subsample, ICP to the map
+        pts_base = pts @ self._T_base_lidar[:3, :3].T + self._T_base_lidar[:3, 3]
+        src_pts = pts_base[voxel_subsample(pts_base, c.voxel_size)]
+        T, fitness, rmse, corr = self.align(src_pts, pred)
+        cov = self._covariance(src_pts, corr, T)
+
+        # 4) gate
+        problems = []
+        if len(corr) < 6:
+            problems.append(f"only {len(corr)} correspondences")
+        if fitness < c.min_fitness:
+            problems.append(f"fitness {fitness:.3f} < min_fitness {c.min_fitness}")
+        if rmse > c.max_rmse:
+            problems.append(f"inlier_rmse {rmse:.3f} m > max_rmse {c.max_rmse} m")
+        if problems:
+            return self._rejected(pred, "; ".join(problems), t0, stamp, len(src_pts),
+                                  fitness=fitness, rmse=rmse)
+        T = _as_pose(T)
+        if self._kiss is not None:
+            self._T_map_odom = T @ _inv(self._T_odom_base)
+        else:
+            # The first accepted scan after set_pose also absorbs the seed's error: not a motion.
+            self._velocity = _inv(self._T_odom_base) @ T if self._velocity_valid else np.eye(4)
+            self._velocity_valid = True
+            self._T_odom_base = T
+        out = LocalizationResult(True, T, matrix_to_xyzyaw(T), fitness, rmse, "ok", cov,
+                                 time.perf_counter() - t0, len(src_pts), stamp, self._odom_or_none())
+        self._last_good = out
+        return out
+
+    def align(self, points_base: np.ndarray, T_init: np.ndarray,
+              max_correspondence: float | None = None,
+              max_iterations: int | None = None) -> tuple[np.ndarray, float, float, np.ndarray]:
+        """Point-to-plane ICP of base-frame points to the map target.
+
+        Args:
+            points_base: (N, 3) float64, metres, base frame (already subsampled).
+            T_init: (4, 4) initial ``T_map_base``.
+            max_correspondence, max_iterations: default to the config values.
+
+        Returns:
+            ``(T_map_base (4, 4), fitness, inlier_rmse, correspondences (K, 2) int)`` where fitness
+            is the inlier fraction (nearest map point within ``max_correspondence``), inlier_rmse
+            the RMS point-to-point distance of the inliers (metres, both as Open3D defines them)
+            and correspondences pairs ``[source index, target index]`` at the final pose.
+        """
+        c = self.config
+        d_max = float(c.max_correspondence if max_correspondence is None else max_correspondence)
+        iters = int(c.max_iterations if max_iterations is None else max_iterations)
+        if len(points_base) == 0:
+            return np.asarray(T_init, dtype=np.float64).copy(), 0.0, float("inf"), np.zeros((0, 2), np.int64)
+        if c.icp_method == "open3d":
+            o3d, reg = self._o3d, self._reg
+            source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_base))
+            crit = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=iters)
+            res = reg.registration_icp(source, self._target, d_max, np.asarray(T_init, dtype=np.float64),
+                                       reg.TransformationEstimationPointToPlane(), crit)
+            return (np.asarray(res.transformation, dtype=np.float64).copy(), float(res.fitness),
+                    float(res.inlier_rmse), np.asarray(res.correspondence_set, dtype=np.int64))
+        return self._align_gauss_newton(points_base, np.asarray(T_init, dtype=np.float64), d_max, iters)
+
+    def _nearest(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest target point of each query: (index (K,), squared distance (K,))."""
+        o3c = self._o3d.core
+        idx, d2 = self._nns.knn_search(o3c.Tensor(np.ascontiguousarray(q)), 1)
+        return idx.numpy().reshape(-1).astype(np.int64), d2.numpy().reshape(-1).astype(np.float64)
+
+    def _align_gauss_newton(self, src: np.ndarray, T: np.ndarray, d_max: float,
+                            iters: int) -> tuple[np.ndarray, float, float, np.ndarray]:
+        """Point-to-plane Gauss-Newton ICP over the prebuilt Open3D NNS index.
+
+        Same objective, correspondence rule (nearest map point within ``d_max``) and result
+        definitions as ``registration_icp`` with ``TransformationEstimationPointToPlane``, but the
+        nearest-neighbour index over the map is built once in ``__init__`` instead of on every call.
+        """
+        T = T.copy()
+        tgt, nrm = self._target_np, self._target_normals
+        d2_max = d_max * d_max
+        for _ in range(iters):
+            p = src @ T[:3, :3].T + T[:3, 3]
+            idx, d2 = self._nearest(p)
+            ok = d2 <= d2_max
+            if np.count_nonzero(ok) < 6:
+                break
+            pi, qi, ni = p[ok], tgt[idx[ok]], nrm[idx[ok]]
+            ctr = T[:3, 3]
+            r = np.einsum("ij,ij->i", pi - qi, ni)
+            J = np.hstack([np.cross(pi - ctr, ni), ni])      # d r / d(omega, v) about ctr
+            H = J.T @ J
+            g = J.T @ r
+            try:
+                xi = -np.linalg.solve(H + 1e-9 * np.trace(H) * np.eye(6), g)
+            except np.linalg.LinAlgError:
+                break
+            dT = _se3_exp(xi[:3], xi[3:], ctr)
+            T = dT @ T
+            if np.linalg.norm(xi[:3]) < 1e-5 and np.linalg.norm(xi[3:]) < 1e-5:
+                break
+        p = src @ T[:3, :3].T + T[:3, 3]
+        idx, d2 = self._nearest(p)
+        ok = d2 <= d2_max
+        k = int(np.count_nonzero(ok))
+        fitness = k / len(src)
+        rmse = float(np.sqrt(d2[ok].mean())) if k else float("inf")
+        corr = np.column_stack([np.nonzero(ok)[0], idx[ok]]).astype(np.int64)
+        return T, fitness, rmse, corr
+
+    # ---------------------------------------------------------------- internals
+    def _odom_or_none(self) -> np.ndarray | None:
+        return self._T_odom_base.copy() if self._kiss is not None else None
+
+    def _rejected(self, pred: np.ndarray, reason: str, t0: float, stamp: float | None, n: int,
+                  fitness: float = 0.0, rmse: float = float("inf")) -> LocalizationResult:
+        """A rejected result; the state (T_map_odom, last pose, velocity) is left unchanged."""
+        return LocalizationResult(False, pred.copy(), matrix_to_xyzyaw(pred), fitness, rmse, reason,
+                                  np.eye(6) * 1e3, time.perf_counter() - t0, n, stamp,
+                                  self._odom_or_none())
+
+    def _covariance(self, src_pts: np.ndarray, corr: np.ndarray, T: np.ndarray) -> np.ndarray:
+        """Point-to-plane pose covariance (6, 6): sigma^2 (J^T J)^-1, J rows = [n, (p - c) x n]."""
+        if len(corr) < 6:
+            return np.eye(6) * 1e3
+        p = src_pts[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
+        q = self._target_np[corr[:, 1]]
+        n = self._target_normals[corr[:, 1]]
+        res = np.einsum("ij,ij->i", p - q, n)
+        J = np.hstack([n, np.cross(p - T[:3, 3], n)])
+        H = J.T @ J
+        dof = max(len(res) - 6, 1)
+        sigma2 = max(float(res @ res) / dof, 1e-6)
+        try:
+            cov = sigma2 * np.linalg.inv(H + 1e-9 * np.eye(6))
+        except np.linalg.LinAlgError:
+            return np.eye(6) * 1e3
+        cov = 0.5 * (cov + cov.T)
+        return np.minimum(cov, 1e3) if np.all(np.isfinite(cov)) else np.eye(6) * 1e3
+
+
+# ----------------------------------------------------------------------------- scans on disk
+_O3D_EXTS = {".pcd", ".ply", ".xyz", ".xyzn", ".xyzrgb", ".pts"}
+
+
+def load_scan(path: str | os.PathLike[str]) -> np.ndarray:
+    """Read a LiDAR scan.
+
+    Formats: ``.pcd`` / ``.ply`` (and ``.xyz``, ``.pts``) via ``open3d.io.read_point_cloud``;
+    KITTI ``.bin`` (float32 records x, y, z, intensity); ``.npy`` ((N, >=3) array).
+
+    Args:
+        path: the file.
+
+    Returns:
+        (N, 3) float64 points, metres, in the scan's own (lidar) frame; non-finite rows dropped.
+
+    Raises:
+        ValueError: missing/unreadable file, unknown extension, malformed content, or no points.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"scan file not found: {p}")
+    ext = p.suffix.lower()
+    if ext == ".bin":
+        size = p.stat().st_size
+        if size == 0 or size % 16 != 0:
+            raise ValueError(f"{p}: not a KITTI .bin scan (size {size} bytes is not a positive "
+                             "multiple of 16 = 4 float32 x, y, z, intensity)")
+        pts = np.fromfile(p, dtype="<f4").reshape(-1, 4)[:, :3].astype(np.float64)
+    elif ext == ".npy":
+        try:
+            a = np.load(p, allow_pickle=False)
+        except Exception as e:  # noqa: BLE001 - any numpy failure is a bad file
+            raise ValueError(f"{p}: unreadable .npy ({e})") from None
+        if a.ndim != 2 or a.shape[1] < 3 or not np.issubdtype(a.dtype, np.number):
+            raise ValueError(f"{p}: expected an (N, >=3) numeric array, got {a.shape} {a.dtype}")
+        pts = a[:, :3].astype(np.float64)
+    elif ext in _O3D_EXTS:
+        import open3d as o3d  # lazy
+
+        with open(p, "rb") as fh:
+            head = fh.read(64)
+        if ext == ".ply" and not head.startswith(b"ply"):
+            raise ValueError(f"{p}: not a PLY file (no 'ply' magic)")
+        if ext == ".pcd" and not (head.startswith(b"#") or head.startswith(b"VERSION") or
+                                  head.startswith(b"FIELDS")):
+            raise ValueError(f"{p}: not a PCD file (no PCD header)")
+        pcd = o3d.io.read_point_cloud(str(p), format="auto", remove_nan_points=False,
+                                      remove_infinite_points=False, print_progress=False)
+        pts = np.asarray(pcd.points, dtype=np.float64)
+    else:
+        raise ValueError(f"{p}: unknown scan format '{ext}' (use .pcd, .ply, .bin (KITTI) or .npy)")
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if len(pts) == 0:
+        raise ValueError(f"{p}: no (finite) points")
+    return pts
+
+
+def localize_once(scene: Any, points: np.ndarray, init_xyzyaw: Sequence[float] | np.ndarray,
+                  config: LocalizationConfig | None = None) -> LocalizationResult:
+    """Localize a single scan from an initial guess (global ICP refinement, no odometry).
+
+    Args:
+        scene: the map (see :class:`MapLocalizer`).
+        points: (N, 3) float, metres, lidar frame.
+        init_xyzyaw: (4,) initial ``T_map_base`` as ``[x, y, z, yaw]`` (metres, radians).
+        config: parameters (``use_odometry`` is ignored: one scan has no motion).
+
+    Returns:
+        The :class:`LocalizationResult`.
+    """
+    cfg = dataclasses.replace(config if config is not None else LocalizationConfig(), use_odometry=False)
+    loc = MapLocalizer(scene, cfg)
+    loc.set_pose(init_xyzyaw)
+    return loc.update(points)
+
+
+# ----------------------------------------------------------------------------- CLI
+def _load_scene(spec: str, seed: int, min_opacity: float) -> tuple[Any, np.ndarray | None]:
+    """A PLY path or a built-in scene name -> (scene, default init xyzyaw or None)."""
+    p = Path(spec)
+    if p.suffix.lower() == ".ply" or p.exists():
+        from foci_ros import splat
+
+        return splat.load_ply(p, min_opacity=min_opacity), None
+    from foci_ros import scenes
+
+    if spec not in scenes.NAMES:
+        raise ValueError(f"scene '{spec}' is neither a PLY file nor a built-in scene "
+                         f"({', '.join(scenes.NAMES)})")
+    built = scenes.build(spec, seed=seed)
+    return built.scene, np.asarray(built.start, dtype=np.float64)
+
+
+def localize_cli(argv: list[str] | None = None) -> int:
+    """``foci localize SCENE SCAN [--init X Y Z YAW] [--json FILE] [--seed N]``.
+
+    Prints the pose ``x y z yaw`` (metres, radians), fitness and RMSE. Exit status: 0 accepted,
+    1 rejected by the gate, 2 bad input (one line on stderr).
+    """
+    ap = argparse.ArgumentParser(prog="foci localize",
+                                 description="Localize one LiDAR scan in a Gaussian splat (ICP to the means).")
+    ap.add_argument("scene", help="splat PLY path or built-in scene name")
+    ap.add_argument("scan", help="scan file: .pcd, .ply, KITTI .bin or .npy (lidar frame, metres)")
+    ap.add_argument("--init", nargs=4, type=float, metavar=("X", "Y", "Z", "YAW"),
+                    help="initial T_map_base (metres, radians); default: the built-in scene's start, "
+                         "else 0 0 0 0")
+    ap.add_argument("--json", metavar="FILE", help="write the result as JSON")
+    ap.add_argument("--seed", type=int, default=0, help="seed of a built-in scene")
+    ap.add_argument("--lidar-height", type=float, default=None,
+                    help="lidar above the base, metres (sets lidar_to_base to a pure z offset)")
+    for name in ("voxel_size", "max_correspondence", "min_fitness", "max_rmse", "max_iterations"):
+        f = next(f for f in dataclasses.fields(LocalizationConfig) if f.name == name)
+        ap.add_argument("--" + name.replace("_", "-"), type=type(f.default), default=f.default,
+                        help=f.metadata["description"] + f" (default {f.default})")
+    try:
+        args = ap.parse_args(argv)
+    except SystemExit as e:  # argparse already printed its one-line error
+        return int(e.code) if isinstance(e.code, int) else 2
+    try:
+        cfg = LocalizationConfig(voxel_size=args.voxel_size, max_correspondence=args.max_correspondence,
+                                 min_fitness=args.min_fitness, max_rmse=args.max_rmse,
+                                 max_iterations=args.max_iterations, use_odometry=False)
+        if args.lidar_height is not None:
+            T = np.eye(4)
+            T[2, 3] = args.lidar_height
+            cfg.lidar_to_base = tuple(T.reshape(-1).tolist())
+        cfg.validate()
+        scene, start = _load_scene(args.scene, args.seed, cfg.min_opacity)
+        points = load_scan(args.scan)
+        init = np.asarray(args.init if args.init is not None else
+                          (start if start is not None else np.zeros(4)), dtype=np.float64)
+        result = localize_once(scene, points, init, cfg)
+    except (ValueError, OSError) as e:
+        print(f"foci localize: error: {e}", file=sys.stderr)
+        return 2
+    x, y, z, yaw = result.pose_xyzyaw
+    status = "accepted" if result.accepted else "REJECTED"
+    print(f"pose x={x:.4f} y={y:.4f} z={z:.4f} yaw={yaw:.5f} rad ({math.degrees(yaw):.2f} deg)")
+    print(f"fitness={result.fitness:.4f} inlier_rmse={result.inlier_rmse:.4f} m "
+          f"points={result.n_points} time={result.time_s * 1e3:.1f} ms {status}: {result.reason}")
+    if args.json:
+        doc = {"scene": args.scene, "scan": str(args.scan), "init_xyzyaw": init.tolist(),
+               **result.to_dict()}
+        try:
+            Path(args.json).write_text(json.dumps(doc, indent=2, allow_nan=True) + "\n")
+        except OSError as e:
+            print(f"foci localize: error: cannot write {args.json}: {e}", file=sys.stderr)
+            return 2
+    return 0 if result.accepted else 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(localize_cli())
