@@ -1,0 +1,161 @@
+"""The planner node in-process: goal in -> Path out, preemption, parameters, bad goals."""
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Path
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from conftest import ros_domain_id
+from foci_ros.check import ClearanceChecker, densify
+from foci_ros.ros.conversions import make_pose_stamped, quaternion_to_yaw
+from foci_ros.ros.planner_node import PlannerNode
+
+
+class Harness:
+    """A planner node and a client node spinning in one executor thread."""
+
+    def __init__(self):
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=ros_domain_id())
+        self.node = PlannerNode(context=self.ctx, parameter_overrides=[
+            Parameter("localization.enabled", value=False)])
+        self.client = rclpy.create_node("test_client", context=self.ctx)
+        self.paths: list[Path] = []
+        self.cv = threading.Condition()
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.client.create_subscription(Path, "plan", self._on_path, qos)
+        self.goal_pub = self.client.create_publisher(
+            PoseStamped, "goal_pose", QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))
+        self.executor = MultiThreadedExecutor(num_threads=3, context=self.ctx)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.client)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+        deadline = time.time() + 10
+        while self.goal_pub.get_subscription_count() == 0 and time.time() < deadline:
+            time.sleep(0.05)
+
+    def _on_path(self, msg):
+        with self.cv:
+            self.paths.append(msg)
+            self.cv.notify_all()
+
+    def send(self, x, y, yaw, frame="map", z=0.0):
+        msg = make_pose_stamped(x, y, z, yaw, frame, self.client.get_clock().now().to_msg())
+        self.goal_pub.publish(msg)
+
+    def wait_paths(self, n, timeout=60.0):
+        with self.cv:
+            self.cv.wait_for(lambda: len(self.paths) >= n, timeout)
+            return list(self.paths)
+
+    def close(self):
+        self.executor.shutdown()
+        self.thread.join(timeout=10)
+        self.node.destroy_node()
+        self.client.destroy_node()
+        self.ctx.try_shutdown()
+
+
+@pytest.fixture(scope="module")
+def harness():
+    h = Harness()
+    yield h
+    h.close()
+
+
+def path_array(msg):
+    return np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z,
+                      quaternion_to_yaw(p.pose.orientation.x, p.pose.orientation.y,
+                                        p.pose.orientation.z, p.pose.orientation.w)] for p in msg.poses])
+
+
+def test_goal_in_path_out(harness):
+    node = harness.node
+    start = node.builtin.start
+    harness.paths.clear()
+    harness.send(1.5, 0.0, math.pi / 2)
+    paths = harness.wait_paths(1)
+    assert len(paths) == 1, "no path within 60 s"
+    msg = paths[0]
+    assert msg.header.frame_id == "map" and all(p.header.frame_id == "map" for p in msg.poses)
+    arr = path_array(msg)
+    np.testing.assert_allclose(arr[0, :2], start[:2], atol=1e-3)
+    assert np.linalg.norm(arr[-1, :2] - [1.5, 0.0]) < 0.1
+    np.testing.assert_allclose(arr[:, 2], 0.55, atol=1e-6)  # the goal's z=0 was set to the height
+    q = np.array([[p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z, p.pose.orientation.w]
+                  for p in msg.poses])
+    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-9)
+    np.testing.assert_allclose(q[:, :2], 0.0, atol=1e-12)  # yaw only
+    # the quaternions' yaw follows the planned trajectory
+    planned = node._last_result.poses[:, 4]
+    diff = (arr[:, 3] - planned + np.pi) % (2 * np.pi) - np.pi
+    assert np.abs(diff).max() < 1e-6
+    assert np.ptp(np.unwrap(arr[:, 3])) > math.radians(60)  # it turns through the doorway
+    stamps = np.array([p.header.stamp.sec + 1e-9 * p.header.stamp.nanosec for p in msg.poses])
+    assert np.all(np.diff(stamps) > 0)
+    checker = ClearanceChecker(node.planner.scene, node.planner.robot)
+    assert checker.check(densify(arr, 0.02)).collision_free
+
+
+def test_newer_goal_preempts_older(harness):
+    harness.paths.clear()
+    harness.send(2.5, 1.5, 0.0)      # first goal
+    time.sleep(0.05)
+    harness.send(2.5, -1.5, 0.0)     # second goal 50 ms later
+    paths = harness.wait_paths(1)
+    assert paths, "no path"
+    time.sleep(3.0)                  # a stale first result would arrive by now
+    assert len(harness.paths) == 1, f"{len(harness.paths)} paths published"
+    end = path_array(harness.paths[0])[-1]
+    assert np.linalg.norm(end[:2] - [2.5, -1.5]) < 0.1
+
+
+def test_out_of_range_parameter_is_rejected(harness):
+    from rclpy.parameter_client import AsyncParameterClient
+
+    pc = AsyncParameterClient(harness.client, "planner")
+    assert pc.wait_for_services(timeout_sec=10.0)
+    fut = pc.set_parameters([Parameter("limits.max_velocity", value=-1.0)])
+    deadline = time.time() + 10
+    while not fut.done() and time.time() < deadline:
+        time.sleep(0.05)
+    res = fut.result().results[0]
+    assert not res.successful and res.reason
+    assert harness.node.config.limits.max_velocity == 1.0
+    fut = pc.set_parameters([Parameter("weights.jerk", value=0.2)])  # a valid one goes through
+    while not fut.done():
+        time.sleep(0.05)
+    assert fut.result().results[0].successful and harness.node.config.weights.jerk == 0.2
+
+
+def test_nan_and_wrong_frame_goals_are_rejected_then_next_goal_planned(harness):
+    harness.paths.clear()
+    seq = harness.node._seq
+    nan_goal = PoseStamped()
+    nan_goal.header.frame_id = "map"
+    nan_goal.pose.position.x = math.nan
+    nan_goal.pose.orientation.w = 1.0
+    harness.goal_pub.publish(nan_goal)
+    zero_quat = PoseStamped()
+    zero_quat.header.frame_id = "map"
+    zero_quat.pose.position.x = 1.5
+    zero_quat.pose.orientation.w = 0.0  # all zeros (ROS defaults w to 1): no yaw can be read
+    harness.goal_pub.publish(zero_quat)
+    harness.send(1.5, 0.0, 0.0, frame="odom")
+    time.sleep(1.0)
+    assert not harness.paths
+    assert harness.node._seq == seq  # none of them became a planning request
+    harness.send(1.5, 0.5, math.pi / 2)
+    paths = harness.wait_paths(1)
+    assert len(paths) == 1
+    assert np.linalg.norm(path_array(paths[0])[-1, :2] - [1.5, 0.5]) < 0.1
