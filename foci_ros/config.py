@@ -370,3 +370,17 @@ def render_parameter_file(config: FociConfig | None = None, node_name: str = "pl
         lines.append(f"      # {spec.description}{rng}{ro}")
         lines.append(f"      {key}: {yaml.safe_dump(value, default_flow_style=True).strip().removesuffix('...').strip()}")
     return "\n".join(lines) + "\n"
+
+
+def render_markdown_table() -> str:
+    """Markdown table of every parameter (name, default, range, description) for the README."""
+    rows = ["| parameter | default | range | description |", "|---|---|---|---|"]
+    for name, spec in parameter_specs().items():
+        default = spec.default
+        if isinstance(default, list):
+            default = "identity" if spec.length == 16 and default == [float(i % 5 == 0) for i in range(16)] else default
+        rng = f"[{spec.lo:g}, {spec.hi:g}]" if spec.lo is not None else (
+            " / ".join(spec.choices) if spec.choices else "")
+        ro = " (read-only)" if spec.read_only else ""
+        rows.append(f"| `{name}` | `{default}` | {rng} | {spec.description}{ro} |")
+    return "\n".join(rows) + "\n"

@@ -53,3 +53,10 @@ def test_overrides_and_file_values(tmp_path):
     bad.write_text("planner: [1, 2]\n")
     with pytest.raises(ConfigError, match="ros__parameters"):
         load_config(bad)
+
+
+def test_readme_documents_every_parameter():
+    readme = (YAML.parent.parent / "README.md").read_text()
+    for name in parameter_specs():
+        assert f"`{name}`" in readme, name
+    assert "make demo" in readme and "make test" in readme
