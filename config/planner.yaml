@@ -80,7 +80,7 @@ planner:
       max_cells: 20000000
     ipopt:
       # Maximum IPOPT iterations. [1, 100000]
-      max_iter: 300
+      max_iter: 150
       # IPOPT tol. [1e-12, 1000.0]
       tol: 0.001
       # IPOPT acceptable_tol. [1e-12, 1000000000.0]

@@ -118,7 +118,7 @@ class GuessConfig:
 @dataclass
 class IpoptConfig:
     """IPOPT options (MUMPS: HSL solvers are not available)."""
-    max_iter: int = param(300, "Maximum IPOPT iterations.", lo=1, hi=100000)
+    max_iter: int = param(150, "Maximum IPOPT iterations.", lo=1, hi=100000)
     tol: float = param(1e-3, "IPOPT tol.", lo=1e-12, hi=1e3)
     acceptable_tol: float = param(1e3, "IPOPT acceptable_tol.", lo=1e-12, hi=1e9)
     acceptable_iter: int = param(3, "IPOPT acceptable_iter.", lo=0, hi=1000)

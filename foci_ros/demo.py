@@ -37,6 +37,16 @@ def installed_executable(name: str = "planner") -> Path:
     return Path(get_package_prefix("foci_ros")) / "lib" / "foci_ros" / name
 
 
+def installed_setup_script() -> Path | None:
+    """The colcon install's ``setup.bash`` next to the installed package, if there is one."""
+    from ament_index_python.packages import get_package_prefix
+    prefix = Path(get_package_prefix("foci_ros"))
+    for cand in (prefix / "setup.bash", prefix.parent / "setup.bash"):
+        if cand.exists():
+            return cand
+    return None
+
+
 def start_planner(executable: Path, params_file: Path, extra_args: list[str] | None = None,
                   log_path: Path | None = None, setup_script: Path | None = None) -> subprocess.Popen:
     """Start the planner node as a subprocess with a params file (inherits the environment).
@@ -171,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     log = Path(os.environ.get("ROS_LOG_DIR", "/tmp")) / "planner_demo.log"
     print(f"demo: starting {exe} --ros-args --params-file {params}  (log: {log})")
     t0 = time.time()
-    proc = start_planner(exe, params, log_path=log)
+    proc = start_planner(exe, params, log_path=log, setup_script=installed_setup_script())
     client = PlanClient()
     code = 1
     try:

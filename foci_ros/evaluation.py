@@ -431,3 +431,406 @@ def run_rrtstar(setup: SceneSetup, q: Query, budget_s: float, method: str,
     del planner, pdef, mv, si, space
     gc.collect()
     return row
+
+
+def _unavailable_row(setup: SceneSetup, q: Query, method: str, budget_s: float,
+                     error: str) -> dict[str, Any]:
+    """Row for an RRT* run that could not start (OMPL missing or failing)."""
+    return _row(setup, q, method, False, np.zeros((0, 4)), 0.0, "UNAVAILABLE", error, math.nan,
+                budget_s=float(budget_s), time_to_first_solution_s=None)
+
+
+# ------------------------------------------------------------------------------ the whole run
+def rrt_method_name(budget: str | float) -> str:
+    """``rrtstar_same`` for the FOCI-matched budget, ``rrtstar_<B>s`` for a fixed one."""
+    return "rrtstar_same" if budget == "same" else f"rrtstar_{float(budget):g}s"
+
+
+def parse_budgets(tokens: Sequence[str]) -> list[str | float]:
+    """``["same", "60"]`` -> ``["same", 60.0]``; raises ValueError on anything else."""
+    out: list[str | float] = []
+    for t in tokens:
+        if str(t).lower() == "same":
+            out.append("same")
+            continue
+        v = float(t)
+        if not (v > 0 and math.isfinite(v)):
+            raise ValueError(f"--rrt-budgets: budgets must be positive seconds or 'same', got {t}")
+        out.append(v)
+    return out
+
+
+def evaluate(scenes: Sequence[tuple[str, Any, int]], cfg: FociConfig, *, seed: int = 0,
+             budgets: Sequence[str | float] = ("same", 60.0),
+             long_per_scene: int | None = DEFAULT_LONG_PER_SCENE,
+             log: Callable[[str], None] | None = None) -> tuple[list[dict], dict[str, SceneSetup],
+                                                                  dict[str, Any]]:
+    """Run every method on every query of every scene.
+
+    Args:
+        scenes: ``(name, GaussianScene, number of queries)`` per scene.
+        cfg: planner configuration (defaults for the paper-style comparison).
+        seed: query sampling seed.
+        budgets: RRT* budgets, "same" (FOCI's wall time on that query) or seconds.
+        long_per_scene: fixed RRT* budgets run on the first this many queries of each scene
+            (None: all queries); the "same" budget always runs on all.
+        log: progress sink (one line per query), e.g. ``print`` to stderr.
+    Returns:
+        (rows, setups by scene name, meta) where meta holds timings and versions.
+    """
+    log = log or (lambda s: None)
+    t_all = time.perf_counter()
+    ompl = ompl_version()
+    ompl_error = None
+    if ompl is None:
+        try:
+            import ompl.base  # noqa: F401
+        except Exception as exc:  # noqa: BLE001 - reported verbatim
+            ompl_error = f"{type(exc).__name__}: {exc}"
+    rows: list[dict] = []
+    setups: dict[str, SceneSetup] = {}
+    n_total = sum(n for _, _, n in scenes)
+    done = 0
+    for name, scene, n in scenes:
+        setup = setup_scene(name, scene, cfg)
+        setups[name] = setup
+        t0 = time.perf_counter()
+        queries = sample_queries(setup, n, seed)
+        setup.extra["sampling_time_s"] = time.perf_counter() - t0
+        log(f"{name}: {len(setup.foci.scene)} Gaussians, diagonal {setup.diagonal_m:.2f} m, "
+            f"setup {setup.setup_time_s:.2f} s, {len(queries)} queries")
+        for q in queries:
+            out = [run_foci(setup, q, "foci"), run_foci(setup, q, "fixed_orientation"),
+                   run_astar(setup, q)]
+            for b in budgets:
+                if b != "same" and long_per_scene is not None and q.index >= long_per_scene:
+                    continue
+                method = rrt_method_name(b)
+                seconds = out[0]["solve_time_s"] if b == "same" else float(b)
+                if ompl is None:
+                    out.append(_unavailable_row(setup, q, method, seconds,
+                                                f"OMPL unavailable: {ompl_error}"))
+                    continue
+                out.append(run_rrtstar(setup, q, seconds, method))
+            rows.extend(out)
+            done += 1
+            log(f"[{done}/{n_total}] {name} q{q.index}: " + " | ".join(
+                f"{r['method']} {'ok' if r['success'] else r['code']} {r['solve_time_s']:.2f}s"
+                for r in out))
+    meta = {"wall_time_s": time.perf_counter() - t_all, "ompl": ompl, "ompl_error": ompl_error,
+            "seed": seed, "budgets": list(budgets), "long_per_scene": long_per_scene,
+            "setup_time_s": {k: v.setup_time_s for k, v in setups.items()}}
+    return rows, setups, meta
+
+
+# ------------------------------------------------------------------------------------ tables
+def _median(values: Iterable[float]) -> float:
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=np.float64)
+    return float(np.median(v)) if len(v) else math.nan
+
+
+def method_order(rows: Sequence[dict]) -> list[str]:
+    """Methods in table order: FOCI, fixed orientation, A*, then RRT* by budget."""
+    seen = list(dict.fromkeys(r["method"] for r in rows))
+    fixed = [m for m in METHODS if m in seen]
+    return fixed + [m for m in seen if m not in fixed]
+
+
+def summarize(rows: Sequence[dict]) -> list[dict[str, Any]]:
+    """One summary per (scene, method), plus ``scene='all'`` over every scene.
+
+    Medians of path length (relative to the scene's bounding-box diagonal), min clearance and
+    max yaw rate are over the method's successful queries; the median solve time is over all of
+    its queries (for RRT* that is its budget).
+    """
+    out = []
+    scene_names = list(dict.fromkeys(r["scene"] for r in rows)) + ["all"]
+    for scene in scene_names:
+        for method in method_order(rows):
+            sel = [r for r in rows if r["method"] == method and (scene == "all" or r["scene"] == scene)]
+            if not sel:
+                continue
+            ok = [r for r in sel if r["success"]]
+            out.append({
+                "scene": scene, "method": method, "n": len(sel), "n_success": len(ok),
+                "success_rate": len(ok) / len(sel),
+                "median_solve_time_s": _median(r["solve_time_s"] for r in sel),
+                "median_first_solution_s": _median(r.get("time_to_first_solution_s") for r in ok)
+                if method.startswith("rrtstar") else math.nan,
+                "median_path_length_rel": _median(r["path_length_rel"] for r in ok),
+                "median_path_length_m": _median(r["path_length_m"] for r in ok),
+                "median_min_clearance_m": _median(r["min_clearance_m"] for r in ok),
+                "median_max_yaw_rate_rps": _median(r["max_yaw_rate_rps"] for r in ok),
+            })
+    return out
+
+
+def paired(rows: Sequence[dict], reference: str = "foci") -> list[dict[str, Any]]:
+    """Per method: on queries both it and ``reference`` solved, median path-length ratio to the
+    reference and median clearance difference (method - reference)."""
+    ref = {(r["scene"], r["query"]): r for r in rows if r["method"] == reference and r["success"]}
+    out = []
+    for method in method_order(rows):
+        if method == reference:
+            continue
+        both = [(r, ref[(r["scene"], r["query"])]) for r in rows
+                if r["method"] == method and r["success"] and (r["scene"], r["query"]) in ref]
+        out.append({"method": method, "n_common": len(both),
+                    "median_length_ratio": _median(a["path_length_m"] / b["path_length_m"]
+                                                   for a, b in both if b["path_length_m"] > 0),
+                    "median_clearance_diff_m": _median(a["min_clearance_m"] - b["min_clearance_m"]
+                                                       for a, b in both)})
+    return out
+
+
+def _fmt(v: float, digits: int) -> str:
+    return "-" if v is None or not math.isfinite(v) else f"{v:.{digits}f}"
+
+
+def markdown_table(summary: Sequence[dict]) -> str:
+    """The paper-style table (one row per scene and method) as GitHub markdown."""
+    lines = ["| scene | method | success | solve time [s] (median) | RRT* first solution [s] | "
+             "path length / scene diagonal | min safety distance [m] | max yaw rate [rad/s] |",
+             "|---|---|---|---|---|---|---|---|"]
+    for s in summary:
+        lines.append(
+            f"| {s['scene']} | {s['method']} | {s['n_success']}/{s['n']} "
+            f"({100 * s['success_rate']:.0f}%) | {_fmt(s['median_solve_time_s'], 2)} | "
+            f"{_fmt(s['median_first_solution_s'], 2)} | {_fmt(s['median_path_length_rel'], 3)} | "
+            f"{_fmt(s['median_min_clearance_m'], 3)} | {_fmt(s['median_max_yaw_rate_rps'], 2)} |")
+    return "\n".join(lines)
+
+
+def markdown_paired(pairs: Sequence[dict], reference: str = "foci") -> str:
+    """Paired comparison against the reference method as markdown."""
+    lines = [f"| method | queries solved by both it and {reference} | median length ratio "
+             f"(method / {reference}) | median clearance difference [m] |", "|---|---|---|---|"]
+    for p in pairs:
+        lines.append(f"| {p['method']} | {p['n_common']} | {_fmt(p['median_length_ratio'], 3)} | "
+                     f"{_fmt(p['median_clearance_diff_m'], 3)} |")
+    return "\n".join(lines)
+
+
+def failures(rows: Sequence[dict], method: str = "foci") -> list[dict]:
+    """Failed queries of ``method`` with what every other method did on the same query."""
+    out = []
+    for r in rows:
+        if r["method"] != method or r["success"]:
+            continue
+        others = {o["method"]: o["success"] for o in rows
+                  if o["scene"] == r["scene"] and o["query"] == r["query"] and o["method"] != method}
+        out.append({"scene": r["scene"], "query": r["query"], "code": r["code"],
+                    "message": r["message"], "min_clearance_m": r["min_clearance_m"],
+                    "solve_time_s": r["solve_time_s"], "others": others})
+    return out
+
+
+# ------------------------------------------------------------------------------------ plots
+#: Colours per method in the plots.
+COLOURS = {"foci": "tab:blue", "fixed_orientation": "tab:orange", "astar": "tab:green",
+           "rrtstar_same": "tab:purple"}
+_EXTRA_COLOURS = ("tab:red", "tab:brown", "tab:pink", "tab:olive")
+
+
+def _box_outline(pose: np.ndarray, size: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """(5, 2) closed outline of the body box footprint at pose [x, y, z, yaw]."""
+    c, s = math.cos(pose[3]), math.sin(pose[3])
+    hx, hy = size[0] / 2, size[1] / 2
+    local = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy], [hx, hy]]) + offset[:2]
+    rot = np.array([[c, -s], [s, c]])
+    return local @ rot.T + pose[:2]
+
+
+def plot_scene(path: str | Path, setup: SceneSetup, rows: Sequence[dict], title: str = "",
+               max_points: int = 40_000, box_every_m: float = 1.0) -> None:
+    """Top-down PNG of one query: Gaussians near body height and every method's path.
+
+    Args:
+        path: output PNG.
+        setup: the scene.
+        rows: the rows of ONE query (one per method).
+        title: figure title.
+        max_points: Gaussians drawn at most (random subset).
+        box_every_m: FOCI's body box is drawn every this many metres of its path.
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sc = setup.foci.scene
+    h = setup.height
+    box = setup.foci.robot.box_size
+    off = setup.foci.robot.box_offset
+    band = np.abs(sc.means[:, 2] - h) <= box[2] / 2 + 0.1
+    pts = sc.means[band & (sc.opacities >= setup.foci.config.scene.min_opacity), :2]
+    if len(pts) > max_points:
+        pts = pts[np.random.default_rng(0).choice(len(pts), max_points, replace=False)]
+    lo, hi = setup.foci.bounds
+    aspect = (hi[1] - lo[1]) / max(hi[0] - lo[0], 1e-9)
+    fig, ax = plt.subplots(figsize=(8.0, max(3.0, min(8.0, 8.0 * aspect)) + 0.8), dpi=80)
+    ax.scatter(pts[:, 0], pts[:, 1], s=0.5, c="0.6", linewidths=0, rasterized=True,
+               label="Gaussians near body height")
+    extra = iter(_EXTRA_COLOURS)
+    for r in rows:
+        poses = np.asarray(r["poses"], dtype=np.float64).reshape(-1, 4)
+        if len(poses) == 0:
+            continue
+        colour = COLOURS.get(r["method"]) or next(extra, "k")
+        style = "-" if r["success"] else ":"
+        label = f"{r['method']} ({'ok' if r['success'] else r['code']}, " \
+                f"clear. {_fmt(r['min_clearance_m'], 2)} m)"
+        ax.plot(poses[:, 0], poses[:, 1], style, c=colour, lw=1.6, label=label)
+        if r["method"] in ("foci", "fixed_orientation"):
+            s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1))])
+            marks = np.searchsorted(s, np.arange(0.0, s[-1] + 1e-9, box_every_m))
+            for i in np.unique(np.r_[marks.clip(0, len(poses) - 1), len(poses) - 1]):
+                o = _box_outline(poses[i], box, off)
+                ax.plot(o[:, 0], o[:, 1], "-", c=colour, lw=0.6, alpha=0.8)
+    q = rows[0]
+    for p, mk, c, name in ((q["start"], "o", "k", "start"), (q["goal"], "*", "tab:red", "goal")):
+        ax.plot(p[0], p[1], mk, c=c, ms=8, label=name)
+        ax.arrow(p[0], p[1], 0.6 * math.cos(p[3]), 0.6 * math.sin(p[3]), width=0.03, color=c)
+    ax.set_aspect("equal")
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title, fontsize=9)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, fontsize=7, frameon=False)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _query_rows(rows: Sequence[dict], scene: str, query: int) -> list[dict]:
+    return [r for r in rows if r["scene"] == scene and r["query"] == query]
+
+
+def pick_examples(rows: Sequence[dict], scene: str) -> list[tuple[str, int]]:
+    """Queries to plot for a scene: ``[("example", q), ("foci_fail", q)?]``.
+
+    The example is the query (among those with the most methods run) where FOCI succeeded and
+    the most other methods differ from it; the failure plot is FOCI's first failure, if any.
+    """
+    queries = sorted({r["query"] for r in rows if r["scene"] == scene})
+    if not queries:
+        return []
+
+    def score(q: int) -> tuple:
+        qr = _query_rows(rows, scene, q)
+        foci = next((r for r in qr if r["method"] == "foci"), None)
+        ok = bool(foci and foci["success"])
+        differ = sum(1 for r in qr if r["method"] != "foci" and r["success"] != ok)
+        return (len(qr), ok, differ, -q)
+
+    out = [("example", max(queries, key=score))]
+    fail = [r["query"] for r in rows if r["scene"] == scene and r["method"] == "foci" and not r["success"]]
+    if fail:
+        out.append(("foci_fail", min(fail)))
+    return out
+
+
+def write_plots(report_dir: str | Path, rows: Sequence[dict], setups: dict[str, SceneSetup]) -> list[Path]:
+    """``eval_<scene>.png`` (and ``eval_<scene>_foci_fail.png``) in ``report_dir``."""
+    d = Path(report_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    written = []
+    for scene, setup in setups.items():
+        for kind, q in pick_examples(rows, scene):
+            qr = _query_rows(rows, scene, q)
+            name = f"eval_{scene}.png" if kind == "example" else f"eval_{scene}_foci_fail.png"
+            plot_scene(d / name, setup, qr, title=f"{scene}, query {q}" +
+                       (" (a FOCI failure)" if kind == "foci_fail" else ""))
+            written.append(d / name)
+    return written
+
+
+# -------------------------------------------------------------------------------------- CLI
+def _json_ready(v: Any) -> Any:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _json_ready(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_json_ready(x) for x in v]
+    if isinstance(v, np.generic):
+        return _json_ready(v.item())
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Argument parser of ``foci eval``."""
+    p = argparse.ArgumentParser(prog="foci eval", description=(
+        "Evaluate FOCI against RRT* (OMPL), a fixed-orientation optimiser and A* on sampled "
+        "queries; every method is judged by the same independent clearance check."))
+    p.add_argument("scenes", nargs="*", help="built-in scenes or PLY paths (default: corridor pillars hall)")
+    p.add_argument("--queries", type=int, help="queries per scene (default: corridor 10, pillars 20, "
+                   f"hall 20, PLY {DEFAULT_PLY_QUERIES}; --quick: corridor 1, pillars 2)")
+    p.add_argument("--seed", type=int, default=0, help="query sampling seed (default 0)")
+    p.add_argument("--json", help="write every row (one per query and method) as a JSON list")
+    p.add_argument("--report", help="directory for the PNG plots (eval_<scene>.png)")
+    p.add_argument("--rrt-budgets", nargs="+", default=None, metavar="B",
+                   help="RRT* budgets: 'same' (FOCI's wall time on the query) and/or seconds "
+                   "(default: same 60; --quick: same 2)")
+    p.add_argument("--long-per-scene", type=int, default=None, metavar="K",
+                   help=f"fixed RRT* budgets run on the first K queries per scene (default "
+                   f"{DEFAULT_LONG_PER_SCENE}; --quick: all); -1 = all")
+    p.add_argument("--quick", action="store_true", help="3-query suite (1 corridor + 2 pillars), RRT* same + 2 s")
+    p.add_argument("--config", help="parameter YAML (default: config/planner.yaml)")
+    return p
+
+
+def eval_cli(argv: Sequence[str] | None = None) -> int:
+    """``foci eval``: run the suite, print the table, write JSON / plots. Returns the exit code."""
+    args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    from .cli import resolve_scene
+    from . import scenes as builtin
+
+    def log(s: str) -> None:
+        print(s, file=sys.stderr, flush=True)
+
+    try:
+        cfg = load_config(args.config or default_config_path())
+        budgets = parse_budgets(args.rrt_budgets or (["same", "2"] if args.quick else ["same", "60"]))
+        names = args.scenes or (list(QUICK_QUERIES) if args.quick else list(builtin.NAMES))
+        if args.long_per_scene is None:
+            long_k = None if args.quick else DEFAULT_LONG_PER_SCENE
+        else:
+            long_k = None if args.long_per_scene < 0 else args.long_per_scene
+        specs = []
+        for name in names:
+            scene, built = resolve_scene(cfg, name)
+            label = name if built is not None else Path(name).stem
+            if args.queries is not None:
+                n = args.queries
+            elif built is None:
+                n = DEFAULT_PLY_QUERIES
+            else:
+                n = (QUICK_QUERIES if args.quick else DEFAULT_QUERIES).get(name, DEFAULT_PLY_QUERIES)
+            if n < 1:
+                raise ValueError("--queries must be at least 1")
+            specs.append((label, scene, n))
+        rows, setups, meta = evaluate(specs, cfg, seed=args.seed, budgets=budgets,
+                                      long_per_scene=long_k, log=log)
+    except (ValueError, OSError, RuntimeError) as exc:
+        print(f"foci eval: error: {exc}", file=sys.stderr)
+        return 2
+    summary = summarize(rows)
+    print(markdown_table(summary))
+    print()
+    print(markdown_paired(paired(rows)))
+    fails = failures(rows)
+    print()
+    print(f"FOCI failures: {len(fails)}")
+    for f in fails:
+        others = ", ".join(f"{m} {'ok' if ok else 'failed'}" for m, ok in f["others"].items())
+        print(f"  {f['scene']} q{f['query']}: {f['code']}: {f['message']} "
+              f"(clearance {_fmt(f['min_clearance_m'], 3)} m, {f['solve_time_s']:.2f} s; {others})")
+    print()
+    print(f"OMPL: {meta['ompl'] or meta['ompl_error']}; total wall time {meta['wall_time_s']:.1f} s")
+    if args.json:
+        Path(args.json).write_text(json.dumps(_json_ready(rows)))
+    if args.report:
+        for p in write_plots(args.report, rows, setups):
+            log(f"wrote {p}")
+    return 0

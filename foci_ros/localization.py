@@ -15,15 +15,43 @@ Frames (REP 105 style):
 One :meth:`MapLocalizer.update`:
 
 1. range-filters the scan in the lidar frame and maps it to the base frame with the extrinsic;
-2. KISS-ICP odometry (``kiss_icp.kiss_icp.KissICP``) gives ``T_odom_base``; the prediction is
-   ``T_map_base = T_map_odom @ T_odom_base`` (without odometry: a constant-velocity prediction
-   from the last two accepted poses);
-3. the voxel-subsampled scan is aligned to the map target (opacity-filtered, voxel-subsampled
-   Gaussian means with the splat's own normals) with Open3D point-to-plane ICP, seeded by the
-   prediction;
+2. KISS-ICP odometry (``kiss_icp.kiss_icp.KissICP``, fed the lidar-frame scan) gives
+   ``T_odom_base``; the prediction is ``T_map_base = T_map_odom @ T_odom_base`` (without
+   odometry: the last pose advanced by the last accepted inter-scan motion);
+3. the scan, subsampled to one real point per ``voxel_size`` voxel, is aligned to the map target
+   (opacity-filtered Gaussian means, one per ``map_voxel_size`` voxel, with the splat's own
+   normals) by point-to-plane ICP seeded by the prediction. While the pose is uncertain (first
+   scan after :meth:`~MapLocalizer.set_pose`, or after ``relocalize_after`` rejections in a row)
+   coarse stages with larger correspondence distances run first, and after repeated rejections
+   the last accepted pose is tried as a second seed;
 4. a gate (fitness = inlier fraction >= ``min_fitness`` and inlier RMSE <= ``max_rmse``) accepts
    the alignment -- then ``T_map_odom`` is re-anchored -- or rejects it: ``T_map_odom`` is kept
-   and the returned pose is the odometry prediction.
+   and the returned pose is the prediction.
+
+Design notes (measured on the built-in scenes, see ``benchmarks/bench_localization.py``):
+
+* ``registration_icp`` builds a KD-tree over the whole target on every call (Open3D offers no
+  way to pass a prebuilt one): 37 ms of a 42 ms call on the hall map (181k target points). The
+  default ``icp_method="gauss_newton"`` therefore runs the same point-to-plane objective as a
+  Gauss-Newton loop over an ``open3d.core.nns.NearestNeighborSearch`` index built once in
+  ``__init__``; ``icp_method="open3d"`` keeps ``registration_icp`` (the results agree to < 5 mm).
+* Map and scan are subsampled by keeping a real point per voxel (the most opaque Gaussian for
+  the map), never the voxel centroid, which can lie off every surface where a voxel straddles
+  both faces of a wall or a corner. The map voxel defaults to 0.1 m, not the scan's 0.25 m: with
+  a 0.25 m map the pose error on the built-in scenes was 1-16 cm, and since Open3D's inlier RMSE
+  is point-to-point, even a perfect alignment scores 0.10-0.15 m there, above the 0.08 m gate.
+  At 0.1 m: 7-8 mm error, RMSE ~0.05 m.
+* KISS-ICP quirks: ``KissICP.register_frame(frame, timestamps)`` calls ``timestamps.ravel()`` (None
+  crashes: pass an empty array); ``KISSConfig()`` leaves ``mapping.voxel_size = None`` (only
+  ``kiss_icp.config.load_config`` fills it in) and is a pydantic-settings model that also reads
+  ``KISS_ICP_*`` environment variables, so the config is built field by field here. Its adaptive
+  threshold starts at 2 m and, with a 30 m ``max_range``, a 2 deg prediction error counts as a
+  1 m model error, so its correspondence distance stays metres wide for many scans. On these
+  synthetic scenes (flat floor + 2 m walls, rings of a 32-beam lidar) its point-to-point ICP
+  under-estimates translation by 20-40 % per scan (KISS-ICP alone drifts 0.85 m over a 3.8 m
+  drive); the map ICP corrects that on every accepted scan. Fed foreign scans, its
+  constant-velocity model can run away (tens of degrees); hence the second seed and the
+  odometry restart on relocalization.
 
 Open3D and kiss-icp are imported lazily inside the functions/classes that need them, so this
 module imports with numpy alone.
@@ -72,33 +100,50 @@ class LocalizationConfig:
 
     voxel_size: float = _p(0.25, "Scan voxel subsampling for map ICP, and KISS-ICP's voxel size, metres.",
                            lo=0.01, hi=5.0)
-    map_voxel_size: float = _p(0.1, "Map target voxel subsampling (one Gaussian kept per voxel), metres. "
-                               "0 keeps every Gaussian.", lo=0.0, hi=5.0)
     max_range: float = _p(30.0, "Drop scan points farther than this from the lidar, metres.", lo=0.1, hi=1000.0)
     min_range: float = _p(0.5, "Drop scan points closer than this to the lidar (robot body), metres.",
                           lo=0.0, hi=100.0)
     max_correspondence: float = _p(0.5, "ICP correspondence distance (also defines inliers), metres.",
                                    lo=0.01, hi=10.0)
-    max_iterations: int = _p(30, "Maximum ICP iterations.", lo=1, hi=1000)
-    icp_method: str = _p("gauss_newton", "Map ICP: 'gauss_newton' (point-to-plane Gauss-Newton over an Open3D "
-                         "NNS index built once) or 'open3d' (registration_icp, which rebuilds a KD-tree "
-                         "over the whole map on every call).", choices=("gauss_newton", "open3d"))
+    max_iterations: int = _p(30, "Maximum ICP iterations (per stage).", lo=1, hi=1000)
     min_fitness: float = _p(0.5, "Gate: inlier fraction of the scan must be >= this.", lo=0.0, hi=1.0)
     max_rmse: float = _p(0.08, "Gate: inlier RMSE must be <= this, metres.", lo=0.0, hi=10.0)
     use_odometry: bool = _p(True, "KISS-ICP odometry between scans (else constant-velocity prediction).")
+    lidar_to_base: tuple = _p(_IDENTITY16, "Row-major 4x4 extrinsic T_base_lidar (lidar -> base).", length=16)
+    min_opacity: float = _p(0.1, "Map target: ignore Gaussians with opacity below this.", lo=0.0, hi=1.0)
+    # -- further tuning
+    map_voxel_size: float = _p(0.1, "Map target voxel subsampling (one Gaussian kept per voxel), metres. "
+                               "0 keeps every Gaussian.", lo=0.0, hi=5.0)
+    icp_method: str = _p("gauss_newton", "Map ICP: 'gauss_newton' (point-to-plane Gauss-Newton over an Open3D "
+                         "NNS index built once) or 'open3d' (registration_icp, which rebuilds a KD-tree "
+                         "over the whole map on every call).", choices=("gauss_newton", "open3d"))
+    coarse_correspondences: tuple = _p((2.0, 1.0), "Correspondence distances (metres, decreasing) of coarse "
+                                       "ICP stages run before the final max_correspondence stage while the "
+                                       "pose is uncertain: the first scan after set_pose/reset and after "
+                                       "relocalize_after consecutive rejections. Empty: never.")
+    relocalize_after: int = _p(3, "Consecutive rejected scans after which the scan is aligned with the "
+                               "coarse stages, from the odometry prediction and from the last accepted pose.",
+                               lo=1, hi=10**6)
+    min_points: int = _p(100, "Reject scans with fewer points than this after filtering.", lo=3, hi=10**7)
     odom_convergence: float = _p(1e-3, "KISS-ICP registration convergence criterion (norm of the last ICP "
                                  "step); kiss-icp's default 1e-4 roughly doubles its time for no gain "
                                  "once the map ICP refines every scan.", lo=1e-8, hi=1.0)
+    odom_reset_translation: float = _p(0.5, "Restart KISS-ICP when, while relocalizing, the accepted pose is "
+                                       "farther than this from its prediction, metres.", lo=0.0, hi=1e3)
+    odom_reset_rotation: float = _p(10.0, "Same, for the rotation between prediction and accepted pose, degrees.",
+                                    lo=0.0, hi=180.0)
     deskew: bool = _p(False, "KISS-ICP motion compensation; needs per-point timestamps in update().")
-    lidar_to_base: tuple = _p(_IDENTITY16, "Row-major 4x4 extrinsic T_base_lidar (lidar -> base).", length=16)
-    min_opacity: float = _p(0.1, "Map target: ignore Gaussians with opacity below this.", lo=0.0, hi=1.0)
-    min_points: int = _p(100, "Reject scans with fewer points than this after filtering.", lo=3, hi=10**7)
 
     def validate(self) -> None:
         """Raise ValueError naming the first field whose value is out of range."""
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             lo, hi, n = f.metadata.get("lo"), f.metadata.get("hi"), f.metadata.get("length")
+            if f.name == "coarse_correspondences":
+                a = np.asarray(v, dtype=float).reshape(-1)
+                if not np.all(np.isfinite(a)) or np.any(a <= 0):
+                    raise ValueError(f"{f.name}: expected positive distances, got {v!r}")
+                continue
             if n is not None:
                 a = np.asarray(v, dtype=float)
                 if a.size != n or not np.all(np.isfinite(a)):
@@ -112,8 +157,11 @@ class LocalizationConfig:
                 if not isinstance(v, (bool, np.bool_)):
                     raise ValueError(f"{f.name}: expected a bool, got {v!r}")
                 continue
-            if not isinstance(v, (int, float, np.number)) or not math.isfinite(float(v)):
+            if not isinstance(v, (int, float, np.number)) or isinstance(v, bool) or \
+                    not math.isfinite(float(v)):
                 raise ValueError(f"{f.name}: expected a finite number, got {v!r}")
+            if isinstance(f.default, int) and float(v) != int(v):
+                raise ValueError(f"{f.name}: expected an integer, got {v!r}")
             if (lo is not None and v < lo) or (hi is not None and v > hi):
                 raise ValueError(f"{f.name}={v} outside [{lo}, {hi}]")
         if self.min_range >= self.max_range:
@@ -311,9 +359,10 @@ class MapLocalizer:
         target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(means))
         target.normals = o3d.utility.Vector3dVector(np.where(flat[:, None], normals, 0.0))
         if not flat.all():
+            # Few neighbours (12): larger neighbourhoods straddle both faces of thin walls and tilt
+            # the normals there (measured: 30 neighbours -> 6 cm pose bias in the corridor).
             est = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(means))
-            radius = max(3.0 * self.config.map_voxel_size, 2.0 * self.config.voxel_size)
-            est.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=30))
+            est.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(12))
             n_est = np.asarray(est.normals)
             normals = np.where(flat[:, None], normals, n_est)
             target.normals = o3d.utility.Vector3dVector(normals)
@@ -391,6 +440,7 @@ class MapLocalizer:
             self._T_odom_base = T
         self._velocity = np.eye(4)
         self._velocity_valid = False
+        self._uncertain = True
 
     def reset(self) -> None:
         """Back to the state after construction: fresh KISS-ICP, identity pose and correction,
@@ -402,7 +452,10 @@ class MapLocalizer:
         self._T_odom_base = self._T_lidar_base.copy() if self._kiss is not None else np.eye(4)
         self._velocity = np.eye(4)
         self._velocity_valid = False
+        self._uncertain = True           # run the coarse ICP stages on the next scan
+        self._n_rejected = 0             # consecutive rejections
         self._last_good: LocalizationResult | None = None
+        self.n_odometry_resets = 0
 
     def predict(self) -> np.ndarray:
         """(4, 4) predicted ``T_map_base`` for the next scan before it arrives.
@@ -422,8 +475,8 @@ class MapLocalizer:
             points_lidar: (N, 3) float, metres, lidar frame (extra columns are ignored;
                 non-finite rows are dropped).
             stamp: scan time, seconds (recorded in the result; KISS-ICP needs none).
-            timestamps: optional (N,) per-point times normalised to [0, 1] over the sweep, used by
-                KISS-ICP's deskewing when ``config.deskew``; ignored otherwise.
+            timestamps: optional (N,) per-point times within the sweep (as KISS-ICP's deskewing
+                takes them, e.g. normalised to [0, 1]); used only when ``config.deskew``.
 
         Returns:
             The :class:`LocalizationResult`. On acceptance ``map_to_odom`` is re-anchored so that
@@ -453,8 +506,10 @@ class MapLocalizer:
         # 2) odometry -> prediction
         if self._kiss is not None:
             frame = np.ascontiguousarray(pts)
-            kts = ts if (ts is not None and c.deskew) else np.zeros(0)
-            self._kiss.register_frame(frame, kts)
+            deskew = ts is not None and c.deskew
+            deskewed, _ = self._kiss.register_frame(frame, ts if deskew else np.zeros(0))
+            if deskew:   # KISS-ICP returns the motion-compensated frame: align that to the map
+                pts = np.asarray(deskewed, dtype=np.float64).reshape(-1, 3)
             self._T_odom_base = np.asarray(self._kiss.last_pose, dtype=np.float64) @ self._T_lidar_base
             pred = self._T_map_odom @ self._T_odom_base
         else:
@@ -463,22 +518,47 @@ class MapLocalizer:
         # 3) scan -> base frame, voxel subsample, ICP to the map
         pts_base = pts @ self._T_base_lidar[:3, :3].T + self._T_base_lidar[:3, 3]
         src_pts = pts_base[voxel_subsample(pts_base, c.voxel_size)]
-        T, fitness, rmse, corr = self.align(src_pts, pred)
-        cov = self._covariance(src_pts, corr, T)
+        relocalizing = self._n_rejected >= c.relocalize_after
+        seeds = [pred]
+        if relocalizing and self._last_good is not None:
+            # Odometry fed with bad scans can run away (KISS-ICP's constant-velocity model keeps
+            # integrating a bogus motion): also try the last accepted pose.
+            seeds.append(self._last_good.pose)
+        best: tuple | None = None
+        for seed in seeds:
+            T = seed
+            if self._uncertain or relocalizing:
+                for d in c.coarse_correspondences:
+                    if d > c.max_correspondence:
+                        T = self.align(src_pts, T, max_correspondence=float(d))[0]
+            T, fitness, rmse, corr = self.align(src_pts, T)
+            problems = self._gate(fitness, rmse, len(corr))
+            cand = (not problems, fitness - rmse, T, fitness, rmse, corr, problems)
+            if best is None or cand[:2] > best[:2]:
+                best = cand
+            if not problems:
+                break
+        assert best is not None
+        _, _, T, fitness, rmse, corr, problems = best
 
         # 4) gate
-        problems = []
-        if len(corr) < 6:
-            problems.append(f"only {len(corr)} correspondences")
-        if fitness < c.min_fitness:
-            problems.append(f"fitness {fitness:.3f} < min_fitness {c.min_fitness}")
-        if rmse > c.max_rmse:
-            problems.append(f"inlier_rmse {rmse:.3f} m > max_rmse {c.max_rmse} m")
         if problems:
             return self._rejected(pred, "; ".join(problems), t0, stamp, len(src_pts),
                                   fitness=fitness, rmse=rmse)
         T = _as_pose(T)
+        cov = self._covariance(src_pts, corr, T)
+        self._uncertain = False
+        self._n_rejected = 0
         if self._kiss is not None:
+            dev = _inv(pred) @ T
+            ang = math.degrees(math.acos(float(np.clip((np.trace(dev[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))
+            if relocalizing and (np.linalg.norm(dev[:3, 3]) > c.odom_reset_translation
+                                 or ang > c.odom_reset_rotation):
+                # The odometry was far off: its local map is polluted; restart it from this scan.
+                self._kiss = self._make_kiss()
+                self._kiss.register_frame(np.ascontiguousarray(pts), np.zeros(0))
+                self._T_odom_base = np.asarray(self._kiss.last_pose, dtype=np.float64) @ self._T_lidar_base
+                self.n_odometry_resets += 1
             self._T_map_odom = T @ _inv(self._T_odom_base)
         else:
             # The first accepted scan after set_pose also absorbs the seed's error: not a motion.
@@ -568,12 +648,25 @@ class MapLocalizer:
         return T, fitness, rmse, corr
 
     # ---------------------------------------------------------------- internals
+    def _gate(self, fitness: float, rmse: float, n_corr: int) -> list[str]:
+        """Reasons the gate rejects an alignment (empty: accepted)."""
+        c = self.config
+        problems = []
+        if n_corr < 6:
+            problems.append(f"only {n_corr} correspondences")
+        if fitness < c.min_fitness:
+            problems.append(f"fitness {fitness:.3f} < min_fitness {c.min_fitness}")
+        if not rmse <= c.max_rmse:
+            problems.append(f"inlier_rmse {rmse:.3f} m > max_rmse {c.max_rmse} m")
+        return problems
+
     def _odom_or_none(self) -> np.ndarray | None:
         return self._T_odom_base.copy() if self._kiss is not None else None
 
     def _rejected(self, pred: np.ndarray, reason: str, t0: float, stamp: float | None, n: int,
                   fitness: float = 0.0, rmse: float = float("inf")) -> LocalizationResult:
         """A rejected result; the state (T_map_odom, last pose, velocity) is left unchanged."""
+        self._n_rejected += 1
         return LocalizationResult(False, pred.copy(), matrix_to_xyzyaw(pred), fitness, rmse, reason,
                                   np.eye(6) * 1e3, time.perf_counter() - t0, n, stamp,
                                   self._odom_or_none())
@@ -599,14 +692,109 @@ class MapLocalizer:
 
 
 # ----------------------------------------------------------------------------- scans on disk
-_O3D_EXTS = {".pcd", ".ply", ".xyz", ".xyzn", ".xyzrgb", ".pts"}
+def _read_ply_xyz(p: Path) -> np.ndarray:
+    """x, y, z of a PLY's vertex element, (N, 3) float64 (plyfile: strict about truncation)."""
+    from plyfile import PlyData  # lazy
+
+    with open(p, "rb") as fh:
+        if fh.read(3) != b"ply":
+            raise ValueError(f"{p}: not a PLY file (no 'ply' magic)")
+    try:
+        ply = PlyData.read(str(p))
+        v = ply["vertex"]
+        names = v.data.dtype.names or ()
+        if not all(k in names for k in ("x", "y", "z")):
+            raise ValueError(f"vertex element has no x, y, z (fields: {', '.join(names)})")
+        return np.column_stack([np.asarray(v[k], dtype=np.float64) for k in ("x", "y", "z")])
+    except ValueError as e:
+        raise ValueError(f"{p}: bad PLY ({e})") from None
+    except Exception as e:  # noqa: BLE001 - plyfile raises assorted errors on malformed files
+        raise ValueError(f"{p}: bad PLY ({type(e).__name__}: {e})") from None
+
+
+def _pcd_header(p: Path) -> tuple[int, list[str], str, int]:
+    """Parse a PCD header: (declared point count, FIELDS, DATA kind, byte offset of the data).
+
+    The count is POINTS, else WIDTH * HEIGHT; the header must name x, y and z.
+    """
+    fields: list[str] = []
+    points = width = height = None
+    kind = ""
+    with open(p, "rb") as fh:
+        for _ in range(64):
+            raw = fh.readline(4096)
+            if not raw:
+                break
+            line = raw.decode("ascii", errors="replace").strip()
+            if not line or line.startswith("#"):
+                continue
+            key, _, rest = line.partition(" ")
+            key = key.upper()
+            try:
+                if key == "FIELDS":
+                    fields = rest.split()
+                elif key == "POINTS":
+                    points = int(rest)
+                elif key == "WIDTH":
+                    width = int(rest)
+                elif key == "HEIGHT":
+                    height = int(rest)
+                elif key == "DATA":
+                    kind = rest.strip().lower()
+                    break
+                elif key not in ("VERSION", "SIZE", "TYPE", "COUNT", "VIEWPOINT"):
+                    raise ValueError(key)
+            except ValueError:
+                raise ValueError(f"{p}: not a PCD file (bad header line {line[:40]!r})") from None
+        else:
+            raise ValueError(f"{p}: not a PCD file (no DATA line)")
+        offset = fh.tell()
+    if key != "DATA":
+        raise ValueError(f"{p}: not a PCD file (no DATA line)")
+    if not all(k in fields for k in ("x", "y", "z")):
+        raise ValueError(f"{p}: PCD has no x, y, z fields (FIELDS {' '.join(fields)})")
+    n = points if points is not None else (width or 0) * (height or 1)
+    if n <= 0:
+        raise ValueError(f"{p}: no points (PCD header declares {n})")
+    return n, fields, kind, offset
+
+
+def _read_pcd_xyz(p: Path) -> np.ndarray:
+    """x, y, z of a PCD file, (N, 3) float64, with the point count checked against the header.
+
+    ASCII data is parsed here (Open3D 0.20 returns uninitialised memory for the missing points of
+    a truncated ASCII PCD); binary and binary_compressed data go through Open3D.
+    """
+    n, fields, kind, offset = _pcd_header(p)
+    if kind == "ascii":
+        with open(p, "rb") as fh:
+            fh.seek(offset)
+            rows = [ln.split() for ln in fh.read().decode("ascii", errors="replace").splitlines()
+                    if ln.strip()]
+        cols = [fields.index(k) for k in ("x", "y", "z")]
+        try:
+            pts = np.array([[float(r[c]) for c in cols] for r in rows], dtype=np.float64).reshape(-1, 3)
+        except (ValueError, IndexError):
+            raise ValueError(f"{p}: malformed ASCII PCD data") from None
+    else:
+        import open3d as o3d  # lazy
+
+        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+            pcd = o3d.io.read_point_cloud(str(p), format="pcd", remove_nan_points=False,
+                                          remove_infinite_points=False, print_progress=False)
+        pts = np.asarray(pcd.points, dtype=np.float64)
+    if len(pts) != n:
+        raise ValueError(f"{p}: unreadable or truncated PCD (header declares {n} points, read {len(pts)})")
+    return pts
 
 
 def load_scan(path: str | os.PathLike[str]) -> np.ndarray:
     """Read a LiDAR scan.
 
-    Formats: ``.pcd`` / ``.ply`` (and ``.xyz``, ``.pts``) via ``open3d.io.read_point_cloud``;
-    KITTI ``.bin`` (float32 records x, y, z, intensity); ``.npy`` ((N, >=3) array).
+    Formats: ``.pcd`` (``open3d.io.read_point_cloud``, after checking the header and, afterwards,
+    the point count: Open3D returns partial clouds for truncated files), ``.ply`` (x, y, z of the
+    vertex element, via plyfile, which rejects truncated files), KITTI ``.bin`` (float32 records
+    x, y, z, intensity) and ``.npy`` ((N, >=3) array).
 
     Args:
         path: the file.
@@ -635,19 +823,10 @@ def load_scan(path: str | os.PathLike[str]) -> np.ndarray:
         if a.ndim != 2 or a.shape[1] < 3 or not np.issubdtype(a.dtype, np.number):
             raise ValueError(f"{p}: expected an (N, >=3) numeric array, got {a.shape} {a.dtype}")
         pts = a[:, :3].astype(np.float64)
-    elif ext in _O3D_EXTS:
-        import open3d as o3d  # lazy
-
-        with open(p, "rb") as fh:
-            head = fh.read(64)
-        if ext == ".ply" and not head.startswith(b"ply"):
-            raise ValueError(f"{p}: not a PLY file (no 'ply' magic)")
-        if ext == ".pcd" and not (head.startswith(b"#") or head.startswith(b"VERSION") or
-                                  head.startswith(b"FIELDS")):
-            raise ValueError(f"{p}: not a PCD file (no PCD header)")
-        pcd = o3d.io.read_point_cloud(str(p), format="auto", remove_nan_points=False,
-                                      remove_infinite_points=False, print_progress=False)
-        pts = np.asarray(pcd.points, dtype=np.float64)
+    elif ext == ".ply":
+        pts = _read_ply_xyz(p)
+    elif ext == ".pcd":
+        pts = _read_pcd_xyz(p)
     else:
         raise ValueError(f"{p}: unknown scan format '{ext}' (use .pcd, .ply, .bin (KITTI) or .npy)")
     pts = pts[np.all(np.isfinite(pts), axis=1)]

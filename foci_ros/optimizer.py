@@ -58,10 +58,9 @@ def _collision_callback_classes():
     class CollisionCallback(ca.Callback):
         """CasADi function X (K x 4) -> overlap cost (1 x 1), with an exact Jacobian."""
 
-        def __init__(self, name: str, overlap: OverlapField, n_points: int, cancel_check=None):
+        def __init__(self, name: str, overlap: OverlapField, n_points: int):
             ca.Callback.__init__(self)
             self.overlap = overlap
-            self.cancel_check = cancel_check
             self.n_points = n_points
             self._key: bytes | None = None
             self._value = 0.0
@@ -82,8 +81,6 @@ def _collision_callback_classes():
             return ca.Sparsity.dense(1, 1)
 
         def value_and_grad(self, x: np.ndarray) -> tuple[float, np.ndarray]:
-            if self.cancel_check is not None:
-                self.cancel_check()  # raises to abort the solve (a newer goal arrived)
             key = x.tobytes()
             if key != self._key:
                 self._value, self._grad = self.overlap.evaluate(x, gradient=True)
@@ -127,7 +124,34 @@ def _collision_callback_classes():
             _, grad = self.parent.value_and_grad(np.asarray(arg[0], dtype=np.float64))
             return [grad.ravel(order="F")[None, :]]
 
-    return CollisionCallback
+    class StopCallback(ca.Callback):
+        """IPOPT iteration callback: returns 1 (stop the solve) once ``should_stop()`` is true."""
+
+        def __init__(self, name: str, nx: int, ng: int, np_: int, should_stop):
+            ca.Callback.__init__(self)
+            self.sizes = {"x": nx, "lam_x": nx, "g": ng, "lam_g": ng, "lam_p": np_, "f": 1}
+            self.should_stop = should_stop
+            self.construct(name, {})
+
+        def get_n_in(self):
+            return ca.nlpsol_n_out()
+
+        def get_n_out(self):
+            return 1
+
+        def get_name_in(self, i):
+            return ca.nlpsol_out(i)
+
+        def get_name_out(self, i):
+            return "ret"
+
+        def get_sparsity_in(self, i):
+            return ca.Sparsity.dense(self.sizes.get(ca.nlpsol_out(i), 0), 1)
+
+        def eval(self, arg):
+            return [1 if self.should_stop() else 0]
+
+    return CollisionCallback, StopCallback
 
 
 @dataclass
@@ -146,8 +170,8 @@ class TrajectoryOptimizer:
         self.overlap = overlap
         self.config = config
         self._solvers: dict[tuple, tuple] = {}
-        #: called before every cost evaluation; raise inside it to abort a solve
-        self.cancel_check = None
+        #: polled after every IPOPT iteration; return True to stop the solve (User_Requested_Stop)
+        self.should_stop = lambda: False
 
     # ------------------------------------------------------------------ build
     def _build(self, shape: ProblemShape):
@@ -166,8 +190,7 @@ class TrajectoryOptimizer:
         x_start, x_goal, m = p[0:4], p[4:8], p[8]
         w_c, w_j, w_g = p[9], p[10], p[11]
 
-        cb = _collision_callback_classes()("overlap", self.overlap, k,
-                                           lambda: self.cancel_check and self.cancel_check())
+        cb = _collision_callback_classes()[0]("overlap", self.overlap, k)
         x = ca.mtimes(ca.DM(phi0), q)  # (K, 4)
         collision = cb(x)
         jerk = ca.mtimes(ca.DM(phi3), q) * m ** 3
@@ -217,10 +240,14 @@ class TrajectoryOptimizer:
             "ipopt.print_level": ip.print_level, "print_time": False,
             "ipopt.sb": "yes", "ipopt.max_wall_time": cfg.planning.time_budget,
         }
-        nlp = {"x": ca.vec(q), "p": p, "f": objective, "g": ca.vertcat(*g)}
+        g_all = ca.vertcat(*g)
+        stop = _collision_callback_classes()[1]("stop", 4 * h, g_all.numel(), p.numel(),
+                                               lambda: self.should_stop())
+        opts["iteration_callback"] = stop
+        nlp = {"x": ca.vec(q), "p": p, "f": objective, "g": g_all}
         solver = ca.nlpsol("foci", "ipopt", nlp, opts)
         terms = ca.Function("terms", [ca.vec(q), p], [collision, jerk_cost, goal_cost])
-        return solver, cb, terms, np.array(lbg), np.array(ubg)
+        return solver, (cb, stop), terms, np.array(lbg), np.array(ubg)
 
     def solver_for(self, shape: ProblemShape):
         """The cached solver tuple for a shape (built on first use)."""
@@ -251,7 +278,7 @@ class TrajectoryOptimizer:
         initial = np.asarray(initial, dtype=np.float64).copy()
         n_control = initial.shape[0]
         shape = ProblemShape(n_control, n_samples, legged, freeze_yaw)
-        solver, cb, terms, lbg, ubg = self.solver_for(shape)
+        solver, _, terms, lbg, ubg = self.solver_for(shape)
         m = (n_control - 3) / duration
         wc = cfg.weights.collision if collision_weight is None else collision_weight
         p = np.concatenate([start, goal, [m, wc, cfg.weights.jerk, cfg.weights.goal]])

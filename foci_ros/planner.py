@@ -35,10 +35,6 @@ RESULT_CODES = {"NONE": 0, "UNKNOWN": 200, "INVALID_PLANNER": 201, "TF_ERROR": 2
                 "INVALID_INPUT": 210}
 
 
-class PlanCanceled(Exception):
-    """Raised inside the solve when the caller cancels (a newer goal arrived)."""
-
-
 @dataclass
 class PlanResult:
     """Everything known about one planning query.
@@ -110,6 +106,7 @@ class Planner:
                  robot: RobotModel | None = None) -> None:
         self.config = config or FociConfig()
         cfg = self.config
+        self._cancel = threading.Event()
         self.robot = robot or load_robot(cfg.robot.model_file)
         t0 = time.perf_counter()
         keep = scene.opacities >= cfg.scene.min_opacity
@@ -120,7 +117,7 @@ class Planner:
         self.overlap = OverlapField(self.scene.means, covs, self.robot,
                                     tolerance=cfg.collision.tolerance, device=cfg.collision.device)
         self.optimizer = TrajectoryOptimizer(self.overlap, cfg)
-        self.optimizer.cancel_check = self._check_cancel
+        self.optimizer.should_stop = self._cancel.is_set
         h = cfg.robot.planning_height
         z_lo = h + self.robot.box_offset[2] - self.robot.box_size[2] / 2
         z_hi = h + self.robot.box_offset[2] + self.robot.box_size[2] / 2
@@ -137,16 +134,11 @@ class Planner:
         self.setup_time_s = time.perf_counter() - t0
         lo, hi = self.scene.bounds()
         self.bounds = (np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64))
-        self._cancel = threading.Event()
 
     # ------------------------------------------------------------------ helpers
     def cancel(self) -> None:
         """Ask a running :meth:`plan` to stop at its next cost evaluation."""
         self._cancel.set()
-
-    def _check_cancel(self) -> None:
-        if self._cancel.is_set():
-            raise PlanCanceled()
 
     def _shape(self, length: float, yaw_change: float) -> tuple[int, int]:
         """(H, K) for a guess of ``length`` metres turning ``yaw_change`` rad in total."""
@@ -254,12 +246,10 @@ class Planner:
             try:
                 sol = self.optimizer.solve(guess_control, start, goal_u, duration, n_samples=n_samples,
                                            collision_weight=weight)
-            except PlanCanceled:
-                return fail("CANCELED", "canceled by a newer request")
-            except RuntimeError as exc:  # CasADi wraps exceptions raised in the callback
-                if self._cancel.is_set():
-                    return fail("CANCELED", "canceled by a newer request")
+            except RuntimeError as exc:  # CasADi reports errors raised inside callbacks so
                 return fail("UNKNOWN", f"solver error: {exc}")
+            if self._cancel.is_set():
+                return fail("CANCELED", "canceled by a newer request")
             total_iters += sol.iterations
             total_evals += sol.cost_evaluations
             solve_time += sol.solve_time_s
@@ -305,13 +295,18 @@ class Planner:
         start_err = float(np.linalg.norm(pose[0] - start))
         reached = (goal_err <= cfg.goal.position_tolerance * 1.05
                    and yaw_err <= cfg.goal.yaw_tolerance * 1.05 + (math.pi if cfg.collision.freeze_yaw else 0))
-        ok = sol.success and rep.collision_free and limits_ok and reached and start_err < 1e-3
+        # What is published is decided by the independent checks, not by IPOPT's convergence flag:
+        # an iterate that is collision-free, within the limits and at the goal is a valid plan
+        # even when IPOPT stopped at max_iter (its status is reported as it is).
+        ok = rep.collision_free and limits_ok and reached and start_err < 1e-3
         if ok:
             code, msg = "NONE", "collision-free trajectory"
         else:
             why = []
             if not sol.success:
                 why.append(f"IPOPT: {sol.status}")
+            if start_err >= 1e-3:
+                why.append(f"start missed by {start_err:.4f}")
             if not rep.collision_free:
                 why.append(f"clearance {rep.min_clearance_m:.3f} m at t = "
                            f"{rep.worst_sample / max(len(check_poses) - 1, 1) * duration:.2f} s")

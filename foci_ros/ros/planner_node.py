@@ -75,6 +75,7 @@ class _Request:
     seq: int
     goal: np.ndarray  # (4,) map frame
     received: float
+    stamp: str  # the goal message's header stamp "sec.nanosec", echoed in the answer
 
 
 class PlannerNode(Node):
@@ -202,11 +203,14 @@ class PlannerNode(Node):
             return
         if self.config.robot.legged:
             goal[2] = self.config.robot.planning_height
+        stamp = f"{msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d}"
         with self._wake:
             self._seq += 1
-            self._request = _Request(self._seq, goal, time.monotonic())
+            dropped, self._request = self._request, _Request(self._seq, goal, time.monotonic(), stamp)
             planner = self.planner
             self._wake.notify()
+        if dropped is not None:  # queued but never started: answer it too
+            self._answer(dropped, "CANCELED", "superseded by a newer goal before planning started")
         if planner is not None:
             planner.cancel()  # preempt a running solve; the worker picks the newest goal
         self.get_logger().info(f"goal #{self._seq}: {np.round(goal, 3).tolist()}")
@@ -283,11 +287,13 @@ class PlannerNode(Node):
                 result = planner.plan(start, req.goal)
             except Exception as exc:  # noqa: BLE001 - the node must survive any planner bug
                 self.get_logger().error(f"goal #{req.seq}: planner error {type(exc).__name__}: {exc}")
+                self._answer(req, "UNKNOWN", f"planner error {type(exc).__name__}: {exc}")
                 continue
             with self._lock:
                 stale = self._seq != req.seq
             if stale:
                 self.get_logger().info(f"goal #{req.seq} superseded; its result is dropped")
+                self._answer(req, "CANCELED", "superseded by a newer goal; result dropped")
                 continue
             self._last_result = result
             if result.success:
@@ -300,7 +306,15 @@ class PlannerNode(Node):
                 self._last_result_msg = (f"goal #{req.seq} FAILED {result.code} "
                                          f"({result.code_value}): {result.message}; nothing published")
                 self.get_logger().error(self._last_result_msg)
-            self._publish_diagnostics()
+            self._answer(req, result.code, self._last_result_msg, result)
+
+    def _answer(self, req: _Request, code: str, message: str, result=None) -> None:
+        """One diagnostics message per goal: its stamp, result code and message."""
+        from ..planner import RESULT_CODES
+        self._publish_diagnostics(extra={"goal_stamp": req.stamp, "goal_seq": req.seq, "goal_code": code,
+                                         "goal_code_value": RESULT_CODES.get(code, 200),
+                                         "goal_message": message,
+                                         "goal_time_s": result.total_time_s if result is not None else 0.0})
 
     def _publish_plan(self, result, planner) -> None:
         frame = self.config.node.global_frame
@@ -325,7 +339,7 @@ class PlannerNode(Node):
                                                 width=0.03, color=(1.0, 0.6, 0.0, 0.8)))
         self.marker_pub.publish(arr)
 
-    def _publish_diagnostics(self) -> None:
+    def _publish_diagnostics(self, extra: dict | None = None) -> None:
         r = self._last_result
         level = 0 if r is None or r.success else 1
         kv = {"scene": self.config.scene.splat_path,
@@ -334,7 +348,7 @@ class PlannerNode(Node):
               "last_result": self._last_result_msg,
               "last_code": r.code if r is not None else "NONE",
               "last_total_time_s": r.total_time_s if r is not None else 0.0,
-              "localization": self._loc_status}
+              "localization": self._loc_status, **(extra or {})}
         self.diag_pub.publish(conv.make_diagnostic_array("foci_ros: planner", level, self._last_result_msg,
                                                          kv, self.get_clock().now().to_msg()))
 
