@@ -15,8 +15,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 
 class ConfigError(ValueError):
     """A parameter value is missing, of the wrong type or outside its range."""
@@ -315,6 +313,8 @@ def read_parameter_file(path: str | Path) -> dict[str, Any]:
 
     Keys of every node section are merged (``/**`` first), nested keys joined with dots.
     """
+    import yaml  # lazily: the benchmark runs where only numpy, warp and casadi exist
+
     p = Path(path)
     try:
         data = yaml.safe_load(p.read_text())
@@ -349,6 +349,8 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
 
 def render_parameter_file(config: FociConfig | None = None, node_name: str = "planner") -> str:
     """The ROS 2 parameter YAML for ``config`` (default values), each key with its description."""
+    import yaml
+
     cfg = config or FociConfig()
     specs = parameter_specs()
     lines = [f"# foci_ros parameters (generated from foci_ros/config.py; `foci config` rewrites it).",

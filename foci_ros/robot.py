@@ -9,7 +9,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 
 class RobotModelError(ValueError):
@@ -150,6 +149,8 @@ def load_robot(path: str | Path | None) -> RobotModel:
     """
     if path is None or str(path) == "":
         return anymal()
+    import yaml  # only robot-model files need it
+
     p = Path(path)
     try:
         data = yaml.safe_load(p.read_text())
