@@ -81,7 +81,7 @@ def test_requirements_are_pinned():
         'ros-jazzy-rclpy', 'ros-jazzy-common-interfaces', 'ros-jazzy-visualization-msgs',
         'ros-jazzy-diagnostic-msgs', 'ros-jazzy-ament-package', 'colcon-common-extensions',
         'casadi', 'warp-lang', 'numpy', 'scipy', 'open3d', 'kiss-icp', 'plyfile', 'pyyaml',
-        'matplotlib', 'pytest', 'hypothesis', 'psutil'}
+        'matplotlib', 'pytest', 'hypothesis', 'psutil', 'ompl'}
     assert 'ros-jazzy-rclpy[fastrtps]' in ''.join(reqs)
 
 
