@@ -159,3 +159,59 @@ def test_nan_and_wrong_frame_goals_are_rejected_then_next_goal_planned(harness):
     paths = harness.wait_paths(1)
     assert len(paths) == 1
     assert np.linalg.norm(path_array(paths[0])[-1, :2] - [1.5, 0.5]) < 0.1
+
+
+def _set(harness, name, value):
+    from rclpy.parameter_client import AsyncParameterClient
+
+    pc = AsyncParameterClient(harness.client, "planner")
+    assert pc.wait_for_services(timeout_sec=10.0)
+    fut = pc.set_parameters([Parameter(name, value=value)])
+    deadline = time.time() + 30
+    while not fut.done() and time.time() < deadline:
+        time.sleep(0.05)
+    return fut.result().results[0]
+
+
+def test_failed_scene_reload_keeps_the_last_good_scene(harness, tmp_path):
+    bad = tmp_path / "truncated.ply"
+    bad.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 1000\nproperty float x\n"
+                    b"property float y\nproperty float z\nend_header\n" + b"\x00" * 100)
+    planner_before = harness.node.planner
+    res = _set(harness, "scene.splat_path", str(bad))
+    assert not res.successful and "kept the previous scene" in res.reason
+    assert harness.node.planner is planner_before
+    assert harness.node.config.scene.splat_path == "corridor"
+    harness.paths.clear()
+    harness.send(1.5, -0.5, math.pi / 2)
+    assert harness.wait_paths(1), "the old scene no longer plans"
+
+
+def test_planted_colliding_trajectory_is_never_published(harness):
+    # collision weight 0: the optimiser ignores the walls; the independent check must stop it
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    answers = []
+    sub = harness.client.create_subscription(
+        DiagnosticArray, "/diagnostics",
+        lambda m: answers.extend({v.key: v.value for v in s.values} for s in m.status), 50)
+    try:
+        assert _set(harness, "weights.collision", 0.0).successful
+        harness.paths.clear()
+        harness.send(1.5, 0.0, math.pi / 2)
+        deadline = time.time() + 90
+        while not any("goal_code" in a for a in answers) and time.time() < deadline:
+            time.sleep(0.1)
+        answer = [a for a in answers if "goal_code" in a][-1]
+        time.sleep(0.5)
+        if harness.paths:  # the retry may only publish a path that passes the check
+            arr = path_array(harness.paths[-1])
+            checker = ClearanceChecker(harness.node.planner.scene, harness.node.planner.robot)
+            assert checker.check(densify(arr, 0.02)).collision_free
+            assert answer["goal_code"] == "NONE"
+        else:
+            assert answer["goal_code"] in ("NO_VALID_PATH", "TIMEOUT"), answer
+            assert "clearance" in answer["goal_message"]
+    finally:
+        harness.client.destroy_subscription(sub)
+        assert _set(harness, "weights.collision", 40.0).successful
