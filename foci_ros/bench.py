@@ -812,13 +812,16 @@ def profile_solve(scene_name: str, device: str, machine: str, *, repeats: int = 
             # CasADi's timers cover the last solve only; scale to all attempts if several
             f_s = float(st.get("t_wall_nlp_f", 0.0)) + float(st.get("t_wall_nlp_grad_f", 0.0))
             g_s = float(st.get("t_wall_nlp_g", 0.0)) + float(st.get("t_wall_nlp_jac_g", 0.0))
+            cb_s = float(st.get("t_wall_callback_fun", 0.0))  # IPOPT iteration callback (cancel check)
             last_wall = sol.solve_time_s if sol else wall
             last_ov = sol.eval_time_s if sol else ov
             its = sol.iterations if sol else 0
             rows.append({
                 "attempts": len(recorder.calls), "iterations": its, "solve_wall_s": last_wall,
                 "overlap_s": last_ov, "objective_glue_s": max(f_s - last_ov, 0.0),
-                "constraints_s": g_s, "ipopt_internal_s": max(last_wall - f_s - g_s, 0.0),
+                "constraints_s": g_s, "iteration_callback_s": cb_s,
+                "ipopt_internal_s": max(last_wall - f_s - g_s - cb_s, 0.0),
+                "n_call_callback_fun": st.get("n_call_callback_fun"),
                 "n_call_nlp_f": st.get("n_call_nlp_f"), "n_call_nlp_grad_f": st.get("n_call_nlp_grad_f"),
                 "n_call_nlp_g": st.get("n_call_nlp_g"), "n_call_nlp_jac_g": st.get("n_call_nlp_jac_g"),
                 "cost_evaluations": sol.cost_evaluations if sol else None,
@@ -829,7 +832,7 @@ def profile_solve(scene_name: str, device: str, machine: str, *, repeats: int = 
     its = max(best["iterations"], 1)
     per_iter = {k.replace("_s", "_per_iter_s"): best[k] / its
                 for k in ("solve_wall_s", "overlap_s", "objective_glue_s", "constraints_s",
-                          "ipopt_internal_s")}
+                          "iteration_callback_s", "ipopt_internal_s")}
     tm = best["ipopt_timing"]
 
     def wall(name: str) -> float | None:
@@ -895,6 +898,7 @@ def format_profile(rec: dict) -> str:
                        ("overlap evaluations (`OverlapField.evaluate`)", "overlap_s"),
                        ("objective glue (CasADi MX jerk/goal terms + Python callback)", "objective_glue_s"),
                        ("constraints + Jacobian (CasADi MX)", "constraints_s"),
+                       ("IPOPT iteration callback (Python, cancel check)", "iteration_callback_s"),
                        ("IPOPT itself (linear algebra, barrier, line search)", "ipopt_internal_s")):
         v = b[key]
         lines.append(f"| {label} | {v * 1e3:.1f} | {v / max(its, 1) * 1e3:.2f} | {v / w:.0%} |")
@@ -1151,12 +1155,29 @@ def plot_sweeps(runs: Sequence[dict], out_dir: str | Path) -> tuple[list[Path], 
         panels = [("eval_time_s", "per-eval ms", 1e3), ("solve_time_s", "solve s", 1.0)]
         if variant == "size":
             panels.append(("setup_time_s", "setup s", 1.0))
+        from matplotlib.ticker import FuncFormatter, NullFormatter
         for ax, (k, yl, scale) in zip(axes, panels):
+            ys_all = []
             for dev in sorted({r["device"] for r in rs}):
                 d = sorted([r for r in rs if r["device"] == dev], key=lambda r: r[key])
-                ax.plot([r[key] for r in d], [(r.get(k) or np.nan) * scale for r in d], "o-", label=dev)
+                xs = [r[key] for r in d]
+                ys = [(r.get(k) or np.nan) * scale for r in d]
+                ys_all += [y for y in ys if np.isfinite(y) and y > 0]
+                ax.plot(xs, ys, "o-", label=dev)
+                if k == "eval_time_s" and np.isfinite(ys[0]):  # the expected scaling
+                    ref = [ys[0]] * len(xs) if variant == "size" else [ys[0] * x / xs[0] for x in xs]
+                    ax.plot(xs, ref, "--", color="grey", lw=0.8,
+                            label="flat" if variant == "size" else "linear")
+                    ys_all += ref
             ax.set_xscale("log")
             ax.set_yscale("log")
+            if ys_all:  # at least a factor 16 on the axis, so noise does not look like a trend
+                lo, hi = min(ys_all), max(ys_all)
+                c = math.sqrt(lo * hi)
+                ax.set_ylim(min(lo, c / 4) * 0.9, max(hi, c * 4) * 1.1)
+            for axis in (ax.xaxis, ax.yaxis):
+                axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+                axis.set_minor_formatter(NullFormatter())
             ax.set_xlabel(xlabel, fontsize=8)
             ax.set_ylabel(yl, fontsize=8)
             ax.tick_params(labelsize=7)
