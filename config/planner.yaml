@@ -68,7 +68,9 @@ planner:
       # Warp device for the collision kernels. {auto, cpu, cuda} (read-only)
       device: auto
       # Cull pairs whose exp(-d^2/2 lambda_max) is below this (relative cut). [0.0, 0.1]
-      tolerance: 1.0e-07
+      tolerance: 1.0e-08
+      # Legged robots: Gaussians entirely below this height above z = 0 (z + 3 sigma_z) are terrain for the legs, left out of the overlap cost (the clearance check still sees them); negative = keep all. [-1000.0, 1000.0]
+      step_height: 0.2
       # Keep yaw constant at the start yaw (fixed-orientation ablation).
       freeze_yaw: false
     guess:
@@ -100,7 +102,7 @@ planner:
       # IPOPT mu_strategy. {monotone, adaptive}
       mu_strategy: adaptive
       # IPOPT L-BFGS history length. [1, 500]
-      limited_memory_max_history: 20
+      limited_memory_max_history: 50
       # IPOPT print_level. [0, 12]
       print_level: 0
     check:

@@ -100,8 +100,11 @@ class CollisionConfig:
     """The overlap-integral evaluation."""
     device: str = param("auto", "Warp device for the collision kernels.", choices=("auto", "cpu", "cuda"),
                         read_only=True)
-    tolerance: float = param(1e-7, "Cull pairs whose exp(-d^2/2 lambda_max) is below this (relative cut).",
+    tolerance: float = param(1e-8, "Cull pairs whose exp(-d^2/2 lambda_max) is below this (relative cut).",
                              lo=0.0, hi=0.1)
+    step_height: float = param(0.2, "Legged robots: Gaussians entirely below this height above z = 0 "
+                               "(z + 3 sigma_z) are terrain for the legs, left out of the overlap cost "
+                               "(the clearance check still sees them); negative = keep all.", lo=-1e3, hi=1e3)
     freeze_yaw: bool = param(False, "Keep yaw constant at the start yaw (fixed-orientation ablation).")
 
 
@@ -128,7 +131,7 @@ class IpoptConfig:
     hessian_approximation: str = param("limited-memory", "IPOPT hessian_approximation.",
                                        choices=("limited-memory",))
     mu_strategy: str = param("adaptive", "IPOPT mu_strategy.", choices=("monotone", "adaptive"))
-    limited_memory_max_history: int = param(20, "IPOPT L-BFGS history length.", lo=1, hi=500)
+    limited_memory_max_history: int = param(50, "IPOPT L-BFGS history length.", lo=1, hi=500)
     print_level: int = param(0, "IPOPT print_level.", lo=0, hi=12)
 
 

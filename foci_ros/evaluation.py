@@ -41,6 +41,7 @@ import argparse
 import gc
 import json
 import math
+import os
 import sys
 import time
 import zlib
@@ -317,7 +318,8 @@ def run_foci(setup: SceneSetup, q: Query, method: str = "foci") -> dict[str, Any
     return _row(setup, q, method, r.success, poses, r.total_time_s, r.code, r.message,
                 r.max_yaw_rate_rps, planner_min_clearance_m=r.min_clearance_m,
                 ipopt_time_s=r.solve_time_s, initial_guess_time_s=r.initial_guess_time_s,
-                ipopt_iterations=r.ipopt_iterations, attempts=r.attempts, limits_ok=r.limits_ok,
+                ipopt_iterations=r.ipopt_iterations, ipopt_status=r.ipopt_status,
+                attempts=r.attempts, limits_ok=r.limits_ok,
                 duration_s=r.duration_s)
 
 
@@ -480,6 +482,7 @@ def evaluate(scenes: Sequence[tuple[str, Any, int]], cfg: FociConfig, *, seed: i
     """
     log = log or (lambda s: None)
     t_all = time.perf_counter()
+    load_start = os.getloadavg()
     ompl = ompl_version()
     ompl_error = None
     if ompl is None:
@@ -519,8 +522,23 @@ def evaluate(scenes: Sequence[tuple[str, Any, int]], cfg: FociConfig, *, seed: i
                 for r in out))
     meta = {"wall_time_s": time.perf_counter() - t_all, "ompl": ompl, "ompl_error": ompl_error,
             "seed": seed, "budgets": list(budgets), "long_per_scene": long_per_scene,
-            "setup_time_s": {k: v.setup_time_s for k, v in setups.items()}}
+            "setup_time_s": {k: v.setup_time_s for k, v in setups.items()},
+            "method_time_s": {m: float(sum(r["solve_time_s"] for r in rows if r["method"] == m))
+                              for m in method_order(rows)},
+            "load_average": {"start": list(load_start), "end": list(os.getloadavg())},
+            "cpu_count": os.cpu_count(), "git": _git_commit()}
     return rows, setups, meta
+
+
+def _git_commit() -> str | None:
+    """Short commit of the source tree (with ``-dirty``), or None outside a git checkout."""
+    import subprocess
+    try:
+        return subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True,
+                              text=True, timeout=10, cwd=Path(__file__).resolve().parent,
+                              check=True).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
 
 
 # ------------------------------------------------------------------------------------ tables
@@ -668,7 +686,7 @@ def plot_scene(path: str | Path, setup: SceneSetup, rows: Sequence[dict], title:
     lo, hi = setup.foci.bounds
     aspect = (hi[1] - lo[1]) / max(hi[0] - lo[0], 1e-9)
     fig, ax = plt.subplots(figsize=(8.0, max(3.0, min(8.0, 8.0 * aspect)) + 0.8), dpi=80)
-    ax.scatter(pts[:, 0], pts[:, 1], s=0.5, c="0.6", linewidths=0, rasterized=True,
+    ax.scatter(pts[:, 0], pts[:, 1], s=1.0, c="0.45", linewidths=0, rasterized=True,
                label="Gaussians near body height")
     extra = iter(_EXTRA_COLOURS)
     for r in rows:
@@ -696,9 +714,8 @@ def plot_scene(path: str | Path, setup: SceneSetup, rows: Sequence[dict], title:
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title(title, fontsize=9)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, fontsize=7, frameon=False)
-    fig.tight_layout()
-    fig.savefig(path)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=2, fontsize=7, frameon=False)
+    fig.savefig(path, bbox_inches="tight")
     plt.close(fig)
 
 
@@ -827,7 +844,11 @@ def eval_cli(argv: Sequence[str] | None = None) -> int:
         print(f"  {f['scene']} q{f['query']}: {f['code']}: {f['message']} "
               f"(clearance {_fmt(f['min_clearance_m'], 3)} m, {f['solve_time_s']:.2f} s; {others})")
     print()
-    print(f"OMPL: {meta['ompl'] or meta['ompl_error']}; total wall time {meta['wall_time_s']:.1f} s")
+    print(f"OMPL: {meta['ompl'] or meta['ompl_error']}; git {meta['git']}; {meta['cpu_count']} CPUs, "
+          f"load average {meta['load_average']['start'][0]:.2f} at start, "
+          f"{meta['load_average']['end'][0]:.2f} at end")
+    print("time per method [s]: " + ", ".join(f"{m} {t:.1f}" for m, t in meta["method_time_s"].items()))
+    print(f"total wall time {meta['wall_time_s']:.1f} s")
     if args.json:
         Path(args.json).write_text(json.dumps(_json_ready(rows)))
     if args.report:

@@ -191,9 +191,9 @@ class TrajectoryOptimizer:
         w_c, w_j, w_g = p[9], p[10], p[11]
 
         cb = _collision_callback_classes()[0]("overlap", self.overlap, k)
-        x = ca.mtimes(ca.DM(phi0), q)  # (K, 4)
+        x = ca.mtimes(ca.sparsify(ca.DM(phi0)), q)  # (K, 4); 4 nonzeros per row
         collision = cb(x)
-        jerk = ca.mtimes(ca.DM(phi3), q) * m ** 3
+        jerk = ca.mtimes(ca.sparsify(ca.DM(phi3)), q) * m ** 3
         jerk_cost = ca.sumsqr(jerk)
         x_end = x[k - 1, :].T
         goal_cost = ca.sumsqr(x_end - x_goal)

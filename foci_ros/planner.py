@@ -114,7 +114,13 @@ class Planner:
         if len(self.scene) == 0:
             raise ValueError("no Gaussians above scene.min_opacity")
         covs = self.scene.covariances
-        self.overlap = OverlapField(self.scene.means, covs, self.robot,
+        field_mask = np.ones(len(self.scene), dtype=bool)
+        if cfg.robot.legged and cfg.collision.step_height >= 0:
+            top = self.scene.means[:, 2] + 3.0 * np.sqrt(np.maximum(covs[:, 2, 2], 0.0))
+            field_mask = top >= cfg.collision.step_height
+        #: the Gaussians in the overlap cost (all but the terrain under a legged robot)
+        self.field_mask = field_mask
+        self.overlap = OverlapField(self.scene.means[field_mask], covs[field_mask], self.robot,
                                     tolerance=cfg.collision.tolerance, device=cfg.collision.device)
         self.optimizer = TrajectoryOptimizer(self.overlap, cfg)
         self.optimizer.should_stop = self._cancel.is_set
