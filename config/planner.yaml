@@ -61,9 +61,9 @@ planner:
       goal: 40.0
     goal:
       # Hard bound on the end point's distance to the goal, metres. [0.0001, 100.0]
-      position_tolerance: 0.05
+      position_tolerance: 0.02
       # Hard bound on the end yaw's difference to the goal yaw, rad. [0.0001, 3.141592653589793]
-      yaw_tolerance: 0.1
+      yaw_tolerance: 0.05
     collision:
       # Warp device for the collision kernels. {auto, cpu, cuda} (read-only)
       device: auto

@@ -89,9 +89,9 @@ class WeightsConfig:
 @dataclass
 class GoalConfig:
     """How exactly the goal must be reached."""
-    position_tolerance: float = param(0.05, "Hard bound on the end point's distance to the goal, metres.",
+    position_tolerance: float = param(0.02, "Hard bound on the end point's distance to the goal, metres.",
                                       lo=1e-4, hi=100.0)
-    yaw_tolerance: float = param(0.1, "Hard bound on the end yaw's difference to the goal yaw, rad.",
+    yaw_tolerance: float = param(0.05, "Hard bound on the end yaw's difference to the goal yaw, rad.",
                                  lo=1e-4, hi=math.pi)
 
 
