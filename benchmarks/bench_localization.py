@@ -36,6 +36,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from foci_ros import scenes  # noqa: E402
+from foci_ros.bench import cpu_model  # noqa: E402
 from foci_ros.lidar_sim import LidarSimulator  # noqa: E402
 from foci_ros.localization import LocalizationConfig, MapLocalizer, xyzyaw_to_matrix  # noqa: E402
 
@@ -114,17 +115,6 @@ def run(scene_names: list[str], n_scans: int, methods: list[str]) -> list[dict]:
                     "accepted": acc,
                 })
     return rows
-
-
-def cpu_model() -> str:
-    """The CPU's model name (Linux /proc/cpuinfo), else platform.processor()."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def main(argv: list[str] | None = None) -> int:

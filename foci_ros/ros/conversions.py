@@ -154,6 +154,18 @@ def yaw_to_quaternion(yaw: float) -> Tuple[float, float, float, float]:
     return (0.0, 0.0, math.sin(half), math.cos(half))
 
 
+def _unit_quaternion(x: float, y: float, z: float, w: float) -> Tuple[float, float, float, float]:
+    """Normalised quaternion; ConversionError for non-finite components or a near-zero norm."""
+    q = np.array([x, y, z, w], dtype=np.float64)
+    if not np.isfinite(q).all():
+        raise ConversionError(f'quaternion has non-finite components: {q.tolist()}')
+    norm = float(np.linalg.norm(q))
+    if norm < _MIN_QUATERNION_NORM:
+        raise ConversionError(f'quaternion norm {norm:.3g} is too close to zero')
+    x, y, z, w = (q / norm).tolist()
+    return x, y, z, w
+
+
 def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
     """Yaw (rotation about +z, ZYX convention) in ``(-pi, pi]`` of a quaternion.
 
@@ -161,25 +173,13 @@ def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
     normalised quaternion. Raises :class:`ConversionError` (a ``ValueError``) for non-finite
     components or a norm below 1e-6.
     """
-    q = np.array([x, y, z, w], dtype=np.float64)
-    if not np.isfinite(q).all():
-        raise ConversionError(f'quaternion has non-finite components: {q.tolist()}')
-    norm = float(np.linalg.norm(q))
-    if norm < _MIN_QUATERNION_NORM:
-        raise ConversionError(f'quaternion norm {norm:.3g} is too close to zero')
-    x, y, z, w = (q / norm).tolist()
+    x, y, z, w = _unit_quaternion(x, y, z, w)
     return math.atan2(2.0 * (w * z + x * y), w * w + x * x - y * y - z * z)
 
 
 def quaternion_to_rotation_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
     """(3, 3) rotation matrix of a quaternion (normalised first; same errors as above)."""
-    q = np.array([x, y, z, w], dtype=np.float64)
-    if not np.isfinite(q).all():
-        raise ConversionError(f'quaternion has non-finite components: {q.tolist()}')
-    norm = float(np.linalg.norm(q))
-    if norm < _MIN_QUATERNION_NORM:
-        raise ConversionError(f'quaternion norm {norm:.3g} is too close to zero')
-    x, y, z, w = (q / norm).tolist()
+    x, y, z, w = _unit_quaternion(x, y, z, w)
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
