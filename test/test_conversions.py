@@ -487,3 +487,17 @@ def test_diagnostic_array():
         .status[0].level == DiagnosticStatus.ERROR
     with pytest.raises(ConversionError, match='level'):
         conv.make_diagnostic_array('x', 7, '', {}, Time())
+
+
+def test_make_transform_round_trip():
+    import math
+    from foci_ros.ros.conversions import make_transform, quaternion_to_rotation_matrix
+    c, s = math.cos(0.7), math.sin(0.7)
+    t = np.array([[c, -s, 0, 1.5], [s, c, 0, -2.0], [0, 0, 1, 0.1], [0, 0, 0, 1]])
+    msg = make_transform(t, "map", "odom", 0)
+    assert msg.header.frame_id == "map" and msg.child_frame_id == "odom"
+    r = msg.transform.rotation
+    np.testing.assert_allclose(quaternion_to_rotation_matrix(r.x, r.y, r.z, r.w), t[:3, :3], atol=1e-12)
+    assert (msg.transform.translation.x, msg.transform.translation.y) == (1.5, -2.0)
+    with pytest.raises(ConversionError):
+        make_transform(np.eye(3), "map", "odom", 0)

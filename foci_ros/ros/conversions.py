@@ -344,6 +344,21 @@ def make_odometry(x: float, y: float, z: float, yaw: float, cov6x6: Any, frame_i
     return msg
 
 
+def make_transform(matrix: Any, frame_id: str, child_frame_id: str, stamp: StampLike):
+    """``geometry_msgs/TransformStamped`` from a (4, 4) homogeneous transform (parent <- child)."""
+    from geometry_msgs.msg import TransformStamped
+    t = np.asarray(matrix, dtype=np.float64)
+    if t.shape != (4, 4) or not np.isfinite(t).all():
+        raise ConversionError(f'transform must be a finite (4, 4) matrix, got shape {t.shape}')
+    q = rotation_matrix_to_quaternion(t[None, :3, :3])[0]
+    msg = TransformStamped()
+    msg.header = _header(frame_id, stamp)
+    msg.child_frame_id = str(child_frame_id)
+    msg.transform.translation = Vector3(x=float(t[0, 3]), y=float(t[1, 3]), z=float(t[2, 3]))
+    msg.transform.rotation = _quaternion_msg(*q)
+    return msg
+
+
 def make_path(poses: Any, frame_id: str, stamp: StampLike) -> Path:
     """``nav_msgs/Path`` from a ``(P, 5)`` array of ``[t, x, y, z, yaw]`` rows.
 

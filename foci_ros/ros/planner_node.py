@@ -125,6 +125,12 @@ class PlannerNode(Node):
                                  callback_group=self._scan_group)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_timer(1.0, self._publish_diagnostics)
+        self._tf = None
+        try:  # TF map -> odom only where tf2_ros exists (apt installs; not on PyPI)
+            from tf2_ros import TransformBroadcaster
+            self._tf = TransformBroadcaster(self)
+        except ImportError:
+            self.get_logger().info("tf2_ros not available: map->odom is published as poses only")
         self._worker = threading.Thread(target=self._work, name="foci-planner", daemon=True)
         self._worker.start()
         self.get_logger().info(f"ready: {self._scene_msg}; waiting for goals on 'goal_pose'")
@@ -257,6 +263,8 @@ class PlannerNode(Node):
         self.pose_pub.publish(conv.make_pose_with_cov(x, y, z, yaw, res.covariance, frame, msg.header.stamp))
         self.odom_pub.publish(conv.make_odometry(x, y, z, yaw, res.covariance, frame, msg.header.stamp,
                                                  child_frame_id=self.config.node.base_frame))
+        if self._tf is not None:
+            self._tf.sendTransform(conv.make_transform(loc.map_to_odom, frame, "odom", msg.header.stamp))
 
     def _fallback_start(self) -> np.ndarray:
         cfg = self.config
