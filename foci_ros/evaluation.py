@@ -54,9 +54,9 @@ from scipy import ndimage
 
 from .check import ClearanceChecker, densify
 from .config import FociConfig, load_config, default_config_path
-from .guess import GuessError, build_occupancy, path_length, path_yaw, plan_path
+from .guess import GuessError, build_occupancy, path_yaw, plan_path
 from .planner import Planner, wrap_angle
-from .robot import anymal, bounding_gaussian
+from .robot import bounding_gaussian
 
 __all__ = [
     "Query", "SceneSetup", "DEFAULT_QUERIES", "METHODS", "sample_queries", "setup_scene",
@@ -80,7 +80,7 @@ CHECK_SPACING_M = 0.05
 CHECK_SPACING_RAD = math.radians(3.0)
 #: Long RRT* budgets run on the first this many queries of each scene by default (keeps the
 #: default suite under 15 minutes on a 2-core CPU).
-DEFAULT_LONG_PER_SCENE = 2
+DEFAULT_LONG_PER_SCENE = 3
 #: Fixed-method names, in table order (RRT* rows follow, one per budget).
 METHODS: tuple[str, ...] = ("foci", "fixed_orientation", "astar")
 
@@ -660,7 +660,9 @@ def _box_outline(pose: np.ndarray, size: np.ndarray, offset: np.ndarray) -> np.n
 
 
 def plot_scene(path: str | Path, setup: SceneSetup, rows: Sequence[dict], title: str = "",
-               max_points: int = 40_000, box_every_m: float = 1.0) -> None:
+               max_points: int = 40_000, box_every_m: float = 1.0,
+               view_margin_m: float = 1.5,
+               view: tuple[Sequence[float], Sequence[float]] | None = None) -> None:
     """Top-down PNG of one query: Gaussians near body height and every method's path.
 
     Args:
@@ -669,7 +671,9 @@ def plot_scene(path: str | Path, setup: SceneSetup, rows: Sequence[dict], title:
         rows: the rows of ONE query (one per method).
         title: figure title.
         max_points: Gaussians drawn at most (random subset).
-        box_every_m: FOCI's body box is drawn every this many metres of its path.
+        box_every_m: the optimisers' body box is drawn every this many metres of their path.
+        view_margin_m: the view spans every path, start and goal plus this margin, metres.
+        view: explicit (lo (2,), hi (2,)) x-y window instead, metres.
     """
     import matplotlib
     matplotlib.use("Agg")
@@ -679,21 +683,36 @@ def plot_scene(path: str | Path, setup: SceneSetup, rows: Sequence[dict], title:
     h = setup.height
     box = setup.foci.robot.box_size
     off = setup.foci.robot.box_offset
+    # view: every path, start and goal plus a margin, inside the scene's bounds
+    xy = [np.asarray(r["poses"], dtype=np.float64).reshape(-1, 4)[:, :2] for r in rows]
+    xy.append(np.array([rows[0]["start"][:2], rows[0]["goal"][:2]]))
+    xy = np.vstack(xy)
+    lo_s, hi_s = setup.foci.bounds
+    lo = np.maximum(xy.min(axis=0) - view_margin_m, lo_s[:2])
+    hi = np.minimum(xy.max(axis=0) + view_margin_m, hi_s[:2])
+    if view is not None:
+        lo, hi = np.asarray(view[0], dtype=np.float64), np.asarray(view[1], dtype=np.float64)
+    for a, b in ((1, 0), (0, 1)):  # keep the view's aspect ratio within [0.45, 1 / 0.45]
+        need = 0.45 * (hi[b] - lo[b]) - (hi[a] - lo[a])
+        if need > 0:
+            lo[a] = max(lo[a] - need / 2, lo_s[a])
+            hi[a] = min(hi[a] + need / 2, hi_s[a])
     band = np.abs(sc.means[:, 2] - h) <= box[2] / 2 + 0.1
     pts = sc.means[band & (sc.opacities >= setup.foci.config.scene.min_opacity), :2]
+    pts = pts[np.all((pts >= lo) & (pts <= hi), axis=1)]
     if len(pts) > max_points:
         pts = pts[np.random.default_rng(0).choice(len(pts), max_points, replace=False)]
-    lo, hi = setup.foci.bounds
     aspect = (hi[1] - lo[1]) / max(hi[0] - lo[0], 1e-9)
-    fig, ax = plt.subplots(figsize=(8.0, max(3.0, min(8.0, 8.0 * aspect)) + 0.8), dpi=80)
-    ax.scatter(pts[:, 0], pts[:, 1], s=1.0, c="0.45", linewidths=0, rasterized=True,
+    fig, ax = plt.subplots(figsize=(6.5, max(2.5, min(6.5, 6.5 * aspect))), dpi=80)
+    ax.scatter(pts[:, 0], pts[:, 1], s=1.5, c="0.45", linewidths=0, rasterized=True,
                label="Gaussians near body height")
     extra = iter(_EXTRA_COLOURS)
     for r in rows:
         poses = np.asarray(r["poses"], dtype=np.float64).reshape(-1, 4)
-        if len(poses) == 0:
-            continue
         colour = COLOURS.get(r["method"]) or next(extra, "k")
+        if len(poses) == 0:
+            ax.plot([], [], " ", label=f"{r['method']} ({r['code']}, no path)")
+            continue
         style = "-" if r["success"] else ":"
         label = f"{r['method']} ({'ok' if r['success'] else r['code']}, " \
                 f"clear. {_fmt(r['min_clearance_m'], 2)} m)"
@@ -714,7 +733,7 @@ def plot_scene(path: str | Path, setup: SceneSetup, rows: Sequence[dict], title:
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title(title, fontsize=9)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=2, fontsize=7, frameon=False)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False)
     fig.savefig(path, bbox_inches="tight")
     plt.close(fig)
 
@@ -724,10 +743,11 @@ def _query_rows(rows: Sequence[dict], scene: str, query: int) -> list[dict]:
 
 
 def pick_examples(rows: Sequence[dict], scene: str) -> list[tuple[str, int]]:
-    """Queries to plot for a scene: ``[("example", q), ("foci_fail", q)?]``.
+    """Queries to plot for a scene: ``[("example", q), ("foci_fail", q)?, ("fixed_fail", q)?]``.
 
     The example is the query (among those with the most methods run) where FOCI succeeded and
-    the most other methods differ from it; the failure plot is FOCI's first failure, if any.
+    the most other methods differ from it; then FOCI's first failure and the first query FOCI
+    solved but the fixed-orientation variant did not, if any.
     """
     queries = sorted({r["query"] for r in rows if r["scene"] == scene})
     if not queries:
@@ -744,20 +764,42 @@ def pick_examples(rows: Sequence[dict], scene: str) -> list[tuple[str, int]]:
     fail = [r["query"] for r in rows if r["scene"] == scene and r["method"] == "foci" and not r["success"]]
     if fail:
         out.append(("foci_fail", min(fail)))
+    ok = {r["query"] for r in rows if r["scene"] == scene and r["method"] == "foci" and r["success"]}
+    fixed_fail = [r for r in rows if r["scene"] == scene and r["method"] == "fixed_orientation"
+                  and not r["success"] and r["query"] in ok and r["poses"]
+                  and r["min_clearance_m"] is not None and math.isfinite(r["min_clearance_m"])]
+    if fixed_fail:
+        out.append(("fixed_fail", min(fixed_fail, key=lambda r: r["min_clearance_m"])["query"]))
     return out
 
 
 def write_plots(report_dir: str | Path, rows: Sequence[dict], setups: dict[str, SceneSetup]) -> list[Path]:
-    """``eval_<scene>.png`` (and ``eval_<scene>_foci_fail.png``) in ``report_dir``."""
+    """``eval_<scene>.png`` in ``report_dir``, plus ``eval_<scene>_foci_fail.png`` (FOCI's first
+    failure) and ``eval_<scene>_fixed_fail.png`` (a close-up of the worst fixed-orientation
+    collision on a query FOCI solved) where there are such queries."""
     d = Path(report_dir)
     d.mkdir(parents=True, exist_ok=True)
     written = []
     for scene, setup in setups.items():
+        tag = "".join(c if c.isalnum() or c in "-_" else "_" for c in scene)
         for kind, q in pick_examples(rows, scene):
             qr = _query_rows(rows, scene, q)
-            name = f"eval_{scene}.png" if kind == "example" else f"eval_{scene}_foci_fail.png"
-            plot_scene(d / name, setup, qr, title=f"{scene}, query {q}" +
-                       (" (a FOCI failure)" if kind == "foci_fail" else ""))
+            if kind == "fixed_fail":
+                # close-up of where the fixed-orientation body collides, next to FOCI's pass
+                qr = [r for r in qr if r["method"] in ("foci", "fixed_orientation")]
+                fixed = next(r for r in qr if r["method"] == "fixed_orientation")
+                rep = setup.checker.check(densify(np.asarray(fixed["poses"]), CHECK_SPACING_M,
+                                                  CHECK_SPACING_RAD))
+                c = rep.worst_pose[:2]
+                name = f"eval_{tag}_fixed_fail.png"
+                plot_scene(d / name, setup, qr, box_every_m=0.25, view=(c - 1.5, c + 1.5),
+                           title=f"{scene}, query {q}: fixed orientation collides "
+                                 f"({rep.min_clearance_m:.3f} m at x = {c[0]:.2f}, y = {c[1]:.2f}); "
+                                 f"FOCI passes")
+            else:
+                name = f"eval_{tag}.png" if kind == "example" else f"eval_{tag}_foci_fail.png"
+                plot_scene(d / name, setup, qr, title=f"{scene}, query {q}" +
+                           (" (a FOCI failure)" if kind == "foci_fail" else ""))
             written.append(d / name)
     return written
 
@@ -792,8 +834,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--long-per-scene", type=int, default=None, metavar="K",
                    help=f"fixed RRT* budgets run on the first K queries per scene (default "
                    f"{DEFAULT_LONG_PER_SCENE}; --quick: all); -1 = all")
-    p.add_argument("--quick", action="store_true", help="3-query suite (1 corridor + 2 pillars), RRT* same + 2 s")
+    p.add_argument("--quick", action="store_true",
+                   help="3-query suite (1 corridor + 2 pillars), RRT* same + 2 s")
     p.add_argument("--config", help="parameter YAML (default: config/planner.yaml)")
+    p.add_argument("--from-json", metavar="FILE", help="do not plan: print the tables of (and, with "
+                   "--report, plot) the rows of an earlier --json file; SCENES name the PLYs it used")
     return p
 
 
@@ -806,6 +851,8 @@ def eval_cli(argv: Sequence[str] | None = None) -> int:
     def log(s: str) -> None:
         print(s, file=sys.stderr, flush=True)
 
+    if args.from_json:
+        return _replay(args, log)
     try:
         cfg = load_config(args.config or default_config_path())
         budgets = parse_budgets(args.rrt_budgets or (["same", "2"] if args.quick else ["same", "60"]))
@@ -817,7 +864,7 @@ def eval_cli(argv: Sequence[str] | None = None) -> int:
         specs = []
         for name in names:
             scene, built = resolve_scene(cfg, name)
-            label = name if built is not None else Path(name).stem
+            label = name if built is not None else Path(name).name  # "x.ply" never clashes
             if args.queries is not None:
                 n = args.queries
             elif built is None:
@@ -832,6 +879,18 @@ def eval_cli(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError, RuntimeError) as exc:
         print(f"foci eval: error: {exc}", file=sys.stderr)
         return 2
+    _print_tables(rows)
+    _print_meta(meta)
+    if args.json:
+        Path(args.json).write_text(json.dumps(_json_ready(rows)))
+    if args.report:
+        for p in write_plots(args.report, rows, setups):
+            log(f"wrote {p}")
+    return 0
+
+
+def _print_tables(rows: Sequence[dict]) -> None:
+    """The summary table, the paired comparison and FOCI's failures, on stdout."""
     summary = summarize(rows)
     print(markdown_table(summary))
     print()
@@ -843,15 +902,36 @@ def eval_cli(argv: Sequence[str] | None = None) -> int:
         others = ", ".join(f"{m} {'ok' if ok else 'failed'}" for m, ok in f["others"].items())
         print(f"  {f['scene']} q{f['query']}: {f['code']}: {f['message']} "
               f"(clearance {_fmt(f['min_clearance_m'], 3)} m, {f['solve_time_s']:.2f} s; {others})")
+
+
+def _print_meta(meta: dict) -> None:
+    """Versions, load and wall times of a run, on stdout."""
     print()
     print(f"OMPL: {meta['ompl'] or meta['ompl_error']}; git {meta['git']}; {meta['cpu_count']} CPUs, "
           f"load average {meta['load_average']['start'][0]:.2f} at start, "
           f"{meta['load_average']['end'][0]:.2f} at end")
     print("time per method [s]: " + ", ".join(f"{m} {t:.1f}" for m, t in meta["method_time_s"].items()))
     print(f"total wall time {meta['wall_time_s']:.1f} s")
-    if args.json:
-        Path(args.json).write_text(json.dumps(_json_ready(rows)))
-    if args.report:
-        for p in write_plots(args.report, rows, setups):
-            log(f"wrote {p}")
+
+
+def _replay(args: argparse.Namespace, log: Callable[[str], None]) -> int:
+    """``--from-json``: tables (and plots) of an earlier run's rows, without planning."""
+    from .cli import resolve_scene
+    try:
+        rows = json.loads(Path(args.from_json).read_text())
+        if not isinstance(rows, list):
+            raise ValueError(f"{args.from_json}: expected a JSON list of rows")
+        _print_tables(rows)
+        if args.report:
+            cfg = load_config(args.config or default_config_path())
+            paths = {Path(p).name: p for p in args.scenes}
+            setups = {}
+            for name in dict.fromkeys(r["scene"] for r in rows):
+                scene, _ = resolve_scene(cfg, paths.get(name, name))
+                setups[name] = setup_scene(name, scene, cfg)
+            for p in write_plots(args.report, rows, setups):
+                log(f"wrote {p}")
+    except (ValueError, OSError, RuntimeError, KeyError) as exc:
+        print(f"foci eval: error: {exc}", file=sys.stderr)
+        return 2
     return 0

@@ -1,0 +1,115 @@
+"""``foci eval --quick``: table columns, JSON rows, and every success re-checked independently."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from foci_ros import evaluation as ev
+from foci_ros import scenes
+from foci_ros.check import ClearanceChecker, densify
+from foci_ros.config import FociConfig
+from foci_ros.robot import anymal
+
+ROW_KEYS = {"scene", "method", "query", "start", "goal", "success", "solve_time_s",
+            "path_length_m", "min_clearance_m", "max_yaw_rate_rps", "code", "message", "poses",
+            "path_length_rel", "goal_error_m", "claimed_success"}
+TABLE_COLUMNS = ["scene", "method", "success", "solve time [s] (median)", "RRT* first solution [s]",
+                 "path length / scene diagonal", "min safety distance [m]", "max yaw rate [rad/s]"]
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    """Run ``foci eval --quick`` once (1 corridor + 2 pillars queries, RRT* same + 2 s)."""
+    out = tmp_path_factory.mktemp("eval")
+    import contextlib
+    import io
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = ev.eval_cli(["--quick", "--json", str(out / "eval.json"), "--report", str(out)])
+    return rc, buf.getvalue(), json.loads((out / "eval.json").read_text()), out
+
+
+def test_quick_cli_table_and_json(quick_run):
+    rc, stdout, rows, out = quick_run
+    assert rc == 0
+    header = next(line for line in stdout.splitlines() if line.startswith("| scene |"))
+    assert [c.strip() for c in header.strip("|").split("|")] == TABLE_COLUMNS
+    assert "total wall time" in stdout
+    assert isinstance(rows, list)
+    methods = {"foci", "fixed_orientation", "astar", "rrtstar_same", "rrtstar_2s"}
+    assert {r["method"] for r in rows} == methods
+    assert len(rows) == 3 * len(methods)
+    assert {(r["scene"], r["query"]) for r in rows} == {("corridor", 0), ("pillars", 0), ("pillars", 1)}
+    for r in rows:
+        assert ROW_KEYS <= set(r), ROW_KEYS - set(r)
+        assert isinstance(r["success"], bool)
+        assert r["solve_time_s"] >= 0
+        if r["success"]:
+            assert r["claimed_success"]
+            assert r["min_clearance_m"] > 0 and r["path_length_m"] > 0
+    # the re-check below is only meaningful with successes of the optimiser and of A*
+    for m in ("foci", "astar"):
+        assert any(r["success"] for r in rows if r["method"] == m), m
+    assert (out / "eval_corridor.png").stat().st_size < 200_000
+    assert (out / "eval_pillars.png").stat().st_size < 200_000
+
+
+def test_successes_pass_an_independent_recheck(quick_run):
+    """Re-check every successful path with a fresh checker built here, not the evaluation's."""
+    _, _, rows, _ = quick_run
+    cfg = FociConfig()
+    checkers = {}
+    for name in ("corridor", "pillars"):
+        sc = scenes.build(name).scene
+        checkers[name] = ClearanceChecker(sc, anymal(), sigma_extent=cfg.check.sigma_extent,
+                                          min_opacity=cfg.scene.min_opacity,
+                                          min_clearance=cfg.check.min_clearance)
+    n_checked = 0
+    for r in rows:
+        if not r["success"]:
+            continue
+        poses = np.asarray(r["poses"], dtype=np.float64)
+        assert poses.ndim == 2 and poses.shape[1] == 4 and len(poses) >= 2
+        np.testing.assert_allclose(poses[0, :2], r["start"][:2], atol=1e-3)
+        assert np.hypot(*(poses[-1, :2] - np.asarray(r["goal"][:2]))) <= ev.GOAL_TOLERANCE_M
+        assert np.allclose(poses[:, 2], cfg.robot.planning_height)
+        rep = checkers[r["scene"]].check(densify(poses, 0.05, math.radians(3)))
+        assert rep.collision_free, (r["scene"], r["query"], r["method"], rep.min_clearance_m)
+        assert rep.min_clearance_m == pytest.approx(r["min_clearance_m"], abs=2e-3)
+        n_checked += 1
+    assert n_checked >= 4
+
+
+def test_queries_are_free_far_apart_and_through_the_door():
+    cfg = FociConfig()
+    setup = ev.setup_scene("corridor", scenes.build("corridor").scene, cfg)
+    qs = ev.sample_queries(setup, 4, seed=3)
+    assert len(qs) == 4
+    again = ev.sample_queries(setup, 4, seed=3)
+    for a, b in zip(qs, again):
+        np.testing.assert_array_equal(a.start, b.start)
+        np.testing.assert_array_equal(a.goal, b.goal)
+    for q in qs:
+        assert np.hypot(*(q.goal[:2] - q.start[:2])) >= ev.MIN_QUERY_DISTANCE_M
+        assert q.start[0] * q.goal[0] < 0  # opposite sides of the cross wall at x = 0
+        for p in (q.start, q.goal):
+            assert p[2] == cfg.robot.planning_height
+            assert setup.checker.check(p[None]).min_clearance_m >= ev.POSE_MARGIN_M
+    # the fixed-orientation planner is judged with the same (real) body box
+    np.testing.assert_allclose(setup.fixed.checker.box_half, [0.5, 0.25, 0.15])
+    assert setup.fixed.robot.n_gaussians == 1
+
+
+def test_yaw_rate_at_nominal_speed_and_budget_parsing():
+    # 1 m straight while turning 0.5 rad at 0.7 m/s -> 0.35 rad/s
+    poses = np.array([[0, 0, 0.55, 0.0], [1, 0, 0.55, 0.5], [2, 0, 0.55, 0.5]])
+    assert ev.yaw_rate_at_speed(poses, 0.7) == pytest.approx(0.35)
+    assert ev.yaw_rate_at_speed(np.array([[0, 0, 0.55, 0], [0, 0, 0.55, 1.0]]), 0.7) == math.inf
+    assert ev.parse_budgets(["same", "60"]) == ["same", 60.0]
+    assert ev.rrt_method_name("same") == "rrtstar_same"
+    assert ev.rrt_method_name(60.0) == "rrtstar_60s"
+    with pytest.raises(ValueError):
+        ev.parse_budgets(["-1"])
