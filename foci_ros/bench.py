@@ -506,11 +506,14 @@ def bench_plan(label: str, gscene, start: np.ndarray, goal: np.ndarray, *, devic
         rec["eval_fraction"] = rec["eval_total_s"] / rec["solve_time_s"]
     if rec["solve_time_s"] and rec["ipopt_iterations"]:
         rec["solve_time_per_iter_s"] = rec["solve_time_s"] / rec["ipopt_iterations"]
-    pairs = len(pts) * planner.robot.n_gaussians * len(planner.scene)
+    # brute force over exactly the Gaussians of the culled field (legged robots leave the
+    # terrain below collision.step_height out of the cost): this measures the cut alone
+    mask = planner.field_mask
+    pairs = len(pts) * planner.robot.n_gaussians * int(mask.sum())
     if brute_check is None:
         brute_check = device != "cpu" or pairs <= BRUTE_PAIR_BUDGET_CPU
     if brute_check:
-        brute = OverlapField(planner.scene.means, planner.scene.covariances, planner.robot,
+        brute = OverlapField(planner.scene.means[mask], planner.scene.covariances[mask], planner.robot,
                              brute_force=True, device=device)
         err = relative_error(planner.overlap, brute, pts)
         rec.update(rel_err_vs_brute=err["max"], rel_err_value=err["value"],
