@@ -339,6 +339,8 @@ class OverlapField:
     def _outputs(self, n_points: int):
         wp = _kernels()["wp"]
         if n_points not in self._buffers:
+            if len(self._buffers) >= 16:  # bounded: drop the oldest buffers
+                self._buffers.pop(next(iter(self._buffers)))
             self._buffers[n_points] = (
                 wp.zeros((n_points, 4), dtype=wp.float64, device=self.device),  # points
                 wp.zeros(n_points, dtype=wp.float64, device=self.device),

@@ -19,6 +19,7 @@ the start, goal and time scale as NLP parameters.
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -166,10 +167,14 @@ class ProblemShape:
 class TrajectoryOptimizer:
     """Builds (once per shape) and solves the FOCI NLP for one scene's overlap field."""
 
+    #: solvers kept (H and K are bucketed by the planner, so few shapes occur)
+    MAX_CACHED_SOLVERS = 12
+
     def __init__(self, overlap: OverlapField, config: FociConfig) -> None:
         self.overlap = overlap
         self.config = config
-        self._solvers: dict[tuple, tuple] = {}
+        #: built solvers by shape, least recently used first (bounded: each holds IPOPT + CasADi)
+        self._solvers: "OrderedDict[tuple, tuple]" = OrderedDict()
         #: polled after every IPOPT iteration; return True to stop the solve (User_Requested_Stop)
         self.should_stop = lambda: False
 
@@ -252,8 +257,12 @@ class TrajectoryOptimizer:
     def solver_for(self, shape: ProblemShape):
         """The cached solver tuple for a shape (built on first use)."""
         key = (shape.n_control, shape.n_samples, shape.legged, shape.freeze_yaw)
-        if key not in self._solvers:
+        if key in self._solvers:
+            self._solvers.move_to_end(key)
+        else:
             self._solvers[key] = self._build(shape)
+            while len(self._solvers) > self.MAX_CACHED_SOLVERS:
+                self._solvers.popitem(last=False)
         return self._solvers[key]
 
     # ------------------------------------------------------------------ solve

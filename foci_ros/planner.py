@@ -150,8 +150,9 @@ class Planner:
         """(H, K) for a guess of ``length`` metres turning ``yaw_change`` rad in total."""
         tc = self.config.trajectory
         extent = max(length / tc.control_point_spacing, yaw_change / 0.5)  # 0.5 rad per segment
-        h = tc.control_points or int(np.clip(math.ceil(extent) + 4, 6, 80))
-        k = tc.samples or int(max(tc.min_samples, math.ceil(length / tc.sample_spacing)))
+        # rounded up to buckets so that few distinct NLP shapes (cached solvers) occur
+        h = tc.control_points or int(np.clip(4 * math.ceil((math.ceil(extent) + 4) / 4), 8, 80))
+        k = tc.samples or int(16 * math.ceil(max(tc.min_samples, length / tc.sample_spacing) / 16))
         return h, k
 
     def _duration(self, length: float, yaw_change: float) -> float:

@@ -93,8 +93,8 @@ def run_soak(n_goals: int, scene: str = "pillars", seed: int = 0, start_node: bo
             else:
                 with cv:
                     cv.wait_for(lambda: key in answers, answer_timeout)
-            if proc is not None and i in (min(9, n_goals - 1), n_goals - 1):
-                rss.append(psutil.Process(proc.pid).memory_info().rss / 2**20)
+            if proc is not None and (i == min(9, n_goals - 1) or (i + 1) % 50 == 0 or i == n_goals - 1):
+                rss.append((i + 1, psutil.Process(proc.pid).memory_info().rss / 2**20))
         with cv:
             cv.wait_for(lambda: all(k in answers for k, _ in sent), answer_timeout)
         time.sleep(1.0)
@@ -127,8 +127,8 @@ def run_soak(n_goals: int, scene: str = "pillars", seed: int = 0, start_node: bo
             "unanswered": len(unanswered), "codes": codes, "stale_paths": stale,
             "unmatched_paths": unmatched, "colliding_paths": colliding,
             "none_without_path": len(none_keys - matched), "min_clearance_m": float(min_clear),
-            "node_alive": alive, "rss_mb": rss,
-            "rss_growth_mb": (rss[-1] - rss[0]) if len(rss) == 2 else None})
+            "node_alive": alive, "rss_mb_by_goal": rss,
+            "rss_growth_mb": (rss[-1][1] - rss[0][1]) if len(rss) >= 2 else None})
     finally:
         client.close()
         if proc is not None:
