@@ -268,7 +268,8 @@ def validate(spec: ParamSpec, value: Any) -> Any:
     elif spec.type is str:
         if not isinstance(value, str):
             raise ConfigError(f"{name}: expected a string, got {value!r}")
-        if spec.choices and value not in spec.choices:
+        if spec.choices and value not in spec.choices and not (
+                "cuda" in spec.choices and value.startswith("cuda:") and value[5:].isdigit()):
             raise ConfigError(f"{name}: must be one of {list(spec.choices)}, got '{value}'")
         return value
     elif spec.type is list:
