@@ -254,6 +254,10 @@ class TrajectoryOptimizer:
         terms = ca.Function("terms", [ca.vec(q), p], [collision, jerk_cost, goal_cost])
         return solver, (cb, stop), terms, np.array(lbg), np.array(ubg)
 
+    def clear_cache(self) -> None:
+        """Forget every built solver (after a change of limits, tolerances or IPOPT options)."""
+        self._solvers.clear()
+
     def solver_for(self, shape: ProblemShape):
         """The cached solver tuple for a shape (built on first use)."""
         key = (shape.n_control, shape.n_samples, shape.legged, shape.freeze_yaw)

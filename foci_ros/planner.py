@@ -142,6 +142,15 @@ class Planner:
         self.bounds = (np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64))
 
     # ------------------------------------------------------------------ helpers
+    def update_config(self, config: FociConfig) -> None:
+        """Apply parameters that need no new scene structures (limits, weights, IPOPT, goal...).
+
+        Cached solvers are dropped: limits and IPOPT options are part of a built NLP.
+        """
+        self.config = config
+        self.optimizer.config = config
+        self.optimizer.clear_cache()
+
     def cancel(self) -> None:
         """Ask a running :meth:`plan` to stop at its next cost evaluation."""
         self._cancel.set()

@@ -50,8 +50,10 @@ class Harness:
             self.cv.notify_all()
 
     def send(self, x, y, yaw, frame="map", z=0.0):
+        """Publish a goal; returns its stamp key as the node echoes it ("sec.nanosec")."""
         msg = make_pose_stamped(x, y, z, yaw, frame, self.client.get_clock().now().to_msg())
         self.goal_pub.publish(msg)
+        return f"{msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d}"
 
     def wait_paths(self, n, timeout=60.0):
         with self.cv:
@@ -170,6 +172,7 @@ def _set(harness, name, value):
     deadline = time.time() + 30
     while not fut.done() and time.time() < deadline:
         time.sleep(0.05)
+    assert fut.done(), f"no answer from the parameter service for {name} within 30 s"
     return fut.result().results[0]
 
 
@@ -198,12 +201,13 @@ def test_planted_colliding_trajectory_is_never_published(harness):
     try:
         assert _set(harness, "weights.collision", 0.0).successful
         harness.paths.clear()
-        harness.send(1.5, 0.0, math.pi / 2)
+        key = harness.send(1.5, 0.0, math.pi / 2)
         deadline = time.time() + 90
-        while not any("goal_code" in a for a in answers) and time.time() < deadline:
+        while not any(a.get("goal_stamp") == key for a in answers) and time.time() < deadline:
             time.sleep(0.1)
-        answer = [a for a in answers if "goal_code" in a][-1]
-        time.sleep(0.5)
+        answer = [a for a in answers if a.get("goal_stamp") == key][-1]
+        if answer["goal_code"] == "NONE":
+            harness.wait_paths(1, 10.0)
         if harness.paths:  # the retry may only publish a path that passes the check
             arr = path_array(harness.paths[-1])
             checker = ClearanceChecker(harness.node.planner.scene, harness.node.planner.robot)
@@ -213,5 +217,5 @@ def test_planted_colliding_trajectory_is_never_published(harness):
             assert answer["goal_code"] in ("NO_VALID_PATH", "TIMEOUT"), answer
             assert "clearance" in answer["goal_message"]
     finally:
-        harness.client.destroy_subscription(sub)
         assert _set(harness, "weights.collision", 40.0).successful
+        harness.client.destroy_subscription(sub)

@@ -185,9 +185,7 @@ class PlannerNode(Node):
             with self._lock:
                 self.config = new_cfg
                 if self.planner is not None:
-                    self.planner.config = new_cfg
-                    self.planner.optimizer.config = new_cfg
-                    self.planner.optimizer._solvers.clear()  # limits/IPOPT options are baked in
+                    self.planner.update_config(new_cfg)
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ inputs
