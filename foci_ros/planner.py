@@ -262,7 +262,7 @@ class Planner:
             try:
                 sol = self.optimizer.solve(guess_control, start, goal_u, duration, n_samples=n_samples,
                                            collision_weight=weight)
-            except RuntimeError as exc:  # CasADi reports errors raised inside callbacks so
+            except RuntimeError as exc:  # CasADi wraps any error raised inside a callback
                 return fail("UNKNOWN", f"solver error: {exc}")
             if self._cancel.is_set():
                 return fail("CANCELED", "canceled by a newer request")
