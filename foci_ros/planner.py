@@ -107,6 +107,8 @@ class Planner:
         self.config = config or FociConfig()
         cfg = self.config
         self._cancel = threading.Event()
+        #: per attempt of the last plan: (H, K, collision weight, IPOPT status, iterations, verdict)
+        self.attempt_log: list[tuple] = []
         self.robot = robot or load_robot(cfg.robot.model_file)
         t0 = time.perf_counter()
         keep = scene.opacities >= cfg.scene.min_opacity
@@ -196,7 +198,7 @@ class Planner:
         ``success=True`` for a path that fails the independent clearance check.
         """
         self._cancel.clear()
-        self.attempt_log: list[tuple] = []
+        self.attempt_log = []
         t_total = time.perf_counter()
         cfg = self.config
         start = np.asarray(start, dtype=np.float64).reshape(-1)
