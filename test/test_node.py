@@ -219,3 +219,47 @@ def test_planted_colliding_trajectory_is_never_published(harness):
     finally:
         assert _set(harness, "weights.collision", 40.0).successful
         harness.client.destroy_subscription(sub)
+
+
+def test_markers_and_initialpose_start(harness):
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from rclpy.qos import DurabilityPolicy
+    from visualization_msgs.msg import MarkerArray
+
+    from foci_ros.ros.conversions import make_pose_with_cov
+
+    markers = []
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    sub = harness.client.create_subscription(MarkerArray, "plan_markers", markers.append, latched)
+    init_pub = harness.client.create_publisher(PoseWithCovarianceStamped, "initialpose", 5)
+    try:
+        deadline = time.time() + 10
+        while init_pub.get_subscription_count() == 0 and time.time() < deadline:
+            time.sleep(0.05)
+        start = [-2.0, -1.0, 0.0, 0.3]  # without localization, initialpose is the start
+        init_pub.publish(make_pose_with_cov(*start, np.eye(6) * 0.01, "map",
+                                            harness.client.get_clock().now().to_msg()))
+        deadline = time.time() + 10
+        while harness.node._initialpose is None and time.time() < deadline:
+            time.sleep(0.05)
+        harness.paths.clear()
+        markers.clear()
+        harness.send(2.0, 1.0, 0.0)
+        paths = harness.wait_paths(1)
+        assert paths
+        arr = path_array(paths[0])
+        np.testing.assert_allclose(arr[0, :2], start[:2], atol=1e-3)
+        assert abs(arr[0, 3] - start[3]) < 1e-3
+        deadline = time.time() + 5
+        while not markers and time.time() < deadline:
+            time.sleep(0.05)
+        assert markers, "no plan_markers"
+        by_ns = {}
+        for m in markers[-1].markers:
+            by_ns.setdefault(m.ns, []).append(m)
+        assert {"robot", "plan", "astar_guess"} <= set(by_ns), set(by_ns)
+        assert len(by_ns["robot"]) % harness.node.planner.robot.n_gaussians == 0
+        assert all(m.header.frame_id == "map" for m in markers[-1].markers)
+    finally:  # entities are destroyed with the harness (not while the executor spins)
+        harness.node._initialpose = None  # later tests start from the scene default again
