@@ -101,6 +101,8 @@ planner:
       hessian_approximation: limited-memory
       # IPOPT mu_strategy. {monotone, adaptive}
       mu_strategy: adaptive
+      # IPOPT mu_oracle for the adaptive strategy (loqo: cheaper and fewer iterations here than quality-function). {loqo, probing, quality-function}
+      mu_oracle: loqo
       # IPOPT L-BFGS history length. [1, 500]
       limited_memory_max_history: 50
       # IPOPT print_level. [0, 12]

@@ -131,6 +131,9 @@ class IpoptConfig:
     hessian_approximation: str = param("limited-memory", "IPOPT hessian_approximation.",
                                        choices=("limited-memory",))
     mu_strategy: str = param("adaptive", "IPOPT mu_strategy.", choices=("monotone", "adaptive"))
+    mu_oracle: str = param("loqo", "IPOPT mu_oracle for the adaptive strategy (loqo: cheaper and fewer "
+                           "iterations here than quality-function).",
+                           choices=("loqo", "probing", "quality-function"))
     limited_memory_max_history: int = param(50, "IPOPT L-BFGS history length.", lo=1, hi=500)
     print_level: int = param(0, "IPOPT print_level.", lo=0, hi=12)
 

@@ -240,7 +240,7 @@ class TrajectoryOptimizer:
             "ipopt.acceptable_constr_viol_tol": ip.acceptable_constr_viol_tol,
             "ipopt.acceptable_obj_change_tol": ip.acceptable_obj_change_tol, "ipopt.linear_solver": ip.linear_solver,
             "ipopt.hessian_approximation": ip.hessian_approximation,
-            "ipopt.mu_strategy": ip.mu_strategy,
+            "ipopt.mu_strategy": ip.mu_strategy, "ipopt.mu_oracle": ip.mu_oracle,
             "ipopt.limited_memory_max_history": ip.limited_memory_max_history,
             "ipopt.print_level": ip.print_level, "print_time": False,
             "ipopt.sb": "yes", "ipopt.max_wall_time": cfg.planning.time_budget,
