@@ -16,28 +16,6 @@ import numpy as np
 from .config import ConfigError, FociConfig, default_config_path, load_config
 
 
-def resolve_scene(cfg: FociConfig, name_or_path: str | None = None):
-    """Load the configured scene: a built-in name or a PLY path.
-
-    Returns ``(GaussianScene, BuiltinScene | None)``; the second carries default start/goal.
-    Raises SplatError / ValueError with a clear message.
-    """
-    from . import scenes
-    from .splat import load_ply
-
-    sc = cfg.scene
-    src = name_or_path or sc.splat_path
-    if src in scenes.NAMES:
-        built = scenes.build(src, seed=sc.seed)
-        return built.scene, built
-    transform = np.asarray(sc.transform, dtype=np.float64).reshape(4, 4)
-    scene = load_ply(src, min_opacity=sc.min_opacity, max_scale=sc.max_scale,
-                     crop_min=np.asarray(sc.crop_min), crop_max=np.asarray(sc.crop_max),
-                     transform=transform, scale=sc.scale, default_sigma=sc.default_sigma,
-                     max_gaussians=sc.max_gaussians)
-    return scene, None
-
-
 def _pose(values, name: str) -> np.ndarray | None:
     if values is None:
         return None
@@ -49,6 +27,7 @@ def _pose(values, name: str) -> np.ndarray | None:
 
 def cmd_plan(args: argparse.Namespace) -> int:
     from .planner import Planner
+    from .scenes import load_configured
 
     overrides = {}
     if args.device:
@@ -56,7 +35,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if args.freeze_yaw:
         overrides["collision.freeze_yaw"] = True
     cfg = load_config(args.config or default_config_path(), overrides)
-    scene, built = resolve_scene(cfg, args.scene)
+    scene, built = load_configured(cfg.scene, args.scene)
     start = _pose(args.start, "start")
     goal = _pose(args.goal, "goal")
     if start is None or goal is None:

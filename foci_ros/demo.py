@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     from ament_index_python.packages import get_package_share_directory
 
     from .check import ClearanceChecker, densify
-    from .cli import resolve_scene
+    from .scenes import load_configured
     from .config import load_config
     from .plot import plot_plan
     from .robot import load_robot
@@ -173,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     params = Path(args.params or Path(get_package_share_directory("foci_ros")) / "config" / "planner.yaml")
     exe = installed_executable()
     cfg = load_config(params)
-    scene, built = resolve_scene(cfg)
+    scene, built = load_configured(cfg.scene)
     goal = built.goal if built is not None else None
     if goal is None:
         print("demo: the configured scene is a PLY without a default goal; use a built-in scene")

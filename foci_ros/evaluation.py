@@ -845,7 +845,7 @@ def build_parser() -> argparse.ArgumentParser:
 def eval_cli(argv: Sequence[str] | None = None) -> int:
     """``foci eval``: run the suite, print the table, write JSON / plots. Returns the exit code."""
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
-    from .cli import resolve_scene
+    from .scenes import load_configured
     from . import scenes as builtin
 
     def log(s: str) -> None:
@@ -863,7 +863,7 @@ def eval_cli(argv: Sequence[str] | None = None) -> int:
             long_k = None if args.long_per_scene < 0 else args.long_per_scene
         specs = []
         for name in names:
-            scene, built = resolve_scene(cfg, name)
+            scene, built = load_configured(cfg.scene, name)
             label = name if built is not None else Path(name).name  # "x.ply" never clashes
             if args.queries is not None:
                 n = args.queries
@@ -916,7 +916,7 @@ def _print_meta(meta: dict) -> None:
 
 def _replay(args: argparse.Namespace, log: Callable[[str], None]) -> int:
     """``--from-json``: tables (and plots) of an earlier run's rows, without planning."""
-    from .cli import resolve_scene
+    from .scenes import load_configured
     try:
         rows = json.loads(Path(args.from_json).read_text())
         if not isinstance(rows, list):
@@ -927,7 +927,7 @@ def _replay(args: argparse.Namespace, log: Callable[[str], None]) -> int:
             paths = {Path(p).name: p for p in args.scenes}
             setups = {}
             for name in dict.fromkeys(r["scene"] for r in rows):
-                scene, _ = resolve_scene(cfg, paths.get(name, name))
+                scene, _ = load_configured(cfg.scene, paths.get(name, name))
                 setups[name] = setup_scene(name, scene, cfg)
             for p in write_plots(args.report, rows, setups):
                 log(f"wrote {p}")

@@ -855,22 +855,6 @@ def localize_once(scene: Any, points: np.ndarray, init_xyzyaw: Sequence[float] |
 
 
 # ----------------------------------------------------------------------------- CLI
-def _load_scene(spec: str, seed: int, min_opacity: float) -> tuple[Any, np.ndarray | None]:
-    """A PLY path or a built-in scene name -> (scene, default init xyzyaw or None)."""
-    p = Path(spec)
-    if p.suffix.lower() == ".ply" or p.exists():
-        from foci_ros import splat
-
-        return splat.load_ply(p, min_opacity=min_opacity), None
-    from foci_ros import scenes
-
-    if spec not in scenes.NAMES:
-        raise ValueError(f"scene '{spec}' is neither a PLY file nor a built-in scene "
-                         f"({', '.join(scenes.NAMES)})")
-    built = scenes.build(spec, seed=seed)
-    return built.scene, np.asarray(built.start, dtype=np.float64)
-
-
 def localize_cli(argv: list[str] | None = None) -> int:
     """``foci localize SCENE SCAN [--init X Y Z YAW] [--json FILE] [--seed N]``.
 
@@ -905,7 +889,11 @@ def localize_cli(argv: list[str] | None = None) -> int:
             T[2, 3] = args.lidar_height
             cfg.lidar_to_base = tuple(T.reshape(-1).tolist())
         cfg.validate()
-        scene, start = _load_scene(args.scene, args.seed, cfg.min_opacity)
+        from .config import SceneConfig
+        from .scenes import load_configured
+
+        scene, built = load_configured(SceneConfig(seed=args.seed, min_opacity=cfg.min_opacity), args.scene)
+        start = None if built is None else np.asarray(built.start, dtype=np.float64)
         points = load_scan(args.scan)
         init = np.asarray(args.init if args.init is not None else
                           (start if start is not None else np.zeros(4)), dtype=np.float64)

@@ -44,7 +44,7 @@ def run_soak(n_goals: int, scene: str = "pillars", seed: int = 0, start_node: bo
 
     from .check import densify
     from .config import default_config_path, load_config
-    from .cli import resolve_scene
+    from .scenes import load_configured
     from .demo import (PlanClient, installed_executable, installed_setup_script, path_to_array,
                        require_localhost_env, start_planner, stop_planner)
     from .planner import Planner
@@ -52,7 +52,7 @@ def run_soak(n_goals: int, scene: str = "pillars", seed: int = 0, start_node: bo
     require_localhost_env()
     rng = np.random.default_rng(seed)
     cfg = load_config(default_config_path(), {"scene.splat_path": scene, "localization.enabled": False})
-    planner = Planner(resolve_scene(cfg)[0], cfg)  # for sampling goals and the independent check
+    planner = Planner(load_configured(cfg.scene)[0], cfg)  # for sampling goals and the independent check
     goals = free_poses(planner, n_goals, rng)
     proc = None
     log_dir = Path(log_dir or os.environ.get("ROS_LOG_DIR", "/tmp"))

@@ -138,11 +138,11 @@ class PlannerNode(Node):
     # ------------------------------------------------------------------ scene / planner
     def _load_scene(self, cfg: FociConfig) -> None:
         """Build scene, planner and localizer for ``cfg``; on failure nothing changes."""
-        from ..cli import resolve_scene
+        from ..scenes import load_configured
         from ..planner import Planner
 
         t0 = time.perf_counter()
-        scene, built = resolve_scene(cfg)
+        scene, built = load_configured(cfg.scene)
         planner = Planner(scene, cfg)
         localizer = self._make_localizer(planner.scene, cfg)
         with self._lock:
