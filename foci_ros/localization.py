@@ -134,6 +134,15 @@ class LocalizationConfig:
                                     lo=0.0, hi=180.0)
     deskew: bool = _p(False, "KISS-ICP motion compensation; needs per-point timestamps in update().")
 
+    @classmethod
+    def from_params(cls, params: Any, min_opacity: float) -> "LocalizationConfig":
+        """From the ROS-facing ``config.LocalizationParams`` (every field both have, by name) and
+        the scene's ``min_opacity``; the tuning-only fields keep their defaults."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        values = {f.name: getattr(params, f.name) for f in dataclasses.fields(params) if f.name in names}
+        values["lidar_to_base"] = tuple(values.get("lidar_to_base", _IDENTITY16))
+        return cls(**values, min_opacity=min_opacity)
+
     def validate(self) -> None:
         """Raise ValueError naming the first field whose value is out of range."""
         for f in dataclasses.fields(self):

@@ -518,3 +518,24 @@ def test_core_imports_without_open3d_or_kiss_icp():
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     assert hasattr(loc_mod, "MapLocalizer")
+
+
+def test_ros_parameters_and_core_config_share_their_defaults():
+    # config.LocalizationParams (the node's parameters) and LocalizationConfig (the core) hold the
+    # same fields: their defaults must agree, and from_params must carry every shared field over
+    import dataclasses
+
+    from foci_ros.config import LocalizationParams
+    from foci_ros.localization import LocalizationConfig
+
+    params, core = LocalizationParams(), LocalizationConfig()
+    core_names = {f.name for f in dataclasses.fields(core)}
+    shared = [f.name for f in dataclasses.fields(params) if f.name in core_names]
+    assert len(shared) >= 9
+    for name in shared:
+        assert tuple(getattr(params, name)) == tuple(getattr(core, name)) if name == "lidar_to_base" \
+            else getattr(params, name) == getattr(core, name), name
+    params.max_rmse = 0.05
+    params.lidar_to_base = [1.0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0.3, 0, 0, 0, 1]
+    made = LocalizationConfig.from_params(params, 0.2)
+    assert made.max_rmse == 0.05 and made.lidar_to_base[11] == 0.3 and made.min_opacity == 0.2

@@ -159,12 +159,7 @@ class PlannerNode(Node):
         except ImportError as exc:  # open3d / kiss-icp missing: plan without localization
             self.get_logger().warn(f"localization disabled: {exc}")
             return None
-        lc = cfg.localization
-        return MapLocalizer(scene, LocalizationConfig(
-            voxel_size=lc.voxel_size, min_range=lc.min_range, max_range=lc.max_range,
-            max_correspondence=lc.max_correspondence, max_iterations=lc.max_iterations,
-            min_fitness=lc.min_fitness, max_rmse=lc.max_rmse, use_odometry=lc.use_odometry,
-            lidar_to_base=tuple(lc.lidar_to_base), min_opacity=cfg.scene.min_opacity))
+        return MapLocalizer(scene, LocalizationConfig.from_params(cfg.localization, cfg.scene.min_opacity))
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         changes = {p.name: p.value for p in params if p.name in self._specs}
