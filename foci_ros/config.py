@@ -360,8 +360,8 @@ def render_parameter_file(config: FociConfig | None = None, node_name: str = "pl
 
     cfg = config or FociConfig()
     specs = parameter_specs()
-    lines = [f"# foci_ros parameters (generated from foci_ros/config.py; `foci config` rewrites it).",
-             f"# ros2 run foci_ros planner --ros-args --params-file config/planner.yaml",
+    lines = ["# foci_ros parameters (generated from foci_ros/config.py; `foci config` rewrites it).",
+             "# ros2 run foci_ros planner --ros-args --params-file config/planner.yaml",
              f"{node_name}:", "  ros__parameters:"]
     group = None
     for name, spec in specs.items():

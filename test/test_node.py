@@ -231,7 +231,7 @@ def test_markers_and_initialpose_start(harness):
     markers = []
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    sub = harness.client.create_subscription(MarkerArray, "plan_markers", markers.append, latched)
+    harness.client.create_subscription(MarkerArray, "plan_markers", markers.append, latched)
     init_pub = harness.client.create_publisher(PoseWithCovarianceStamped, "initialpose", 5)
     try:
         deadline = time.time() + 10

@@ -24,7 +24,6 @@ solve, and a result whose goal has been superseded is dropped, never published.
 """
 from __future__ import annotations
 
-import math
 import sys
 import threading
 import time
