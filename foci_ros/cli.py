@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ConfigError, FociConfig, default_config_path, load_config
+from .config import ConfigError, default_config_path, load_config
 
 
 def _pose(values, name: str) -> np.ndarray | None:
