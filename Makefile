@@ -2,7 +2,8 @@
 #
 #   make setup   Debian libs for open3d, .venv from requirements.txt, colcon build into install/
 #   make test    pytest on test/ (ROS on localhost only, private domain)
-#   make demo    python -m foci_ros.demo (installed planner + config/planner.yaml + a goal)
+#   make test-fast  the same without the tests marked slow (bench, eval, soak, colcon, planted collisions)
+#   make demo    python -m foci_ros.ros.demo (installed planner + config/planner.yaml + a goal)
 #   make bench   foci bench (the installed CLI); pass options with BENCH_ARGS="..."
 #   make clean   remove build/, install/, log/ and caches (keeps .venv; `make distclean` too)
 
@@ -37,7 +38,7 @@ ROS_ENV = unset ROS_STATIC_PEERS ROS_LOCALHOST_ONLY FASTRTPS_DEFAULT_PROFILES_FI
 	export ROS_LOG_DIR="$$(mktemp -d -t foci_ros_log.XXXXXX)"; \
 	source install/setup.bash;
 
-.PHONY: setup test demo bench clean distclean
+.PHONY: setup test test-fast demo bench clean distclean
 
 setup: $(DEBS_STAMP) $(VENV_STAMP) $(BUILD_STAMP)
 
@@ -72,8 +73,12 @@ test: setup
 	$(ROS_ENV) export ROS_PYTHON_CHECK_FIELDS=1; \
 	$(PY) -m pytest -q test/
 
+test-fast: setup
+	$(ROS_ENV) export ROS_PYTHON_CHECK_FIELDS=1; \
+	$(PY) -m pytest -q -m "not slow" test/
+
 demo: setup
-	$(ROS_ENV) $(PY) -m foci_ros.demo
+	$(ROS_ENV) $(PY) -m foci_ros.ros.demo
 
 bench: setup
 	$(ROS_ENV) install/lib/foci_ros/foci bench $(BENCH_ARGS)

@@ -9,7 +9,7 @@ PACKAGE_NAME = 'foci_ros'
 setup(
     name=PACKAGE_NAME,
     version='0.1.0',
-    packages=[PACKAGE_NAME, PACKAGE_NAME + '.ros'],
+    packages=[PACKAGE_NAME, PACKAGE_NAME + '.ros', PACKAGE_NAME + '.tools'],
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE_NAME]),
         ('share/' + PACKAGE_NAME, ['package.xml']),
@@ -25,7 +25,7 @@ setup(
     entry_points={
         'console_scripts': [
             'planner = foci_ros.ros.planner_node:main',
-            'foci = foci_ros.cli:main',
+            'foci = foci_ros.tools.cli:main',
         ],
     },
 )

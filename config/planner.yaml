@@ -1,6 +1,7 @@
 # foci_ros parameters (generated from foci_ros/config.py; `foci config` rewrites it).
 # ros2 run foci_ros planner --ros-args --params-file config/planner.yaml
-planner:
+# The root key /** matches the node under any name and namespace (e.g. -r __ns:=/anymal).
+/**:
   ros__parameters:
     scene:
       # Splat PLY path, or a built-in scene name (corridor, pillars, hall).
@@ -124,24 +125,44 @@ planner:
     localization:
       # Localize from LiDAR scans on 'points'.
       enabled: true
-      # Map and scan downsampling voxel, metres. [0.01, 10.0]
+      # Scan voxel subsampling for map ICP, and KISS-ICP's voxel size, metres. [0.01, 10.0]
       voxel_size: 0.25
-      # Ignore LiDAR returns closer than this, metres. [0.0, 100.0]
+      # Drop scan points closer than this to the lidar (robot body), metres. [0.0, 100.0]
       min_range: 0.5
-      # Ignore LiDAR returns farther than this, metres. [0.1, 1000.0]
+      # Drop scan points farther than this from the lidar, metres. [0.1, 1000.0]
       max_range: 30.0
-      # ICP correspondence distance, metres. [0.01, 10.0]
+      # ICP correspondence distance (also defines inliers), metres. [0.01, 10.0]
       max_correspondence: 0.5
-      # ICP iterations. [1, 1000]
+      # Maximum ICP iterations (per stage). [1, 1000]
       max_iterations: 30
-      # Gate: minimum ICP inlier fraction. [0.0, 1.0]
+      # Gate: inlier fraction of the scan must be >= this. [0.0, 1.0]
       min_fitness: 0.5
-      # Gate: maximum ICP inlier RMSE, metres. [0.0001, 10.0]
+      # Gate: inlier RMSE must be <= this, metres. [0.0, 10.0]
       max_rmse: 0.08
-      # KISS-ICP odometry between scans.
+      # KISS-ICP odometry between scans (else constant-velocity prediction).
       use_odometry: true
-      # Row-major 4x4 T_base_lidar (LiDAR pose in the base frame).
+      # Row-major 4x4 extrinsic T_base_lidar (LiDAR pose in the base frame).
       lidar_to_base: [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+      # Map target: ignore Gaussians with opacity below this. [0.0, 1.0]
+      min_opacity: 0.1
+      # Map target voxel subsampling (one Gaussian kept per voxel), metres; 0 keeps every Gaussian. [0.0, 5.0]
+      map_voxel_size: 0.1
+      # Map ICP: 'gauss_newton' (point-to-plane Gauss-Newton over an index built once) or 'open3d' (registration_icp, which rebuilds a KD-tree over the whole map on every call). {gauss_newton, open3d}
+      icp_method: gauss_newton
+      # Correspondence distances (metres, decreasing) of coarse ICP stages run while the pose is uncertain (first scan after a pose reset, after relocalize_after rejections). Empty: never.
+      coarse_correspondences: [2.0, 1.0]
+      # Consecutive rejected scans after which the coarse stages run, from the odometry prediction and from the last accepted pose. [1, 1000000]
+      relocalize_after: 3
+      # Reject scans with fewer points than this after filtering. [3, 10000000]
+      min_points: 100
+      # KISS-ICP registration convergence criterion (norm of the last ICP step); kiss-icp's 1e-4 doubles its time for no gain once the map ICP refines every scan. [1e-08, 1.0]
+      odom_convergence: 0.001
+      # Restart KISS-ICP when, while relocalizing, the accepted pose is farther than this from its prediction, metres. [0.0, 1000.0]
+      odom_reset_translation: 0.5
+      # Same, for the rotation between prediction and accepted pose, degrees. [0.0, 180.0]
+      odom_reset_rotation: 10.0
+      # KISS-ICP motion compensation; needs per-point timestamps.
+      deskew: false
     node:
       # Frame of goals, paths and the splat. (read-only)
       global_frame: map

@@ -274,6 +274,14 @@ def resolve_device(device: str) -> str:
     return device
 
 
+def cuda_device_names() -> list[str]:
+    """Names of Warp's CUDA devices (empty without a driver or GPU)."""
+    wp = _kernels()["wp"]
+    if not wp.is_cuda_available():
+        return []
+    return [str(wp.get_device(f"cuda:{i}").name) for i in range(wp.get_cuda_device_count())]
+
+
 @dataclass
 class EvalStats:
     """Counters of one OverlapField (for reports and benchmarks)."""
@@ -377,6 +385,31 @@ class OverlapField:
         self.stats.gradient_evaluations += int(gradient)
         self.stats.time_s += time.perf_counter() - t0
         return float(per_point.sum()), grad
+
+    def launch_time(self, points: np.ndarray, n_calls: int = 20) -> float:
+        """Minimum seconds of the bare kernel launch + device sync over ``n_calls`` calls (no
+        host copies or zeroing): separates the kernel from its host glue in benchmarks.
+
+        Args:
+            points: (K, 4) [x, y, z, yaw], metres / rad, map frame.
+        """
+        k = _kernels()
+        wp = k["wp"]
+        d_pts, d_val, d_grad = self._outputs(len(points))
+        d_pts.assign(np.ascontiguousarray(points, dtype=np.float64))
+        inputs = [d_pts, self._rmeans, self._rcovs, self._means, self._covs, self._half, self._r2,
+                  self._cell_start, self._items, self._origin, self._inv_h, self._dims,
+                  self.robot.n_gaussians, self.n_chunks, self.chunk, 1]
+        dim = len(points) * self.robot.n_gaussians * self.n_chunks
+        times = []
+        for i in range(n_calls + 1):
+            t0 = time.perf_counter()
+            wp.launch(k["overlap_value_grad"], dim=dim, inputs=inputs, outputs=[d_val, d_grad],
+                      device=self.device)
+            wp.synchronize_device(self.device)
+            if i:
+                times.append(time.perf_counter() - t0)
+        return float(np.min(times))
 
     def per_point(self, points: np.ndarray) -> np.ndarray:
         """(K,) overlap cost of each point separately (for reports and plots)."""

@@ -1,8 +1,9 @@
 """Every tunable parameter of foci_ros, with its default, description and valid range.
 
-This module is the one place defaults live. ``config/planner.yaml`` (a ROS 2 parameter file)
-mirrors them (a test checks), the ``foci`` CLI reads the same file, and the ROS node declares one
-ROS parameter per field below with a descriptor built from the same metadata.
+This module is where the defaults are declared. ``config/planner.yaml`` (a ROS 2 parameter file)
+and ``docs/parameters.md`` are generated from it (tests check both are current), the ``foci`` CLI
+reads the same file, and the ROS node declares one ROS parameter per field below with a
+descriptor built from the same metadata.
 
 Parameter names are ``group.field`` (e.g. ``limits.max_velocity``), which is how ROS 2 names
 nested YAML keys.
@@ -14,6 +15,8 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 
 class ConfigError(ValueError):
@@ -156,20 +159,68 @@ class PlanningConfig:
     weight_escalation: float = param(5.0, "Collision weight factor between attempts.", lo=1.0, hi=1000.0)
 
 
+_IDENTITY16 = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+
+
 @dataclass
-class LocalizationParams:
-    """LiDAR localization in the splat (KISS-ICP odometry + ICP against the Gaussian means)."""
+class LocalizationConfig:
+    """LiDAR localization in the splat (KISS-ICP odometry + point-to-plane ICP to the Gaussian means).
+
+    The one localization config: the node declares these as ``localization.*`` parameters and
+    :class:`foci_ros.localization.MapLocalizer` takes it as it is.
+    """
     enabled: bool = param(True, "Localize from LiDAR scans on 'points'.")
-    voxel_size: float = param(0.25, "Map and scan downsampling voxel, metres.", lo=0.01, hi=10.0)
-    min_range: float = param(0.5, "Ignore LiDAR returns closer than this, metres.", lo=0.0, hi=100.0)
-    max_range: float = param(30.0, "Ignore LiDAR returns farther than this, metres.", lo=0.1, hi=1000.0)
-    max_correspondence: float = param(0.5, "ICP correspondence distance, metres.", lo=0.01, hi=10.0)
-    max_iterations: int = param(30, "ICP iterations.", lo=1, hi=1000)
-    min_fitness: float = param(0.5, "Gate: minimum ICP inlier fraction.", lo=0.0, hi=1.0)
-    max_rmse: float = param(0.08, "Gate: maximum ICP inlier RMSE, metres.", lo=1e-4, hi=10.0)
-    use_odometry: bool = param(True, "KISS-ICP odometry between scans.")
-    lidar_to_base: list = param([1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0],
-                                "Row-major 4x4 T_base_lidar (LiDAR pose in the base frame).", length=16)
+    voxel_size: float = param(0.25, "Scan voxel subsampling for map ICP, and KISS-ICP's voxel size, metres.",
+                              lo=0.01, hi=10.0)
+    min_range: float = param(0.5, "Drop scan points closer than this to the lidar (robot body), metres.",
+                             lo=0.0, hi=100.0)
+    max_range: float = param(30.0, "Drop scan points farther than this from the lidar, metres.", lo=0.1, hi=1000.0)
+    max_correspondence: float = param(0.5, "ICP correspondence distance (also defines inliers), metres.",
+                                      lo=0.01, hi=10.0)
+    max_iterations: int = param(30, "Maximum ICP iterations (per stage).", lo=1, hi=1000)
+    min_fitness: float = param(0.5, "Gate: inlier fraction of the scan must be >= this.", lo=0.0, hi=1.0)
+    max_rmse: float = param(0.08, "Gate: inlier RMSE must be <= this, metres.", lo=0.0, hi=10.0)
+    use_odometry: bool = param(True, "KISS-ICP odometry between scans (else constant-velocity prediction).")
+    lidar_to_base: list = param(_IDENTITY16, "Row-major 4x4 extrinsic T_base_lidar (LiDAR pose in the base "
+                                "frame).", length=16)
+    min_opacity: float = param(0.1, "Map target: ignore Gaussians with opacity below this.", lo=0.0, hi=1.0)
+    map_voxel_size: float = param(0.1, "Map target voxel subsampling (one Gaussian kept per voxel), metres; "
+                                  "0 keeps every Gaussian.", lo=0.0, hi=5.0)
+    icp_method: str = param("gauss_newton", "Map ICP: 'gauss_newton' (point-to-plane Gauss-Newton over an "
+                            "index built once) or 'open3d' (registration_icp, which rebuilds a KD-tree over "
+                            "the whole map on every call).", choices=("gauss_newton", "open3d"))
+    coarse_correspondences: list = param([2.0, 1.0], "Correspondence distances (metres, decreasing) of coarse "
+                                         "ICP stages run while the pose is uncertain (first scan after a pose "
+                                         "reset, after relocalize_after rejections). Empty: never.")
+    relocalize_after: int = param(3, "Consecutive rejected scans after which the coarse stages run, from the "
+                                  "odometry prediction and from the last accepted pose.", lo=1, hi=10**6)
+    min_points: int = param(100, "Reject scans with fewer points than this after filtering.", lo=3, hi=10**7)
+    odom_convergence: float = param(1e-3, "KISS-ICP registration convergence criterion (norm of the last ICP "
+                                    "step); kiss-icp's 1e-4 doubles its time for no gain once the map ICP "
+                                    "refines every scan.", lo=1e-8, hi=1.0)
+    odom_reset_translation: float = param(0.5, "Restart KISS-ICP when, while relocalizing, the accepted pose is "
+                                          "farther than this from its prediction, metres.", lo=0.0, hi=1e3)
+    odom_reset_rotation: float = param(10.0, "Same, for the rotation between prediction and accepted pose, "
+                                       "degrees.", lo=0.0, hi=180.0)
+    deskew: bool = param(False, "KISS-ICP motion compensation; needs per-point timestamps.")
+
+    def validate(self) -> None:
+        """Check every field and the cross-field rules; raises ConfigError naming the field."""
+        _validate_group("localization", self)
+        if any(v <= 0 for v in self.coarse_correspondences):
+            raise ConfigError(f"localization.coarse_correspondences: expected positive distances, "
+                              f"got {self.coarse_correspondences!r}")
+        if self.min_range >= self.max_range:
+            raise ConfigError(f"localization.min_range ({self.min_range}) must be < max_range ({self.max_range})")
+        T = self.T_base_lidar()
+        R = T[:3, :3]
+        if not (np.allclose(R @ R.T, np.eye(3), atol=1e-5) and np.allclose(T[3], [0, 0, 0, 1])
+                and np.linalg.det(R) > 0):
+            raise ConfigError("localization.lidar_to_base is not a rigid transform (rotation + translation)")
+
+    def T_base_lidar(self) -> np.ndarray:
+        """The extrinsic as a (4, 4) float64 array (lidar -> base)."""
+        return np.asarray(self.lidar_to_base, dtype=np.float64).reshape(4, 4).copy()
 
 
 @dataclass
@@ -198,7 +249,7 @@ class FociConfig:
     ipopt: IpoptConfig = field(default_factory=IpoptConfig)
     check: CheckConfig = field(default_factory=CheckConfig)
     planning: PlanningConfig = field(default_factory=PlanningConfig)
-    localization: LocalizationParams = field(default_factory=LocalizationParams)
+    localization: LocalizationConfig = field(default_factory=LocalizationConfig)
     node: NodeParams = field(default_factory=NodeParams)
 
     # ------------------------------------------------------------------ flat views
@@ -220,6 +271,10 @@ class FociConfig:
                                            for g in dataclasses.fields(self)})
         for k, v in values.items():
             new.set(k, v)
+        for g in dataclasses.fields(new):  # cross-field rules of a group
+            check = getattr(getattr(new, g.name), "validate", None)
+            if check is not None:
+                check()
         return new
 
 
@@ -292,6 +347,13 @@ def validate(spec: ParamSpec, value: Any) -> Any:
     return value
 
 
+def _validate_group(group: str, obj: Any) -> None:
+    """Validate (and coerce in place) every field of one group dataclass by its spec."""
+    specs = parameter_specs()
+    for f in dataclasses.fields(obj):
+        setattr(obj, f.name, validate(specs[f"{group}.{f.name}"], getattr(obj, f.name)))
+
+
 def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
     out: dict[str, Any] = {}
     for k, v in d.items():
@@ -354,7 +416,7 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
     return cfg.updated(values)
 
 
-def render_parameter_file(config: FociConfig | None = None, node_name: str = "planner") -> str:
+def render_parameter_file(config: FociConfig | None = None, node_name: str = "/**") -> str:
     """The ROS 2 parameter YAML for ``config`` (default values), each key with its description."""
     import yaml
 
@@ -362,7 +424,8 @@ def render_parameter_file(config: FociConfig | None = None, node_name: str = "pl
     specs = parameter_specs()
     lines = ["# foci_ros parameters (generated from foci_ros/config.py; `foci config` rewrites it).",
              "# ros2 run foci_ros planner --ros-args --params-file config/planner.yaml",
-             f"{node_name}:", "  ros__parameters:"]
+             "# The root key /** matches the node under any name and namespace (e.g. -r __ns:=/anymal).",
+             f"{yaml.safe_dump(node_name).strip().removesuffix('...').strip()}:", "  ros__parameters:"]
     group = None
     for name, spec in specs.items():
         g, key = name.split(".")
@@ -381,15 +444,26 @@ def render_parameter_file(config: FociConfig | None = None, node_name: str = "pl
     return "\n".join(lines) + "\n"
 
 
-def render_markdown_table() -> str:
-    """Markdown table of every parameter (name, default, range, description) for the README."""
-    rows = ["| parameter | default | range | description |", "|---|---|---|---|"]
+def render_markdown(config: FociConfig | None = None) -> str:
+    """docs/parameters.md: every parameter (name, default, range, description), one table per group."""
+    cfg = config or FociConfig()
+    out = ["# Parameters", "",
+           "Generated from `foci_ros/config.py` by `foci config --markdown docs/parameters.md` (a test "
+           "checks it is current). The node declares each as a ROS parameter with this description and "
+           "range; `config/planner.yaml` holds the same defaults.", ""]
+    group = None
     for name, spec in parameter_specs().items():
+        g = name.split(".")[0]
+        if g != group:
+            doc = (type(getattr(cfg, g)).__doc__ or "").strip().split("\n")[0]
+            out += ["", f"## `{g}`", "", doc, "", "| parameter | default | range | description |",
+                    "|---|---|---|---|"]
+            group = g
         default = spec.default
-        if isinstance(default, list):
-            default = "identity" if spec.length == 16 and default == [float(i % 5 == 0) for i in range(16)] else default
+        if isinstance(default, list) and spec.length == 16 and default == _IDENTITY16:
+            default = "identity"
         rng = f"[{spec.lo:g}, {spec.hi:g}]" if spec.lo is not None else (
             " / ".join(spec.choices) if spec.choices else "")
         ro = " (read-only)" if spec.read_only else ""
-        rows.append(f"| `{name}` | `{default}` | {rng} | {spec.description}{ro} |")
-    return "\n".join(rows) + "\n"
+        out.append(f"| `{name}` | `{default}` | {rng} | {spec.description}{ro} |")
+    return "\n".join(out) + "\n"

@@ -28,7 +28,7 @@ One :meth:`MapLocalizer.update`:
    the alignment -- then ``T_map_odom`` is re-anchored -- or rejects it: ``T_map_odom`` is kept
    and the returned pose is the prediction.
 
-Design notes (measured on the built-in scenes, see ``benchmarks/bench_localization.py``):
+Design notes (measured on the built-in scenes, see ``foci_ros/tools/bench_localization.py``):
 
 * ``registration_icp`` builds a KD-tree over the whole target on every call (Open3D offers no
   way to pass a prebuilt one): 37 ms of a 42 ms call on the hall map (181k target points). The
@@ -58,131 +58,25 @@ module imports with numpy alone.
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
 import math
-import os
-import sys
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
+
+from .config import LocalizationConfig
 
 __all__ = [
     "LocalizationConfig",
     "LocalizationResult",
     "MapLocalizer",
-    "load_scan",
     "localize_once",
-    "localize_cli",
     "xyzyaw_to_matrix",
     "matrix_to_xyzyaw",
     "voxel_subsample",
 ]
-
-_IDENTITY16 = (1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0)
-
-
-def _p(default: Any, description: str, *, lo: float | None = None, hi: float | None = None,
-       length: int | None = None, choices: tuple[str, ...] | None = None) -> Any:
-    """A dataclass field with ROS-parameter-descriptor metadata (same keys as ``config.param``)."""
-    return field(default=default, metadata={"description": description, "lo": lo, "hi": hi,
-                                            "choices": choices, "read_only": False, "length": length})
-
-
-@dataclass
-class LocalizationConfig:
-    """Parameters of :class:`MapLocalizer` (each field carries a description and range in its
-    ``dataclasses.field`` metadata, for ROS parameter descriptors)."""
-
-    voxel_size: float = _p(0.25, "Scan voxel subsampling for map ICP, and KISS-ICP's voxel size, metres.",
-                           lo=0.01, hi=5.0)
-    max_range: float = _p(30.0, "Drop scan points farther than this from the lidar, metres.", lo=0.1, hi=1000.0)
-    min_range: float = _p(0.5, "Drop scan points closer than this to the lidar (robot body), metres.",
-                          lo=0.0, hi=100.0)
-    max_correspondence: float = _p(0.5, "ICP correspondence distance (also defines inliers), metres.",
-                                   lo=0.01, hi=10.0)
-    max_iterations: int = _p(30, "Maximum ICP iterations (per stage).", lo=1, hi=1000)
-    min_fitness: float = _p(0.5, "Gate: inlier fraction of the scan must be >= this.", lo=0.0, hi=1.0)
-    max_rmse: float = _p(0.08, "Gate: inlier RMSE must be <= this, metres.", lo=0.0, hi=10.0)
-    use_odometry: bool = _p(True, "KISS-ICP odometry between scans (else constant-velocity prediction).")
-    lidar_to_base: tuple = _p(_IDENTITY16, "Row-major 4x4 extrinsic T_base_lidar (lidar -> base).", length=16)
-    min_opacity: float = _p(0.1, "Map target: ignore Gaussians with opacity below this.", lo=0.0, hi=1.0)
-    # -- further tuning
-    map_voxel_size: float = _p(0.1, "Map target voxel subsampling (one Gaussian kept per voxel), metres. "
-                               "0 keeps every Gaussian.", lo=0.0, hi=5.0)
-    icp_method: str = _p("gauss_newton", "Map ICP: 'gauss_newton' (point-to-plane Gauss-Newton over an Open3D "
-                         "NNS index built once) or 'open3d' (registration_icp, which rebuilds a KD-tree "
-                         "over the whole map on every call).", choices=("gauss_newton", "open3d"))
-    coarse_correspondences: tuple = _p((2.0, 1.0), "Correspondence distances (metres, decreasing) of coarse "
-                                       "ICP stages run before the final max_correspondence stage while the "
-                                       "pose is uncertain: the first scan after set_pose/reset and after "
-                                       "relocalize_after consecutive rejections. Empty: never.")
-    relocalize_after: int = _p(3, "Consecutive rejected scans after which the scan is aligned with the "
-                               "coarse stages, from the odometry prediction and from the last accepted pose.",
-                               lo=1, hi=10**6)
-    min_points: int = _p(100, "Reject scans with fewer points than this after filtering.", lo=3, hi=10**7)
-    odom_convergence: float = _p(1e-3, "KISS-ICP registration convergence criterion (norm of the last ICP "
-                                 "step); kiss-icp's default 1e-4 roughly doubles its time for no gain "
-                                 "once the map ICP refines every scan.", lo=1e-8, hi=1.0)
-    odom_reset_translation: float = _p(0.5, "Restart KISS-ICP when, while relocalizing, the accepted pose is "
-                                       "farther than this from its prediction, metres.", lo=0.0, hi=1e3)
-    odom_reset_rotation: float = _p(10.0, "Same, for the rotation between prediction and accepted pose, degrees.",
-                                    lo=0.0, hi=180.0)
-    deskew: bool = _p(False, "KISS-ICP motion compensation; needs per-point timestamps in update().")
-
-    @classmethod
-    def from_params(cls, params: Any, min_opacity: float) -> "LocalizationConfig":
-        """From the ROS-facing ``config.LocalizationParams`` (every field both have, by name) and
-        the scene's ``min_opacity``; the tuning-only fields keep their defaults."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        values = {f.name: getattr(params, f.name) for f in dataclasses.fields(params) if f.name in names}
-        values["lidar_to_base"] = tuple(values.get("lidar_to_base", _IDENTITY16))
-        return cls(**values, min_opacity=min_opacity)
-
-    def validate(self) -> None:
-        """Raise ValueError naming the first field whose value is out of range."""
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            lo, hi, n = f.metadata.get("lo"), f.metadata.get("hi"), f.metadata.get("length")
-            if f.name == "coarse_correspondences":
-                a = np.asarray(v, dtype=float).reshape(-1)
-                if not np.all(np.isfinite(a)) or np.any(a <= 0):
-                    raise ValueError(f"{f.name}: expected positive distances, got {v!r}")
-                continue
-            if n is not None:
-                a = np.asarray(v, dtype=float)
-                if a.size != n or not np.all(np.isfinite(a)):
-                    raise ValueError(f"{f.name}: expected {n} finite numbers, got {v!r}")
-                continue
-            if f.metadata.get("choices"):
-                if v not in f.metadata["choices"]:
-                    raise ValueError(f"{f.name}={v!r} not one of {f.metadata['choices']}")
-                continue
-            if isinstance(f.default, bool):
-                if not isinstance(v, (bool, np.bool_)):
-                    raise ValueError(f"{f.name}: expected a bool, got {v!r}")
-                continue
-            if not isinstance(v, (int, float, np.number)) or isinstance(v, bool) or \
-                    not math.isfinite(float(v)):
-                raise ValueError(f"{f.name}: expected a finite number, got {v!r}")
-            if isinstance(f.default, int) and float(v) != int(v):
-                raise ValueError(f"{f.name}: expected an integer, got {v!r}")
-            if (lo is not None and v < lo) or (hi is not None and v > hi):
-                raise ValueError(f"{f.name}={v} outside [{lo}, {hi}]")
-        if self.min_range >= self.max_range:
-            raise ValueError(f"min_range ({self.min_range}) must be < max_range ({self.max_range})")
-        T = self.T_base_lidar()
-        if not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-5) or \
-                not np.allclose(T[3], [0, 0, 0, 1]) or np.linalg.det(T[:3, :3]) < 0:
-            raise ValueError("lidar_to_base is not a rigid transform (rotation + translation)")
-
-    def T_base_lidar(self) -> np.ndarray:
-        """The extrinsic as a (4, 4) float64 matrix (lidar -> base)."""
-        return np.asarray(self.lidar_to_base, dtype=np.float64).reshape(4, 4).copy()
 
 
 @dataclass
@@ -700,150 +594,6 @@ class MapLocalizer:
         return np.minimum(cov, 1e3) if np.all(np.isfinite(cov)) else np.eye(6) * 1e3
 
 
-# ----------------------------------------------------------------------------- scans on disk
-def _read_ply_xyz(p: Path) -> np.ndarray:
-    """x, y, z of a PLY's vertex element, (N, 3) float64 (plyfile: strict about truncation)."""
-    from plyfile import PlyData  # lazy
-
-    with open(p, "rb") as fh:
-        if fh.read(3) != b"ply":
-            raise ValueError(f"{p}: not a PLY file (no 'ply' magic)")
-    try:
-        ply = PlyData.read(str(p))
-        v = ply["vertex"]
-        names = v.data.dtype.names or ()
-        if not all(k in names for k in ("x", "y", "z")):
-            raise ValueError(f"vertex element has no x, y, z (fields: {', '.join(names)})")
-        return np.column_stack([np.asarray(v[k], dtype=np.float64) for k in ("x", "y", "z")])
-    except ValueError as e:
-        raise ValueError(f"{p}: bad PLY ({e})") from None
-    except Exception as e:  # noqa: BLE001 - plyfile raises assorted errors on malformed files
-        raise ValueError(f"{p}: bad PLY ({type(e).__name__}: {e})") from None
-
-
-def _pcd_header(p: Path) -> tuple[int, list[str], str, int]:
-    """Parse a PCD header: (declared point count, FIELDS, DATA kind, byte offset of the data).
-
-    The count is POINTS, else WIDTH * HEIGHT; the header must name x, y and z.
-    """
-    fields: list[str] = []
-    points = width = height = None
-    kind = ""
-    with open(p, "rb") as fh:
-        for _ in range(64):
-            raw = fh.readline(4096)
-            if not raw:
-                break
-            line = raw.decode("ascii", errors="replace").strip()
-            if not line or line.startswith("#"):
-                continue
-            key, _, rest = line.partition(" ")
-            key = key.upper()
-            try:
-                if key == "FIELDS":
-                    fields = rest.split()
-                elif key == "POINTS":
-                    points = int(rest)
-                elif key == "WIDTH":
-                    width = int(rest)
-                elif key == "HEIGHT":
-                    height = int(rest)
-                elif key == "DATA":
-                    kind = rest.strip().lower()
-                    break
-                elif key not in ("VERSION", "SIZE", "TYPE", "COUNT", "VIEWPOINT"):
-                    raise ValueError(key)
-            except ValueError:
-                raise ValueError(f"{p}: not a PCD file (bad header line {line[:40]!r})") from None
-        else:
-            raise ValueError(f"{p}: not a PCD file (no DATA line)")
-        offset = fh.tell()
-    if key != "DATA":
-        raise ValueError(f"{p}: not a PCD file (no DATA line)")
-    if not all(k in fields for k in ("x", "y", "z")):
-        raise ValueError(f"{p}: PCD has no x, y, z fields (FIELDS {' '.join(fields)})")
-    n = points if points is not None else (width or 0) * (height or 1)
-    if n <= 0:
-        raise ValueError(f"{p}: no points (PCD header declares {n})")
-    return n, fields, kind, offset
-
-
-def _read_pcd_xyz(p: Path) -> np.ndarray:
-    """x, y, z of a PCD file, (N, 3) float64, with the point count checked against the header.
-
-    ASCII data is parsed here (Open3D 0.20 returns uninitialised memory for the missing points of
-    a truncated ASCII PCD); binary and binary_compressed data go through Open3D.
-    """
-    n, fields, kind, offset = _pcd_header(p)
-    if kind == "ascii":
-        with open(p, "rb") as fh:
-            fh.seek(offset)
-            rows = [ln.split() for ln in fh.read().decode("ascii", errors="replace").splitlines()
-                    if ln.strip()]
-        cols = [fields.index(k) for k in ("x", "y", "z")]
-        try:
-            pts = np.array([[float(r[c]) for c in cols] for r in rows], dtype=np.float64).reshape(-1, 3)
-        except (ValueError, IndexError):
-            raise ValueError(f"{p}: malformed ASCII PCD data") from None
-    else:
-        import open3d as o3d  # lazy
-
-        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-            pcd = o3d.io.read_point_cloud(str(p), format="pcd", remove_nan_points=False,
-                                          remove_infinite_points=False, print_progress=False)
-        pts = np.asarray(pcd.points, dtype=np.float64)
-    if len(pts) != n:
-        raise ValueError(f"{p}: unreadable or truncated PCD (header declares {n} points, read {len(pts)})")
-    return pts
-
-
-def load_scan(path: str | os.PathLike[str]) -> np.ndarray:
-    """Read a LiDAR scan.
-
-    Formats: ``.pcd`` (``open3d.io.read_point_cloud``, after checking the header and, afterwards,
-    the point count: Open3D returns partial clouds for truncated files), ``.ply`` (x, y, z of the
-    vertex element, via plyfile, which rejects truncated files), KITTI ``.bin`` (float32 records
-    x, y, z, intensity) and ``.npy`` ((N, >=3) array).
-
-    Args:
-        path: the file.
-
-    Returns:
-        (N, 3) float64 points, metres, in the scan's own (lidar) frame; non-finite rows dropped.
-
-    Raises:
-        ValueError: missing/unreadable file, unknown extension, malformed content, or no points.
-    """
-    p = Path(path)
-    if not p.is_file():
-        raise ValueError(f"scan file not found: {p}")
-    ext = p.suffix.lower()
-    if ext == ".bin":
-        size = p.stat().st_size
-        if size == 0 or size % 16 != 0:
-            raise ValueError(f"{p}: not a KITTI .bin scan (size {size} bytes is not a positive "
-                             "multiple of 16 = 4 float32 x, y, z, intensity)")
-        pts = np.fromfile(p, dtype="<f4").reshape(-1, 4)[:, :3].astype(np.float64)
-    elif ext == ".npy":
-        try:
-            a = np.load(p, allow_pickle=False)
-        except Exception as e:  # noqa: BLE001 - any numpy failure is a bad file
-            raise ValueError(f"{p}: unreadable .npy ({e})") from None
-        if a.ndim != 2 or a.shape[1] < 3 or not np.issubdtype(a.dtype, np.number):
-            raise ValueError(f"{p}: expected an (N, >=3) numeric array, got {a.shape} {a.dtype}")
-        pts = a[:, :3].astype(np.float64)
-    elif ext == ".ply":
-        pts = _read_ply_xyz(p)
-    elif ext == ".pcd":
-        pts = _read_pcd_xyz(p)
-    else:
-        raise ValueError(f"{p}: unknown scan format '{ext}' (use .pcd, .ply, .bin (KITTI) or .npy)")
-    pts = pts[np.all(np.isfinite(pts), axis=1)]
-    if len(pts) == 0:
-        raise ValueError(f"{p}: no (finite) points")
-    return pts
-
-
 def localize_once(scene: Any, points: np.ndarray, init_xyzyaw: Sequence[float] | np.ndarray,
                   config: LocalizationConfig | None = None) -> LocalizationResult:
     """Localize a single scan from an initial guess (global ICP refinement, no odometry).
@@ -861,70 +611,3 @@ def localize_once(scene: Any, points: np.ndarray, init_xyzyaw: Sequence[float] |
     loc = MapLocalizer(scene, cfg)
     loc.set_pose(init_xyzyaw)
     return loc.update(points)
-
-
-# ----------------------------------------------------------------------------- CLI
-def localize_cli(argv: list[str] | None = None) -> int:
-    """``foci localize SCENE SCAN [--init X Y Z YAW] [--json FILE] [--seed N]``.
-
-    Prints the pose ``x y z yaw`` (metres, radians), fitness and RMSE. Exit status: 0 accepted,
-    1 rejected by the gate, 2 bad input (one line on stderr).
-    """
-    ap = argparse.ArgumentParser(prog="foci localize",
-                                 description="Localize one LiDAR scan in a Gaussian splat (ICP to the means).")
-    ap.add_argument("scene", help="splat PLY path or built-in scene name")
-    ap.add_argument("scan", help="scan file: .pcd, .ply, KITTI .bin or .npy (lidar frame, metres)")
-    ap.add_argument("--init", nargs=4, type=float, metavar=("X", "Y", "Z", "YAW"),
-                    help="initial T_map_base (metres, radians); default: the built-in scene's start, "
-                         "else 0 0 0 0")
-    ap.add_argument("--json", metavar="FILE", help="write the result as JSON")
-    ap.add_argument("--seed", type=int, default=0, help="seed of a built-in scene")
-    ap.add_argument("--lidar-height", type=float, default=None,
-                    help="lidar above the base, metres (sets lidar_to_base to a pure z offset)")
-    for name in ("voxel_size", "max_correspondence", "min_fitness", "max_rmse", "max_iterations"):
-        f = next(f for f in dataclasses.fields(LocalizationConfig) if f.name == name)
-        ap.add_argument("--" + name.replace("_", "-"), type=type(f.default), default=f.default,
-                        help=f.metadata["description"] + f" (default {f.default})")
-    try:
-        args = ap.parse_args(argv)
-    except SystemExit as e:  # argparse already printed its one-line error
-        return int(e.code) if isinstance(e.code, int) else 2
-    try:
-        cfg = LocalizationConfig(voxel_size=args.voxel_size, max_correspondence=args.max_correspondence,
-                                 min_fitness=args.min_fitness, max_rmse=args.max_rmse,
-                                 max_iterations=args.max_iterations, use_odometry=False)
-        if args.lidar_height is not None:
-            T = np.eye(4)
-            T[2, 3] = args.lidar_height
-            cfg.lidar_to_base = tuple(T.reshape(-1).tolist())
-        cfg.validate()
-        from .config import SceneConfig
-        from .scenes import load_configured
-
-        scene, built = load_configured(SceneConfig(seed=args.seed, min_opacity=cfg.min_opacity), args.scene)
-        start = None if built is None else np.asarray(built.start, dtype=np.float64)
-        points = load_scan(args.scan)
-        init = np.asarray(args.init if args.init is not None else
-                          (start if start is not None else np.zeros(4)), dtype=np.float64)
-        result = localize_once(scene, points, init, cfg)
-    except (ValueError, OSError) as e:
-        print(f"foci localize: error: {e}", file=sys.stderr)
-        return 2
-    x, y, z, yaw = result.pose_xyzyaw
-    status = "accepted" if result.accepted else "REJECTED"
-    print(f"pose x={x:.4f} y={y:.4f} z={z:.4f} yaw={yaw:.5f} rad ({math.degrees(yaw):.2f} deg)")
-    print(f"fitness={result.fitness:.4f} inlier_rmse={result.inlier_rmse:.4f} m "
-          f"points={result.n_points} time={result.time_s * 1e3:.1f} ms {status}: {result.reason}")
-    if args.json:
-        doc = {"scene": args.scene, "scan": str(args.scan), "init_xyzyaw": init.tolist(),
-               **result.to_dict()}
-        try:
-            Path(args.json).write_text(json.dumps(doc, indent=2, allow_nan=True) + "\n")
-        except OSError as e:
-            print(f"foci localize: error: cannot write {args.json}: {e}", file=sys.stderr)
-            return 2
-    return 0 if result.accepted else 1
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(localize_cli())

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import spline
+from .callbacks import CollisionCallback, StopCallback
 from .collision import OverlapField
 from .config import FociConfig
 
@@ -51,108 +52,6 @@ class SolveResult:
     cost_evaluations: int
     eval_time_s: float
     objective: dict = field(default_factory=dict)
-
-
-def _collision_callback_classes():
-    import casadi as ca
-
-    class CollisionCallback(ca.Callback):
-        """CasADi function X (K x 4) -> overlap cost (1 x 1), with an exact Jacobian."""
-
-        def __init__(self, name: str, overlap: OverlapField, n_points: int):
-            ca.Callback.__init__(self)
-            self.overlap = overlap
-            self.n_points = n_points
-            self._key: bytes | None = None
-            self._value = 0.0
-            self._grad = np.zeros((n_points, 4))
-            self._jac = None
-            self.construct(name, {"enable_fd": False})
-
-        def get_n_in(self):
-            return 1
-
-        def get_n_out(self):
-            return 1
-
-        def get_sparsity_in(self, i):
-            return ca.Sparsity.dense(self.n_points, 4)
-
-        def get_sparsity_out(self, i):
-            return ca.Sparsity.dense(1, 1)
-
-        def value_and_grad(self, x: np.ndarray) -> tuple[float, np.ndarray]:
-            key = x.tobytes()
-            if key != self._key:
-                self._value, self._grad = self.overlap.evaluate(x, gradient=True)
-                self._key = key
-            return self._value, self._grad
-
-        def eval(self, arg):
-            value, _ = self.value_and_grad(np.asarray(arg[0], dtype=np.float64))
-            return [value]
-
-        def has_jacobian(self):
-            return True
-
-        def get_jacobian(self, name, inames, onames, opts):
-            self._jac = CollisionJacobian(name, self, opts)
-            return self._jac
-
-    class CollisionJacobian(ca.Callback):
-        """d overlap / d vec(X): (1 x 4K), CasADi's column-major vectorisation."""
-
-        def __init__(self, name: str, parent: "CollisionCallback", opts: dict):
-            ca.Callback.__init__(self)
-            self.parent = parent
-            self.construct(name, opts)
-
-        def get_n_in(self):
-            return 2
-
-        def get_n_out(self):
-            return 1
-
-        def get_sparsity_in(self, i):
-            if i == 0:
-                return ca.Sparsity.dense(self.parent.n_points, 4)
-            return ca.Sparsity(1, 1)  # nominal output: not used
-
-        def get_sparsity_out(self, i):
-            return ca.Sparsity.dense(1, 4 * self.parent.n_points)
-
-        def eval(self, arg):
-            _, grad = self.parent.value_and_grad(np.asarray(arg[0], dtype=np.float64))
-            return [grad.ravel(order="F")[None, :]]
-
-    class StopCallback(ca.Callback):
-        """IPOPT iteration callback: returns 1 (stop the solve) once ``should_stop()`` is true."""
-
-        def __init__(self, name: str, nx: int, ng: int, np_: int, should_stop):
-            ca.Callback.__init__(self)
-            self.sizes = {"x": nx, "lam_x": nx, "g": ng, "lam_g": ng, "lam_p": np_, "f": 1}
-            self.should_stop = should_stop
-            self.construct(name, {})
-
-        def get_n_in(self):
-            return ca.nlpsol_n_out()
-
-        def get_n_out(self):
-            return 1
-
-        def get_name_in(self, i):
-            return ca.nlpsol_out(i)
-
-        def get_name_out(self, i):
-            return "ret"
-
-        def get_sparsity_in(self, i):
-            return ca.Sparsity.dense(self.sizes.get(ca.nlpsol_out(i), 0), 1)
-
-        def eval(self, arg):
-            return [1 if self.should_stop() else 0]
-
-    return CollisionCallback, StopCallback
 
 
 @dataclass
@@ -195,7 +94,7 @@ class TrajectoryOptimizer:
         x_start, x_goal, m = p[0:4], p[4:8], p[8]
         w_c, w_j, w_g = p[9], p[10], p[11]
 
-        cb = _collision_callback_classes()[0]("overlap", self.overlap, k)
+        cb = CollisionCallback("overlap", self.overlap, k)
         x = ca.mtimes(ca.sparsify(ca.DM(phi0)), q)  # (K, 4); 4 nonzeros per row
         collision = cb(x)
         jerk = ca.mtimes(ca.sparsify(ca.DM(phi3)), q) * m ** 3
@@ -246,7 +145,7 @@ class TrajectoryOptimizer:
             "ipopt.sb": "yes", "ipopt.max_wall_time": cfg.planning.time_budget,
         }
         g_all = ca.vertcat(*g)
-        stop = _collision_callback_classes()[1]("stop", 4 * h, g_all.numel(), p.numel(),
+        stop = StopCallback("stop", 4 * h, g_all.numel(), p.numel(),
                                                lambda: self.should_stop())
         opts["iteration_callback"] = stop
         nlp = {"x": ca.vec(q), "p": p, "f": objective, "g": g_all}

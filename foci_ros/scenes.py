@@ -602,26 +602,3 @@ def write(name: str, path: str | os.PathLike[str], seed: int = 0) -> BuiltinScen
     b = build(name, seed)
     save_ply(b.scene, path)
     return b
-
-
-def load_configured(scene_config, name_or_path: str | None = None) -> tuple[GaussianScene, BuiltinScene | None]:
-    """Load the scene a :class:`foci_ros.config.SceneConfig` names: a built-in name or a PLY path.
-
-    The PLY goes through every loading option of the config (opacity and scale filters, crop box,
-    similarity transform, point-only sigma, Gaussian-count cap). ``name_or_path`` overrides
-    ``scene_config.splat_path``. Returns ``(GaussianScene, BuiltinScene | None)``; the second
-    carries the built-in scene's default start and goal. Raises SplatError / ValueError.
-    """
-    from .splat import load_ply
-
-    sc = scene_config
-    src = name_or_path or sc.splat_path
-    if src in NAMES:
-        built = build(src, seed=sc.seed)
-        return built.scene, built
-    transform = np.asarray(sc.transform, dtype=np.float64).reshape(4, 4)
-    scene = load_ply(src, min_opacity=sc.min_opacity, max_scale=sc.max_scale,
-                     crop_min=np.asarray(sc.crop_min), crop_max=np.asarray(sc.crop_max),
-                     transform=transform, scale=sc.scale, default_sigma=sc.default_sigma,
-                     max_gaussians=sc.max_gaussians)
-    return scene, None

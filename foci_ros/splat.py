@@ -766,7 +766,7 @@ def load_ply(
                          f"(at least {needed} data bytes) but only {available} bytes follow it")
 
     # -- data (plyfile) ----------------------------------------------------
-    cols = _read_vertex_columns(path, used, n, text=hdr.format == "ascii")
+    cols = read_vertex_columns(path, used, n, text=hdr.format == "ascii")
 
     # -- validation --------------------------------------------------------
     bad = {f: int(np.count_nonzero(~np.isfinite(cols[f]))) for f in used}
@@ -846,7 +846,7 @@ def load_ply(
     return GaussianScene(means32, scales32, rot, opac32, name=name)
 
 
-def _read_vertex_columns(path: str | os.PathLike[str], fields: Sequence[str],
+def read_vertex_columns(path: str | os.PathLike[str], fields: Sequence[str],
                          n: int, text: bool) -> dict[str, np.ndarray]:
     """Read the named vertex columns as float64 with plyfile (errors -> SplatError).
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from foci_ros import bench
+from foci_ros.tools import bench
 
 REPO = Path(__file__).resolve().parent.parent
 

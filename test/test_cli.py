@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from foci_ros.cli import main
+from foci_ros.tools.cli import main
 from foci_ros.splat import load_ply
 
 ROOT = Path(__file__).resolve().parent.parent

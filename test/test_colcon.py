@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from conftest import ros_domain_id
-from foci_ros.demo import PlanClient, path_to_array, start_planner, stop_planner
+from foci_ros.ros.demo import PlanClient, path_to_array, start_planner, stop_planner
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGE_FILES = ["package.xml", "setup.py", "setup.cfg", "resource", "foci_ros", "config"]

@@ -13,6 +13,14 @@ YAML = Path(__file__).resolve().parent.parent / "config" / "planner.yaml"
 
 def test_planner_yaml_equals_the_defaults():
     assert YAML.read_text() == render_parameter_file(), "config/planner.yaml is stale: run `foci config`"
+
+
+def test_parameter_reference_equals_the_defaults():
+    from foci_ros.config import parameter_specs, render_markdown
+    md = YAML.parent.parent / "docs" / "parameters.md"
+    assert md.read_text() == render_markdown(), "docs/parameters.md is stale: run `foci config --markdown`"
+    for name in parameter_specs():  # every parameter has its row
+        assert f"| `{name}` |" in md.read_text(), name
     assert load_config(YAML) == FociConfig()
     flat = read_parameter_file(YAML)
     assert set(flat) == set(parameter_specs())
@@ -55,8 +63,7 @@ def test_overrides_and_file_values(tmp_path):
         load_config(bad)
 
 
-def test_readme_documents_every_parameter():
+def test_readme_links_the_parameter_reference_and_the_two_commands():
     readme = (YAML.parent.parent / "README.md").read_text()
-    for name in parameter_specs():
-        assert f"`{name}`" in readme, name
+    assert "docs/parameters.md" in readme
     assert "make demo" in readme and "make test" in readme

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from foci_ros import evaluation as ev
+from foci_ros.tools import evaluation as ev
 from foci_ros import scenes
 from foci_ros.check import ClearanceChecker, densify
 from foci_ros.config import FociConfig

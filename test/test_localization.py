@@ -16,15 +16,17 @@ import numpy as np
 import pytest
 
 from foci_ros import localization as loc_mod
-from foci_ros.localization import (LocalizationConfig, LocalizationResult, MapLocalizer, load_scan,
-                                   localize_cli, localize_once, matrix_to_xyzyaw, voxel_subsample,
-                                   xyzyaw_to_matrix)
+from foci_ros.config import ConfigError, FociConfig, LocalizationConfig
+from foci_ros.localization import (LocalizationResult, MapLocalizer, localize_once, matrix_to_xyzyaw,
+                                   voxel_subsample, xyzyaw_to_matrix)
+from foci_ros.scans import load_scan
+from foci_ros.tools.localize import main as localize_cli
 
 o3d = pytest.importorskip("open3d")
 pytest.importorskip("kiss_icp")
 
 from foci_ros import scenes  # noqa: E402
-from foci_ros.lidar_sim import LidarSimulator, beam_directions, simulate_scan  # noqa: E402
+from foci_ros.tools.lidar_sim import LidarSimulator, beam_directions, simulate_scan  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 LIDAR_HEIGHT = 0.2
@@ -512,7 +514,7 @@ def test_cli_bad_input(scan_files, tmp_path, capsys):
 
 # ----------------------------------------------------------------------------- import hygiene
 def test_core_imports_without_open3d_or_kiss_icp():
-    code = ("import sys, foci_ros.localization, foci_ros.lidar_sim; "
+    code = ("import sys, foci_ros.localization, foci_ros.scans, foci_ros.tools.lidar_sim; "
             "bad = [m for m in ('open3d', 'kiss_icp') if m in sys.modules]; "
             "assert not bad, bad")
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
@@ -520,22 +522,14 @@ def test_core_imports_without_open3d_or_kiss_icp():
     assert hasattr(loc_mod, "MapLocalizer")
 
 
-def test_ros_parameters_and_core_config_share_their_defaults():
-    # config.LocalizationParams (the node's parameters) and LocalizationConfig (the core) hold the
-    # same fields: their defaults must agree, and from_params must carry every shared field over
-    import dataclasses
-
-    from foci_ros.config import LocalizationParams
-    from foci_ros.localization import LocalizationConfig
-
-    params, core = LocalizationParams(), LocalizationConfig()
-    core_names = {f.name for f in dataclasses.fields(core)}
-    shared = [f.name for f in dataclasses.fields(params) if f.name in core_names]
-    assert len(shared) >= 9
-    for name in shared:
-        assert tuple(getattr(params, name)) == tuple(getattr(core, name)) if name == "lidar_to_base" \
-            else getattr(params, name) == getattr(core, name), name
-    params.max_rmse = 0.05
-    params.lidar_to_base = [1.0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0.3, 0, 0, 0, 1]
-    made = LocalizationConfig.from_params(params, 0.2)
-    assert made.max_rmse == 0.05 and made.lidar_to_base[11] == 0.3 and made.min_opacity == 0.2
+def test_one_localization_config_validated_like_every_group():
+    # the node's parameters and the localizer's config are the same dataclass: a flat-name update
+    # goes through the parameter specs, then the group's cross-field rules
+    cfg = FociConfig().updated({"localization.max_rmse": 0.05})
+    assert isinstance(cfg.localization, LocalizationConfig) and cfg.localization.max_rmse == 0.05
+    with pytest.raises(ConfigError, match="min_range"):
+        FociConfig().updated({"localization.min_range": 40.0})
+    with pytest.raises(ConfigError, match="rigid"):
+        FociConfig().updated({"localization.lidar_to_base": [2.0] + [0.0] * 15})
+    with pytest.raises(ConfigError, match="coarse_correspondences"):
+        FociConfig().updated({"localization.coarse_correspondences": [1.0, -1.0]})

@@ -13,7 +13,7 @@ from sensor_msgs.msg import PointCloud2
 
 from conftest import ros_domain_id
 from foci_ros import scenes
-from foci_ros.lidar_sim import LidarSimulator
+from foci_ros.tools.lidar_sim import LidarSimulator
 from foci_ros.localization import xyzyaw_to_matrix
 from foci_ros.ros.conversions import (make_pose_with_cov, pose_with_cov_to_array, xyz_to_pointcloud2)
 from foci_ros.ros.planner_node import PlannerNode

@@ -43,16 +43,45 @@ def test_package_xml_dependencies(manifest):
     assert len(all_deps) == len(set(all_deps)), 'duplicate dependency'
 
 
-def test_setup_py_entry_points_and_data_files():
-    text = (ROOT / 'setup.py').read_text()
-    assert "'planner = foci_ros.ros.planner_node:main'" in text
-    assert "'foci = foci_ros.cli:main'" in text
-    assert re.search(r"packages=\[PACKAGE_NAME, PACKAGE_NAME \+ '\.ros'\]", text)
-    assert "('share/ament_index/resource_index/packages', ['resource/' + PACKAGE_NAME])" in text
-    assert "('share/' + PACKAGE_NAME, ['package.xml'])" in text
-    assert "('share/' + PACKAGE_NAME + '/config', sorted(glob('config/*.yaml')))" in text
-    assert "PACKAGE_NAME = 'foci_ros'" in text
-    assert "version='0.1.0'" in text
+def _distribution():
+    import contextlib
+    import io
+    import os as _os
+
+    from distutils.core import run_setup
+
+    cwd = _os.getcwd()
+    try:
+        _os.chdir(ROOT)
+        with contextlib.redirect_stdout(io.StringIO()):
+            return run_setup('setup.py', stop_after='init')
+    finally:
+        _os.chdir(cwd)
+
+
+def test_setup_py_installs_every_package_entry_point_and_data_file():
+    import importlib
+
+    dist = _distribution()
+    assert dist.get_name() == 'foci_ros'
+    # every Python package directory of the source tree is installed
+    on_disk = sorted(str(p.parent.relative_to(ROOT)).replace('/', '.')
+                     for p in (ROOT / 'foci_ros').rglob('__init__.py'))
+    assert sorted(dist.packages) == on_disk
+    # console scripts (what ros2 run executes) resolve to callables
+    scripts = dict(e.split(' = ') for e in dist.entry_points['console_scripts'])
+    assert set(scripts) >= {'planner', 'foci'}
+    for target in scripts.values():
+        module, func = target.split(':')
+        assert callable(getattr(importlib.import_module(module), func))
+    # data files: the ament marker, package.xml, every config and launch file exist and are listed
+    installed = {dest: files for dest, files in dist.data_files}
+    assert installed['share/ament_index/resource_index/packages'] == ['resource/foci_ros']
+    assert installed['share/foci_ros'] == ['package.xml']
+    listed = [f for files in installed.values() for f in files]
+    for f in listed:
+        assert (ROOT / f).is_file(), f
+    assert 'config/planner.yaml' in installed['share/foci_ros/config']
 
 
 def test_setup_cfg_script_dirs():
@@ -115,10 +144,3 @@ def test_parameter_file_is_installed_ros_params_yaml():
             f'{node_name}: not a ROS 2 --params-file section'
     # setup.py (run from the package root) installs config/*.yaml into share/foci_ros/config
     assert str(path) in glob.glob(str(ROOT / 'config' / '*.yaml'))
-
-
-def test_cli_entry_point_resolves():
-    import importlib
-
-    module, func = 'foci_ros.cli:main'.split(':')
-    assert callable(getattr(importlib.import_module(module), func))

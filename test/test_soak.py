@@ -1,7 +1,7 @@
 """A short soak: goals in a row with random preemption to the installed node (pillars)."""
 import os
 
-from foci_ros.soak import run_soak
+from foci_ros.tools.soak import run_soak
 
 
 def test_short_soak(tmp_path):

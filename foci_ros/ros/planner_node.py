@@ -24,6 +24,7 @@ solve, and a result whose goal has been superseded is dropped, never published.
 """
 from __future__ import annotations
 
+import dataclasses
 import sys
 import threading
 import time
@@ -137,7 +138,7 @@ class PlannerNode(Node):
     # ------------------------------------------------------------------ scene / planner
     def _load_scene(self, cfg: FociConfig) -> None:
         """Build scene, planner and localizer for ``cfg``; on failure nothing changes."""
-        from ..scenes import load_configured
+        from ..maps import load_configured
         from ..planner import Planner
 
         t0 = time.perf_counter()
@@ -154,11 +155,11 @@ class PlannerNode(Node):
         if not cfg.localization.enabled:
             return None
         try:
-            from ..localization import LocalizationConfig, MapLocalizer
+            from ..localization import MapLocalizer
         except ImportError as exc:  # open3d / kiss-icp missing: plan without localization
             self.get_logger().warn(f"localization disabled: {exc}")
             return None
-        return MapLocalizer(scene, LocalizationConfig.from_params(cfg.localization, cfg.scene.min_opacity))
+        return MapLocalizer(scene, dataclasses.replace(cfg.localization))
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         changes = {p.name: p.value for p in params if p.name in self._specs}
@@ -175,6 +176,19 @@ class PlannerNode(Node):
                 self.get_logger().error(msg)
                 return SetParametersResult(successful=False, reason=msg)
             self.get_logger().info(self._scene_msg)
+        elif any(name.startswith("localization.") for name in changes):
+            try:  # a new localizer for the new parameters (the map stays)
+                localizer = self._make_localizer(self.planner.scene, new_cfg)
+            except Exception as exc:  # noqa: BLE001 - keep the running localizer
+                msg = f"kept the previous localizer: {type(exc).__name__}: {exc}"
+                self.get_logger().error(msg)
+                return SetParametersResult(successful=False, reason=msg)
+            with self._lock:
+                self.config = new_cfg
+                self.localizer = localizer
+                self._localized = None
+                self.planner.update_config(new_cfg)
+            self._loc_status = "localizer rebuilt for new parameters; no scan yet"
         else:
             with self._lock:
                 self.config = new_cfg

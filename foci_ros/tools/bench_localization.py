@@ -17,7 +17,7 @@ clock on this machine; other load on the CPU inflates them (the load average is 
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_localization.py [--scenes corridor pillars hall]
+    .venv/bin/python -m foci_ros.tools.bench_localization [--scenes corridor pillars hall]
         [--scans 20] [--methods gauss_newton open3d] [--json out.json]
 """
 from __future__ import annotations
@@ -33,12 +33,11 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from foci_ros import scenes  # noqa: E402
-from foci_ros.bench import cpu_model  # noqa: E402
-from foci_ros.lidar_sim import LidarSimulator  # noqa: E402
-from foci_ros.localization import LocalizationConfig, MapLocalizer, xyzyaw_to_matrix  # noqa: E402
+from .. import scenes
+from ..config import LocalizationConfig
+from ..localization import MapLocalizer, xyzyaw_to_matrix
+from .bench import cpu_model
+from .lidar_sim import LidarSimulator
 
 LIDAR_HEIGHT = 0.2
 

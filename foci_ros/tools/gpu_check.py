@@ -1,6 +1,6 @@
 """Check the overlap kernels on a CUDA device against the numpy reference (run on the GPU host).
 
-    python benchmarks/gpu_check.py [--json FILE]
+    python -m foci_ros.tools.gpu_check [--json FILE]
 
 The CPU test suite cannot exercise CUDA; this does the same comparisons there: value vs the
 numpy brute-force sum (brute force and culled), gradient vs central finite differences.
@@ -14,9 +14,8 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, ".")
-from foci_ros.collision import OverlapField, overlap_reference  # noqa: E402
-from foci_ros.robot import anymal  # noqa: E402
+from ..collision import OverlapField, overlap_reference
+from ..robot import anymal
 
 
 def main() -> int:

@@ -52,11 +52,11 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 from scipy import ndimage
 
-from .check import ClearanceChecker, densify
-from .config import FociConfig, load_config, default_config_path
-from .guess import GuessError, build_occupancy, path_yaw, plan_path
-from .planner import Planner, wrap_angle
-from .robot import bounding_gaussian
+from ..check import ClearanceChecker, densify
+from ..config import FociConfig, load_config, default_config_path
+from ..guess import GuessError, build_occupancy, path_yaw, plan_path
+from ..planner import Planner, wrap_angle
+from ..robot import bounding_gaussian
 
 __all__ = [
     "Query", "SceneSetup", "DEFAULT_QUERIES", "METHODS", "sample_queries", "setup_scene",
@@ -845,8 +845,8 @@ def build_parser() -> argparse.ArgumentParser:
 def eval_cli(argv: Sequence[str] | None = None) -> int:
     """``foci eval``: run the suite, print the table, write JSON / plots. Returns the exit code."""
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
-    from .scenes import load_configured
-    from . import scenes as builtin
+    from ..maps import load_configured
+    from .. import scenes as builtin
 
     def log(s: str) -> None:
         print(s, file=sys.stderr, flush=True)
@@ -916,7 +916,7 @@ def _print_meta(meta: dict) -> None:
 
 def _replay(args: argparse.Namespace, log: Callable[[str], None]) -> int:
     """``--from-json``: tables (and plots) of an earlier run's rows, without planning."""
-    from .scenes import load_configured
+    from ..maps import load_configured
     try:
         rows = json.loads(Path(args.from_json).read_text())
         if not isinstance(rows, list):

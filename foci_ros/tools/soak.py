@@ -1,6 +1,6 @@
 """Soak test: many goals in a row, with random preemption, to a running planner node.
 
-``python -m foci_ros.soak --goals 300 --start-node`` starts the installed planner on the pillars
+``python -m foci_ros.tools.soak --goals 300 --start-node`` starts the installed planner on the pillars
 scene (or talks to one already running without ``--start-node``) and checks:
 
 * every goal is answered (one ``/diagnostics`` status carrying its stamp and a result code);
@@ -42,12 +42,12 @@ def run_soak(n_goals: int, scene: str = "pillars", seed: int = 0, start_node: bo
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.qos import QoSProfile
 
-    from .check import densify
-    from .config import default_config_path, load_config
-    from .scenes import load_configured
-    from .demo import (PlanClient, installed_executable, installed_setup_script, path_to_array,
+    from ..check import densify
+    from ..config import default_config_path, load_config
+    from ..maps import load_configured
+    from ..ros.demo import (PlanClient, installed_executable, installed_setup_script, path_to_array,
                        require_localhost_env, start_planner, stop_planner)
-    from .planner import Planner
+    from ..planner import Planner
 
     require_localhost_env()
     rng = np.random.default_rng(seed)
@@ -85,7 +85,7 @@ def run_soak(n_goals: int, scene: str = "pillars", seed: int = 0, start_node: bo
         for i, goal in enumerate(goals):
             stamp_msg = client.node.get_clock().now().to_msg()
             key = f"{stamp_msg.sec}.{stamp_msg.nanosec:09d}"
-            from .ros.conversions import make_pose_stamped
+            from ..ros.conversions import make_pose_stamped
             client.goal_pub.publish(make_pose_stamped(*[float(v) for v in goal], "map", stamp_msg))
             sent.append((key, goal))
             if rng.random() < preempt_prob and i + 1 < n_goals:

@@ -1,7 +1,7 @@
-"""The ``foci`` command line: plan, scene, localize, bench, eval.
+"""The small ``foci`` sub-commands: ``plan``, ``scene`` and ``config``.
 
-Every subcommand goes through the same :class:`foci_ros.planner.Planner` the ROS node uses and
-reads the same ``config/planner.yaml`` defaults. Errors exit non-zero with one clear line.
+``plan`` goes through the same :class:`foci_ros.planner.Planner` the ROS node uses and reads the
+same ``config/planner.yaml`` defaults. Errors exit 2 with one clear line.
 """
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ConfigError, default_config_path, load_config
+from ..config import ConfigError, default_config_path, load_config
 
 
 def _pose(values, name: str) -> np.ndarray | None:
@@ -26,8 +26,8 @@ def _pose(values, name: str) -> np.ndarray | None:
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
-    from .planner import Planner
-    from .scenes import load_configured
+    from ..planner import Planner
+    from ..maps import load_configured
 
     overrides = {}
     if args.device:
@@ -71,11 +71,11 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 
 def cmd_scene(args: argparse.Namespace) -> int:
-    from . import scenes
+    from .. import scenes
     if args.name not in scenes.NAMES:
         raise ValueError(f"unknown scene '{args.name}' (built-in: {', '.join(scenes.NAMES)})")
     built = scenes.build(args.name, seed=args.seed)
-    from .splat import save_ply
+    from ..splat import save_ply
     save_ply(built.scene, args.out)
     print(f"wrote {args.out}: {len(built.scene)} Gaussians; default start {built.start.tolist()} "
           f"goal {built.goal.tolist()}")
@@ -83,20 +83,31 @@ def cmd_scene(args: argparse.Namespace) -> int:
 
 
 def cmd_config(args: argparse.Namespace) -> int:
-    from .config import render_parameter_file
+    from ..config import render_markdown, render_parameter_file
     text = render_parameter_file()
     if args.out:
         Path(args.out).write_text(text)
         print(f"wrote {args.out}")
-    else:
+    elif not args.markdown:
         print(text, end="")
+    if args.markdown:
+        Path(args.markdown).write_text(render_markdown())
+        print(f"wrote {args.markdown}")
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="foci", description="FOCI trajectory planning on 3D Gaussian splats")
-    sub = p.add_subparsers(dest="command", required=True)
-    pl = sub.add_parser("plan", help="plan one trajectory")
+def _run(parser: argparse.ArgumentParser, argv: list[str] | None) -> int:
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ConfigError, ValueError, OSError, RuntimeError) as exc:
+        print(f"foci: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def plan_main(argv: list[str] | None = None) -> int:
+    """``foci plan SCENE [--start X Y Z YAW] [--goal X Y Z YAW] ...``."""
+    pl = argparse.ArgumentParser(prog="foci plan", description="plan one trajectory")
     pl.add_argument("scene", help="PLY path or built-in scene (corridor, pillars, hall)")
     pl.add_argument("--start", nargs=4, type=float, metavar=("X", "Y", "Z", "YAW"))
     pl.add_argument("--goal", nargs=4, type=float, metavar=("X", "Y", "Z", "YAW"))
@@ -106,42 +117,23 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--json", help="write the result as JSON")
     pl.add_argument("--plot", help="write a top-down PNG")
     pl.set_defaults(func=cmd_plan)
-    sc = sub.add_parser("scene", help="write a built-in scene as a 3DGS PLY")
+    return _run(pl, argv)
+
+
+def scene_main(argv: list[str] | None = None) -> int:
+    """``foci scene NAME --out FILE [--seed N]``."""
+    sc = argparse.ArgumentParser(prog="foci scene", description="write a built-in scene as a 3DGS PLY")
     sc.add_argument("name")
     sc.add_argument("--out", required=True)
     sc.add_argument("--seed", type=int, default=0)
     sc.set_defaults(func=cmd_scene)
-    co = sub.add_parser("config", help="print or write the default parameter YAML")
+    return _run(sc, argv)
+
+
+def config_main(argv: list[str] | None = None) -> int:
+    """``foci config [--out FILE] [--markdown FILE]``."""
+    co = argparse.ArgumentParser(prog="foci config", description="print or write the default parameter YAML")
     co.add_argument("--out", help="file to write (e.g. config/planner.yaml)")
+    co.add_argument("--markdown", help="also write the parameter reference (e.g. docs/parameters.md)")
     co.set_defaults(func=cmd_config)
-    lo = sub.add_parser("localize", help="localize a recorded scan in a splat", add_help=False)
-    lo.set_defaults(func=None)
-    be = sub.add_parser("bench", help="benchmark harness", add_help=False)
-    be.set_defaults(func=None)
-    ev = sub.add_parser("eval", help="evaluation against baselines", add_help=False)
-    ev.set_defaults(func=None)
-    return p
-
-
-def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    # subcommands with their own parsers
-    if argv and argv[0] == "localize":
-        from .localization import localize_cli
-        return localize_cli(argv[1:])
-    if argv and argv[0] == "bench":
-        from .bench import bench_cli
-        return bench_cli(argv[1:])
-    if argv and argv[0] == "eval":
-        from .evaluation import eval_cli
-        return eval_cli(argv[1:])
-    args = build_parser().parse_args(argv)
-    try:
-        return args.func(args)
-    except (ConfigError, ValueError, OSError, RuntimeError) as exc:
-        print(f"foci: error: {exc}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    return _run(co, argv)

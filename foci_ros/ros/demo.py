@@ -124,7 +124,7 @@ class PlanClient:
 
     def send_goal(self, goal: np.ndarray, frame: str = "map") -> None:
         """Publish a goal [x, y, z, yaw] (map frame)."""
-        from .ros.conversions import make_pose_stamped
+        from .conversions import make_pose_stamped
         self.goal_pub.publish(make_pose_stamped(float(goal[0]), float(goal[1]), float(goal[2]),
                                                 float(goal[3]), frame, self.node.get_clock().now().to_msg()))
 
@@ -143,7 +143,7 @@ class PlanClient:
 
 def path_to_array(msg) -> np.ndarray:
     """(P, 5) [t, x, y, z, yaw] from a nav_msgs/Path (t from the pose stamps)."""
-    from .ros.conversions import quaternion_to_yaw
+    from .conversions import quaternion_to_yaw
     rows = []
     t0 = None
     for p in msg.poses:
@@ -164,11 +164,11 @@ def main(argv: list[str] | None = None) -> int:
     require_localhost_env()
     from ament_index_python.packages import get_package_share_directory
 
-    from .check import ClearanceChecker, densify
-    from .scenes import load_configured
-    from .config import load_config
-    from .plot import plot_plan
-    from .robot import load_robot
+    from ..check import ClearanceChecker, densify
+    from ..maps import load_configured
+    from ..config import load_config
+    from ..tools.plot import plot_plan
+    from ..robot import load_robot
 
     params = Path(args.params or Path(get_package_share_directory("foci_ros")) / "config" / "planner.yaml")
     exe = installed_executable()

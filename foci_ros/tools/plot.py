@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .robot import RobotModel
-from .splat import GaussianScene
+from ..robot import RobotModel
+from ..splat import GaussianScene
 
 ROBOT_COLOURS = ("tab:green", "tab:red", "tab:blue")
 

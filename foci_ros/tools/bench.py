@@ -89,18 +89,11 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine() or "unknown CPU"
 
 
-def cuda_device_names() -> list[str]:
-    """Names of Warp's CUDA devices (empty without a driver or GPU)."""
-    from .collision import _kernels
-    wp = _kernels()["wp"]
-    if not wp.is_cuda_available():
-        return []
-    return [str(wp.get_device(f"cuda:{i}").name) for i in range(wp.get_cuda_device_count())]
-
-
 def machine_info() -> dict[str, Any]:
     """Description of this machine and the library versions; ``summary`` is one line."""
     import warp as wp
+
+    from ..collision import cuda_device_names
     info: dict[str, Any] = {"cpu": cpu_model(), "cores": os.cpu_count() or 0,
                             "platform": platform.platform(), "python": platform.python_version(),
                             "numpy": np.__version__, "warp": getattr(wp, "__version__", "?")}
@@ -241,7 +234,7 @@ def default_config(device: str, config_path: str | None = None, overrides: dict 
 
     Falls back to the dataclass defaults when the parameter file cannot be read.
     """
-    from .config import FociConfig, default_config_path, load_config
+    from ..config import FociConfig, default_config_path, load_config
     values = {"collision.device": device, **(overrides or {})}
     path = config_path or default_config_path()
     try:
@@ -265,7 +258,7 @@ def robot_line(m: int, length: float = 1.0, width: float = 0.5,
     single column at x = 0. Box: ``length x width x 0.3`` m centred on the base (ANYmal's), so the
     clearance check is the same for every ``m``.
     """
-    from .robot import RobotModel
+    from ..robot import RobotModel
     if m < 1:
         raise ValueError("m must be >= 1")
     rows = 1 if m < 4 else 2
@@ -305,7 +298,7 @@ def _tile_gaussians(i: int, j: int, seed: int) -> tuple[np.ndarray, ...]:
 
     A pure function of (i, j, seed), so a tile looks the same in every field that contains it.
     """
-    from .splat import rotmat_to_quat
+    from ..splat import rotmat_to_quat
     rng = np.random.default_rng([seed, i + 100_000, j + 100_000])
     s = _SPACING
     x0, y0 = i * _TILE, j * _TILE - _TILE / 2
@@ -368,8 +361,8 @@ def pillar_field(n_target: int, seed: int = 0) -> FieldScene:
     line y = 0 block it, the robot weaves between the rows y = 0 and y = +-3 m. Only the area
     (and so N) grows; the local density along the path stays the same.
     """
-    from .scenes import PLANNING_HEIGHT
-    from .splat import GaussianScene
+    from ..scenes import PLANNING_HEIGHT
+    from ..splat import GaussianScene
     nx, ny = field_tiles(n_target)
     parts = [_tile_gaussians(i, j, seed) for i in range(-(nx // 2), nx - nx // 2)
              for j in range(-(ny // 2), ny // 2 + 1)]
@@ -408,7 +401,7 @@ class SolveRecorder:
 
     def last_points(self) -> np.ndarray:
         """(K, 4) collision samples of the last solve's optimised spline (what the NLP saw)."""
-        from . import spline
+        from .. import spline
         args, kwargs, res = self.calls[-1]
         h = res.control.shape[0]
         k = int(kwargs["n_samples"])
@@ -444,8 +437,8 @@ def bench_plan(label: str, gscene, start: np.ndarray, goal: np.ndarray, *, devic
         memory: the peak-RSS meter.
         extra: more keys for the record.
     """
-    from .collision import OverlapField
-    from .planner import Planner
+    from ..collision import OverlapField
+    from ..planner import Planner
     cfg = config or default_config(device)
     memory = memory or PeakMemory()
     rec = _base_record(label, device, variant, machine)
@@ -527,7 +520,7 @@ def bench_scenes(names: Sequence[str], device: str, repeats: int, machine: str, 
                  config_path: str | None = None, n_eval_calls: int = 20,
                  memory: PeakMemory | None = None, log: Callable[[str], None] = print) -> list[dict]:
     """Stage 1: every named built-in scene with its default query (variant ``plan``)."""
-    from . import scenes
+    from .. import scenes
     out = []
     for name in names:
         t0 = time.perf_counter()
@@ -576,15 +569,15 @@ def bench_kernel(devices: Sequence[str], machine: str, *, quick: bool = False,
     culled kernel on the CPU and, for every CUDA device in ``devices``, brute force and culled
     there; ratios are against the serial brute-force CPU time.
     """
-    from . import scenes
-    from .collision import OverlapField
-    from .robot import anymal
+    from .. import scenes
+    from ..collision import OverlapField
+    from ..robot import anymal
     built = scenes.build("pillars", seed=0)
     keep = built.scene.opacities >= 0.1
     sc = built.scene.subset(keep)
     a = anymal()
     centre = int(np.argmin(np.linalg.norm(a.means, axis=1)))
-    from .robot import RobotModel
+    from ..robot import RobotModel
     robot = RobotModel(a.means[centre:centre + 1], a.covariances[centre:centre + 1], a.box_size,
                        a.box_offset, name="anymal-centre")
     pts = kernel_points(built.start, built.goal, n_points)
@@ -646,7 +639,7 @@ def bench_robot(device: str, ms: Sequence[int], repeats: int, machine: str, *,
                 config_path: str | None = None, n_eval_calls: int = 20,
                 memory: PeakMemory | None = None, log: Callable[[str], None] = print) -> list[dict]:
     """Robot sweep (variant ``robot_M``): :func:`robot_line` robots on the pillars scene."""
-    from . import scenes
+    from .. import scenes
     built = scenes.build("pillars", seed=0)
     out = []
     for m in ms:
@@ -663,7 +656,7 @@ def bench_points(device: str, ks: Sequence[int], repeats: int, machine: str, *,
                  config_path: str | None = None, n_eval_calls: int = 20,
                  memory: PeakMemory | None = None, log: Callable[[str], None] = print) -> list[dict]:
     """Points sweep (variant ``points_K``): ``trajectory.samples = K`` on the pillars scene."""
-    from . import scenes
+    from .. import scenes
     built = scenes.build("pillars", seed=0)
     out = []
     for k in ks:
@@ -740,32 +733,10 @@ def ipopt_timing_solvers(print_level: int = 3) -> Iterator[list]:
 
 
 def launch_only_time(overlap, points: np.ndarray, n_calls: int = 20) -> float | None:
-    """Minimum time of the bare kernel launch + synchronise (no host copies), or ``None``.
-
-    Reaches into OverlapField's buffers to separate the kernel from its host glue (copy-in,
-    zeroing, copy-back); returns ``None`` if those internals changed.
-    """
+    """Minimum time of the bare kernel launch + synchronise (no host copies), or ``None``."""
     try:
-        from .collision import _kernels
-        k = _kernels()
-        wp = k["wp"]
-        o = overlap
-        d_pts, d_val, d_grad = o._outputs(len(points))
-        d_pts.assign(np.ascontiguousarray(points, dtype=np.float64))
-        inputs = [d_pts, o._rmeans, o._rcovs, o._means, o._covs, o._half, o._r2, o._cell_start,
-                  o._items, o._origin, o._inv_h, o._dims, o.robot.n_gaussians, o.n_chunks,
-                  o.chunk, 1]
-        dim = len(points) * o.robot.n_gaussians * o.n_chunks
-        times = []
-        for i in range(n_calls + 1):
-            t0 = time.perf_counter()
-            wp.launch(k["overlap_value_grad"], dim=dim, inputs=inputs, outputs=[d_val, d_grad],
-                      device=o.device)
-            wp.synchronize_device(o.device)
-            if i:
-                times.append(time.perf_counter() - t0)
-        return float(np.min(times))
-    except Exception:  # noqa: BLE001 - internals moved: the figure is optional
+        return overlap.launch_time(points, n_calls)
+    except Exception:  # noqa: BLE001 - the figure is optional
         return None
 
 
@@ -790,8 +761,8 @@ def profile_solve(scene_name: str, device: str, machine: str, *, repeats: int = 
     (linear solves, barrier updates, line search). With ``experiments`` the last solve is
     replayed with a few IPOPT options changed (same overlap field, same initial guess).
     """
-    from . import scenes
-    from .planner import Planner
+    from .. import scenes
+    from ..planner import Planner
     built = scenes.build(scene_name, seed=0)
     cfg = default_config(device, config_path)
     rec = _base_record(scene_name, device, "profile", machine)
@@ -870,7 +841,7 @@ def profile_solve(scene_name: str, device: str, machine: str, *, repeats: int = 
 def _profile_experiments(planner, cfg, args: tuple, kwargs: dict,
                          log: Callable[[str], None]) -> list[dict]:
     """Replay one solve with IPOPT options changed; median of 3 solves each (solver built once)."""
-    from .optimizer import TrajectoryOptimizer
+    from ..optimizer import TrajectoryOptimizer
     out = []
     for label, opts in PROFILE_EXPERIMENTS:
         c = cfg.updated(opts)
@@ -1220,7 +1191,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def resolve_devices(requested: Sequence[str]) -> tuple[list[str], list[str]]:
     """Warp device names for the requested ones, and notes on those skipped."""
-    from .collision import resolve_device
+    from ..collision import resolve_device
     devices, notes = [], []
     for d in requested:
         try:
@@ -1243,8 +1214,6 @@ def bench_cli(argv: Sequence[str] | None = None) -> int:
         print("foci bench: --repeats must be >= 1", file=sys.stderr)
         return 2
     t_start = time.perf_counter()
-    from .collision import _kernels
-    _kernels()["wp"].config.quiet = True
     quick = args.quick
     scene_names = args.scenes or (["corridor"] if quick else ["corridor", "pillars", "hall"])
     repeats = args.repeats or (1 if quick else 3)
