@@ -44,3 +44,16 @@ def ros_context():
         yield ctx
     finally:
         ctx.try_shutdown()
+
+
+@pytest.fixture(scope='session')
+def builtin_scene():
+    """``builtin_scene(name, seed=0)`` -> the built-in scene, built once per test session.
+
+    Treat the result as read-only: it is shared by every test that asks for the same scene.
+    """
+    import functools
+
+    from foci_ros import scenes
+
+    return functools.lru_cache(maxsize=None)(lambda name, seed=0: scenes.build(name, seed=seed))

@@ -18,6 +18,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGE_FILES = ["package.xml", "setup.py", "setup.cfg", "resource", "foci_ros", "config"]
 
 
+@pytest.mark.slow
 def test_colcon_build_run_goal_path_sigint(tmp_path):
     src = tmp_path / "ws" / "src" / "foci_ros"
     src.mkdir(parents=True)

@@ -32,6 +32,7 @@ def quick_run(tmp_path_factory):
     return rc, buf.getvalue(), json.loads((out / "eval.json").read_text()), out
 
 
+@pytest.mark.slow
 def test_quick_cli_table_and_json(quick_run):
     rc, stdout, rows, out = quick_run
     assert rc == 0
@@ -57,13 +58,14 @@ def test_quick_cli_table_and_json(quick_run):
     assert (out / "eval_pillars.png").stat().st_size < 200_000
 
 
-def test_successes_pass_an_independent_recheck(quick_run):
+@pytest.mark.slow
+def test_successes_pass_an_independent_recheck(quick_run, builtin_scene):
     """Re-check every successful path with a fresh checker built here, not the evaluation's."""
     _, _, rows, _ = quick_run
     cfg = FociConfig()
     checkers = {}
     for name in ("corridor", "pillars"):
-        sc = scenes.build(name).scene
+        sc = builtin_scene(name).scene
         checkers[name] = ClearanceChecker(sc, anymal(), sigma_extent=cfg.check.sigma_extent,
                                           min_opacity=cfg.scene.min_opacity,
                                           min_clearance=cfg.check.min_clearance)
@@ -83,9 +85,9 @@ def test_successes_pass_an_independent_recheck(quick_run):
     assert n_checked >= 4
 
 
-def test_queries_are_free_far_apart_and_through_the_door():
+def test_queries_are_free_far_apart_and_through_the_door(builtin_scene):
     cfg = FociConfig()
-    setup = ev.setup_scene("corridor", scenes.build("corridor").scene, cfg)
+    setup = ev.setup_scene("corridor", builtin_scene("corridor").scene, cfg)
     qs = ev.sample_queries(setup, 4, seed=3)
     assert len(qs) == 4
     again = ev.sample_queries(setup, 4, seed=3)

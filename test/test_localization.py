@@ -43,14 +43,14 @@ def pose_error(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
 
 
 @pytest.fixture(scope="module")
-def corridor():
-    b = scenes.build("corridor")
+def corridor(builtin_scene):
+    b = builtin_scene("corridor")
     return b, LidarSimulator(b.mesh_vertices, b.mesh_triangles)
 
 
 @pytest.fixture(scope="module")
-def pillars():
-    b = scenes.build("pillars")
+def pillars(builtin_scene):
+    b = builtin_scene("pillars")
     return b, LidarSimulator(b.mesh_vertices, b.mesh_triangles)
 
 
@@ -284,9 +284,9 @@ def test_recovers_after_garbage_scans(corridor, pillars):
     assert loc.n_odometry_resets == 1
 
 
-def test_hall_converges():
+def test_hall_converges(builtin_scene):
     """The largest built-in map (243k Gaussians): seeded 0.5 m / 10 deg off, then a short drive."""
-    b = scenes.build("hall")
+    b = builtin_scene("hall")
     sim = LidarSimulator(b.mesh_vertices, b.mesh_triangles)
     loc = MapLocalizer(b.scene, LocalizationConfig(lidar_to_base=EXTRINSIC))
     poses = drive(b.start, n=5)

@@ -190,6 +190,7 @@ def test_failed_scene_reload_keeps_the_last_good_scene(harness, tmp_path):
     assert harness.wait_paths(1), "the old scene no longer plans"
 
 
+@pytest.mark.slow
 def test_planted_colliding_trajectory_is_never_published(harness):
     # collision weight 0: the optimiser ignores the walls; the independent check must stop it
     from diagnostic_msgs.msg import DiagnosticArray

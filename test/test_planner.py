@@ -11,14 +11,14 @@ from foci_ros.planner import Planner, wrap_angle
 
 
 @pytest.fixture(scope="module")
-def corridor():
-    built = scenes.build("corridor")
+def corridor(builtin_scene):
+    built = builtin_scene("corridor")
     return built, Planner(built.scene, FociConfig())
 
 
 @pytest.fixture(scope="module")
-def pillars():
-    built = scenes.build("pillars")
+def pillars(builtin_scene):
+    built = builtin_scene("pillars")
     return built, Planner(built.scene, FociConfig())
 
 
@@ -114,6 +114,7 @@ def test_turn_in_place(corridor):
     assert abs(wrap_angle(r.poses[-1, 4] - goal[3])) < 0.15
 
 
+@pytest.mark.slow
 def test_zero_collision_weight_is_never_reported_as_success(corridor):
     # a planted colliding trajectory: without the collision cost the optimiser drives straight
     # through the jamb; the independent check must catch it and the result must be a failure

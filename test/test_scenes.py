@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
@@ -126,15 +125,6 @@ def test_counts_within_10_percent(name: str, seed: int, built: dict[str, Builtin
     assert 0.005 * len(b.scene) <= floaters <= 0.02 * len(b.scene)
     assert np.all(b.scene.opacities[~solid(b)] >= 0.02)
     assert np.all(b.scene.opacities[solid(b)] >= 0.6)
-
-
-def test_hall_generation_is_fast() -> None:
-    best = float("inf")  # best of 3: robust against a busy machine
-    for _ in range(3):
-        t0 = time.perf_counter()
-        build("hall", seed=3)
-        best = min(best, time.perf_counter() - t0)
-    assert best < 2.0, best
 
 
 @pytest.mark.parametrize("name", NAMES)

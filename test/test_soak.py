@@ -4,6 +4,7 @@ import os
 from foci_ros.tools.soak import run_soak
 
 
+@pytest.mark.slow
 def test_short_soak(tmp_path):
     os.environ.setdefault("AMENT_PREFIX_PATH", "")
     rep = run_soak(12, "pillars", seed=3, start_node=True, preempt_prob=0.4, log_dir=tmp_path)
