@@ -6,13 +6,12 @@ import math
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from foci_ros.tools import bench
+from foci_ros.tools import bench, bench_inputs, bench_machine, bench_report
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -41,11 +40,11 @@ def test_quick_bench_json_schema(quick_run):
     _, out = quick_run
     runs = json.loads((out / "bench.json").read_text())
     assert isinstance(runs, list) and runs
-    assert bench.validate_runs(runs) == []
+    assert bench_report.validate_runs(runs) == []
     variants = {r["variant"] for r in runs}
     assert {"plan", "kernel_50k", "size", "robot_M", "points_K", "profile"} <= variants
     for r in runs:
-        for k in bench.REQUIRED_KEYS:
+        for k in bench_report.REQUIRED_KEYS:
             assert k in r, (r["variant"], k)
         assert r["machine"] and "cores" in r["machine"]
         assert r["machine_info"]["cores"] >= 1
@@ -93,46 +92,46 @@ def test_quick_bench_markdown_report(quick_run):
 
 # ----------------------------------------------------------------------------- helpers
 def test_validate_runs_flags_bad_records():
-    good = {k: 1.0 for k in bench.REQUIRED_KEYS}
+    good = {k: 1.0 for k in bench_report.REQUIRED_KEYS}
     good.update(scene="s", device="cpu", variant="plan", machine="m", rel_err_vs_brute=None)
-    assert bench.validate_runs([good]) == []
+    assert bench_report.validate_runs([good]) == []
     missing = {k: v for k, v in good.items() if k != "eval_time_s"}
-    assert "missing" in bench.validate_runs([missing])[0]
+    assert "missing" in bench_report.validate_runs([missing])[0]
     for bad in (0.0, -1.0, float("nan"), None, True):
-        assert bench.validate_runs([{**good, "solve_time_s": bad}]), bad
-    assert bench.validate_runs([{**good, "rel_err_vs_brute": float("inf")}])
-    assert bench.validate_runs([{**good, "variant": "nope"}])
+        assert bench_report.validate_runs([{**good, "solve_time_s": bad}]), bad
+    assert bench_report.validate_runs([{**good, "rel_err_vs_brute": float("inf")}])
+    assert bench_report.validate_runs([{**good, "variant": "nope"}])
     kern = {**good, "variant": "kernel_50k", "solve_time_s": None, "initial_guess_time_s": None}
-    assert bench.validate_runs([kern]) == []
+    assert bench_report.validate_runs([kern]) == []
 
 
 def test_json_clean_and_slope():
-    cleaned = bench.json_clean({"a": np.float64(2.0), "b": [float("nan"), np.int32(3)],
+    cleaned = bench_report.json_clean({"a": np.float64(2.0), "b": [float("nan"), np.int32(3)],
                                 "c": np.arange(2), "d": (1, float("inf"))})
     assert cleaned == {"a": 2.0, "b": [None, 3], "c": [0, 1], "d": [1, None]}
     json.dumps(cleaned, allow_nan=False)
-    assert bench.loglog_slope([1, 2, 4], [3, 6, 12]) == pytest.approx(1.0)
-    assert bench.loglog_slope([1, 10], [5, 5]) == pytest.approx(0.0)
-    assert bench.loglog_slope([1], [1]) is None
+    assert bench_report.loglog_slope([1, 2, 4], [3, 6, 12]) == pytest.approx(1.0)
+    assert bench_report.loglog_slope([1, 10], [5, 5]) == pytest.approx(0.0)
+    assert bench_report.loglog_slope([1], [1]) is None
 
 
 def test_robot_line_tiles_the_body():
     for m in (1, 2, 3, 6, 12):
-        r = bench.robot_line(m)
+        r = bench_inputs.robot_line(m)
         assert r.n_gaussians == m
         assert np.all(np.abs(r.means[:, 0]) < 0.5) and np.all(np.abs(r.means[:, 1]) < 0.25)
         assert np.allclose(r.means.mean(axis=0), 0.0)
         assert np.allclose(r.box_size, [1.0, 0.5, 0.3])
-    three = bench.robot_line(3)  # ANYmal's front / rear Gaussians, same spacing
+    three = bench_inputs.robot_line(3)  # ANYmal's front / rear Gaussians, same spacing
     assert np.allclose(np.sqrt(three.covariances.diagonal(axis1=1, axis2=2)), [0.17, 0.125, 0.1])
     assert np.allclose(three.means[:, 0], [-0.33, 0.0, 0.33])
-    assert len({r.covariances[0].tobytes() for r in map(bench.robot_line, (1, 6, 12))}) == 1
+    assert len({r.covariances[0].tobytes() for r in map(bench_inputs.robot_line, (1, 6, 12))}) == 1
     with pytest.raises(ValueError):
-        bench.robot_line(5)
+        bench_inputs.robot_line(5)
 
 
 def test_pillar_field_fixed_density_and_local_structure():
-    small, large = bench.pillar_field(10_000), bench.pillar_field(30_000)
+    small, large = bench_inputs.pillar_field(10_000), bench_inputs.pillar_field(30_000)
     assert 8_000 <= len(small.scene) <= 13_000
     assert 25_000 <= len(large.scene) <= 36_000
     np.testing.assert_array_equal(small.start, large.start)
@@ -166,11 +165,11 @@ def test_parse_ipopt_timing():
 
 
 def test_peak_memory_and_machine():
-    mem = bench.PeakMemory()
+    mem = bench_machine.PeakMemory()
     mem.reset()
     v = mem.peak_mb()
     assert math.isfinite(v) and v > 1.0
-    info = bench.machine_info()
+    info = bench_machine.machine_info()
     assert info["cores"] >= 1 and info["cpu"] and "cores" in info["summary"]
 
 
@@ -180,7 +179,7 @@ def test_evaluate_targets_reads_runs():
                 "solve_time_s": solve, "success": True, "rel_err_vs_brute": err}
     runs = [rec("pillars", "cpu", 0.01, 0.5), rec("hall", "cpu", 0.2, 3.5, 2e-4),
             rec("corridor", "cuda:0", 0.001, 0.04)]
-    t = {x["target"]: x for x in bench.evaluate_targets(runs)}
+    t = {x["target"]: x for x in bench_report.evaluate_targets(runs)}
     assert t["pillars: guess + solve <= 1 s on this CPU (cpu)"]["met"] is True
     assert t["hall: guess + solve <= 3 s on this CPU (cpu)"]["met"] is False
     assert t["corridor: guess + solve <= 0.05 s on the GPU (cuda:0)"]["met"] is True

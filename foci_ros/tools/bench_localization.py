@@ -36,7 +36,7 @@ import numpy as np
 from .. import scenes
 from ..config import LocalizationConfig
 from ..localization import MapLocalizer, xyzyaw_to_matrix
-from .bench import cpu_model
+from .bench_machine import cpu_model
 from .lidar_sim import LidarSimulator
 
 LIDAR_HEIGHT = 0.2
