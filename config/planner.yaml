@@ -114,6 +114,14 @@
       # Required clearance between the box and the ellipsoids, metres. [-1.0, 10.0]
       min_clearance: 0.0
       # Check the box every this many metres (and 3 degrees) along the path. [0.005, 1.0]
+      # IPOPT nlp_scaling_method. {gradient-based, none, equilibration-based}
+      nlp_scaling_method: gradient-based
+      # CasADi symbols of everything but the overlap callback: 'sx' (one SX function, less overhead per iteration) or 'mx'. {sx, mx}
+      expression_graph: sx
+      # Warm starts (replanning): IPOPT warm_start_*bound_push/frac, how far the given point and multipliers are pushed off the bounds. [1e-12, 0.5]
+      warm_start_push: 1.0e-06
+      # Warm starts: IPOPT mu_init (initial barrier parameter). [1e-12, 1000.0]
+      warm_start_mu_init: 0.001
       sample_spacing: 0.05
     planning:
       # Wall-clock budget for one goal, seconds. [0.1, 3600.0]

@@ -150,6 +150,16 @@ class CheckConfig:
     sample_spacing: float = param(0.05, "Check the box every this many metres (and 3 degrees) along the path.",
                                   lo=0.005, hi=1.0)
 
+    nlp_scaling_method: str = param("gradient-based", "IPOPT nlp_scaling_method.",
+                                    choices=("gradient-based", "none", "equilibration-based"))
+    expression_graph: str = param("sx", "CasADi symbols of everything but the overlap callback: 'sx' "
+                                  "(one SX function, less overhead per iteration) or 'mx'.",
+                                  choices=("sx", "mx"))
+    warm_start_push: float = param(1e-6, "Warm starts (replanning): IPOPT warm_start_*bound_push/frac, "
+                                   "how far the given point and multipliers are pushed off the bounds.",
+                                   lo=1e-12, hi=0.5)
+    warm_start_mu_init: float = param(1e-3, "Warm starts: IPOPT mu_init (initial barrier parameter).",
+                                      lo=1e-12, hi=1e3)
 
 @dataclass
 class PlanningConfig:

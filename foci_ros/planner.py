@@ -71,6 +71,11 @@ class PlanResult:
     goal_yaw_error_rad: float = float("nan")
     limits_ok: bool = False
     objective: dict = field(default_factory=dict)
+    #: progress s0 in [0, 1) at which the trajectory starts on ``control`` (replans; 0 otherwise)
+    start_progress: float = 0.0
+    #: speed (m/s) and |yaw rate| (rad/s) at t = 0 and at t = T, on the spline
+    start_speed_mps: float = float("nan")
+    end_speed_mps: float = float("nan")
 
     @property
     def code_value(self) -> int:
@@ -173,13 +178,21 @@ class Planner:
                    2.0 * math.sqrt(length / (r * lim.max_acceleration)),
                    2.0 * math.sqrt(yaw_change / (r * lim.max_yaw_acceleration)), 1.0)
 
-    def sample(self, control: np.ndarray, duration: float, rate_hz: float = 20.0) -> dict[str, np.ndarray]:
-        """Dense samples of a spline: times (S,), poses (S, 4), velocity / acceleration (S, 4)."""
+    def sample(self, control: np.ndarray, duration: float, rate_hz: float = 20.0, *,
+               start_progress: float = 0.0) -> dict[str, np.ndarray]:
+        """Dense samples of a spline: times (S,), poses (S, 4), velocity / acceleration (S, 4).
+
+        Args:
+            control: (H, 4) control points, map frame.
+            duration: seconds from ``start_progress`` to the end (s = H - 3).
+            rate_hz: sampling rate; t = 0 and t = duration are always included.
+            start_progress: s0, progress at t = 0 (replanned trajectories start inside segment 0).
+        """
         n_control = control.shape[0]
-        m = (n_control - 3) / duration
+        m = (n_control - 3 - start_progress) / duration
         n = max(int(math.ceil(duration * rate_hz)) + 1, 2)
         t = np.linspace(0.0, duration, n)
-        s = np.clip(t * m, 0.0, n_control - 3)
+        s = np.clip(start_progress + t * m, 0.0, n_control - 3)
         return {"t": t, "pose": spline.evaluate(control, s, 0),
                 "vel": spline.evaluate(control, s, 1) * m,
                 "acc": spline.evaluate(control, s, 2) * m ** 2}
@@ -191,11 +204,16 @@ class Planner:
         return bool(np.all(xyz[:dims] >= lo[:dims] - margin) and np.all(xyz[:dims] <= hi[:dims] + margin))
 
     # ------------------------------------------------------------------ main entry
-    def plan(self, start: np.ndarray, goal: np.ndarray) -> PlanResult:
+    def plan(self, start: np.ndarray, goal: np.ndarray, *,
+             start_velocity: np.ndarray | None = None) -> PlanResult:
         """Plan a trajectory from ``start`` to ``goal``, both (4,) [x, y, z, yaw] in the map frame.
 
-        For legged robots both z are replaced by the planning height. Never returns
-        ``success=True`` for a path that fails the independent clearance check.
+        The trajectory starts at ``start_velocity`` ((4,) [vx, vy, vz, yaw rate], map frame, m/s
+        and rad/s; None = standing) and ends at rest (velocity and acceleration zero at the end of
+        the spline). A goal within the position tolerance of a standing start gives a short
+        in-place trajectory (turning if the yaw differs). For legged robots both z are replaced
+        by the planning height (and vz by 0). Never returns ``success=True`` for a path that fails
+        the independent clearance check.
         """
         self._cancel.clear()
         self.attempt_log = []
@@ -213,6 +231,10 @@ class Planner:
             return fail("INVALID_INPUT", "start and goal must be [x, y, z, yaw]")
         if not (np.all(np.isfinite(start)) and np.all(np.isfinite(goal))):
             return fail("INVALID_INPUT", "start or goal is not finite")
+        try:
+            v0 = self._start_velocity(start_velocity)
+        except ValueError as exc:
+            return fail("INVALID_INPUT", str(exc))
         if cfg.robot.legged:
             start[2] = goal[2] = cfg.robot.planning_height
         start[3] = float(wrap_angle(start[3]))
@@ -225,6 +247,10 @@ class Planner:
             if not rep.collision_free:
                 return fail(f"{name}_OCCUPIED", f"{name.lower()} pose collides "
                             f"(box clearance {rep.min_clearance_m:.3f} m)")
+        dims = [0, 1] if cfg.robot.legged else [0, 1, 2]
+        if (np.linalg.norm(goal[dims] - start[dims]) < cfg.goal.position_tolerance
+                and not np.any(np.abs(v0) > 1e-3)):
+            return self._in_place(start, goal, t_total)
         # -- initial guess
         t0 = time.perf_counter()
         try:
@@ -234,19 +260,18 @@ class Planner:
         yaw = path_yaw(path, start[3], goal[3])
         goal_u = goal.copy()
         goal_u[3] = yaw[-1]
+        if len(path) < 2:  # moving start next to the goal: a straight guess, stopping and coming back
+            path = np.vstack([start[:3], goal[:3]])
+            yaw = path_yaw(path, start[3], goal[3])
+            goal_u[3] = yaw[-1]
         length = path_length(path)
-        if length < cfg.goal.position_tolerance and abs(goal_u[3] - start[3]) < cfg.goal.yaw_tolerance:
-            poses = np.array([[0.0, *start]])
-            rep = self.checker.check(start[None])
-            return PlanResult(True, "NONE", "start equals goal", start, goal, poses=poses,
-                              collision_free=rep.collision_free, min_clearance_m=rep.min_clearance_m,
-                              goal_error_m=float(np.linalg.norm(goal[:2] - start[:2])),
-                              limits_ok=True, total_time_s=time.perf_counter() - t_total)
         yaw_change = float(np.sum(np.abs(np.diff(yaw))))
         n_control, n_samples = self._shape(length, yaw_change)
         duration = self._duration(length, yaw_change)
         guess_pts = np.c_[path, yaw]
-        guess_control = spline.fit_control_points(guess_pts, n_control, start=start, end=goal_u)
+        guess_control = spline.fit_control_points(guess_pts, n_control, start=start, end=goal_u,
+                                                  start_derivative=v0 * duration / (n_control - 3),
+                                                  end_rest=True)
         guess_time = time.perf_counter() - t0
 
         # -- optimise, check, retry
@@ -260,10 +285,12 @@ class Planner:
             if attempt > 1:
                 n_control = min(int(n_control * 1.5), 120)
                 n_samples = max(n_samples, 4 * (n_control - 3))
-                guess_control = spline.fit_control_points(guess_pts, n_control, start=start, end=goal_u)
+                guess_control = spline.fit_control_points(
+                    guess_pts, n_control, start=start, end=goal_u,
+                    start_derivative=v0 * duration / (n_control - 3), end_rest=True)
             try:
                 sol = self.optimizer.solve(guess_control, start, goal_u, duration, n_samples=n_samples,
-                                           collision_weight=weight)
+                                           start_velocity=v0, collision_weight=weight)
             except RuntimeError as exc:  # CasADi wraps any error raised inside a callback
                 return fail("UNKNOWN", f"solver error: {exc}")
             if self._cancel.is_set():
@@ -272,7 +299,7 @@ class Planner:
             total_evals += sol.cost_evaluations
             solve_time += sol.solve_time_s
             eval_time += sol.eval_time_s
-            result = self._evaluate(sol, start, goal, duration)
+            result = self._evaluate(sol, start, goal, duration, v0)
             self.attempt_log.append((n_control, n_samples, weight, sol.status, sol.iterations, result.message))
             if result.success or time.perf_counter() > deadline:
                 break
@@ -292,10 +319,13 @@ class Planner:
             result.message = f"time budget {cfg.planning.time_budget} s spent: " + result.message
         return result
 
-    def _evaluate(self, sol: SolveResult, start: np.ndarray, goal: np.ndarray, duration: float) -> PlanResult:
-        """Dense sampling, metrics, limits and the independent clearance check of one solve."""
+    def _evaluate(self, sol: SolveResult, start: np.ndarray, goal: np.ndarray, duration: float,
+                  start_velocity: np.ndarray | None = None) -> PlanResult:
+        """Dense sampling, metrics, limits, start/end state and the independent clearance check
+        of one solve (``duration`` from ``sol.start_progress`` to the end, seconds)."""
         cfg = self.config
-        dense = self.sample(sol.control, duration)
+        s0 = sol.start_progress
+        dense = self.sample(sol.control, duration, start_progress=s0)
         pose, vel, acc = dense["pose"], dense["vel"], dense["acc"]
         dims = [0, 1] if cfg.robot.legged else [0, 1, 2]
         speed = np.linalg.norm(vel[:, dims], axis=1)
@@ -311,12 +341,16 @@ class Planner:
         goal_err = float(np.linalg.norm(pose[-1, dims] - goal[dims]))
         yaw_err = float(abs(wrap_angle(pose[-1, 3] - goal[3])))
         start_err = float(np.linalg.norm(pose[0] - start))
+        v0 = np.zeros(4) if start_velocity is None else np.asarray(start_velocity, dtype=np.float64)
+        start_vel_err = float(np.abs(vel[0] - v0).max())
+        end_vel = float(np.abs(vel[-1]).max())
         reached = (goal_err <= cfg.goal.position_tolerance * 1.05
                    and yaw_err <= cfg.goal.yaw_tolerance * 1.05 + (math.pi if cfg.collision.freeze_yaw else 0))
         # What is published is decided by the independent checks, not by IPOPT's convergence flag:
         # an iterate that is collision-free, within the limits and at the goal is a valid plan
         # even when IPOPT stopped at max_iter (its status is reported as it is).
-        ok = rep.collision_free and limits_ok and reached and start_err < 1e-3
+        state_ok = start_vel_err < 1e-2 and end_vel < 1e-3
+        ok = rep.collision_free and limits_ok and reached and start_err < 1e-3 and state_ok
         if ok:
             code, msg = "NONE", "collision-free trajectory"
         else:
@@ -325,6 +359,8 @@ class Planner:
                 why.append(f"IPOPT: {sol.status}")
             if start_err >= 1e-3:
                 why.append(f"start missed by {start_err:.4f}")
+            if not state_ok:
+                why.append(f"start velocity off by {start_vel_err:.4f}, end velocity {end_vel:.4f}")
             if not rep.collision_free:
                 why.append(f"clearance {rep.min_clearance_m:.3f} m at t = "
                            f"{rep.worst_sample / max(len(check_poses) - 1, 1) * duration:.2f} s")
@@ -342,4 +378,66 @@ class Planner:
             max_yaw_rate_rps=float(np.abs(vel[:, 3]).max()),
             max_yaw_accel_rps2=float(np.abs(acc[:, 3]).max()),
             goal_error_m=goal_err, goal_yaw_error_rad=yaw_err, limits_ok=limits_ok,
-            objective=sol.objective)
+            objective=sol.objective, start_progress=s0, start_speed_mps=float(speed[0]),
+            end_speed_mps=float(speed[-1]))
+
+    def _start_velocity(self, start_velocity: np.ndarray | None) -> np.ndarray:
+        """(4,) start velocity clipped to the limits (vz = 0 for legged robots); raises ValueError
+        for a malformed one. None means standing (zero)."""
+        if start_velocity is None:
+            return np.zeros(4)
+        v = np.asarray(start_velocity, dtype=np.float64).reshape(-1)
+        if v.shape != (4,) or not np.all(np.isfinite(v)):
+            raise ValueError("start_velocity must be 4 finite numbers [vx, vy, vz, yaw_rate]")
+        v = v.copy()
+        lim = self.config.limits
+        dims = [0, 1] if self.config.robot.legged else [0, 1, 2]
+        if self.config.robot.legged:
+            v[2] = 0.0
+        speed = float(np.linalg.norm(v[dims]))
+        cap = 0.98 * lim.max_velocity  # strictly inside the hull limit, or the NLP is infeasible
+        if speed > cap:
+            v[dims] *= cap / speed
+        v[3] = float(np.clip(v[3], -0.98 * lim.max_yaw_rate, 0.98 * lim.max_yaw_rate))
+        if self.config.collision.freeze_yaw:
+            v[3] = 0.0
+        return v
+
+    def _in_place(self, start: np.ndarray, goal: np.ndarray, t_total: float) -> PlanResult:
+        """Goal within the position tolerance of a standing start: a rest-to-rest spline to the
+        goal pose (a turn in place when the yaw differs), checked like any plan."""
+        cfg = self.config
+        goal_u = goal.copy()
+        goal_u[3] = start[3] + float(wrap_angle(goal[3] - start[3]))
+        if cfg.collision.freeze_yaw:
+            goal_u[3] = start[3]
+        n_control = 8
+        # three repeated control points at each end: position, velocity and acceleration are
+        # exactly the start / goal state and zero; the middle two interpolate.
+        w = np.array([0, 0, 0, 1 / 3, 2 / 3, 1, 1, 1], dtype=np.float64)[:, None]
+        control = start[None, :] * (1 - w) + goal_u[None, :] * w
+        dist = float(np.linalg.norm(goal_u[:3] - start[:3]))
+        duration = self._duration(dist, abs(goal_u[3] - start[3]))
+        for _ in range(20):  # lengthen until the limits hold on the samples
+            dense = self.sample(control, duration, rate_hz=200.0)
+            lim = cfg.limits
+            dims = [0, 1] if cfg.robot.legged else [0, 1, 2]
+            ratio = max(np.linalg.norm(dense["vel"][:, dims], axis=1).max() / lim.max_velocity,
+                        np.abs(dense["vel"][:, 3]).max() / lim.max_yaw_rate,
+                        math.sqrt(np.linalg.norm(dense["acc"][:, dims], axis=1).max() / lim.max_acceleration),
+                        math.sqrt(np.abs(dense["acc"][:, 3]).max() / lim.max_yaw_acceleration))
+            if ratio <= 1.0:
+                break
+            duration *= ratio * 1.01
+        sol = SolveResult(control=control, success=True, status="not solved (in place)", iterations=0,
+                          solve_time_s=0.0, cost_evaluations=0, eval_time_s=0.0)
+        r = self._evaluate(sol, start, goal, duration, np.zeros(4))
+        if r.success:
+            r.message = ("goal within tolerance of the start: in-place trajectory"
+                         + (f" turning {math.degrees(goal_u[3] - start[3]):.1f} deg"
+                            if abs(goal_u[3] - start[3]) >= 1e-6 else ""))
+        else:
+            r.message = "goal within tolerance of the start; the in-place trajectory fails: " + r.message
+        r.attempts = 1
+        r.total_time_s = time.perf_counter() - t_total
+        return r

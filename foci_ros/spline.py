@@ -144,7 +144,8 @@ def jerk_matrix(n_control: int) -> np.ndarray:
 
 
 def fit_control_points(points: np.ndarray, n_control: int, *, start: np.ndarray | None = None,
-                       end: np.ndarray | None = None, smoothing: float = 1e-3) -> np.ndarray:
+                       end: np.ndarray | None = None, smoothing: float = 1e-3,
+                       start_derivative: np.ndarray | None = None, end_rest: bool = False) -> np.ndarray:
     """Least-squares fit of H control points to a polyline, parameterised by arc length.
 
     Args:
@@ -154,6 +155,9 @@ def fit_control_points(points: np.ndarray, n_control: int, *, start: np.ndarray 
         end: optional (d,) value the spline must take at s = H - 3 (hard constraint).
         smoothing: weight of a second-difference penalty on the control points (keeps the fit
             well posed when P is small).
+        start_derivative: optional (d,) first progress derivative dx/ds at s = 0 (a start
+            velocity divided by the time scale m); hard constraint.
+        end_rest: also constrain dx/ds and d2x/ds2 to zero at s = H - 3 (ends at rest).
     Returns:
         (H, d) float64 control points.
     """
@@ -176,9 +180,17 @@ def fit_control_points(points: np.ndarray, n_control: int, *, start: np.ndarray 
     if start is not None:
         eq_rows.append(basis_matrix(n_control, np.array([0.0]))[0])
         eq_vals.append(np.asarray(start, dtype=np.float64))
+    last = np.array([float(num_segments(n_control))])
     if end is not None:
-        eq_rows.append(basis_matrix(n_control, np.array([float(num_segments(n_control))]))[0])
+        eq_rows.append(basis_matrix(n_control, last)[0])
         eq_vals.append(np.asarray(end, dtype=np.float64))
+    if start_derivative is not None:
+        eq_rows.append(basis_matrix(n_control, np.array([0.0]), 1)[0])
+        eq_vals.append(np.asarray(start_derivative, dtype=np.float64))
+    if end_rest:
+        for d in (1, 2):
+            eq_rows.append(basis_matrix(n_control, last, d)[0])
+            eq_vals.append(np.zeros(points.shape[1]))
     if not eq_rows:
         return np.linalg.lstsq(a, rhs, rcond=None)[0]
     # equality-constrained least squares via the KKT system

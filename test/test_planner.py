@@ -98,10 +98,28 @@ def test_bad_queries_get_their_code(corridor, start, goal, code):
     assert len(r.poses) == 0
 
 
-def test_start_equal_to_goal_is_a_trivial_success(corridor):
+def end_speeds(planner, result, rate_hz=200.0):
+    """Speeds (m/s) and |yaw rates| (rad/s) of the first and last segments of the poses sampled
+    at ``rate_hz`` (finite differences of the published kind of samples, not the spline's own
+    derivative)."""
+    dense = planner.sample(result.control, result.duration_s, rate_hz=rate_hz,
+                           start_progress=result.start_progress)
+    t, pose = dense["t"], dense["pose"]
+    dt = np.diff(t)
+    v = np.linalg.norm(np.diff(pose[:, :2], axis=0), axis=1) / dt
+    w = np.abs(np.diff(pose[:, 3])) / dt
+    return v[0], v[-1], w[0], w[-1]
+
+
+def test_start_equal_to_goal_is_a_short_valid_path(corridor):
     built, planner = corridor
     r = planner.plan(built.start, built.start.copy())
-    assert r.success and len(r.poses) == 1 and r.collision_free
+    assert r.success and r.collision_free, r.message
+    assert len(r.poses) >= 2 and r.poses[-1, 0] > 0  # never a 1-pose Path
+    np.testing.assert_allclose(r.poses[:, 1:3], np.broadcast_to(built.start[:2], r.poses[:, 1:3].shape),
+                               atol=1e-9)
+    v_first, v_last, _, _ = end_speeds(planner, r)
+    assert v_first < 1e-6 and v_last < 1e-6
 
 
 def test_turn_in_place(corridor):
@@ -112,6 +130,60 @@ def test_turn_in_place(corridor):
     assert r.success, r.message
     assert np.linalg.norm(r.poses[:, 1:3] - built.start[:2], axis=1).max() < 0.3
     assert abs(wrap_angle(r.poses[-1, 4] - goal[3])) < 0.15
+    assert_limits_hold(planner, r)
+    _, _, w_first, w_last = end_speeds(planner, r)
+    assert w_first < 0.02 and w_last < 0.02  # starts and ends at rest in yaw too
+
+
+def test_goal_within_tolerance_turns_in_place_exactly(corridor):
+    built, planner = corridor
+    goal = built.start.copy()
+    goal[0] += 0.5 * planner.config.goal.position_tolerance
+    goal[3] += 2.0
+    r = planner.plan(built.start, goal)
+    assert r.success, r.message
+    assert "in-place" in r.message and r.ipopt_iterations == 0
+    assert len(r.poses) > 10
+    assert abs(wrap_angle(r.poses[-1, 4] - goal[3])) < 1e-9
+    assert np.linalg.norm(r.poses[-1, 1:3] - goal[:2]) < 1e-9
+    assert_limits_hold(planner, r)
+
+
+def test_trajectory_starts_and_ends_at_rest(corridor):
+    # issue 12 item 3: 0.31 m/s on the first and last segments before; now zero on the spline
+    built, planner = corridor
+    r = planner.plan(built.start, built.goal)
+    assert r.success, r.message
+    v_first, v_last, w_first, w_last = end_speeds(planner, r)
+    lim = planner.config.limits
+    # from rest, one 5 ms step at most reaches a_max * dt / 2
+    assert v_first < lim.max_acceleration * 0.005 and v_last < lim.max_acceleration * 0.005
+    assert w_first < lim.max_yaw_acceleration * 0.005 and w_last < lim.max_yaw_acceleration * 0.005
+    dense = planner.sample(r.control, r.duration_s, rate_hz=200.0)
+    np.testing.assert_allclose(dense["vel"][[0, -1]], 0.0, atol=1e-4)
+    np.testing.assert_allclose(dense["acc"][-1], 0.0, atol=1e-4)
+    assert r.max_speed_mps > 0.3  # and it does move in between
+
+
+def test_trajectory_starts_at_the_given_velocity(corridor):
+    built, planner = corridor
+    v0 = np.array([0.0, 0.3, 0.0, 0.1])  # the corridor start faces +y
+    r = planner.plan(built.start, built.goal, start_velocity=v0)
+    assert r.success, r.message
+    dense = planner.sample(r.control, r.duration_s, rate_hz=200.0)
+    np.testing.assert_allclose(dense["vel"][0, [0, 1, 3]], v0[[0, 1, 3]], atol=1e-3)
+    np.testing.assert_allclose(dense["vel"][-1], 0.0, atol=1e-4)
+    v_first, v_last, _, _ = end_speeds(planner, r)
+    assert abs(v_first - 0.3) < 0.01 and v_last < 0.005
+    assert_limits_hold(planner, r)
+    assert independent_check(planner, r).collision_free
+
+
+@pytest.mark.parametrize("bad", [[1.0, 0.0, 0.0], [np.nan, 0, 0, 0], [0, np.inf, 0, 0]])
+def test_malformed_start_velocity_is_invalid_input(corridor, bad):
+    built, planner = corridor
+    r = planner.plan(built.start, built.goal, start_velocity=np.array(bad, float))
+    assert not r.success and r.code == "INVALID_INPUT" and len(r.poses) == 0
 
 
 @pytest.mark.slow

@@ -104,3 +104,18 @@ def test_bad_arguments_raise():
         spline.basis_matrix(6, np.array([3.5]))
     with pytest.raises(ValueError):
         spline.sample_progress(6, 1)
+
+
+def test_fit_with_start_derivative_and_end_rest():
+    pts = np.array([[0.0, 0.0], [1.0, 0.5], [2.0, 0.0], [3.0, 1.0]])
+    d0 = np.array([0.4, -0.2])
+    q = spline.fit_control_points(pts, 10, start=pts[0], end=pts[-1], start_derivative=d0, end_rest=True)
+    end = np.array([7.0])
+    np.testing.assert_allclose(spline.evaluate(q, np.array([0.0]), 1)[0], d0, atol=1e-9)
+    np.testing.assert_allclose(spline.evaluate(q, end, 0)[0], pts[-1], atol=1e-9)
+    np.testing.assert_allclose(spline.evaluate(q, end, 1)[0], 0.0, atol=1e-9)
+    np.testing.assert_allclose(spline.evaluate(q, end, 2)[0], 0.0, atol=1e-9)
+    # at rest at the end means the last three control points coincide
+    np.testing.assert_allclose(q[-3:], np.broadcast_to(q[-1], (3, 2)), atol=1e-9)
+    free = spline.fit_control_points(pts, 10, start=pts[0], end=pts[-1])
+    assert np.abs(spline.evaluate(free, end, 1)[0]).max() > 0.1  # the constraint did something
