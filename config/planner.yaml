@@ -114,6 +114,7 @@
       # Required clearance between the box and the ellipsoids, metres. [-1.0, 10.0]
       min_clearance: 0.0
       # Check the box every this many metres (and 3 degrees) along the path. [0.005, 1.0]
+      sample_spacing: 0.05
       # IPOPT nlp_scaling_method. {gradient-based, none, equilibration-based}
       nlp_scaling_method: gradient-based
       # CasADi symbols of everything but the overlap callback: 'sx' (one SX function, less overhead per iteration) or 'mx'. {sx, mx}
@@ -122,7 +123,6 @@
       warm_start_push: 1.0e-06
       # Warm starts: IPOPT mu_init (initial barrier parameter). [1e-12, 1000.0]
       warm_start_mu_init: 0.001
-      sample_spacing: 0.05
     planning:
       # Wall-clock budget for one goal, seconds. [0.1, 3600.0]
       time_budget: 30.0
@@ -143,10 +143,28 @@
       max_correspondence: 0.5
       # Maximum ICP iterations (per stage). [1, 1000]
       max_iterations: 30
-      # Gate: inlier fraction of the scan must be >= this. [0.0, 1.0]
+      # Gauss-Newton map ICP stops once a step is below this, in metres and radians (the linear tail then leaves < 1 mm). [1e-08, 0.1]
+      icp_convergence: 0.001
+      # Gate correspondence distance as a multiple of voxel_size: a scan point is an inlier when its nearest map point is within gate_distance * voxel_size (independent of the sensor's noise level). [0.5, 20.0]
+      gate_distance: 2.0
+      # Gate: inlier fraction of the scan (at the gate distance) must be >= this. [0.0, 1.0]
       min_fitness: 0.5
-      # Gate: inlier RMSE must be <= this, metres. [0.0, 10.0]
-      max_rmse: 0.08
+      # Gate: inlier RMSE divided by the gate distance must be <= this (unitless; a correct alignment of real scans scores 0.3, a random one 0.6-0.7). [0.0, 1.0]
+      max_rmse: 0.5
+      # Gate: smallest / largest eigenvalue of the point-to-plane ICP Hessian (rotation columns scaled by the RMS lever arm) must be >= this; below it the scan does not constrain every direction (a single wall). [0.0, 1.0]
+      min_conditioning: 0.01
+      # Gate while tracking: reject an alignment farther than this from the odometry / constant-velocity prediction, metres. [0.0, 1000.0]
+      max_prediction_translation: 1.0
+      # Same, for the rotation, degrees. [0.0, 180.0]
+      max_prediction_rotation: 15.0
+      # Gate while the pose is uncertain (after a pose reset, or relocalizing): reject an alignment farther than this from the seed it started from, metres (the coarse stages can slide into a symmetric twin of the scene). [0.0, 10000.0]
+      max_seed_translation: 3.0
+      # Same, for the rotation, degrees. [0.0, 180.0]
+      max_seed_rotation: 45.0
+      # Map ICP uses at most this many of the voxel-subsampled scan points (a fixed random subset); bounds the time per scan. [100, 10000000]
+      max_icp_points: 5000
+      # KISS-ICP's voxel size, metres; 0 = voxel_size. Outdoor LiDAR (KITTI): 1.0 (kiss-icp's own default for 100 m range). [0.0, 10.0]
+      odom_voxel_size: 0.0
       # KISS-ICP odometry between scans (else constant-velocity prediction).
       use_odometry: true
       # Row-major 4x4 extrinsic T_base_lidar (LiDAR pose in the base frame).

@@ -188,8 +188,33 @@ class LocalizationConfig:
     max_correspondence: float = param(0.5, "ICP correspondence distance (also defines inliers), metres.",
                                       lo=0.01, hi=10.0)
     max_iterations: int = param(30, "Maximum ICP iterations (per stage).", lo=1, hi=1000)
-    min_fitness: float = param(0.5, "Gate: inlier fraction of the scan must be >= this.", lo=0.0, hi=1.0)
-    max_rmse: float = param(0.08, "Gate: inlier RMSE must be <= this, metres.", lo=0.0, hi=10.0)
+    icp_convergence: float = param(1e-3, "Gauss-Newton map ICP stops once a step is below this, in metres "
+                                   "and radians (the linear tail then leaves < 1 mm).", lo=1e-8, hi=0.1)
+    gate_distance: float = param(2.0, "Gate correspondence distance as a multiple of voxel_size: a scan point "
+                                 "is an inlier when its nearest map point is within gate_distance * "
+                                 "voxel_size (independent of the sensor's noise level).", lo=0.5, hi=20.0)
+    min_fitness: float = param(0.5, "Gate: inlier fraction of the scan (at the gate distance) must be >= this.",
+                               lo=0.0, hi=1.0)
+    max_rmse: float = param(0.5, "Gate: inlier RMSE divided by the gate distance must be <= this (unitless; "
+                            "a correct alignment of real scans scores 0.3, a random one 0.6-0.7).",
+                            lo=0.0, hi=1.0)
+    min_conditioning: float = param(0.01, "Gate: smallest / largest eigenvalue of the point-to-plane ICP "
+                                    "Hessian (rotation columns scaled by the RMS lever arm) must be >= this; "
+                                    "below it the scan does not constrain every direction (a single wall).",
+                                    lo=0.0, hi=1.0)
+    max_prediction_translation: float = param(1.0, "Gate while tracking: reject an alignment farther than "
+                                              "this from the odometry / constant-velocity prediction, "
+                                              "metres.", lo=0.0, hi=1e3)
+    max_prediction_rotation: float = param(15.0, "Same, for the rotation, degrees.", lo=0.0, hi=180.0)
+    max_seed_translation: float = param(3.0, "Gate while the pose is uncertain (after a pose reset, or "
+                                        "relocalizing): reject an alignment farther than this from the seed "
+                                        "it started from, metres (the coarse stages can slide into a "
+                                        "symmetric twin of the scene).", lo=0.0, hi=1e4)
+    max_seed_rotation: float = param(45.0, "Same, for the rotation, degrees.", lo=0.0, hi=180.0)
+    max_icp_points: int = param(5000, "Map ICP uses at most this many of the voxel-subsampled scan points "
+                                "(a fixed random subset); bounds the time per scan.", lo=100, hi=10**7)
+    odom_voxel_size: float = param(0.0, "KISS-ICP's voxel size, metres; 0 = voxel_size. Outdoor LiDAR (KITTI): "
+                                   "1.0 (kiss-icp's own default for 100 m range).", lo=0.0, hi=10.0)
     use_odometry: bool = param(True, "KISS-ICP odometry between scans (else constant-velocity prediction).")
     lidar_to_base: list = param(_IDENTITY16, "Row-major 4x4 extrinsic T_base_lidar (LiDAR pose in the base "
                                 "frame).", length=16)

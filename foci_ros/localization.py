@@ -88,8 +88,9 @@ class LocalizationResult:
         pose: (4, 4) float64 ``T_map_base``: the ICP estimate if accepted, else the prediction
             (odometry, or constant velocity) from the last good ``T_map_odom``.
         pose_xyzyaw: (4,) float64 ``[x, y, z, yaw]`` of ``pose`` (metres, radians).
-        fitness: inlier fraction of the ICP source points (Open3D ``fitness``), in [0, 1].
-        inlier_rmse: RMS point-to-point distance of the inliers (Open3D ``inlier_rmse``), metres.
+        fitness: inlier fraction of the ICP source points: nearest map point within the gate
+            distance ``gate_distance * voxel_size``, in [0, 1].
+        inlier_rmse: RMS point-to-point distance of those inliers, metres.
         reason: ``"ok"`` or why the scan was rejected.
         covariance: (6, 6) float64 pose covariance, order (x, y, z, rot_x, rot_y, rot_z), map-aligned
             axes about the base origin (ROS ``PoseWithCovariance`` convention), from the
@@ -98,7 +99,10 @@ class LocalizationResult:
         time_s: wall-clock duration of ``update``, seconds.
         n_points: points of the scan used for the map ICP (after filtering and subsampling).
         stamp: the stamp passed to ``update`` (seconds) or None.
-        odom_pose: (4, 4) ``T_odom_base`` from KISS-ICP (None without odometry).
+        odom_pose: (4, 4) ``T_odom_base`` of the odometry used (the robot's, or KISS-ICP's; None
+            without odometry).
+        conditioning: smallest / largest eigenvalue of the normalised point-to-plane Hessian at
+            the final pose (see :meth:`MapLocalizer.evaluate`); NaN when not computed.
     """
 
     accepted: bool
@@ -112,6 +116,7 @@ class LocalizationResult:
     n_points: int = 0
     stamp: float | None = None
     odom_pose: np.ndarray | None = None
+    conditioning: float = float("nan")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly dict (arrays as nested lists; non-finite numbers as None)."""
@@ -272,10 +277,11 @@ class MapLocalizer:
         self._target = target
         self._target_np = np.asarray(target.points).copy()
         self._target_normals = np.asarray(target.normals).copy()
-        self._nns = None
-        if self.config.icp_method == "gauss_newton":
-            self._nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(self._target_np))
-            self._nns.knn_index()
+        # One nearest-neighbour index over the map, built once: the Gauss-Newton ICP and the gate
+        # (for both ICP methods) query it.
+        # float32: a third faster than float64 queries; distances are used to ~1e-6 m only.
+        self._nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(self._target_np.astype(np.float32)))
+        self._nns.knn_index()
         self.n_map_points = len(means)
         self.n_estimated_normals = int((~flat).sum())
 
@@ -296,7 +302,7 @@ class MapLocalizer:
         kcfg = KISSConfig(
             data=DataConfig(max_range=float(c.max_range), min_range=float(c.min_range),
                             deskew=bool(c.deskew)),
-            mapping=MappingConfig(voxel_size=float(c.voxel_size), max_points_per_voxel=20),
+            mapping=MappingConfig(voxel_size=float(c.odom_voxel_size or c.voxel_size), max_points_per_voxel=20),
             registration=RegistrationConfig(max_num_iterations=500,
                                             convergence_criterion=float(c.odom_convergence),
                                             max_num_threads=0),
@@ -337,7 +343,8 @@ class MapLocalizer:
         the constant-velocity model is reset.
         """
         T = _as_pose(pose)
-        if self._kiss is not None:
+        self._seed_pose = T
+        if self._odom_source == "external" or (self._odom_source != "none" and self._kiss is not None):
             self._T_map_odom = T @ _inv(self._T_odom_base)
         else:
             self._T_odom_base = T
@@ -358,6 +365,9 @@ class MapLocalizer:
         self._uncertain = True           # run the coarse ICP stages on the next scan
         self._n_rejected = 0             # consecutive rejections
         self._last_good: LocalizationResult | None = None
+        self._odom_source: str | None = None   # "external", "kiss_icp", "none"; None before a scan
+        self._seed_pose: np.ndarray | None = None
+        self.last_evaluation: dict[str, Any] = {}
         self.n_odometry_resets = 0
 
     def predict(self) -> np.ndarray:
@@ -366,12 +376,13 @@ class MapLocalizer:
         With odometry: ``T_map_odom @ T_odom_base`` at the last scan. Without: the last pose
         advanced by the last accepted inter-scan motion (constant velocity).
         """
-        if self._kiss is not None:
+        if self._odom_source == "external" or (self._odom_source != "none" and self._kiss is not None):
             return self._T_map_odom @ self._T_odom_base
         return self._T_odom_base @ self._velocity
 
     def update(self, points_lidar: np.ndarray, stamp: float | None = None,
-               timestamps: np.ndarray | None = None) -> LocalizationResult:
+               timestamps: np.ndarray | None = None,
+               odom_pose: np.ndarray | None = None) -> LocalizationResult:
         """Localize one scan.
 
         Args:
@@ -380,6 +391,11 @@ class MapLocalizer:
             stamp: scan time, seconds (recorded in the result; KISS-ICP needs none).
             timestamps: optional (N,) per-point times within the sweep (as KISS-ICP's deskewing
                 takes them, e.g. normalised to [0, 1]); used only when ``config.deskew``.
+            odom_pose: optional (4, 4) ``T_odom_base`` of the robot's own odometry (REP 105
+                ``odom`` frame) at the scan's time. When given, it is the prediction's odometry and
+                KISS-ICP is not run: ``map_to_odom`` is then the correction between the map pose
+                and the robot's odometry. Switching between the robot's odometry and KISS-ICP
+                (or none) re-anchors the correction at the last pose and re-runs the coarse stages.
 
         Returns:
             The :class:`LocalizationResult`. On acceptance ``map_to_odom`` is re-anchored so that
@@ -390,9 +406,15 @@ class MapLocalizer:
         pts = np.asarray(points_lidar, dtype=np.float64)
         if pts.ndim != 2 or pts.shape[1] < 3:
             raise ValueError(f"points_lidar must be (N, 3), got shape {pts.shape}")
+        ext = None
+        if odom_pose is not None:
+            ext = _as_pose(odom_pose)
+        source = "external" if ext is not None else ("kiss_icp" if self._kiss is not None else "none")
+        if source != self._odom_source:
+            self._switch_odometry(source, ext)
         pts = pts[:, :3]
-        r = np.linalg.norm(pts, axis=1)
-        ok = np.isfinite(r) & (r >= c.min_range) & (r <= c.max_range)
+        r2 = np.einsum("ij,ij->i", pts, pts)
+        ok = np.isfinite(r2) & (r2 >= c.min_range ** 2) & (r2 <= c.max_range ** 2)
         ts = None
         if timestamps is not None:
             ts = np.asarray(timestamps, dtype=np.float64).reshape(-1)
@@ -402,12 +424,15 @@ class MapLocalizer:
         pts = pts[ok]
 
         if len(pts) < c.min_points:
-            pred = self.predict()
+            pred = self._T_map_odom @ ext if ext is not None else self.predict()
             return self._rejected(pred, f"too few points ({len(pts)} < {c.min_points}) in "
                                         f"[{c.min_range}, {c.max_range}] m", t0, stamp, len(pts))
 
         # 2) odometry -> prediction
-        if self._kiss is not None:
+        if ext is not None:
+            self._T_odom_base = ext
+            pred = self._T_map_odom @ ext
+        elif self._kiss is not None:
             frame = np.ascontiguousarray(pts)
             deskew = ts is not None and c.deskew
             deskewed, _ = self._kiss.register_frame(frame, ts if deskew else np.zeros(0))
@@ -418,45 +443,52 @@ class MapLocalizer:
         else:
             pred = self.predict()
 
-        # 3) scan -> base frame, voxel subsample, ICP to the map
-        pts_base = pts @ self._T_base_lidar[:3, :3].T + self._T_base_lidar[:3, 3]
-        src_pts = pts_base[voxel_subsample(pts_base, c.voxel_size)]
+        # 3) scan -> base frame, voxel subsample (capped), ICP to the map
+        # (subsampled in the lidar frame: only the kept points are transformed)
+        sel = voxel_subsample(pts, c.voxel_size)
+        if len(sel) > c.max_icp_points:   # a fixed random subset: same scan -> same points
+            sel = np.sort(np.random.default_rng(0).choice(sel, c.max_icp_points, replace=False))
+        src_pts = pts[sel] @ self._T_base_lidar[:3, :3].T + self._T_base_lidar[:3, 3]
         relocalizing = self._n_rejected >= c.relocalize_after
         seeds = [pred]
         if relocalizing and self._last_good is not None:
             # Odometry fed with bad scans can run away (KISS-ICP's constant-velocity model keeps
             # integrating a bogus motion): also try the last accepted pose.
             seeds.append(self._last_good.pose)
+        uncertain = self._uncertain or relocalizing
         best: tuple | None = None
         for seed in seeds:
             T = seed
             if self._uncertain or relocalizing:
                 for d in c.coarse_correspondences:
                     if d > c.max_correspondence:
-                        T = self.align(src_pts, T, max_correspondence=float(d))[0]
-            T, fitness, rmse, corr = self.align(src_pts, T)
-            problems = self._gate(fitness, rmse, len(corr))
-            cand = (not problems, fitness - rmse, T, fitness, rmse, corr, problems)
+                        T = self.align(src_pts, T, max_correspondence=float(d), stats=False)[0]
+            T = self.align(src_pts, T, stats=False)[0]
+            ev = self.evaluate(src_pts, T)
+            problems = self._gate(ev, seed, T, uncertain)
+            cand = (not problems, ev["fitness"] - ev["rmse_ratio"], T, ev, problems)
             if best is None or cand[:2] > best[:2]:
                 best = cand
             if not problems:
                 break
         assert best is not None
-        _, _, T, fitness, rmse, corr, problems = best
+        _, _, T, ev, problems = best
+        fitness, rmse, corr = ev["fitness"], ev["inlier_rmse"], ev["correspondences"]
+        self.last_evaluation = {k: v for k, v in ev.items() if k != "correspondences"}
 
         # 4) gate
         if problems:
             return self._rejected(pred, "; ".join(problems), t0, stamp, len(src_pts),
-                                  fitness=fitness, rmse=rmse)
+                                  fitness=fitness, rmse=rmse, conditioning=ev["conditioning"])
         T = _as_pose(T)
         cov = self._covariance(src_pts, corr, T)
         self._uncertain = False
         self._n_rejected = 0
-        if self._kiss is not None:
+        if self._odom_source in ("kiss_icp", "external"):
             dev = _inv(pred) @ T
             ang = math.degrees(math.acos(float(np.clip((np.trace(dev[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))
-            if relocalizing and (np.linalg.norm(dev[:3, 3]) > c.odom_reset_translation
-                                 or ang > c.odom_reset_rotation):
+            if self._kiss is not None and ext is None and relocalizing and (
+                    np.linalg.norm(dev[:3, 3]) > c.odom_reset_translation or ang > c.odom_reset_rotation):
                 # The odometry was far off: its local map is polluted; restart it from this scan.
                 self._kiss = self._make_kiss()
                 self._kiss.register_frame(np.ascontiguousarray(pts), np.zeros(0))
@@ -469,19 +501,50 @@ class MapLocalizer:
             self._velocity_valid = True
             self._T_odom_base = T
         out = LocalizationResult(True, T, matrix_to_xyzyaw(T), fitness, rmse, "ok", cov,
-                                 time.perf_counter() - t0, len(src_pts), stamp, self._odom_or_none())
+                                 time.perf_counter() - t0, len(src_pts), stamp, self._odom_or_none(),
+                                 conditioning=ev["conditioning"])
         self._last_good = out
         return out
 
+    def _switch_odometry(self, source: str, ext: np.ndarray | None) -> None:
+        """Change the odometry the prediction uses ("external", "kiss_icp", "none"): re-anchor
+        ``T_map_odom`` at the current best pose and treat the pose as uncertain."""
+        if self._odom_source is None:       # first scan: keep what set_pose / reset prepared
+            self._odom_source = source
+            if source == "external":
+                # seeded: the odometry pose now is the seed; never seeded: odom starts as map
+                self._T_map_odom = self._seed_pose @ _inv(ext) if self._seed_pose is not None else np.eye(4)
+                self._T_odom_base = ext
+            return
+        current = self._last_good.pose if self._last_good is not None else self.predict()
+        self._odom_source = source
+        if source == "external":
+            self._T_map_odom = current @ _inv(ext)
+            self._T_odom_base = ext
+        elif source == "kiss_icp":
+            self._kiss = self._make_kiss()
+            self._T_odom_base = self._T_lidar_base.copy()
+            self._T_map_odom = current @ _inv(self._T_odom_base)
+        else:
+            self._T_map_odom = np.eye(4)
+            self._T_odom_base = current
+            self._velocity = np.eye(4)
+            self._velocity_valid = False
+        self._uncertain = True
+
     def align(self, points_base: np.ndarray, T_init: np.ndarray,
               max_correspondence: float | None = None,
-              max_iterations: int | None = None) -> tuple[np.ndarray, float, float, np.ndarray]:
+              max_iterations: int | None = None,
+              stats: bool = True) -> tuple[np.ndarray, float, float, np.ndarray]:
         """Point-to-plane ICP of base-frame points to the map target.
 
         Args:
             points_base: (N, 3) float64, metres, base frame (already subsampled).
             T_init: (4, 4) initial ``T_map_base``.
             max_correspondence, max_iterations: default to the config values.
+            stats: compute fitness / RMSE / correspondences at the final pose (one more
+                nearest-neighbour query); False returns ``(T, nan, nan, empty)`` (the gate
+                computes its own, :meth:`evaluate`).
 
         Returns:
             ``(T_map_base (4, 4), fitness, inlier_rmse, correspondences (K, 2) int)`` where fitness
@@ -502,16 +565,16 @@ class MapLocalizer:
                                        reg.TransformationEstimationPointToPlane(), crit)
             return (np.asarray(res.transformation, dtype=np.float64).copy(), float(res.fitness),
                     float(res.inlier_rmse), np.asarray(res.correspondence_set, dtype=np.int64))
-        return self._align_gauss_newton(points_base, np.asarray(T_init, dtype=np.float64), d_max, iters)
+        return self._align_gauss_newton(points_base, np.asarray(T_init, dtype=np.float64), d_max, iters, stats)
 
     def _nearest(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Nearest target point of each query: (index (K,), squared distance (K,))."""
         o3c = self._o3d.core
-        idx, d2 = self._nns.knn_search(o3c.Tensor(np.ascontiguousarray(q)), 1)
+        idx, d2 = self._nns.knn_search(o3c.Tensor(np.ascontiguousarray(q, dtype=np.float32)), 1)
         return idx.numpy().reshape(-1).astype(np.int64), d2.numpy().reshape(-1).astype(np.float64)
 
-    def _align_gauss_newton(self, src: np.ndarray, T: np.ndarray, d_max: float,
-                            iters: int) -> tuple[np.ndarray, float, float, np.ndarray]:
+    def _align_gauss_newton(self, src: np.ndarray, T: np.ndarray, d_max: float, iters: int,
+                            stats: bool = True) -> tuple[np.ndarray, float, float, np.ndarray]:
         """Point-to-plane Gauss-Newton ICP over the prebuilt Open3D NNS index.
 
         Same objective, correspondence rule (nearest map point within ``d_max``) and result
@@ -539,8 +602,11 @@ class MapLocalizer:
                 break
             dT = _se3_exp(xi[:3], xi[3:], ctr)
             T = dT @ T
-            if np.linalg.norm(xi[:3]) < 1e-5 and np.linalg.norm(xi[3:]) < 1e-5:
-                break
+            eps = self.config.icp_convergence
+            if np.linalg.norm(xi[:3]) < eps and np.linalg.norm(xi[3:]) < eps:
+                break      # the step is below eps metres and eps radians: converged
+        if not stats:
+            return T, float("nan"), float("nan"), np.zeros((0, 2), np.int64)
         p = src @ T[:3, :3].T + T[:3, 3]
         idx, d2 = self._nearest(p)
         ok = d2 <= d2_max
@@ -551,28 +617,95 @@ class MapLocalizer:
         return T, fitness, rmse, corr
 
     # ---------------------------------------------------------------- internals
-    def _gate(self, fitness: float, rmse: float, n_corr: int) -> list[str]:
-        """Reasons the gate rejects an alignment (empty: accepted)."""
+    def evaluate(self, points_base: np.ndarray, T: np.ndarray) -> dict[str, Any]:
+        """The gate's quantities for base-frame points at pose ``T`` (one nearest-neighbour query).
+
+        Args:
+            points_base: (N, 3) float64, metres, base frame.
+            T: (4, 4) ``T_map_base``.
+
+        Returns:
+            dict with ``gate_distance`` (metres, ``gate_distance * voxel_size``), ``fitness``
+            (fraction of points whose nearest map point is within it), ``inlier_rmse`` (metres,
+            point-to-point RMS of those), ``rmse_ratio`` (``inlier_rmse / gate_distance``),
+            ``conditioning`` (smallest / largest eigenvalue of the point-to-plane Gauss-Newton
+            Hessian ``J^T J`` of the inliers, rows ``[(p - t) x n / L, n]`` with ``L`` the RMS
+            lever arm, so rotation and translation are both unitless; ~0 when a direction is
+            unconstrained, e.g. a scan of one wall) and ``correspondences`` ((K, 2) int64
+            ``[source index, target index]``).
+        """
+        c = self.config
+        d_gate = float(c.gate_distance * c.voxel_size)
+        out: dict[str, Any] = {"gate_distance": d_gate, "fitness": 0.0, "inlier_rmse": float("inf"),
+                               "rmse_ratio": float("inf"), "conditioning": 0.0,
+                               "correspondences": np.zeros((0, 2), np.int64)}
+        if len(points_base) == 0:
+            return out
+        p = points_base @ T[:3, :3].T + T[:3, 3]
+        idx, d2 = self._nearest(p)
+        ok = d2 <= d_gate * d_gate
+        k = int(np.count_nonzero(ok))
+        out["fitness"] = k / len(points_base)
+        out["correspondences"] = np.column_stack([np.nonzero(ok)[0], idx[ok]]).astype(np.int64)
+        if k == 0:
+            return out
+        out["inlier_rmse"] = float(np.sqrt(d2[ok].mean()))
+        out["rmse_ratio"] = out["inlier_rmse"] / d_gate
+        if k >= 6:
+            pi, ni = p[ok], self._target_normals[idx[ok]]
+            arm = pi - T[:3, 3]
+            L = max(float(np.sqrt((arm * arm).sum(axis=1).mean())), 1e-6)
+            J = np.hstack([np.cross(arm, ni) / L, ni])
+            w = np.linalg.eigvalsh(J.T @ J)
+            out["conditioning"] = float(max(w[0], 0.0) / w[-1]) if w[-1] > 0 else 0.0
+        return out
+
+    def _gate(self, ev: dict[str, Any], seed: np.ndarray, T: np.ndarray, uncertain: bool) -> list[str]:
+        """Reasons the gate rejects an alignment (empty: accepted).
+
+        ``ev`` is :meth:`evaluate`'s dict; ``seed`` the (4, 4) pose the ICP started from (the
+        prediction while tracking), which ``T`` must agree with: within
+        ``max_prediction_translation / _rotation`` while tracking, ``max_seed_translation /
+        _rotation`` while ``uncertain``.
+        """
         c = self.config
         problems = []
+        d = ev["gate_distance"]
+        n_corr = len(ev["correspondences"])
         if n_corr < 6:
-            problems.append(f"only {n_corr} correspondences")
-        if fitness < c.min_fitness:
-            problems.append(f"fitness {fitness:.3f} < min_fitness {c.min_fitness}")
-        if not rmse <= c.max_rmse:
-            problems.append(f"inlier_rmse {rmse:.3f} m > max_rmse {c.max_rmse} m")
+            problems.append(f"only {n_corr} correspondences within {d:.2f} m")
+        if ev["fitness"] < c.min_fitness:
+            problems.append(f"fitness {ev['fitness']:.3f} < min_fitness {c.min_fitness} "
+                            f"(inliers within {d:.2f} m)")
+        if not ev["rmse_ratio"] <= c.max_rmse:
+            problems.append(f"inlier_rmse {ev['inlier_rmse']:.3f} m = {ev['rmse_ratio']:.2f} x the gate "
+                            f"distance {d:.2f} m > max_rmse {c.max_rmse}")
+        if n_corr >= 6 and not ev["conditioning"] >= c.min_conditioning:
+            problems.append(f"degenerate: Hessian conditioning {ev['conditioning']:.2e} < min_conditioning "
+                            f"{c.min_conditioning} (the scan does not constrain every direction)")
+        dev = _inv(seed) @ T
+        dt = float(np.linalg.norm(dev[:3, 3]))
+        ang = math.degrees(math.acos(float(np.clip((np.trace(dev[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))
+        if uncertain:
+            lim_t, lim_r, what = c.max_seed_translation, c.max_seed_rotation, "seed (pose uncertain)"
+        else:
+            lim_t, lim_r, what = c.max_prediction_translation, c.max_prediction_rotation, "prediction"
+        if dt > lim_t or ang > lim_r:
+            problems.append(f"disagrees with the {what} by {dt:.2f} m / {ang:.1f} deg "
+                            f"(> {lim_t} m / {lim_r} deg)")
         return problems
 
     def _odom_or_none(self) -> np.ndarray | None:
-        return self._T_odom_base.copy() if self._kiss is not None else None
+        return self._T_odom_base.copy() if self._odom_source in ("kiss_icp", "external") else None
 
     def _rejected(self, pred: np.ndarray, reason: str, t0: float, stamp: float | None, n: int,
-                  fitness: float = 0.0, rmse: float = float("inf")) -> LocalizationResult:
+                  fitness: float = 0.0, rmse: float = float("inf"),
+                  conditioning: float = float("nan")) -> LocalizationResult:
         """A rejected result; the state (T_map_odom, last pose, velocity) is left unchanged."""
         self._n_rejected += 1
         return LocalizationResult(False, pred.copy(), matrix_to_xyzyaw(pred), fitness, rmse, reason,
                                   np.eye(6) * 1e3, time.perf_counter() - t0, n, stamp,
-                                  self._odom_or_none())
+                                  self._odom_or_none(), conditioning=conditioning)
 
     def _covariance(self, src_pts: np.ndarray, corr: np.ndarray, T: np.ndarray) -> np.ndarray:
         """Point-to-plane pose covariance (6, 6): sigma^2 (J^T J)^-1, J rows = [n, (p - c) x n]."""

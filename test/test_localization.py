@@ -29,6 +29,8 @@ from foci_ros import scenes  # noqa: E402
 from foci_ros.tools.lidar_sim import LidarSimulator, beam_directions, simulate_scan  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
+REAL = REPO.parent / "shared" / "data" / "real"
+KITTI = REAL / "kitti"
 LIDAR_HEIGHT = 0.2
 T_BASE_LIDAR = np.eye(4)
 T_BASE_LIDAR[2, 3] = LIDAR_HEIGHT
@@ -252,7 +254,7 @@ def test_scan_of_another_scene_is_rejected_and_pose_kept(corridor, pillars):
     res = loc.update(foreign)
     assert not res.accepted
     assert "fitness" in res.reason or "rmse" in res.reason
-    assert res.fitness < 0.5 or res.inlier_rmse > 0.08
+    assert res.fitness < 0.5 or res.inlier_rmse / 0.5 > 0.5     # gate distance 2 x 0.25 m voxel
     np.testing.assert_array_equal(loc.map_to_odom, m2o)              # correction kept
     assert loc.last_good is good
     np.testing.assert_allclose(res.pose, m2o @ res.odom_pose)         # pose = odometry prediction
@@ -533,3 +535,160 @@ def test_one_localization_config_validated_like_every_group():
         FociConfig().updated({"localization.lidar_to_base": [2.0] + [0.0] * 15})
     with pytest.raises(ConfigError, match="coarse_correspondences"):
         FociConfig().updated({"localization.coarse_correspondences": [1.0, -1.0]})
+
+
+# ----------------------------------------------------------------------------- real scans (KITTI)
+#: what a KITTI (Velodyne HDL-64, 120k points, 80 m) user sets; everything else is the default
+KITTI_CFG = dict(max_range=80.0, odom_voxel_size=1.0)
+
+
+def points_scene(points: np.ndarray, sigma: float = 0.05):
+    """A point-cloud map: one isotropic Gaussian (sigma metres) per point, opacity 1."""
+    from foci_ros.splat import GaussianScene
+    n = len(points)
+    return GaussianScene(points, np.full((n, 3), sigma), np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), np.ones(n))
+
+
+@pytest.fixture(scope="module")
+def kitti():
+    if not KITTI.is_dir():
+        pytest.skip(f"real data not found at {KITTI}")
+    scans = [load_scan(KITTI / f"{i:06d}.bin") for i in range(4)]
+    loc = MapLocalizer(points_scene(scans[0]), LocalizationConfig(use_odometry=False, **KITTI_CFG))
+    return scans, loc
+
+
+@pytest.fixture(scope="module")
+def kiss_odometry(kitti):
+    """KISS-ICP's own frame-to-frame odometry on the four scans, as (4, 4) poses of scans 0-3 in
+    scan 0's frame.
+
+    Its config rule (voxel = max_range / 100) at 50 m: 0.5 m voxel. (At its 100 m / 1 m default,
+    KISS-ICP's second step comes out 0.73 m, 4-5 cm longer than both its own 0.5 m run and the
+    dataset's reference of 0.67-0.69 m per frame: four scans are too few for its adaptive
+    threshold at that voxel size.)"""
+    from kiss_icp.config import load_config
+    from kiss_icp.kiss_icp import KissICP
+    scans, _ = kitti
+    kcfg = load_config(None)
+    kcfg.data.deskew = False
+    kcfg.data.max_range = 50.0
+    kcfg.mapping.voxel_size = 0.5
+    k = KissICP(kcfg)
+    poses = []
+    for s in scans:
+        k.register_frame(np.ascontiguousarray(s), np.zeros(0))
+        poses.append(np.asarray(k.last_pose, dtype=np.float64).copy())
+    return poses
+
+
+def test_kitti_scans_accepted_and_match_kiss_icp_odometry(kitti, kiss_odometry):
+    """Real Velodyne scans 1-3 against a map made of scan 0, each from identity: accepted by the
+    gate, and their forward motion within 5 cm of KISS-ICP's own frame-to-frame odometry."""
+    scans, loc = kitti
+    for i in (1, 2, 3):
+        loc.reset()
+        loc.set_pose(np.zeros(4))
+        r = loc.update(scans[i])
+        assert r.accepted, (i, r.reason)
+        ref = kiss_odometry[i]
+        assert abs(r.pose[0, 3] - ref[0, 3]) < 0.05, (i, r.pose[0, 3], ref[0, 3])
+        assert np.linalg.norm(r.pose[:2, 3] - ref[:2, 3]) < 0.05
+        e_t, e_r = pose_error(r.pose, ref)
+        assert e_r < 0.5, (i, e_r)
+        # the README's reference motion: ~0.69 m per frame forward
+        assert 0.6 * i < r.pose[0, 3] < 0.75 * i
+        # the gate's quantities on real data: well inside the defaults, independent of noise
+        ev = loc.last_evaluation
+        assert ev["fitness"] > 0.8 and ev["rmse_ratio"] < 0.4 and ev["conditioning"] > 0.05, ev
+
+
+def test_kitti_tracking_with_robot_odometry(kitti, kiss_odometry):
+    """The robot's own odometry as the prediction (``odom_pose``): KISS-ICP is not run,
+    map_to_odom is the correction between the map pose and that odometry."""
+    scans, loc = kitti
+    loc.reset()
+    loc.set_pose(np.zeros(4))
+    drift = xyzyaw_to_matrix([0.0, 0.0, 0.0, math.radians(0.5)])     # odometry with a yaw bias
+    odom = np.eye(4)
+    for i in range(4):
+        if i:
+            step = np.linalg.inv(kiss_odometry[i - 1]) @ kiss_odometry[i]
+            odom = odom @ step @ drift
+        r = loc.update(scans[i], odom_pose=odom)
+        assert r.accepted, (i, r.reason)
+        np.testing.assert_allclose(r.odom_pose, odom)
+        np.testing.assert_allclose(loc.map_to_odom @ odom, r.pose, atol=1e-9)
+        assert np.linalg.norm(r.pose[:2, 3] - kiss_odometry[i][:2, 3]) < 0.05
+    # the correction absorbed the odometry's 1.5 degrees of yaw drift
+    assert abs(math.degrees(matrix_to_xyzyaw(loc.map_to_odom)[3]) + 1.5) < 0.3
+
+
+def test_kitti_foreign_scan_rejected(kitti):
+    """A real indoor scan (ScanNet room) against the KITTI street map: rejected, with the reason."""
+    scans, loc = kitti
+    room = np.fromfile(REAL / "scannet_scene0000_00.bin", dtype="<f4").reshape(-1, 6)[:, :3].astype(float)
+    room = room - np.array([4.2, 4.3, 1.7])       # sensor-centred, as a scan would be
+    loc.reset()
+    loc.set_pose(np.zeros(4))
+    r = loc.update(room)
+    assert not r.accepted
+    # the coarse stages slide it metres into the street: poor RMSE, and far from the seed
+    assert "inlier_rmse" in r.reason or "fitness" in r.reason, r.reason
+    assert r.fitness < 0.5 or r.inlier_rmse / 0.5 > 0.5
+
+
+@pytest.mark.parametrize("seed", [[0.0, 3.0, 0.0, 0.5], [10.0, -4.0, 0.0, 2.0], [5.0, 0.0, 0.0, 0.0]])
+def test_kitti_scan_in_the_wrong_place_rejected(kitti, seed):
+    """Scan 2 seeded metres away from where it was taken: whatever ICP converges to is rejected,
+    with the reason (poor fitness / RMSE, or too far from the seed)."""
+    scans, loc = kitti
+    loc.reset()
+    loc.set_pose(np.array(seed))
+    r = loc.update(scans[2])
+    assert not r.accepted, (seed, r.pose_xyzyaw)
+    assert any(k in r.reason for k in ("fitness", "inlier_rmse", "disagrees with the seed")), r.reason
+    np.testing.assert_allclose(r.pose_xyzyaw, seed, atol=1e-9)     # the estimate stays the seed
+
+
+def test_single_wall_is_degenerate(corridor):
+    """A scan that sees one wall only (the corridor's end wall at x = -4, no floor) fits the map
+    perfectly but leaves two translations and a rotation free: rejected as degenerate."""
+    b, sim = corridor
+    pose = np.array([-3.0, -0.5, scenes.PLANNING_HEIGHT, math.pi])
+    T = xyzyaw_to_matrix(pose) @ T_BASE_LIDAR
+    pts = scan_at(sim, pose, seed=3)
+    world = pts @ T[:3, :3].T + T[:3, 3]
+    wall = pts[(world[:, 0] < -3.9) & (world[:, 2] > 0.1) & (np.abs(world[:, 1]) < 2.3)]
+    assert len(wall) > 500
+    loc = MapLocalizer(b.scene, LocalizationConfig(lidar_to_base=EXTRINSIC))
+    loc.set_pose(pose)
+    r = loc.update(wall)
+    assert not r.accepted
+    assert "degenerate" in r.reason, r.reason
+    assert r.conditioning < 0.01
+    assert r.fitness > 0.9               # the fit itself is fine: only the conditioning fails
+    # the full scan from the same pose is well conditioned and accepted
+    loc.set_pose(pose)
+    r = loc.update(pts)
+    assert r.accepted, r.reason
+    assert r.conditioning > 0.01
+
+
+def test_prediction_disagreement_rejected(pillars):
+    """While tracking, an alignment far from the (robot odometry) prediction is rejected: the
+    odometry says 2 m, the scan and map say 0.2 m."""
+    b, sim = pillars
+    cfg = LocalizationConfig(lidar_to_base=EXTRINSIC, max_prediction_translation=0.3)
+    loc = MapLocalizer(b.scene, cfg)
+    poses = drive(b.start, n=3)
+    loc.set_pose(poses[0])
+    odom = [xyzyaw_to_matrix(p) for p in poses]
+    for k in range(2):
+        assert loc.update(scan_at(sim, poses[k], seed=k), odom_pose=odom[k]).accepted
+    m2o = loc.map_to_odom
+    jump = odom[2].copy()
+    jump[0, 3] += 0.45     # within the ICP's 0.5 m reach, beyond the 0.3 m agreement bound
+    r = loc.update(scan_at(sim, poses[2], seed=2), odom_pose=jump)
+    assert not r.accepted and "disagrees with the prediction" in r.reason, r.reason
+    np.testing.assert_array_equal(loc.map_to_odom, m2o)
