@@ -14,7 +14,7 @@ import numpy as np
 
 from .splat import SplatError, read_ply_header, read_vertex_columns
 
-__all__ = ["load_scan"]
+__all__ = ["load_scan", "BIN_LAYOUTS"]
 
 
 def _read_ply_xyz(p: Path) -> np.ndarray:
@@ -105,7 +105,12 @@ def _read_pcd_xyz(p: Path) -> np.ndarray:
     return pts
 
 
-def load_scan(path: str | os.PathLike[str]) -> np.ndarray:
+#: ``.bin`` record layouts: name -> (float32 values per point, description).
+BIN_LAYOUTS: dict[str, tuple[int, str]] = {"kitti": (4, "x, y, z, intensity"),
+                                           "scannet": (6, "x, y, z, r, g, b")}
+
+
+def load_scan(path: str | os.PathLike[str], layout: str = "kitti") -> np.ndarray:
     """Read a LiDAR scan.
 
     Formats: ``.pcd`` (``open3d.io.read_point_cloud``, after checking the header and, afterwards,
@@ -115,6 +120,8 @@ def load_scan(path: str | os.PathLike[str]) -> np.ndarray:
 
     Args:
         path: the file.
+        layout: ``.bin`` records: ``"kitti"`` (float32 x, y, z, intensity) or ``"scannet"``
+            (float32 x, y, z, r, g, b, as mmdetection3d's ScanNet points).
 
     Returns:
         (N, 3) float64 points, metres, in the scan's own (lidar) frame; non-finite rows dropped.
@@ -127,11 +134,14 @@ def load_scan(path: str | os.PathLike[str]) -> np.ndarray:
         raise ValueError(f"scan file not found: {p}")
     ext = p.suffix.lower()
     if ext == ".bin":
+        if layout not in BIN_LAYOUTS:
+            raise ValueError(f"unknown .bin layout '{layout}' (use {' or '.join(BIN_LAYOUTS)})")
+        k, what = BIN_LAYOUTS[layout]
         size = p.stat().st_size
-        if size == 0 or size % 16 != 0:
-            raise ValueError(f"{p}: not a KITTI .bin scan (size {size} bytes is not a positive "
-                             "multiple of 16 = 4 float32 x, y, z, intensity)")
-        pts = np.fromfile(p, dtype="<f4").reshape(-1, 4)[:, :3].astype(np.float64)
+        if size == 0 or size % (4 * k) != 0:
+            raise ValueError(f"{p}: not a {layout} .bin point file (size {size} bytes is not a positive "
+                             f"multiple of {4 * k} = {k} float32 {what})")
+        pts = np.fromfile(p, dtype="<f4").reshape(-1, k)[:, :3].astype(np.float64)
     elif ext == ".npy":
         try:
             a = np.load(p, allow_pickle=False)

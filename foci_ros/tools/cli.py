@@ -17,6 +17,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "localize": ("foci_ros.tools.localize", "main", "localize a recorded LiDAR scan in a splat"),
     "bench": ("foci_ros.tools.bench", "bench_cli", "benchmark harness"),
     "eval": ("foci_ros.tools.evaluation", "eval_cli", "evaluation against baselines"),
+    "inspect": ("foci_ros.tools.inspect", "main", "a capture's statistics, up axis, ground and free poses"),
+    "prepare": ("foci_ros.tools.prepare", "main", "raw capture -> map-frame PLY + parameter YAML"),
 }
 
 

@@ -1,0 +1,242 @@
+"""``foci inspect SPLAT.ply [--plot FILE.png] [--json FILE]``: what a capture holds and where a
+robot can stand in it.
+
+Prints the Gaussian count, bounding box (full and 2nd-98th percentile), opacity and scale
+percentiles, the estimated up axis and ground plane (:mod:`foci_ros.tools.capture`), the
+suggested ``scene.*`` transform, and the free poses: a grid of poses at the planning height whose
+body box clears every 2-sigma ellipsoid (the planner's own :class:`foci_ros.check.ClearanceChecker`,
+Gaussians with opacity >= ``scene.min_opacity``) at 4 yaws. ``--plot`` draws the body-height slab
+top-down in the suggested map frame with a metric grid and the free poses marked, so a start and
+a goal can be read off it. Exit codes: 0, 1 when the capture is not a usable map (the statistics
+are still printed), 2 bad input.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .capture import AXES, CaptureError, apply_transform, estimate_ground, map_transform, scale_from_points
+
+__all__ = ["inspect", "free_poses", "plot_slab", "main"]
+
+#: Yaws tried at every grid pose, rad.
+YAWS = tuple(math.radians(a) for a in (0.0, 45.0, 90.0, 135.0))
+
+
+def _pct(values: np.ndarray, q=(5, 25, 50, 75, 95)) -> dict[str, float]:
+    v = np.percentile(values, q) if len(values) else [math.nan] * len(q)
+    return {f"p{k}": float(x) for k, x in zip(q, v)}
+
+
+def free_poses(scene, cfg, spacing: float | None = None, max_poses: int = 40_000) -> dict:
+    """Free poses on a grid at the planning height (map frame).
+
+    Args:
+        scene: GaussianScene in the map frame (metres, z up, ground at 0).
+        cfg: FociConfig (robot model, planning height, check sigma, scene.min_opacity).
+        spacing: grid step, metres; default: bbox diagonal / 60 rounded to 0.05 m (>= 0.1 m).
+
+    Returns:
+        ``{"spacing", "xy": (P, 2) grid, "free": (P, len(YAWS)) bool, "clearance": (P,) best
+        clearance over the yaws}``.
+    """
+    from ..check import ClearanceChecker
+    from ..robot import load_robot
+
+    robot = load_robot(cfg.robot.model_file)
+    checker = ClearanceChecker(scene, robot, sigma_extent=cfg.check.sigma_extent,
+                               min_opacity=cfg.scene.min_opacity,
+                               min_clearance=cfg.check.min_clearance)
+    lo, hi = scene.bounds()
+    if spacing is None:
+        spacing = max(0.1, round(float(np.linalg.norm(hi[:2] - lo[:2])) / 60 / 0.05) * 0.05)
+    while True:
+        xs = np.arange(lo[0] + spacing / 2, hi[0], spacing)
+        ys = np.arange(lo[1] + spacing / 2, hi[1], spacing)
+        if len(xs) * len(ys) <= max_poses:
+            break
+        spacing *= 1.5
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    xy = np.column_stack([gx.ravel(), gy.ravel()])
+    h = cfg.robot.planning_height
+    clear = np.full((len(xy), len(YAWS)), -np.inf)
+    for j, yaw in enumerate(YAWS):
+        poses = np.column_stack([xy, np.full(len(xy), h), np.full(len(xy), yaw)])
+        clear[:, j] = checker.check(poses).clearances
+    return {"spacing": float(spacing), "xy": xy, "free": clear > checker.min_clearance,
+            "clearance": clear.max(axis=1), "best_yaw": np.asarray(YAWS)[np.argmax(clear, axis=1)]}
+
+
+def _grid_step(extent: float) -> float:
+    for s in (0.25, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0):
+        if extent / s <= 16:
+            return s
+    return 50.0
+
+
+def plot_slab(path: str | Path, scene, cfg, free: dict, title: str = "") -> None:
+    """Top-down PNG of the body-height slab with a metric grid and the free poses marked."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from ..robot import load_robot
+
+    robot = load_robot(cfg.robot.model_file)
+    h = cfg.robot.planning_height
+    z_lo = h + robot.box_offset[2] - robot.box_size[2] / 2
+    z_hi = h + robot.box_offset[2] + robot.box_size[2] / 2
+    k = cfg.check.sigma_extent
+    sz = k * np.sqrt(np.maximum(scene.covariances[:, 2, 2], 0.0))
+    kept = scene.opacities >= cfg.scene.min_opacity
+    slab = kept & (scene.means[:, 2] + sz >= z_lo) & (scene.means[:, 2] - sz <= z_hi)
+    lo, hi = scene.bounds()
+    aspect = (hi[1] - lo[1] + 1e-9) / (hi[0] - lo[0] + 1e-9)
+    fig, ax = plt.subplots(figsize=(9, max(3.5, min(11.0, 9 * aspect)) + 0.8), dpi=110)
+    other = kept & ~slab
+    ax.scatter(scene.means[other, 0], scene.means[other, 1], s=0.15, c="0.85", linewidths=0,
+               rasterized=True, label="other Gaussians (floor, above the body)")
+    sc = ax.scatter(scene.means[slab, 0], scene.means[slab, 1], s=0.6, c=scene.opacities[slab],
+                    cmap="viridis", vmin=cfg.scene.min_opacity, vmax=1.0, linewidths=0,
+                    rasterized=True, label=f"body slab z {z_lo:.2f}-{z_hi:.2f} m ({k:g} sigma)")
+    fig.colorbar(sc, ax=ax, label="opacity", fraction=0.04, pad=0.02)
+    xy, fr = free["xy"], free["free"]
+    some, every = fr.any(axis=1), fr.all(axis=1)
+    ax.scatter(xy[some & ~every, 0], xy[some & ~every, 1], s=6, marker="s", c="tab:orange",
+               linewidths=0, label=f"free at some yaw ({int(np.sum(some & ~every))})")
+    ax.scatter(xy[every, 0], xy[every, 1], s=8, marker="s", c="tab:green", linewidths=0,
+               label=f"free at every yaw ({int(np.sum(every))})")
+    step = _grid_step(max(hi[0] - lo[0], hi[1] - lo[1]))
+    ax.set_xticks(np.arange(math.floor(lo[0] / step) * step, hi[0] + step, step))
+    ax.set_yticks(np.arange(math.floor(lo[1] / step) * step, hi[1] + step, step))
+    ax.grid(True, lw=0.4, c="0.6")
+    ax.set_xlim(lo[0] - step / 4, hi[0] + step / 4)
+    ax.set_ylim(lo[1] - step / 4, hi[1] + step / 4)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m] (map frame)")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title, fontsize=9)
+    ax.legend(loc="upper right", fontsize=7, markerscale=2)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def inspect(path: str, cfg, *, up: str = "auto", scale: float | None = None,
+            scale_from: list[float] | None = None, level: bool = True, plot: str | None = None,
+            log=print) -> tuple[dict, bool]:
+    """Statistics, ground, suggested transform and free poses of one capture.
+
+    Returns:
+        (report, usable): the JSON-ready report and whether a ground plane was found.
+    """
+    from ..splat import load_ply
+
+    sc = load_ply(path)
+    n = len(sc)
+    m = sc.means.astype(np.float64)
+    smax, smin = sc.scales.max(axis=1), sc.scales.min(axis=1)
+    rep: dict = {"file": str(path), "n_gaussians": n,
+                 "bbox_min": m.min(axis=0).tolist(), "bbox_max": m.max(axis=0).tolist(),
+                 "bbox_p2": np.percentile(m, 2, axis=0).tolist(),
+                 "bbox_p98": np.percentile(m, 98, axis=0).tolist(),
+                 "opacity": _pct(sc.opacities),
+                 "n_opacity_below_0.1": int(np.sum(sc.opacities < 0.1)),
+                 "n_opacity_below_0.3": int(np.sum(sc.opacities < 0.3)),
+                 "max_sigma": _pct(smax, (50, 90, 99, 100)), "min_sigma": _pct(smin, (5, 50, 95))}
+    log(f"{path}: {n} Gaussians")
+    log(f"  bbox          {np.round(rep['bbox_min'], 3).tolist()} - {np.round(rep['bbox_max'], 3).tolist()} (file units)")
+    log(f"  bbox 2-98 %   {np.round(rep['bbox_p2'], 3).tolist()} - {np.round(rep['bbox_p98'], 3).tolist()}")
+    log("  opacity       " + ", ".join(f"{k} {v:.3f}" for k, v in rep["opacity"].items())
+        + f"; {rep['n_opacity_below_0.1']} below 0.1, {rep['n_opacity_below_0.3']} below 0.3")
+    log("  largest sigma " + ", ".join(f"{k} {v:.4g}" for k, v in rep["max_sigma"].items()))
+    log("  smallest sigma " + ", ".join(f"{k} {v:.3g}" for k, v in rep["min_sigma"].items()))
+    try:
+        est = estimate_ground(sc.means, sc.opacities, up=up)
+    except CaptureError as exc:
+        rep["error"] = str(exc)
+        log(f"  {exc}")
+        return rep, False
+    if scale_from is not None:
+        s = scale_from_points(scale_from[:3], scale_from[3:6], scale_from[6])
+    else:
+        s = 1.0 if scale is None else float(scale)
+    t = map_transform(est, s, level=level)
+    rep["ground"] = est.to_dict()
+    rep["suggested"] = {"scene.scale": s, "scene.transform": [float(v) for v in t.reshape(-1)]}
+    log(f"  up axis       {est.up_axis} ({'estimated' if est.up_auto else 'given'}); ground plane "
+        f"normal {np.round(est.normal, 4).tolist()} at {est.height:.4g} units, tilt {est.tilt_deg:.2f} deg, "
+        f"{est.inliers} of {est.n_opaque} opaque Gaussians on it")
+    for note in est.notes:
+        log(f"  note          {note}")
+    log(f"  suggested     scene.scale: {s:.6g}" + ("" if scale or scale_from else
+                                                   "  (file units taken as metres: pass --scale or --scale-from)"))
+    log(f"                scene.transform: {[round(float(v), 6) for v in t.reshape(-1)]}")
+    args = f"--up {est.up_axis}" + (" --level" if est.tilt_deg > 0.5 else "")
+    log(f"  prepare with  foci prepare {path} OUT.ply {args} --scale {s:.6g}")
+    mapped = apply_transform(sc, t, s)
+    lo, hi = mapped.bounds()
+    rep["map_bbox_min"], rep["map_bbox_max"] = lo.tolist(), hi.tolist()
+    log(f"  map frame     bbox {np.round(lo, 2).tolist()} - {np.round(hi, 2).tolist()} m")
+    fp = free_poses(mapped, cfg)
+    some, every = fp["free"].any(axis=1), fp["free"].all(axis=1)
+    rep["free_poses"] = {"spacing_m": fp["spacing"], "n_grid": int(len(fp["xy"])),
+                         "n_free_some_yaw": int(some.sum()), "n_free_every_yaw": int(every.sum()),
+                         "poses": [[round(float(x), 3), round(float(y), 3),
+                                    round(float(cfg.robot.planning_height), 3), round(float(a), 4)]
+                                   for (x, y), a in zip(fp["xy"][some][:2000], fp["best_yaw"][some][:2000])]}
+    log(f"  free poses    {int(some.sum())} of {len(fp['xy'])} grid poses ({fp['spacing']:.2f} m "
+        f"apart, z {cfg.robot.planning_height:g} m) free at some yaw, {int(every.sum())} at every yaw")
+    if some.any():
+        best = int(np.argmax(np.where(some, fp["clearance"], -np.inf)))
+        x, y = fp["xy"][best]
+        log(f"  most clearance {fp['clearance'][best]:.2f} m at x {x:.2f} y {y:.2f} (yaw "
+            f"{math.degrees(fp['best_yaw'][best]):.0f} deg)")
+    if plot:
+        plot_slab(plot, mapped, cfg, fp, title=f"{Path(path).name}: body-height slab, "
+                  f"{int(some.sum())} free poses (scale {s:.3g}, up {est.up_axis})")
+        log(f"wrote {plot}")
+    return rep, True
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Argument parser of ``foci inspect``."""
+    p = argparse.ArgumentParser(prog="foci inspect", description=(
+        "Statistics, up axis, ground plane, suggested transform and free poses of a 3DGS capture."))
+    p.add_argument("splat", help="3DGS PLY (raw or prepared)")
+    p.add_argument("--plot", help="top-down PNG of the body-height slab with the free poses")
+    p.add_argument("--json", help="write the report as JSON")
+    p.add_argument("--up", default="auto", choices=("auto",) + AXES, help="file axis that points up")
+    p.add_argument("--scale", type=float, help="metres per file unit (preview of the map frame)")
+    p.add_argument("--scale-from", type=float, nargs=7, metavar=("X1", "Y1", "Z1", "X2", "Y2", "Z2", "METRES"),
+                   help="scale from two file-frame points a known distance apart")
+    p.add_argument("--no-level", action="store_true", help="suggest a transform that keeps the tilt")
+    p.add_argument("--config", help="parameter YAML (robot, planning height, check; default config/planner.yaml)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``foci inspect``: 0 usable map, 1 not a usable map, 2 bad input (one line on stderr)."""
+    args = build_parser().parse_args(argv)
+    from ..config import ConfigError, default_config_path, load_config
+    from ..splat import SplatError
+    try:
+        if args.scale is not None and args.scale_from is not None:
+            raise ValueError("give --scale or --scale-from, not both")
+        if args.scale is not None and not (args.scale > 0 and math.isfinite(args.scale)):
+            raise ValueError(f"--scale must be a positive number, got {args.scale}")
+        if args.plot and Path(args.plot).suffix.lower() != ".png":
+            raise ValueError(f"--plot must name a .png file, got {args.plot}")
+        cfg = load_config(args.config or default_config_path())
+        rep, usable = inspect(args.splat, cfg, up=args.up, scale=args.scale, scale_from=args.scale_from,
+                              level=not args.no_level, plot=args.plot)
+    except (SplatError, ConfigError, ValueError, OSError) as exc:
+        print(f"foci inspect: error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        Path(args.json).write_text(json.dumps(rep, indent=1))
+    return 0 if usable else 1
