@@ -18,6 +18,12 @@ circumradius). The Gaussians are split into buckets by their largest std dev; ea
 searched with a KD-tree (radius from the bucket's largest sigma) or, when it holds only a few
 Gaussians, brute force, so large Gaussians are never lost. Per-sample clearances are exact where
 they are below ``search_margin``; above it they are some value > ``search_margin`` (or +inf).
+
+Footprint clearing (:meth:`ClearanceChecker.footprint`, ``check(..., ignore=...)``): Gaussians
+that overlap the box at the start pose may be ignored while the robot leaves them: on the
+leading run of poses whose box centre is within ``ignore_distance`` of the start's and whose
+clearance to that Gaussian is not smaller (deeper) than at the start (minus 1 mm). From the
+first pose that breaks the run on, the Gaussian is judged as every other one.
 """
 from __future__ import annotations
 
@@ -46,6 +52,7 @@ class ClearanceReport:
         clearances: (S,) float64 per-sample minimum clearance, metres; exact where below the
             checker's search margin, +inf where no Gaussian is near.
         n_samples: S.
+        n_ignored: Gaussians ignored on some leading poses (footprint clearing).
     """
 
     collision_free: bool
@@ -55,6 +62,7 @@ class ClearanceReport:
     worst_gaussian: int
     clearances: np.ndarray
     n_samples: int
+    n_ignored: int = 0
 
     def to_dict(self) -> dict:
         """Plain summary (for JSON reports)."""
@@ -62,7 +70,8 @@ class ClearanceReport:
                 "min_clearance_m": float(self.min_clearance_m),
                 "worst_sample": int(self.worst_sample),
                 "worst_pose": [float(v) for v in self.worst_pose],
-                "worst_gaussian": int(self.worst_gaussian), "n_samples": int(self.n_samples)}
+                "worst_gaussian": int(self.worst_gaussian), "n_samples": int(self.n_samples),
+                "n_ignored": int(self.n_ignored)}
 
 
 def _sym6(cov: np.ndarray) -> np.ndarray:
@@ -205,12 +214,59 @@ class ClearanceChecker:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
         return np.concatenate(si), np.concatenate(gi)
 
-    def check(self, poses: np.ndarray) -> ClearanceReport:
+    def _pose_clearance(self, poses: np.ndarray, sel: np.ndarray) -> np.ndarray:
+        """(S, G) clearance of the box at every pose to the filtered Gaussians ``sel`` (G,)."""
+        centres = self.box_centres(poses)
+        s_ = np.repeat(np.arange(len(poses)), len(sel))
+        g_ = np.tile(sel, len(poses))
+        val = box_clearance(self.means[g_], self.cov6[g_], self.sigma_min[g_], centres[s_],
+                            poses[s_, 3], self.box_half, self.sigma_extent)
+        return val.reshape(len(poses), len(sel))
+
+    def footprint(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The Gaussians the box overlaps at one pose (clearance <= ``min_clearance``).
+
+        Args:
+            pose: (4,) [x, y, z, yaw] metres / rad, map frame.
+        Returns:
+            (indices (G,) int64 into the scene given to the constructor, clearances (G,) metres),
+            deepest first.
+        """
+        pose = np.asarray(pose, dtype=np.float64).reshape(1, 4)
+        si, gi = self._pairs(self.box_centres(pose))
+        if len(gi) == 0:
+            return np.zeros(0, np.int64), np.zeros(0)
+        val = self._pose_clearance(pose, gi)[0]
+        hit = val <= self.min_clearance
+        order = np.argsort(val[hit])
+        return self.index[gi[hit][order]], val[hit][order]
+
+    def _ignore_runs(self, poses: np.ndarray, ignore: np.ndarray, distance: float) -> np.ndarray:
+        """(n_filtered,) int: per Gaussian, the number of leading poses on which it is ignored."""
+        runs = np.zeros(len(self.means), dtype=np.int64)
+        pos = np.searchsorted(self.index, ignore)
+        pos = pos[(pos < len(self.index)) & (self.index[np.minimum(pos, len(self.index) - 1)] == ignore)]
+        if len(pos) == 0 or len(poses) == 0:
+            return runs
+        clr = self._pose_clearance(poses, pos)                          # (S, G)
+        centres = self.box_centres(poses)
+        near = np.linalg.norm(centres[:, :2] - centres[0, :2], axis=1) <= distance
+        ok = near[:, None] & (clr >= clr[0][None, :] - 1e-3)
+        broken = ~ok
+        first = np.where(broken.any(axis=0), np.argmax(broken, axis=0), len(poses))
+        runs[pos] = first
+        return runs
+
+    def check(self, poses: np.ndarray, ignore: np.ndarray | None = None,
+              ignore_distance: float = 0.0) -> ClearanceReport:
         """Clearance of the box at every pose.
 
         Args:
             poses: (S, 4) [x, y, z, yaw] metres / rad, map frame, already densely sampled (see
                 :func:`densify`).
+            ignore: scene indices of Gaussians to ignore near ``poses[0]`` (footprint clearing,
+                see the module doc), or None.
+            ignore_distance: metres: how far from the first box centre they may be ignored.
         Returns:
             The report; ``worst_gaussian`` indexes the scene given to the constructor.
         """
@@ -220,6 +276,9 @@ class ClearanceChecker:
         n_s = len(poses)
         clear = np.full(n_s, np.inf)
         best_val, best_g, best_s = np.inf, -1, -1
+        runs = None
+        if ignore is not None and len(ignore) and ignore_distance > 0:
+            runs = self._ignore_runs(poses, np.sort(np.asarray(ignore, dtype=np.int64)), ignore_distance)
         centres = self.box_centres(poses)
         # chunk the poses so that the pair arrays stay bounded
         brute = sum(len(sel) for sel, tree, _ in self.buckets if tree is None)
@@ -234,6 +293,8 @@ class ClearanceChecker:
                 val = box_clearance(self.means[g_], self.cov6[g_], self.sigma_min[g_],
                                     centres[a:b][s_], poses[a:b, 3][s_], self.box_half,
                                     self.sigma_extent)
+                if runs is not None:
+                    val = np.where(s_ + a < runs[g_], np.inf, val)
                 np.minimum.at(clear, s_ + a, val)
                 k = int(np.argmin(val))
                 if val[k] < best_val:
@@ -247,7 +308,8 @@ class ClearanceChecker:
         min_c = float(clear.min()) if n_s else math.inf
         return ClearanceReport(collision_free=bool(min_c > self.min_clearance), min_clearance_m=min_c,
                                worst_sample=worst, worst_pose=worst_pose, worst_gaussian=worst_g,
-                               clearances=clear, n_samples=n_s)
+                               clearances=clear, n_samples=n_s,
+                               n_ignored=int(np.count_nonzero(runs)) if runs is not None else 0)
 
 
 def densify(poses: np.ndarray, spacing_m: float, spacing_rad: float = math.radians(3)) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""The FOCI collision measure: the overlap integral of robot and environment Gaussians.
+"""The FOCI collision measures: the overlap integral of robot and environment Gaussians (the
+paper's) and its peak-normalised, opacity-weighted variant.
 
 For spline points ``x_k = (p_k, psi_k)``, robot Gaussians ``j`` (base-frame mean ``b_j`` and
 covariance ``C_j``) and environment Gaussians ``i``::
@@ -7,6 +8,13 @@ covariance ``C_j``) and environment Gaussians ``i``::
     mu_j(x)        = p + R(psi) b_j
     Sigma_j(psi)   = R(psi) C_j R(psi)^T            (covariances rotate with yaw too)
     N(d; 0, S)     = (2 pi)^(-3/2) det(S)^(-1/2) exp(-d^T S^-1 d / 2)
+
+``measure = "peak"`` replaces each term by ``o_i c_j exp(-d^T S^-1 d / 2)`` with the environment
+Gaussian's opacity ``o_i`` and the robot Gaussian's own peak density
+``c_j = (2 pi)^(-3/2) det(C_j)^(-1/2)`` (a yaw-invariant constant): for a small environment
+Gaussian it equals ``o_i`` times the integral term, but it does not fade as ``det(Sigma_i)`` grows,
+so a large flat Gaussian that the clearance check calls a wall costs as much as a small one.
+Its gradient is the integral's without the ``-tr(S^-1 dS)/2`` term (no determinant).
 
 The gradient with respect to every spline point (x, y, z, psi) is analytic:
 ``dN/dp = -N S^-1 d`` and
@@ -20,6 +28,11 @@ vector e, ``q >= (e.d)^2 / (e^T S e)``; with ``e`` the coordinate axes and
 environment Gaussian outside of which it cannot contribute more than ``tolerance`` times its
 peak. Gaussians are registered in every cell of a uniform grid that their box overlaps, so a
 query reads one contiguous cell list; large Gaussians simply cover more cells and are never lost.
+
+Both measures are relative to the same peak ``exp(-q/2) = 1``, so one cull grid serves both.
+
+Footprint clearing: :meth:`OverlapField.set_cleared` marks Gaussians (those overlapping the robot
+at its start pose) that do not count for the first ``n_near`` spline points.
 
 Layout: :func:`overlap_reference` (plain numpy, the test oracle), :class:`CullGrid` (the
 spatial structure, numpy, built once per scene and robot), the Warp kernels, and
@@ -36,32 +49,50 @@ import numpy as np
 from .robot import RobotModel
 
 NORM_3D = (2.0 * math.pi) ** -1.5
+#: collision measures (``collision.measure``) and their kernel codes
+MEASURES = {"integral": 0, "peak": 1}
 
 
 # ----------------------------------------------------------------------------- numpy reference
 def overlap_reference(points: np.ndarray, robot: RobotModel, means: np.ndarray,
-                      covariances: np.ndarray) -> tuple[float, np.ndarray]:
-    """Brute-force overlap cost and per-point value, plain numpy, float64 (the test oracle).
+                      covariances: np.ndarray, *, measure: str = "integral",
+                      opacities: np.ndarray | None = None, cleared: np.ndarray | None = None,
+                      n_near: int = 0) -> tuple[float, np.ndarray]:
+    """Brute-force collision cost and per-point value, plain numpy, float64 (the test oracle).
 
     Args:
         points: (K, 4) spline points [x, y, z, yaw], metres / rad, map frame.
         robot: robot Gaussians in the base frame.
         means: (N, 3) environment means, metres, map frame.
         covariances: (N, 3, 3) environment covariances, m^2.
+        measure: ``integral`` or ``peak`` (see the module doc).
+        opacities: (N,) in [0, 1], used by ``peak`` (None = all 1).
+        cleared: (N,) bool: Gaussians left out for the first ``n_near`` points (None = none).
+        n_near: number of leading points that ignore the cleared Gaussians.
     Returns:
         (total cost, per-point cost (K,)).
     """
+    if measure not in MEASURES:
+        raise ValueError(f"unknown collision measure '{measure}' (one of {list(MEASURES)})")
     points = np.asarray(points, dtype=np.float64)
     means = np.asarray(means, dtype=np.float64)
     covariances = np.asarray(covariances, dtype=np.float64)
+    opac = np.ones(len(means)) if opacities is None else np.asarray(opacities, dtype=np.float64)
     rmeans, rcovs = robot.world_gaussians(points)  # (K, M, 3), (K, M, 3, 3)
     per_point = np.zeros(len(points))
     for k in range(len(points)):
+        use = np.ones(len(means), dtype=bool)
+        if cleared is not None and k < n_near:
+            use = ~np.asarray(cleared, dtype=bool)
         for j in range(robot.n_gaussians):
-            s = covariances + rcovs[k, j]  # (N, 3, 3)
-            d = rmeans[k, j] - means  # (N, 3)
+            s = covariances[use] + rcovs[k, j]  # (N, 3, 3)
+            d = rmeans[k, j] - means[use]  # (N, 3)
             q = np.einsum("na,na->n", d, np.linalg.solve(s, d[..., None])[..., 0])
-            per_point[k] += np.sum(NORM_3D / np.sqrt(np.linalg.det(s)) * np.exp(-0.5 * q))
+            if measure == "integral":
+                w = NORM_3D / np.sqrt(np.linalg.det(s))
+            else:
+                w = opac[use] * NORM_3D / math.sqrt(np.linalg.det(robot.covariances[j]))
+            per_point[k] += np.sum(w * np.exp(-0.5 * q))
     return float(per_point.sum()), per_point
 
 
@@ -208,9 +239,15 @@ def _kernels() -> dict:
                            items: wp.array(dtype=wp.int32),
                            origin: wp.vec3d, inv_h: wp.float64, dims: wp.vec3i,
                            n_robot: int, n_chunks: int, chunk: int, with_grad: int,
+                           measure: int, env_weight: wp.array(dtype=wp.float64),
+                           robot_norm: wp.array(dtype=wp.float64),
+                           cleared: wp.array(dtype=wp.int32), n_near: int,
                            out_value: wp.array(dtype=wp.float64),
                            out_grad: wp.array2d(dtype=wp.float64)):
-        """One thread per (spline point k, robot Gaussian j, chunk of the cell list)."""
+        """One thread per (spline point k, robot Gaussian j, chunk of the cell list).
+
+        measure 0: integral term N(d; 0, S); 1: env_weight[i] robot_norm[j] exp(-q/2).
+        Gaussians with cleared[i] != 0 are skipped for the points k < n_near."""
         tid = wp.tid()
         c_idx = tid % n_chunks
         j = (tid // n_chunks) % n_robot
@@ -234,8 +271,12 @@ def _kernels() -> dict:
         gp = wp.vec3d()
         gpsi = wp.float64(0.0)
         half = wp.float64(0.5)
+        near = k < n_near
+        cj_norm = robot_norm[j]
         for t in range(begin, end):
             i = items[t]
+            if near and cleared[i] != 0:
+                continue
             d = mu - env_means[i]
             he = half_extent[i]
             if wp.abs(d[0]) > he[0] or wp.abs(d[1]) > he[1] or wp.abs(d[2]) > he[2]:
@@ -245,11 +286,18 @@ def _kernels() -> dict:
             sm = env_covs[i] + sig_r
             a = wp.inverse(sm)
             ad = a * d
-            f = wp.float64(NORM_3D) / wp.sqrt(wp.determinant(sm)) * wp.exp(-half * wp.dot(d, ad))
+            e = wp.exp(-half * wp.dot(d, ad))
+            if measure == 0:
+                f = wp.float64(NORM_3D) / wp.sqrt(wp.determinant(sm)) * e
+            else:
+                f = env_weight[i] * cj_norm * e
             val += f
             if with_grad != 0:
                 gp -= f * ad
-                gpsi += f * (-half * wp.ddot(a, dsig) - wp.dot(ad, dmu) + half * wp.dot(ad, dsig * ad))
+                gq = -wp.dot(ad, dmu) + half * wp.dot(ad, dsig * ad)
+                if measure == 0:
+                    gq -= half * wp.ddot(a, dsig)
+                gpsi += f * gq
         if val != wp.float64(0.0):
             wp.atomic_add(out_value, k, val)
             if with_grad != 0:
@@ -299,22 +347,28 @@ class OverlapField:
 
     def __init__(self, means: np.ndarray, covariances: np.ndarray, robot: RobotModel, *,
                  tolerance: float = 1e-7, device: str = "auto", brute_force: bool = False,
-                 cell_size: float | None = None, chunk: int | None = None) -> None:
+                 cell_size: float | None = None, chunk: int | None = None,
+                 measure: str = "integral", opacities: np.ndarray | None = None) -> None:
         """
         Args:
             means: (N, 3) environment means, metres, map frame.
             covariances: (N, 3, 3) environment covariances, m^2, map frame.
             robot: the robot model (base frame Gaussians).
+            measure: ``integral`` (the paper's) or ``peak`` (see the module doc).
+            opacities: (N,) in [0, 1], the weights of ``peak`` (None = all 1).
             tolerance: relative cut (see module doc); ignored when ``brute_force``.
             device: ``auto``, ``cpu``, ``cuda`` or a Warp device name.
             brute_force: evaluate every pair (the exact sum).
             cell_size: cull-grid cell edge, metres (default: automatic).
             chunk: cell-list entries per thread (default: whole list on CPU, 64 on CUDA).
         """
+        if measure not in MEASURES:
+            raise ValueError(f"unknown collision measure '{measure}' (one of {list(MEASURES)})")
         k = _kernels()
         wp = k["wp"]
         self.device = resolve_device(device)
         self.robot = robot
+        self.measure = measure
         self.n_gaussians = len(means)
         t0 = time.perf_counter()
         if brute_force or tolerance <= 0.0:
@@ -333,6 +387,15 @@ class OverlapField:
         self._items = wp.array(g.items, dtype=wp.int32, device=dev)
         self._rmeans = wp.array(robot.means, dtype=wp.vec3d, device=dev)
         self._rcovs = wp.array(robot.covariances, dtype=wp.mat33d, device=dev)
+        opac = np.ones(len(means)) if opacities is None else np.asarray(opacities, dtype=np.float64)
+        if opac.shape != (len(means),):
+            raise ValueError(f"{len(means)} means but opacities of shape {opac.shape}")
+        self._weight = wp.array(opac, dtype=wp.float64, device=dev)
+        rnorm = NORM_3D / np.sqrt(np.linalg.det(np.asarray(robot.covariances, dtype=np.float64)))
+        self._rnorm = wp.array(rnorm, dtype=wp.float64, device=dev)
+        self._cleared_host = np.zeros(len(means), dtype=np.int32)
+        self._cleared = wp.array(self._cleared_host, dtype=wp.int32, device=dev)
+        self.n_near = 0
         self._origin = wp.vec3d(*[float(v) for v in g.origin])
         self._inv_h = wp.float64(1.0 / g.cell_size)
         self._dims = wp.vec3i(*[int(min(v, 2**31 - 1)) for v in g.dims])
@@ -343,6 +406,28 @@ class OverlapField:
         self.n_chunks = int(math.ceil(longest / self.chunk))
         self._buffers: dict[int, tuple] = {}
         self.stats = EvalStats()
+
+    def set_cleared(self, cleared: np.ndarray | None, n_near: int = 0) -> None:
+        """Footprint clearing: leave the Gaussians ``cleared`` out of the first ``n_near`` points.
+
+        Args:
+            cleared: (N,) bool or int indices into this field's Gaussians; None clears nothing.
+            n_near: leading spline points (of every later evaluation) that ignore them.
+        """
+        host = np.zeros(self.n_gaussians, dtype=np.int32)
+        if cleared is not None:
+            c = np.asarray(cleared)
+            host[c.astype(bool) if c.dtype == bool else c.astype(np.int64)] = 1
+        if not np.array_equal(host, self._cleared_host):
+            self._cleared_host = host
+            self._cleared.assign(host)
+        self.n_near = int(n_near) if host.any() else 0
+
+    def _inputs(self, d_pts, gradient: bool) -> list:
+        return [d_pts, self._rmeans, self._rcovs, self._means, self._covs, self._half,
+                self._r2, self._cell_start, self._items, self._origin, self._inv_h,
+                self._dims, self.robot.n_gaussians, self.n_chunks, self.chunk, int(gradient),
+                MEASURES[self.measure], self._weight, self._rnorm, self._cleared, self.n_near]
 
     def _outputs(self, n_points: int):
         wp = _kernels()["wp"]
@@ -374,11 +459,7 @@ class OverlapField:
         if gradient:
             d_grad.zero_()
         wp.launch(k["overlap_value_grad"], dim=len(pts) * self.robot.n_gaussians * self.n_chunks,
-                  inputs=[d_pts, self._rmeans, self._rcovs, self._means, self._covs, self._half,
-                          self._r2, self._cell_start, self._items, self._origin, self._inv_h,
-                          self._dims, self.robot.n_gaussians, self.n_chunks, self.chunk,
-                          int(gradient)],
-                  outputs=[d_val, d_grad], device=self.device)
+                  inputs=self._inputs(d_pts, gradient), outputs=[d_val, d_grad], device=self.device)
         per_point = d_val.numpy()
         grad = d_grad.numpy().copy() if gradient else None
         self.stats.evaluations += 1
@@ -397,9 +478,7 @@ class OverlapField:
         wp = k["wp"]
         d_pts, d_val, d_grad = self._outputs(len(points))
         d_pts.assign(np.ascontiguousarray(points, dtype=np.float64))
-        inputs = [d_pts, self._rmeans, self._rcovs, self._means, self._covs, self._half, self._r2,
-                  self._cell_start, self._items, self._origin, self._inv_h, self._dims,
-                  self.robot.n_gaussians, self.n_chunks, self.chunk, 1]
+        inputs = self._inputs(d_pts, True)
         dim = len(points) * self.robot.n_gaussians * self.n_chunks
         times = []
         for i in range(n_calls + 1):

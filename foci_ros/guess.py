@@ -4,8 +4,19 @@ The occupancy grid is built once per scene from the Gaussian means and reused fo
 
 * **2D** (legged robots, ``planar_height`` given): an ``(nx, ny)`` grid of columns; a column is
   *occupied* if it holds a mean whose z lies inside ``z_band`` (the body's vertical extent, so
-  floor Gaussians at z = 0 do not block).
-* **3D** (flying robots): an ``(nx, ny, nz)`` grid; a voxel is occupied if it holds a mean.
+  floor Gaussians at z = 0 do not block) or, with covariances given (extent occupancy), if its
+  centre column ``{(cx, cy)} x z_band`` meets a Gaussian's k-sigma ellipsoid
+  ``(x - mu)^T Sigma^-1 (x - mu) <= k^2`` (k = the clearance check's ``sigma_extent``): large and
+  flat Gaussians block every column they reach, not only the one holding their mean.
+* **3D** (flying robots): an ``(nx, ny, nz)`` grid; a voxel is occupied if it holds a mean or
+  (extent occupancy) its centre lies in a k-sigma ellipsoid.
+
+Extent test of a column (exact, vectorised over (Gaussian, cell) pairs): for the cell centre
+``c`` (x, y) the Mahalanobis square is minimised over z at the conditional mean
+``z* = mu_z + Sigma_zp Sigma_pp^-1 (c - mu_p)`` with the marginal value
+``(c - mu_p)^T Sigma_pp^-1 (c - mu_p)``; z* is clamped to the slab, which adds
+``(z_c - z*)^2 / sigma_z|p^2`` (the conditional variance). Only cells whose centre lies in the
+bounding box of the marginal ellipse are visited.
 
 Cells within ``inflation_radius`` (Euclidean, metres, between cell centres) of an occupied cell
 are *blocked*. The free cells form a graph (8-connected in 2D, 26-connected in 3D, no corner
@@ -27,7 +38,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 __all__ = [
-    "GuessError", "GridTooLargeError", "OccupancyGrid", "build_occupancy", "plan_path",
+    "GuessError", "GridTooLargeError", "OccupancyGrid", "build_occupancy", "mark_extents", "plan_path",
     "path_yaw", "path_length", "resample_polyline",
 ]
 
@@ -60,7 +71,8 @@ class OccupancyGrid:
         origin: (3,) float64, metres, map frame: the corner of voxel (0, 0[, 0]) (the minimum
             corner). In 2D, ``origin[2]`` is ``z_band[0]``.
         voxel_size: edge length of a cell, metres.
-        occupied: bool (nx, ny) in 2D or (nx, ny, nz) in 3D: cells holding a mean.
+        occupied: bool (nx, ny) in 2D or (nx, ny, nz) in 3D: cells holding a mean (or, with
+            extent occupancy, reached by a k-sigma ellipsoid).
         blocked: bool, same shape: occupied cells dilated by ``inflation_radius``.
         inflation_radius: metres.
         planar_height: base height of a legged robot, metres (None in 3D).
@@ -138,7 +150,9 @@ class OccupancyGrid:
 def build_occupancy(means: np.ndarray, opacities: np.ndarray, *, voxel_size: float,
                     inflation_radius: float, min_opacity: float = 0.0,
                     planar_height: float | None = None, z_band: tuple[float, float] | None = None,
-                    max_cells: int = 20_000_000, margin: float = 1.0) -> OccupancyGrid:
+                    max_cells: int = 20_000_000, margin: float = 1.0,
+                    covariances: np.ndarray | None = None, sigma_extent: float = 2.0,
+                    exclude: np.ndarray | None = None) -> OccupancyGrid:
     """Build the occupancy grid (and its search graph) of a scene once.
 
     Args:
@@ -154,6 +168,12 @@ def build_occupancy(means: np.ndarray, opacities: np.ndarray, *, voxel_size: flo
             Defaults to ``planar_height +- 0.35``.
         max_cells: refuse grids with more cells (raises :class:`GridTooLargeError`).
         margin: free border added around the bounds of the (opacity-filtered) means, metres.
+        covariances: (N, 3, 3) float, m^2, map frame, or None. Given: extent occupancy (see the
+            module doc): every cell whose centre (column) a k-sigma ellipsoid reaches is occupied.
+            None: only the cells holding a mean.
+        sigma_extent: k, the ellipsoid size in std devs (the clearance check's).
+        exclude: (N,) bool or int indices of Gaussians left out of the occupancy (e.g. those
+            cleared from the robot's footprint); the grid's extent still covers them.
     Returns:
         The grid; its extent covers all kept means (x, y only in 2D) plus ``margin``.
     Raises:
@@ -172,6 +192,15 @@ def build_occupancy(means: np.ndarray, opacities: np.ndarray, *, voxel_size: flo
     pts = means[keep]
     if len(pts) == 0:
         raise ValueError("no Gaussian passes the opacity filter: cannot size the occupancy grid")
+    if not sigma_extent > 0:
+        raise ValueError(f"sigma_extent must be positive, got {sigma_extent}")
+    use = keep.copy()
+    if exclude is not None:
+        ex = np.asarray(exclude)
+        if ex.dtype == bool:
+            use &= ~ex.reshape(-1)
+        else:
+            use[ex.astype(np.int64)] = False
 
     planar = planar_height is not None
     ndim = 2 if planar else 3
@@ -189,17 +218,24 @@ def build_occupancy(means: np.ndarray, opacities: np.ndarray, *, voxel_size: flo
         raise GridTooLargeError(f"grid of {'x'.join(map(str, shape))} = {n_cells} cells at voxel "
                                 f"{voxel_size} m exceeds max_cells = {max_cells}")
 
+    used = means[use]
     if planar:
-        obstacle = pts[(pts[:, 2] >= z_band[0]) & (pts[:, 2] <= z_band[1])][:, :2]
+        obstacle = used[(used[:, 2] >= z_band[0]) & (used[:, 2] <= z_band[1])][:, :2]
         origin = np.array([lo[0], lo[1], z_band[0]])
     else:
-        obstacle = pts
+        obstacle = used
         origin = lo.copy()
     occupied = np.zeros(tuple(shape), dtype=bool)
     if len(obstacle):
         idx = np.floor((obstacle - lo) / voxel_size).astype(np.int64)
         idx = np.clip(idx, 0, shape - 1)
         occupied[tuple(idx.T)] = True
+    if covariances is not None:
+        cov = np.asarray(covariances, dtype=np.float64).reshape(-1, 3, 3)
+        if len(cov) != len(means):
+            raise ValueError(f"{len(means)} means but {len(cov)} covariances")
+        mark_extents(occupied, lo, float(voxel_size), used, cov[use], float(sigma_extent),
+                     z_band if planar else None)
 
     if occupied.any():
         dist = ndimage.distance_transform_edt(~occupied, sampling=voxel_size)
@@ -213,6 +249,92 @@ def build_occupancy(means: np.ndarray, opacities: np.ndarray, *, voxel_size: flo
                          z_band=z_band if planar else None)
     _build_graph(grid)
     return grid
+
+
+def _cell_pairs(c_lo: np.ndarray, c_hi: np.ndarray, ndim: int, max_pairs: int):
+    """Yield (gaussian index (E,), cell index (E, ndim)) over every cell of every box.
+
+    ``c_lo``/``c_hi``: (G, ndim) int64 inclusive cell ranges (empty where c_hi < c_lo), in
+    chunks of about ``max_pairs`` pairs (a single larger box is yielded alone).
+    """
+    span = np.maximum(c_hi - c_lo + 1, 0)
+    counts = np.prod(span, axis=1)
+    csum = np.cumsum(counts)
+    start = 0
+    while start < len(counts):
+        base = csum[start - 1] if start else 0
+        stop = max(int(np.searchsorted(csum, base + max_pairs, side="right")), start + 1)
+        cnt = counts[start:stop]
+        total = int(cnt.sum())
+        if total:
+            owner = np.repeat(np.arange(start, stop), cnt)
+            local = np.arange(total, dtype=np.int64) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+            cells = np.empty((total, ndim), dtype=np.int64)
+            rest = local
+            for a in range(ndim - 1, -1, -1):     # last axis fastest
+                s_a = span[owner, a]
+                cells[:, a] = c_lo[owner, a] + rest % s_a
+                rest = rest // s_a
+            yield owner, cells
+        start = stop
+
+
+def mark_extents(occupied: np.ndarray, lo: np.ndarray, voxel: float, means: np.ndarray,
+                 covariances: np.ndarray, sigma_extent: float,
+                 z_band: tuple[float, float] | None, max_pairs: int = 4_000_000) -> None:
+    """Mark (in place) the cells whose centre a k-sigma ellipsoid reaches (see the module doc).
+
+    Args:
+        occupied: bool (nx, ny) with ``z_band`` (2D: a cell is the column over its centre
+            restricted to the band) or (nx, ny, nz) without (3D: the voxel centre).
+        lo: (ndim,) float64 grid minimum corner, metres, map frame.
+        voxel: cell edge, metres.
+        means: (G, 3) float64 metres; covariances (G, 3, 3) float64 m^2, map frame.
+        sigma_extent: k.
+        z_band: (zmin, zmax) metres in 2D, None in 3D.
+        max_pairs: (Gaussian, cell) pairs evaluated per chunk (bounds memory).
+    """
+    if len(means) == 0:
+        return
+    k2 = sigma_extent * sigma_extent
+    ndim = occupied.ndim
+    shape = np.asarray(occupied.shape)
+    cov = 0.5 * (covariances + covariances.transpose(0, 2, 1))
+    cov = cov + np.eye(3) * 1e-12                 # degenerate (flat) splats stay invertible
+    sd = np.sqrt(np.stack([cov[:, 0, 0], cov[:, 1, 1], cov[:, 2, 2]], axis=1))
+    sel = np.ones(len(means), dtype=bool)
+    if z_band is not None:                        # the ellipsoid's z range must meet the band
+        sel = ((means[:, 2] + sigma_extent * sd[:, 2] >= z_band[0])
+               & (means[:, 2] - sigma_extent * sd[:, 2] <= z_band[1]))
+    mu, cov, sd = means[sel], cov[sel], sd[sel]
+    if len(mu) == 0:
+        return
+    ext = sigma_extent * sd[:, :ndim]
+    # cells whose centre lo + (i + 0.5) v lies in [mu - ext, mu + ext]
+    c_lo = np.maximum(np.ceil((mu[:, :ndim] - ext - lo) / voxel - 0.5), 0).astype(np.int64)
+    c_hi = np.minimum(np.floor((mu[:, :ndim] + ext - lo) / voxel - 0.5), shape - 1).astype(np.int64)
+    if ndim == 2:
+        sxx, syy, sxy = cov[:, 0, 0], cov[:, 1, 1], cov[:, 0, 1]
+        det = sxx * syy - sxy * sxy
+        ia, ib, ic = syy / det, -sxy / det, sxx / det          # Sigma_pp^-1 = [[ia, ib], [ib, ic]]
+        szx, szy = cov[:, 2, 0], cov[:, 2, 1]
+        wx, wy = szx * ia + szy * ib, szx * ib + szy * ic      # Sigma_zp Sigma_pp^-1
+        var_z = np.maximum(cov[:, 2, 2] - (wx * szx + wy * szy), 1e-18)
+    else:
+        inv = np.linalg.inv(cov)
+    for g, cells in _cell_pairs(c_lo, c_hi, ndim, max_pairs):
+        d = lo + (cells + 0.5) * voxel - mu[g, :ndim]
+        if ndim == 2:
+            dx, dy = d[:, 0], d[:, 1]
+            q = ia[g] * dx * dx + 2.0 * ib[g] * dx * dy + ic[g] * dy * dy
+            zs = mu[g, 2] + wx[g] * dx + wy[g] * dy
+            dz = np.clip(zs, z_band[0], z_band[1]) - zs
+            q += dz * dz / var_z[g]
+        else:
+            q = np.einsum("ea,eab,eb->e", d, inv[g], d)
+        hit = q <= k2
+        if hit.any():
+            occupied[tuple(cells[hit].T)] = True
 
 
 def _neighbour_offsets(ndim: int) -> list[tuple[int, ...]]:
@@ -375,12 +497,16 @@ def resample_polyline(path: np.ndarray, spacing: float) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------- queries
-def _endpoint_candidates(grid: OccupancyGrid, xyz: np.ndarray, which: str) -> tuple[np.ndarray, np.ndarray]:
+def _endpoint_candidates(grid: OccupancyGrid, xyz: np.ndarray, which: str,
+                         occupied_radius: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Graph nodes an end point may connect to, with their straight-line distances (metres).
 
     A free end cell gives just itself. An end cell in the inflated zone gives the free cells
     within ``inflation_radius + 2 voxels`` that the straight line from the end point reaches
-    without crossing an occupied cell; an occupied end cell or no such free cell raises.
+    without crossing an occupied cell. An occupied end cell raises unless ``occupied_radius``
+    > 0 (the caller has judged the pose free, e.g. by the box check or footprint clearing):
+    then occupied cells within that distance (metres) of the end point are ignored by the
+    straight connection and the search reaches that much farther.
     """
     label = "START" if which == "start" else "GOAL"
     if not grid.contains(xyz):
@@ -389,14 +515,16 @@ def _endpoint_candidates(grid: OccupancyGrid, xyz: np.ndarray, which: str) -> tu
                          f"{which} {np.round(np.asarray(xyz)[: grid.ndim], 3).tolist()} is outside "
                          f"the map [{np.round(lo, 2).tolist()}, {np.round(hi, 2).tolist()}]")
     cell = grid.cell_of(xyz)
-    if grid.occupied[cell]:
+    occ_end = bool(grid.occupied[cell])
+    if occ_end and occupied_radius <= 0:
         raise GuessError(f"{label}_OCCUPIED", f"the {which} cell {cell} holds a Gaussian")
     flat = int(np.ravel_multi_index(cell, grid.shape))
     node = grid._node_of_cell[flat]
     p = np.asarray(xyz, dtype=np.float64).reshape(3)[: grid.ndim]
     if node >= 0:
         return np.array([node]), np.zeros(1)
-    r = int(math.ceil(grid.inflation_radius / grid.voxel_size)) + 2
+    reach = grid.inflation_radius + (occupied_radius if occ_end else 0.0)
+    r = int(math.ceil(reach / grid.voxel_size)) + 2
     lo = np.maximum(np.asarray(cell) - r, 0)
     hi = np.minimum(np.asarray(cell) + r + 1, grid.shape)
     sl = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi))
@@ -406,7 +534,12 @@ def _endpoint_candidates(grid: OccupancyGrid, xyz: np.ndarray, which: str) -> tu
         raise GuessError("NO_VALID_PATH", f"no free cell near the {which} {np.round(p, 3).tolist()}")
     centres = grid.cell_centres(local + lo)
     # the straight connection must not pass through an occupied cell (e.g. a thin wall)
-    ok = _segments_clear(grid.occupied, grid.origin[: grid.ndim], grid.voxel_size,
+    occ, occ_lo = grid.occupied[sl], lo
+    if occ_end:   # ... except those within occupied_radius of an end judged free by the caller
+        near = np.linalg.norm(grid.cell_centres(np.argwhere(occ) + lo) - p, axis=1) <= occupied_radius
+        occ = occ.copy()
+        occ[tuple(np.argwhere(occ)[near].T)] = False
+    ok = _segments_clear(occ, grid.origin[: grid.ndim] + occ_lo * grid.voxel_size, grid.voxel_size,
                          np.repeat(p[None], len(centres), axis=0), centres)
     if not ok.any():
         raise GuessError("NO_VALID_PATH", f"no free cell reachable in a straight line from the "
@@ -416,12 +549,16 @@ def _endpoint_candidates(grid: OccupancyGrid, xyz: np.ndarray, which: str) -> tu
     return nodes, dist
 
 
-def plan_path(grid: OccupancyGrid, start_xyz: np.ndarray, goal_xyz: np.ndarray) -> np.ndarray:
+def plan_path(grid: OccupancyGrid, start_xyz: np.ndarray, goal_xyz: np.ndarray, *,
+              occupied_radius: float = 0.0) -> np.ndarray:
     """Shortest collision-free polyline from start to goal on the occupancy grid.
 
     Args:
         grid: from :func:`build_occupancy`.
         start_xyz, goal_xyz: (3,) metres, map frame (z is ignored by the search in 2D).
+        occupied_radius: metres; > 0 lets an end point lie in an occupied cell (the caller has
+            judged the pose free with the box check): occupied cells within this distance of it
+            are ignored by its straight connection to the graph.
     Returns:
         (P, 3) float64 polyline, metres, map frame, consecutive points at most ``voxel_size``
         apart; ``path[0]`` is exactly the start and ``path[-1]`` exactly the goal. In 2D the z of
@@ -435,8 +572,8 @@ def plan_path(grid: OccupancyGrid, start_xyz: np.ndarray, goal_xyz: np.ndarray) 
     """
     start = np.asarray(start_xyz, dtype=np.float64).reshape(3)
     goal = np.asarray(goal_xyz, dtype=np.float64).reshape(3)
-    s_nodes, s_dist = _endpoint_candidates(grid, start, "start")
-    g_nodes, g_dist = _endpoint_candidates(grid, goal, "goal")
+    s_nodes, s_dist = _endpoint_candidates(grid, start, "start", occupied_radius)
+    g_nodes, g_dist = _endpoint_candidates(grid, goal, "goal", occupied_radius)
     comp = grid._component
     common = np.intersect1d(comp[s_nodes], comp[g_nodes])
     if len(common) == 0:

@@ -71,6 +71,10 @@ class PlanResult:
     goal_yaw_error_rad: float = float("nan")
     limits_ok: bool = False
     objective: dict = field(default_factory=dict)
+    #: Gaussians cleared from the start footprint (ignored while the robot leaves them)
+    footprint_cleared: int = 0
+    #: distance from the requested (occupied) goal to the free goal planned to, metres
+    goal_shift_m: float = 0.0
     #: progress s0 in [0, 1) at which the trajectory starts on ``control`` (replans; 0 otherwise)
     start_progress: float = 0.0
     #: speed (m/s) and |yaw rate| (rad/s) at t = 0 and at t = T, on the spline
@@ -128,19 +132,26 @@ class Planner:
         #: the Gaussians in the overlap cost (all but the terrain under a legged robot)
         self.field_mask = field_mask
         self.overlap = OverlapField(self.scene.means[field_mask], covs[field_mask], self.robot,
-                                    tolerance=cfg.collision.tolerance, device=cfg.collision.device)
+                                    tolerance=cfg.collision.tolerance, device=cfg.collision.device,
+                                    measure=cfg.collision.measure,
+                                    opacities=self.scene.opacities[field_mask])
         self.optimizer = TrajectoryOptimizer(self.overlap, cfg)
         self.optimizer.should_stop = self._cancel.is_set
         h = cfg.robot.planning_height
         z_lo = h + self.robot.box_offset[2] - self.robot.box_size[2] / 2
         z_hi = h + self.robot.box_offset[2] + self.robot.box_size[2] / 2
-        self.grid = build_occupancy(
-            self.scene.means, self.scene.opacities, voxel_size=cfg.guess.voxel_size,
+        self._grid_kw = dict(
+            voxel_size=cfg.guess.voxel_size,
             inflation_radius=self.robot.half_width + cfg.guess.inflation,
             min_opacity=cfg.scene.min_opacity,
             planar_height=h if cfg.robot.legged else None,
             z_band=(z_lo - 0.05, z_hi + 0.05) if cfg.robot.legged else None,
-            max_cells=cfg.guess.max_cells)
+            max_cells=cfg.guess.max_cells, sigma_extent=cfg.check.sigma_extent,
+            covariances=covs if cfg.guess.occupancy == "extent" else None)
+        self.grid = build_occupancy(self.scene.means, self.scene.opacities, **self._grid_kw)
+        #: footprint clearing of the current plan: scene indices ignored near the start
+        self._cleared = np.zeros(0, dtype=np.int64)
+        self._cleared_grid: tuple = ((), self.grid)   # (cleared indices, grid without them)
         self.checker = ClearanceChecker(self.scene, self.robot, sigma_extent=cfg.check.sigma_extent,
                                         min_opacity=cfg.scene.min_opacity,
                                         min_clearance=cfg.check.min_clearance)
@@ -199,6 +210,81 @@ class Planner:
 
     def in_bounds(self, xyz: np.ndarray, margin: float = 0.0) -> bool:
         """Whether a map-frame point lies inside the scene's bounding box (xy for legged robots)."""
+    # ------------------------------------------------------------------ start / goal occupancy
+    def _footprint(self, start: np.ndarray) -> tuple[np.ndarray | None, str]:
+        """Footprint clearing at the start pose (4,).
+
+        Returns (scene indices of the cleared Gaussians, possibly empty; "") when the start is
+        free or every Gaussian in its box is fainter than ``check.footprint_max_opacity``, else
+        (None, the START_OCCUPIED message with the box clearance).
+        """
+        cc = self.config.check
+        rep = self.checker.check(start[None])
+        if rep.collision_free:
+            return np.zeros(0, dtype=np.int64), ""
+        msg = f"start pose collides (box clearance {rep.min_clearance_m:.3f} m)"
+        idx, _ = self.checker.footprint(start)
+        if cc.footprint_distance <= 0 or len(idx) == 0:
+            return None, msg
+        opaque = int(np.count_nonzero(self.scene.opacities[idx] >= cc.footprint_max_opacity))
+        if opaque:
+            return None, (f"{msg}: {opaque} of the {len(idx)} Gaussians in the footprint have "
+                          f"opacity >= check.footprint_max_opacity = {cc.footprint_max_opacity}")
+        return np.sort(idx), ""
+
+    def _free_goal(self, goal: np.ndarray) -> tuple[np.ndarray | None, float, str]:
+        """The goal (4,) if its box is free, else the nearest free pose with the same yaw within
+        ``goal.search_radius`` (rings ``check.sample_spacing`` apart): (pose, shift metres, "");
+        (None, 0, GOAL_OCCUPIED message with the clearance) when there is none."""
+        cfg = self.config
+        rep = self.checker.check(goal[None])
+        if rep.collision_free:
+            return goal, 0.0, ""
+        msg = f"goal pose collides (box clearance {rep.min_clearance_m:.3f} m)"
+        radius = cfg.goal.search_radius
+        step = min(cfg.check.sample_spacing, max(radius, 1e-9))
+        cands, dist = [], []
+        for r in np.arange(step, radius + 1e-9, step):
+            n = max(8, int(math.ceil(2 * math.pi * r / step)))
+            a = np.arange(n) * (2 * math.pi / n)
+            ring = np.repeat(goal[None], n, axis=0)
+            ring[:, 0] += r * np.cos(a)
+            ring[:, 1] += r * np.sin(a)
+            cands.append(ring)
+            dist.append(np.full(n, r))
+        if not cands:
+            return None, 0.0, msg
+        cands, dist = np.vstack(cands), np.concatenate(dist)
+        inside = np.array([self.in_bounds(c) for c in cands])
+        clr = self.checker.check(cands).clearances if inside.any() else np.full(len(cands), -np.inf)
+        ok = inside & (clr > self.checker.min_clearance)
+        if not ok.any():
+            return None, 0.0, f"{msg}; no free pose within goal.search_radius = {radius} m"
+        best = np.flatnonzero(ok & (dist == dist[ok].min()))
+        best = int(best[np.argmax(clr[best])])
+        return cands[best], float(dist[best]), ""
+
+    def _guess_grid(self, cleared: np.ndarray):
+        """The occupancy grid, without the cleared Gaussians when there are any (cached)."""
+        if len(cleared) == 0:
+            return self.grid
+        key = tuple(int(i) for i in cleared)
+        if self._cleared_grid[0] != key:
+            self._cleared_grid = (key, build_occupancy(self.scene.means, self.scene.opacities,
+                                                       exclude=cleared, **self._grid_kw))
+        return self._cleared_grid[1]
+
+    def _footprint_cost(self, n_samples: int, length: float) -> None:
+        """Leave the cleared Gaussians out of the overlap cost for the leading collision samples
+        within ``check.footprint_distance`` of the start (by the guess's arc length)."""
+        if len(self._cleared) == 0:
+            self.overlap.set_cleared(None)
+            return
+        pos = np.cumsum(self.field_mask) - 1           # scene index -> field index
+        in_field = self._cleared[self.field_mask[self._cleared]]
+        frac = min(1.0, self.config.check.footprint_distance / max(length, 1e-9))
+        self.overlap.set_cleared(pos[in_field], int(math.ceil(frac * n_samples)))
+
         lo, hi = self.bounds
         dims = 2 if self.config.robot.legged else 3
         return bool(np.all(xyz[:dims] >= lo[:dims] - margin) and np.all(xyz[:dims] <= hi[:dims] + margin))
@@ -242,11 +328,17 @@ class Planner:
             return fail("START_OUTSIDE_MAP", f"start {start[:3].round(3).tolist()} is outside the map")
         if not self.in_bounds(goal):
             return fail("GOAL_OUTSIDE_MAP", f"goal {goal[:3].round(3).tolist()} is outside the map")
-        for name, pose in (("START", start), ("GOAL", goal)):
-            rep = self.checker.check(pose[None])
-            if not rep.collision_free:
-                return fail(f"{name}_OCCUPIED", f"{name.lower()} pose collides "
-                            f"(box clearance {rep.min_clearance_m:.3f} m)")
+        # -- start footprint clearing and the nearest free goal (Nav2-like)
+        self._cleared = np.zeros(0, dtype=np.int64)
+        self.overlap.set_cleared(None)
+        cleared, why = self._footprint(start)
+        if cleared is None:
+            return fail("START_OCCUPIED", why)
+        free_goal, goal_shift, why = self._free_goal(goal)
+        if free_goal is None:
+            return fail("GOAL_OCCUPIED", why)
+        goal = free_goal
+        self._cleared = cleared
         dims = [0, 1] if cfg.robot.legged else [0, 1, 2]
         if (np.linalg.norm(goal[dims] - start[dims]) < cfg.goal.position_tolerance
                 and not np.any(np.abs(v0) > 1e-3)):
@@ -254,7 +346,8 @@ class Planner:
         # -- initial guess
         t0 = time.perf_counter()
         try:
-            path = plan_path(self.grid, start[:3], goal[:3])
+            path = plan_path(self._guess_grid(cleared), start[:3], goal[:3],
+                             occupied_radius=self.robot.circumradius_xy)
         except GuessError as exc:
             return fail(exc.code, str(exc), initial_guess_time_s=time.perf_counter() - t0)
         yaw = path_yaw(path, start[3], goal[3])
@@ -283,6 +376,8 @@ class Planner:
         attempt = 0
         for attempt in range(1, cfg.planning.max_attempts + 1):
             if attempt > 1:
+        # the budget bounds every IPOPT solve too (polled after each iteration)
+        self.optimizer.should_stop = lambda: self._cancel.is_set() or time.perf_counter() > deadline
                 n_control = min(int(n_control * 1.5), 120)
                 n_samples = max(n_samples, 4 * (n_control - 3))
                 guess_control = spline.fit_control_points(
@@ -291,6 +386,7 @@ class Planner:
             try:
                 sol = self.optimizer.solve(guess_control, start, goal_u, duration, n_samples=n_samples,
                                            start_velocity=v0, collision_weight=weight)
+            self._footprint_cost(n_samples, length)
             except RuntimeError as exc:  # CasADi wraps any error raised inside a callback
                 return fail("UNKNOWN", f"solver error: {exc}")
             if self._cancel.is_set():
@@ -310,6 +406,10 @@ class Planner:
         result.guess_control = guess_control
         result.initial_guess_time_s = guess_time
         result.solve_time_s = solve_time
+        result.footprint_cleared = int(len(cleared))
+        result.goal_shift_m = goal_shift
+        if goal_shift > 0:
+            result.message += f"; goal occupied, planned to the nearest free pose {goal_shift:.3f} m away"
         result.ipopt_iterations = total_iters
         result.cost_evaluations = total_evals
         result.eval_time_s = eval_time
@@ -331,7 +431,8 @@ class Planner:
         speed = np.linalg.norm(vel[:, dims], axis=1)
         accel = np.linalg.norm(acc[:, dims], axis=1)
         check_poses = densify(pose, cfg.check.sample_spacing)
-        rep = self.checker.check(check_poses)
+        rep = self.checker.check(check_poses, ignore=self._cleared,
+                                 ignore_distance=cfg.check.footprint_distance)
         lim = cfg.limits
         slack = 1.02  # IPOPT's constr_viol_tol on squared norms
         limits_ok = bool(speed.max() <= lim.max_velocity * slack

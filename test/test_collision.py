@@ -142,3 +142,95 @@ def test_cull_grid_cut_is_sound():
             q = np.einsum("na,na->n", d, np.linalg.solve(s, d[..., None])[..., 0])
             skipped = ~np.isin(np.arange(len(means)), list(listed)) | ~inside
             assert np.all(np.exp(-0.5 * q[skipped]) < tol)
+
+
+# ------------------------------------------------------------------ measures (issue 10)
+@pytest.mark.parametrize("measure", ["integral", "peak"])
+@pytest.mark.parametrize("brute", [True, False])
+def test_each_measure_matches_numpy_reference(measure, brute):
+    rng = np.random.default_rng(11)
+    means, covs = random_scene(rng, 1200)
+    opac = rng.uniform(0.1, 1.0, len(means))
+    robot = rotated_robot(rng)
+    pts = random_points(rng, 20)
+    ref, ref_pp = overlap_reference(pts, robot, means, covs, measure=measure, opacities=opac)
+    field = OverlapField(means, covs, robot, brute_force=brute, tolerance=1e-9, device="cpu",
+                         measure=measure, opacities=opac)
+    value, _ = field.evaluate(pts, gradient=False)
+    assert ref > 1.0
+    assert abs(value - ref) / ref < 1e-5
+    np.testing.assert_allclose(field.per_point(pts), ref_pp, rtol=1e-4, atol=1e-9 * ref)
+
+
+@pytest.mark.parametrize("measure", ["integral", "peak"])
+def test_each_measure_gradient_matches_central_differences(measure):
+    rng = np.random.default_rng(12)
+    means, covs = random_scene(rng, 500, spread=2.0)
+    opac = rng.uniform(0.1, 1.0, len(means))
+    robot = rotated_robot(rng)
+    pts = random_points(rng, 6)
+    field = OverlapField(means, covs, robot, brute_force=True, device="cpu", measure=measure,
+                         opacities=opac)
+    _, grad = field.evaluate(pts)
+    eps = 1e-5
+    fd = np.zeros_like(grad)
+    for k in range(len(pts)):
+        for a in range(4):
+            p1, p2 = pts.copy(), pts.copy()
+            p1[k, a] += eps
+            p2[k, a] -= eps
+            fd[k, a] = (overlap_reference(p1, robot, means, covs, measure=measure, opacities=opac)[0]
+                        - overlap_reference(p2, robot, means, covs, measure=measure, opacities=opac)[0]) / (2 * eps)
+    assert np.abs(fd).max() > 0.5
+    assert np.abs(grad - fd).max() / np.abs(fd).max() < 1e-3
+    np.testing.assert_allclose(grad[:, 3], fd[:, 3], rtol=1e-3, atol=1e-3 * np.abs(fd).max())
+
+
+def test_peak_measure_culled_keeps_large_flat_gaussians():
+    # a large flat Gaussian (sigmas 0.74 / 0.17 / 1e-3 m) near the robot: the integral fades with
+    # its size, the peak measure does not; the culled field matches brute force for both
+    rng = np.random.default_rng(13)
+    means, covs = random_scene(rng, 2000, spread=4.0)
+    r = yaw_rotation(0.5)
+    big = r @ np.diag([0.74, 0.17, 1e-3]) ** 2 @ r.T
+    means = np.vstack([means, [[6.0, 0.0, 0.2]]])
+    covs = np.vstack([covs, big[None]])
+    opac = np.r_[rng.uniform(0.1, 1.0, 2000), 0.9]
+    robot = anymal()
+    pts = np.r_[random_points(rng, 30), [[6.2, 0.3, 0.45, 0.2], [5.5, -0.4, 0.5, 1.0]]]
+    for measure in ("integral", "peak"):
+        brute = OverlapField(means, covs, robot, brute_force=True, device="cpu", measure=measure,
+                             opacities=opac)
+        culled = OverlapField(means, covs, robot, tolerance=1e-7, device="cpu", measure=measure,
+                              opacities=opac)
+        vb, gb = brute.evaluate(pts)
+        vc, gc = culled.evaluate(pts)
+        assert abs(vc - vb) / vb < 1e-5
+        assert np.linalg.norm(gc - gb) / np.linalg.norm(gb) < 1e-4
+        ref_pp = overlap_reference(pts[-2:], robot, means, covs, measure=measure, opacities=opac)[1]
+        np.testing.assert_allclose(culled.per_point(pts)[-2:], ref_pp, rtol=1e-5)
+    # the big Gaussian alone, same pose: the peak measure is much larger relative to a small one
+    small = np.eye(3)[None] * 0.02 ** 2
+    at = np.array([[6.2, 0.3, 0.45, 0.2]])
+    rel = lambda m: (overlap_reference(at, robot, means[-1:], covs[-1:], measure=m)[0]
+                     / overlap_reference(at, robot, means[-1:], small, measure=m)[0])
+    assert rel("peak") > 3 * rel("integral")
+
+
+def test_cleared_gaussians_skip_only_the_leading_points():
+    rng = np.random.default_rng(14)
+    means, covs = random_scene(rng, 400, spread=1.5)
+    robot = anymal()
+    pts = random_points(rng, 10)
+    cleared = np.zeros(len(means), dtype=bool)
+    cleared[rng.choice(len(means), 60, replace=False)] = True
+    for measure in ("integral", "peak"):
+        field = OverlapField(means, covs, robot, tolerance=1e-9, device="cpu", measure=measure)
+        full = field.per_point(pts)
+        field.set_cleared(cleared, n_near=4)
+        part = field.per_point(pts)
+        ref = overlap_reference(pts, robot, means, covs, measure=measure, cleared=cleared, n_near=4)[1]
+        np.testing.assert_allclose(part, ref, rtol=1e-5, atol=1e-12)
+        assert np.all(part[:4] < full[:4]) and np.array_equal(part[4:], full[4:])
+        field.set_cleared(None)
+        np.testing.assert_array_equal(field.per_point(pts), full)

@@ -274,3 +274,121 @@ def test_query_time_large_grid():
     assert per_query < 1.0
     assert_never_blocked(grid, path)
     assert path_length(path) < 1.1 * np.linalg.norm(goal - start)
+
+
+# ------------------------------------------------------------------ extent occupancy (issue 10)
+def flat_gaussian_cov(sigmas, yaw: float = 0.0, tilt: float = 0.0) -> np.ndarray:
+    """Covariance (3, 3) of a Gaussian with std devs ``sigmas`` (x, y, z of its own frame),
+    rotated by ``tilt`` about x, then ``yaw`` about z."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    ct, st = math.cos(tilt), math.sin(tilt)
+    rx = np.array([[1, 0, 0], [0, ct, -st], [0, st, ct]])
+    r = rz @ rx
+    return r @ np.diag(np.asarray(sigmas, float) ** 2) @ r.T
+
+
+def extent_reference(grid: OccupancyGrid, mean, cov, k: float) -> np.ndarray:
+    """Independent reference: a column is reached if min over z in the band of the Mahalanobis
+    square (full 3x3 inverse) at the cell centre is <= k^2. q(z) is a quadratic in z, recovered
+    exactly from three evaluations, and minimised over the band in closed form."""
+    nx, ny = grid.shape
+    ix, iy = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    c = grid.cell_centres(np.column_stack([ix.ravel(), iy.ravel()]))
+    inv = np.linalg.inv(cov)
+    z0, z1 = grid.z_band
+
+    def q(z):
+        d = np.column_stack([c, np.full(len(c), z)]) - mean
+        return np.einsum("na,ab,nb->n", d, inv, d)
+
+    zm = 0.5 * (z0 + z1)
+    f0, fm, f1 = q(z0), q(zm), q(z1)
+    h = zm - z0
+    a = (f0 - 2 * fm + f1) / (2 * h * h)          # q = a (z - zm)^2 + b (z - zm) + fm
+    b = (f1 - f0) / (2 * h)
+    zs = np.clip(zm - b / (2 * a), z0, z1)
+    qmin = np.minimum(np.minimum(f0, f1), a * (zs - zm) ** 2 + b * (zs - zm) + fm)
+    return (qmin <= k * k).reshape(nx, ny)
+
+
+def test_extent_occupancy_marks_a_voxel_only_a_large_gaussian_covers():
+    # a large, flat, tilted Gaussian (sigmas 0.74 / 0.17 / ~0 m as in the garden capture) whose
+    # mean lies below the band: no mean is in the band, yet its 2-sigma ellipsoid reaches it
+    big_mean = np.array([2.0, 0.0, 0.2])
+    big_cov = flat_gaussian_cov([0.17, 0.74, 1e-4], yaw=1.2, tilt=0.35)
+    means = np.vstack([floor(-1, 5, -3, 3), big_mean])
+    covs = np.vstack([np.repeat((np.eye(3) * 0.02 ** 2)[None], len(means) - 1, axis=0), big_cov[None]])
+    by_means = grid2d(means)
+    by_extent = grid2d(means, covariances=covs, sigma_extent=2.0)
+    assert not by_means.occupied.any()            # the old grid sees nothing at body height
+    only_big = by_extent.occupied & ~by_means.occupied
+    assert only_big.sum() >= 3
+    # exactly the columns the ellipsoid reaches (brute-force reference over z)
+    ref = extent_reference(by_extent, big_mean, big_cov, 2.0)
+    np.testing.assert_array_equal(by_extent.occupied, ref)
+    # A* no longer runs through it
+    start, goal = np.array([0.0, 0.0, H]), np.array([4.0, 0.2, H])
+    assert np.any(by_extent.blocked[tuple(np.array(
+        [by_extent.cell_of(p) for p in resample_polyline(np.array([start, goal]), 0.05)]).T)])
+    path = plan_path(by_extent, start, goal)
+    assert_never_blocked(by_extent, path, skip_start=0.3)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_extent_occupancy_matches_brute_force_random(seed):
+    rng = np.random.default_rng(seed)
+    mean = rng.uniform([-0.5, -0.5, 0.0], [0.5, 0.5, 1.2])
+    cov = flat_gaussian_cov(rng.uniform(0.05, 0.6, 3), yaw=rng.uniform(-3, 3), tilt=rng.uniform(-1.5, 1.5))
+    means = np.vstack([floor(-3, 3, -3, 3, step=0.5), mean])
+    covs = np.vstack([np.repeat((np.eye(3) * 1e-4)[None], len(means) - 1, axis=0), cov[None]])
+    grid = grid2d(means, covariances=covs, sigma_extent=2.0)
+    ref = extent_reference(grid, mean, cov, 2.0) | grid2d(means).occupied
+    np.testing.assert_array_equal(grid.occupied, ref)
+
+
+def test_extent_occupancy_3d_matches_voxel_centres():
+    rng = np.random.default_rng(5)
+    mean = np.array([0.1, -0.2, 0.3])
+    cov = flat_gaussian_cov([0.5, 0.2, 0.05], yaw=0.7, tilt=0.5)
+    means = np.vstack([rng.uniform(-2, 2, (50, 3)), mean])
+    covs = np.vstack([np.repeat((np.eye(3) * 1e-6)[None], 50, axis=0), cov[None]])
+    grid = build_occupancy(means, np.ones(len(means)), voxel_size=0.1, inflation_radius=0.1,
+                           covariances=covs, sigma_extent=2.0, margin=0.5)
+    cells = np.argwhere(np.ones(grid.shape, dtype=bool))
+    d = grid.cell_centres(cells) - mean
+    inside = (np.einsum("na,ab,nb->n", d, np.linalg.inv(cov), d) <= 4.0).reshape(grid.shape)
+    mean_cells = build_occupancy(means, np.ones(len(means)), voxel_size=0.1, inflation_radius=0.1,
+                                 margin=0.5).occupied
+    assert inside.sum() > 50
+    np.testing.assert_array_equal(grid.occupied, inside | mean_cells)
+
+
+def test_excluded_gaussians_leave_the_grid():
+    means = np.vstack([floor(-2, 2, -2, 2), [[0.0, 0.0, H]]])
+    covs = np.repeat((np.eye(3) * 0.1 ** 2)[None], len(means), axis=0)
+    full = grid2d(means, covariances=covs)
+    assert full.occupied[full.cell_of(np.array([0.0, 0.0, H]))]
+    cleared = grid2d(means, covariances=covs, exclude=np.array([len(means) - 1]))
+    assert not cleared.occupied.any()
+    assert cleared.shape == full.shape
+
+
+def test_occupied_end_connects_when_the_caller_judged_it_free():
+    means = np.vstack([floor(-3, 3, -2, 2), [[0.0, 0.0, H]]])
+    covs = np.repeat((np.eye(3) * 0.05 ** 2)[None], len(means), axis=0)
+    grid = grid2d(means, covariances=covs)
+    start, goal = np.array([0.0, 0.0, H]), np.array([2.0, 0.0, H])
+    with pytest.raises(GuessError) as exc:
+        plan_path(grid, start, goal)
+    assert exc.value.code == "START_OCCUPIED"
+    path = plan_path(grid, start, goal, occupied_radius=0.3)
+    np.testing.assert_allclose(path[0], start)
+    np.testing.assert_allclose(path[-1], goal)
+    # the straight connection leaves the occupied cells within occupied_radius of the start;
+    # from its first free point on, the path never enters an occupied cell
+    cells = np.array([grid.cell_of(p) for p in resample_polyline(path, 0.01)])
+    blocked = grid.blocked[tuple(cells.T)]
+    leg = int(np.flatnonzero(~blocked)[0])
+    assert leg * 0.01 < 0.3 + INFLATE + 3 * VOXEL
+    assert not grid.occupied[tuple(cells[leg:].T)].any()

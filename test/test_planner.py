@@ -93,7 +93,12 @@ def test_pillars_default_and_extra_queries(pillars):
 ])
 def test_bad_queries_get_their_code(corridor, start, goal, code):
     _, planner = corridor
-    r = planner.plan(np.array(start, float), np.array(goal, float))
+    radius = planner.config.goal.search_radius
+    planner.config.goal.search_radius = 0.0   # GOAL_OCCUPIED at once (no nearest-free search)
+    try:
+        r = planner.plan(np.array(start, float), np.array(goal, float))
+    finally:
+        planner.config.goal.search_radius = radius
     assert not r.success and r.code == code, (r.code, r.message)
     assert len(r.poses) == 0
 
