@@ -208,8 +208,6 @@ class Planner:
                 "vel": spline.evaluate(control, s, 1) * m,
                 "acc": spline.evaluate(control, s, 2) * m ** 2}
 
-    def in_bounds(self, xyz: np.ndarray, margin: float = 0.0) -> bool:
-        """Whether a map-frame point lies inside the scene's bounding box (xy for legged robots)."""
     # ------------------------------------------------------------------ start / goal occupancy
     def _footprint(self, start: np.ndarray) -> tuple[np.ndarray | None, str]:
         """Footprint clearing at the start pose (4,).
@@ -285,6 +283,8 @@ class Planner:
         frac = min(1.0, self.config.check.footprint_distance / max(length, 1e-9))
         self.overlap.set_cleared(pos[in_field], int(math.ceil(frac * n_samples)))
 
+    def in_bounds(self, xyz: np.ndarray, margin: float = 0.0) -> bool:
+        """Whether a map-frame point lies inside the scene's bounding box (xy for legged robots)."""
         lo, hi = self.bounds
         dims = 2 if self.config.robot.legged else 3
         return bool(np.all(xyz[:dims] >= lo[:dims] - margin) and np.all(xyz[:dims] <= hi[:dims] + margin))
@@ -373,20 +373,20 @@ class Planner:
         total_iters = total_evals = 0
         solve_time = eval_time = 0.0
         deadline = t_total + cfg.planning.time_budget
+        # the budget bounds every IPOPT solve too (polled after each iteration)
+        self.optimizer.should_stop = lambda: self._cancel.is_set() or time.perf_counter() > deadline
         attempt = 0
         for attempt in range(1, cfg.planning.max_attempts + 1):
             if attempt > 1:
-        # the budget bounds every IPOPT solve too (polled after each iteration)
-        self.optimizer.should_stop = lambda: self._cancel.is_set() or time.perf_counter() > deadline
                 n_control = min(int(n_control * 1.5), 120)
                 n_samples = max(n_samples, 4 * (n_control - 3))
                 guess_control = spline.fit_control_points(
                     guess_pts, n_control, start=start, end=goal_u,
                     start_derivative=v0 * duration / (n_control - 3), end_rest=True)
+            self._footprint_cost(n_samples, length)
             try:
                 sol = self.optimizer.solve(guess_control, start, goal_u, duration, n_samples=n_samples,
                                            start_velocity=v0, collision_weight=weight)
-            self._footprint_cost(n_samples, length)
             except RuntimeError as exc:  # CasADi wraps any error raised inside a callback
                 return fail("UNKNOWN", f"solver error: {exc}")
             if self._cancel.is_set():
@@ -402,14 +402,14 @@ class Planner:
             weight *= cfg.planning.weight_escalation
         assert result is not None
         result.attempts = attempt
-        result.guess_path = path
-        result.guess_control = guess_control
-        result.initial_guess_time_s = guess_time
-        result.solve_time_s = solve_time
         result.footprint_cleared = int(len(cleared))
         result.goal_shift_m = goal_shift
         if goal_shift > 0:
             result.message += f"; goal occupied, planned to the nearest free pose {goal_shift:.3f} m away"
+        result.guess_path = path
+        result.guess_control = guess_control
+        result.initial_guess_time_s = guess_time
+        result.solve_time_s = solve_time
         result.ipopt_iterations = total_iters
         result.cost_evaluations = total_evals
         result.eval_time_s = eval_time
