@@ -3,7 +3,8 @@
 #   make setup   Debian libs for open3d, .venv from requirements.txt, colcon build into install/
 #   make test    pytest on test/ (ROS on localhost only, private domain)
 #   make test-fast  the same without the tests marked slow (bench, eval, soak, colcon, planted collisions)
-#   make demo    python -m foci_ros.ros.demo (installed planner + config/planner.yaml + a goal)
+#   make demo    python -m foci_ros.ros.demo (installed planner + config/planner.yaml + an action goal)
+#   make interfaces  test-only nav2_msgs (ComputePathToPose) into test_ws/ (never into install/)
 #   make bench   foci bench (the installed CLI); pass options with BENCH_ARGS="..."
 #   make clean   remove build/, install/, log/ and caches (keeps .venv; `make distclean` too)
 
@@ -18,6 +19,11 @@ PY := $(VENV)/bin/python
 VENV_STAMP := $(VENV)/.stamp
 DEBS_STAMP := $(VENV)/.stamp-debs
 BUILD_STAMP := install/.stamp-foci_ros
+# Test-only interface packages (nav2_msgs' ComputePathToPose; nav2_msgs is not on PyPI), built
+# into their own git-ignored workspace and sourced after install/ by test and demo.
+IFACE_WS := test_ws
+IFACE_STAMP := $(IFACE_WS)/install/.stamp
+IFACE_SOURCES := $(shell find test/interfaces -type f 2>/dev/null)
 DEBS := libusb-1.0-0 libgl1 libgomp1
 
 # Private DDS domain for tests, demo and benchmarks (override: make test TEST_DOMAIN_ID=42).
@@ -38,7 +44,7 @@ ROS_ENV = unset ROS_STATIC_PEERS ROS_LOCALHOST_ONLY FASTRTPS_DEFAULT_PROFILES_FI
 	export ROS_LOG_DIR="$$(mktemp -d -t foci_ros_log.XXXXXX)"; \
 	source install/setup.bash;
 
-.PHONY: setup test test-fast demo bench clean distclean
+.PHONY: setup interfaces test test-fast demo bench clean distclean
 
 setup: $(DEBS_STAMP) $(VENV_STAMP) $(BUILD_STAMP)
 
@@ -69,22 +75,29 @@ $(BUILD_STAMP): $(VENV_STAMP) $(SOURCES)
 	test -x install/lib/foci_ros/planner && test -x install/lib/foci_ros/foci
 	touch $@
 
-test: setup
-	$(ROS_ENV) export ROS_PYTHON_CHECK_FIELDS=1; \
+# (d) The test-only interfaces (cmake, g++ from Debian; generators from the venv).
+$(IFACE_STAMP): $(VENV_STAMP) $(IFACE_SOURCES)
+	rm -rf $(IFACE_WS)
+	test/interfaces/build.sh $(IFACE_WS)
+
+interfaces: $(IFACE_STAMP)
+
+test: setup $(IFACE_STAMP)
+	$(ROS_ENV) source $(IFACE_WS)/install/setup.bash; export ROS_PYTHON_CHECK_FIELDS=1; \
 	$(PY) -m pytest -q test/
 
-test-fast: setup
-	$(ROS_ENV) export ROS_PYTHON_CHECK_FIELDS=1; \
+test-fast: setup $(IFACE_STAMP)
+	$(ROS_ENV) source $(IFACE_WS)/install/setup.bash; export ROS_PYTHON_CHECK_FIELDS=1; \
 	$(PY) -m pytest -q -m "not slow" test/
 
-demo: setup
-	$(ROS_ENV) $(PY) -m foci_ros.ros.demo
+demo: setup $(IFACE_STAMP)
+	$(ROS_ENV) source $(IFACE_WS)/install/setup.bash; $(PY) -m foci_ros.ros.demo
 
 bench: setup
 	$(ROS_ENV) install/lib/foci_ros/foci bench $(BENCH_ARGS)
 
 clean:
-	rm -rf build install log .pytest_cache
+	rm -rf build install log .pytest_cache $(IFACE_WS)
 	find foci_ros test -name __pycache__ -type d -prune -exec rm -rf {} +
 
 distclean: clean

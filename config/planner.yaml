@@ -65,8 +65,6 @@
       position_tolerance: 0.02
       # Hard bound on the end yaw's difference to the goal yaw, rad. [0.0001, 3.141592653589793]
       yaw_tolerance: 0.05
-      # An occupied goal is replaced by the nearest free pose (same yaw) within this distance, metres (Nav2 planners' tolerance); 0 = GOAL_OCCUPIED at once. [0.0, 100.0]
-      search_radius: 0.5
     collision:
       # Warp device for the collision kernels. {auto, cpu, cuda} (read-only)
       device: auto
@@ -76,8 +74,6 @@
       step_height: 0.2
       # Keep yaw constant at the start yaw (fixed-orientation ablation).
       freeze_yaw: false
-      # Collision measure per robot/environment Gaussian pair: 'integral' = the paper's overlap integral N(d; 0, Sigma_i + Sigma_j); 'peak' = opacity_i * exp(-d^T (Sigma_i + Sigma_j)^-1 d / 2) / ((2 pi)^1.5 sqrt(det Sigma_j)), which does not fade with the environment Gaussian's size (what rendering and the clearance check see). {integral, peak}
-      measure: integral
     guess:
       # Occupancy voxel edge, metres. [0.02, 10.0]
       voxel_size: 0.2
@@ -85,8 +81,6 @@
       inflation: 0.1
       # Refuse grids with more cells than this. [1000, 1000000000]
       max_cells: 20000000
-      # A* occupancy: 'extent' = every cell whose centre column (body-height slab) a Gaussian's check.sigma_extent ellipsoid reaches; 'means' = only cells holding a mean. {extent, means}
-      occupancy: extent
     ipopt:
       # Maximum IPOPT iterations. [1, 100000]
       max_iter: 150
@@ -129,13 +123,9 @@
       warm_start_push: 1.0e-06
       # Warm starts: IPOPT mu_init (initial barrier parameter). [1e-12, 1000.0]
       warm_start_mu_init: 0.001
-      # Footprint clearing: Gaussians fainter than footprint_max_opacity that overlap the box at the start pose are ignored (cost, check, A*) while the robot leaves them: on the leading poses within this distance of the start that are not deeper in them; metres, 0 = off. [0.0, 10.0]
-      footprint_distance: 1.0
-      # Only Gaussians with opacity below this are cleared from the start footprint (an opaque one is a wall: START_OCCUPIED). [0.0, 1.01]
-      footprint_max_opacity: 0.5
     planning:
-      # Wall-clock budget for one goal, seconds; bounds every IPOPT solve too (its stop callback and max_wall_time). [0.1, 3600.0]
-      time_budget: 5.0
+      # Wall-clock budget for one goal, seconds. [0.1, 3600.0]
+      time_budget: 30.0
       # Optimisation attempts per goal (escalating collision weight). [1, 20]
       max_attempts: 3
       # Collision weight factor between attempts. [1.0, 1000.0]
@@ -212,3 +202,9 @@
       publish_markers: true
       # Robot Gaussians drawn every this many seconds. [0.01, 100.0]
       marker_every_s: 0.5
+      # Configure and activate the lifecycle node at start-up (no lifecycle manager needed); false waits for configure/activate transitions. (read-only)
+      autostart: true
+      # planner_id accepted by compute_path_to_pose besides an empty one (Nav2's default behaviour trees ask for 'GridBased'); others get INVALID_PLANNER.
+      planner_id: GridBased
+      # Gaussian means published on map_cloud (evenly decimated); 0 = none. [0, 100000000]
+      map_cloud_max_points: 200000

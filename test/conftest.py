@@ -57,3 +57,136 @@ def builtin_scene():
     from foci_ros import scenes
 
     return functools.lru_cache(maxsize=None)(lambda name, seed=0: scenes.build(name, seed=seed))
+
+
+# --------------------------------------------------------------------------------------------
+# Planner node harness (shared by the node tests)
+# --------------------------------------------------------------------------------------------
+
+class NodeHarness:
+    """A planner node and a client node spinning in one executor thread (in-process).
+
+    ``paths`` collects ``plan`` messages (latched QoS), ``answers`` the planner's per-goal
+    /diagnostics key/values (dicts with ``goal_stamp``, ``goal_code``, ...). Close with
+    :meth:`close` (executor shutdown, join, destroy nodes, context shutdown: the order that
+    avoids spurious shutdown exceptions).
+    """
+
+    def __init__(self, parameters=None, *, num_threads=4, wait_for_goal_sub=True):
+        import threading
+        import time
+
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseStamped
+        from nav_msgs.msg import Path
+        from rclpy.executors import MultiThreadedExecutor
+        from rclpy.parameter import Parameter
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+        from foci_ros.ros.planner_node import PlannerNode
+
+        params = {"localization.enabled": False}
+        params.update(parameters or {})
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=ros_domain_id())
+        self.executor = None
+        self.node = None
+        self.client = None
+        try:
+            self.node = PlannerNode(context=self.ctx, parameter_overrides=[
+                Parameter(k, value=v) for k, v in params.items()])
+            self.client = rclpy.create_node("test_client", context=self.ctx)
+        except BaseException:
+            self.ctx.try_shutdown()
+            raise
+        self.paths = []
+        self.answers = []
+        self.cv = threading.Condition()
+        self.latched = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.client.create_subscription(Path, "plan", self._on_path, self.latched)
+        self.client.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
+        self.goal_pub = self.client.create_publisher(
+            PoseStamped, "goal_pose", QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))
+        self.executor = MultiThreadedExecutor(num_threads=num_threads, context=self.ctx)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.client)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+        deadline = time.time() + 10
+        while (wait_for_goal_sub and self.goal_pub.get_subscription_count() == 0
+               and time.time() < deadline):
+            time.sleep(0.05)
+
+    def _on_path(self, msg):
+        with self.cv:
+            self.paths.append(msg)
+            self.cv.notify_all()
+
+    def _on_diag(self, msg):
+        import time
+        with self.cv:
+            for s in msg.status:
+                kv = {v.key: v.value for v in s.values}
+                if "goal_stamp" in kv:
+                    kv["_received"] = time.monotonic()
+                    self.answers.append(kv)
+            self.cv.notify_all()
+
+    def send(self, x, y, yaw, frame="map", z=0.0):
+        """Publish a goal; returns its stamp key as the node echoes it ("sec.nanosec")."""
+        from foci_ros.ros.conversions import make_pose_stamped, stamp_key
+        msg = make_pose_stamped(x, y, z, yaw, frame, self.client.get_clock().now().to_msg())
+        self.goal_pub.publish(msg)
+        return stamp_key(msg.header.stamp)
+
+    def publish_goal(self, msg):
+        """Publish a prepared PoseStamped (stamped now); returns its stamp key."""
+        from foci_ros.ros.conversions import stamp_key
+        msg.header.stamp = self.client.get_clock().now().to_msg()
+        self.goal_pub.publish(msg)
+        return stamp_key(msg.header.stamp)
+
+    def wait_paths(self, n, timeout=60.0, nonempty=False):
+        """The received paths once ``n`` (non-empty ones with ``nonempty``) are in, or at timeout."""
+        def have():
+            return len([p for p in self.paths if p.poses or not nonempty]) >= n
+        with self.cv:
+            self.cv.wait_for(have, timeout)
+            return [p for p in self.paths if p.poses or not nonempty]
+
+    def wait_answer(self, stamp, timeout=60.0):
+        """The /diagnostics answer dict whose goal_stamp is ``stamp`` (None after ``timeout``)."""
+        def find():
+            return next((a for a in self.answers if a.get("goal_stamp") == stamp), None)
+        with self.cv:
+            self.cv.wait_for(lambda: find() is not None, timeout)
+            return find()
+
+    def wait_until(self, predicate, timeout=10.0, step=0.05):
+        """Poll ``predicate()`` until true; returns its last value."""
+        import time
+        deadline = time.time() + timeout
+        value = predicate()
+        while not value and time.time() < deadline:
+            time.sleep(step)
+            value = predicate()
+        return value
+
+    def close(self):
+        if self.executor is not None:
+            self.executor.shutdown()
+            self.thread.join(timeout=10)
+        for n in (self.node, self.client):
+            if n is not None:
+                n.destroy_node()
+        self.ctx.try_shutdown()
+
+
+@pytest.fixture(scope="module")
+def node_harness():
+    """A module-wide :class:`NodeHarness` on the corridor scene, localization off."""
+    h = NodeHarness()
+    yield h
+    h.close()

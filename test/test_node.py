@@ -1,78 +1,21 @@
 """The planner node in-process: goal in -> Path out, preemption, parameters, bad goals."""
 import math
-import threading
 import time
 
 import numpy as np
 import pytest
 
-import rclpy
 from geometry_msgs.msg import PoseStamped
-from nav_msgs.msg import Path
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from conftest import ros_domain_id
 from foci_ros.check import ClearanceChecker, densify
-from foci_ros.ros.conversions import make_pose_stamped, quaternion_to_yaw
-from foci_ros.ros.planner_node import PlannerNode
-
-
-class Harness:
-    """A planner node and a client node spinning in one executor thread."""
-
-    def __init__(self):
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx, domain_id=ros_domain_id())
-        self.node = PlannerNode(context=self.ctx, parameter_overrides=[
-            Parameter("localization.enabled", value=False)])
-        self.client = rclpy.create_node("test_client", context=self.ctx)
-        self.paths: list[Path] = []
-        self.cv = threading.Condition()
-        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.client.create_subscription(Path, "plan", self._on_path, qos)
-        self.goal_pub = self.client.create_publisher(
-            PoseStamped, "goal_pose", QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))
-        self.executor = MultiThreadedExecutor(num_threads=3, context=self.ctx)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.client)
-        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self.thread.start()
-        deadline = time.time() + 10
-        while self.goal_pub.get_subscription_count() == 0 and time.time() < deadline:
-            time.sleep(0.05)
-
-    def _on_path(self, msg):
-        with self.cv:
-            self.paths.append(msg)
-            self.cv.notify_all()
-
-    def send(self, x, y, yaw, frame="map", z=0.0):
-        """Publish a goal; returns its stamp key as the node echoes it ("sec.nanosec")."""
-        msg = make_pose_stamped(x, y, z, yaw, frame, self.client.get_clock().now().to_msg())
-        self.goal_pub.publish(msg)
-        return f"{msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d}"
-
-    def wait_paths(self, n, timeout=60.0):
-        with self.cv:
-            self.cv.wait_for(lambda: len(self.paths) >= n, timeout)
-            return list(self.paths)
-
-    def close(self):
-        self.executor.shutdown()
-        self.thread.join(timeout=10)
-        self.node.destroy_node()
-        self.client.destroy_node()
-        self.ctx.try_shutdown()
+from foci_ros.ros.conversions import quaternion_to_yaw
 
 
 @pytest.fixture(scope="module")
-def harness():
-    h = Harness()
-    yield h
-    h.close()
+def harness(node_harness):
+    return node_harness
 
 
 def path_array(msg):
@@ -140,25 +83,46 @@ def test_out_of_range_parameter_is_rejected(harness):
     assert fut.result().results[0].successful and harness.node.config.weights.jerk == 0.2
 
 
-def test_nan_and_wrong_frame_goals_are_rejected_then_next_goal_planned(harness):
+def test_nan_zero_quaternion_and_wrong_frame_goals_answered_invalid_input(harness):
+    """Each bad goal gets one INVALID_INPUT (210) answer with its reason within 1 s, an empty
+    Path (stamped, map frame) replaces the latched plan, and the next good goal is planned."""
     harness.paths.clear()
     seq = harness.node._seq
     nan_goal = PoseStamped()
     nan_goal.header.frame_id = "map"
     nan_goal.pose.position.x = math.nan
     nan_goal.pose.orientation.w = 1.0
-    harness.goal_pub.publish(nan_goal)
     zero_quat = PoseStamped()
     zero_quat.header.frame_id = "map"
     zero_quat.pose.position.x = 1.5
     zero_quat.pose.orientation.w = 0.0  # all zeros (ROS defaults w to 1): no yaw can be read
-    harness.goal_pub.publish(zero_quat)
-    harness.send(1.5, 0.0, 0.0, frame="odom")
-    time.sleep(1.0)
-    assert not harness.paths
+    inf_goal = PoseStamped()
+    inf_goal.header.frame_id = "map"
+    inf_goal.pose.position.y = math.inf
+    reasons = {}
+    for name, msg in (("nan", nan_goal), ("zero_quat", zero_quat), ("inf", inf_goal)):
+        t_sent = time.monotonic()
+        key = harness.publish_goal(msg)
+        reasons[name] = (harness.wait_answer(key, 5.0), t_sent)
+        time.sleep(0.01)  # distinct stamps
+    t_sent = time.monotonic()
+    key = harness.send(1.5, 0.0, 0.0, frame="odom")
+    reasons["frame"] = (harness.wait_answer(key, 5.0), t_sent)
+    for name, (answer, sent) in reasons.items():
+        assert answer is not None, f"{name}: no answer on /diagnostics"
+        assert answer["goal_code"] == "INVALID_INPUT" and answer["goal_code_value"] == "210", answer
+        assert answer["_received"] - sent < 1.0, f"{name}: answered after {answer['_received'] - sent:.2f} s"
+    assert "non-finite" in reasons["nan"][0]["goal_message"]
+    assert "non-finite" in reasons["inf"][0]["goal_message"]
+    assert "quaternion" in reasons["zero_quat"][0]["goal_message"]
+    assert "odom" in reasons["frame"][0]["goal_message"]
     assert harness.node._seq == seq  # none of them became a planning request
+    paths = harness.wait_paths(4, 5.0)
+    assert len(paths) == 4 and all(not p.poses and p.header.frame_id == "map" for p in paths)
+    assert all(p.header.stamp.sec > 0 for p in paths)
+    harness.paths.clear()
     harness.send(1.5, 0.5, math.pi / 2)
-    paths = harness.wait_paths(1)
+    paths = harness.wait_paths(1, nonempty=True)
     assert len(paths) == 1
     assert np.linalg.norm(path_array(paths[0])[-1, :2] - [1.5, 0.5]) < 0.1
 
@@ -207,14 +171,15 @@ def test_planted_colliding_trajectory_is_never_published(harness):
         while not any(a.get("goal_stamp") == key for a in answers) and time.time() < deadline:
             time.sleep(0.1)
         answer = [a for a in answers if a.get("goal_stamp") == key][-1]
-        if answer["goal_code"] == "NONE":
-            harness.wait_paths(1, 10.0)
-        if harness.paths:  # the retry may only publish a path that passes the check
-            arr = path_array(harness.paths[-1])
+        published = harness.wait_paths(1, 10.0)
+        assert published, "neither a path nor an empty path was published"
+        if published[-1].poses:  # the retry may only publish a path that passes the check
+            arr = path_array(published[-1])
             checker = ClearanceChecker(harness.node.planner.scene, harness.node.planner.robot)
             assert checker.check(densify(arr, 0.02)).collision_free
             assert answer["goal_code"] == "NONE"
-        else:
+        else:  # failure: an empty Path replaced the latched plan
+            assert published[-1].header.frame_id == "map"
             assert answer["goal_code"] in ("NO_VALID_PATH", "TIMEOUT"), answer
             assert "clearance" in answer["goal_message"]
     finally:

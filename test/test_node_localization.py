@@ -1,54 +1,31 @@
 """Node with localization: PointCloud2 in -> localized_pose out -> the next plan starts there."""
 import math
-from types import SimpleNamespace
-import threading
 import time
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PoseWithCovarianceStamped
-from rclpy.executors import MultiThreadedExecutor
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import PointCloud2
 
-from conftest import ros_domain_id
+from conftest import NodeHarness
 from foci_ros import scenes
 from foci_ros.tools.lidar_sim import LidarSimulator
 from foci_ros.localization import xyzyaw_to_matrix
 from foci_ros.ros.conversions import (make_pose_with_cov, pose_with_cov_to_array, xyz_to_pointcloud2)
-from foci_ros.ros.planner_node import PlannerNode
 from test_node import path_array
 
 
 def test_scan_localizes_and_the_next_plan_starts_there():
-    h = SimpleNamespace()
-    h.ctx = rclpy.Context()
-    rclpy.init(context=h.ctx, domain_id=ros_domain_id())
+    h = NodeHarness({"localization.enabled": True})
     try:
-        h.node = PlannerNode(context=h.ctx)
         assert h.node.localizer is not None
-        h.client = rclpy.create_node("loc_client", context=h.ctx)
         poses = []
         h.client.create_subscription(PoseWithCovarianceStamped, "localized_pose",
                                      lambda m: poses.append(pose_with_cov_to_array(m)), 10)
-        from nav_msgs.msg import Path
-        from rclpy.qos import DurabilityPolicy
-        paths = []
-        h.client.create_subscription(Path, "plan", paths.append, QoSProfile(
-            depth=5, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
         scan_pub = h.client.create_publisher(PointCloud2, "points", qos_profile_sensor_data)
         init_pub = h.client.create_publisher(PoseWithCovarianceStamped, "initialpose", 5)
-        from geometry_msgs.msg import PoseStamped
-        goal_pub = h.client.create_publisher(PoseStamped, "goal_pose", 5)
-        ex = MultiThreadedExecutor(num_threads=3, context=h.ctx)
-        ex.add_node(h.node)
-        ex.add_node(h.client)
-        th = threading.Thread(target=ex.spin, daemon=True)
-        th.start()
-        deadline = time.time() + 10
-        while (scan_pub.get_subscription_count() == 0 or init_pub.get_subscription_count() == 0
-               or goal_pub.get_subscription_count() == 0) and time.time() < deadline:
-            time.sleep(0.05)
+        assert h.wait_until(lambda: scan_pub.get_subscription_count() > 0
+                            and init_pub.get_subscription_count() > 0)
         built = scenes.build("corridor")
         truth = np.array([-1.2, 0.4, 0.55, 1.3])
         # seed 0.3 m / 6 degrees off, as RViz's 2D Pose Estimate would
@@ -61,25 +38,16 @@ def test_scan_localizes_and_the_next_plan_starts_there():
         for _ in range(3):
             scan_pub.publish(xyz_to_pointcloud2(pts, "base", h.client.get_clock().now().to_msg()))
             time.sleep(0.7)
-        deadline = time.time() + 20
-        while not poses and time.time() < deadline:
-            time.sleep(0.1)
-        assert poses, "no localized_pose"
+        assert h.wait_until(lambda: poses, 20.0), "no localized_pose"
         est = poses[-1]
         assert np.linalg.norm(est[:2] - truth[:2]) < 0.05, (est, truth)
         assert abs((est[3] - truth[3] + math.pi) % (2 * math.pi) - math.pi) < math.radians(1)
         # the next plan starts at the localized pose, not the initialpose or the scene default
-        from foci_ros.ros.conversions import make_pose_stamped
-        goal_pub.publish(make_pose_stamped(1.5, 0.0, 0.0, math.pi / 2, "map", h.client.get_clock().now().to_msg()))
-        deadline = time.time() + 60
-        while not paths and time.time() < deadline:
-            time.sleep(0.1)
+        h.paths.clear()
+        h.send(1.5, 0.0, math.pi / 2)
+        paths = h.wait_paths(1, 60.0, nonempty=True)
         assert paths, "no plan"
         first = path_array(paths[-1])[0]
         np.testing.assert_allclose(first[:2], est[:2], atol=1e-3)
-        ex.shutdown()
-        th.join(timeout=10)
-        h.node.destroy_node()
-        h.client.destroy_node()
     finally:
-        h.ctx.try_shutdown()
+        h.close()

@@ -72,6 +72,12 @@ __all__ = [
     'delete_all_marker',
     'make_marker_array',
     'make_diagnostic_array',
+    'stamp_key',
+    'goal_to_array',
+    'make_empty_path',
+    'decimate_indices',
+    'make_map_cloud',
+    'seconds_to_duration',
 ]
 
 # Quaternions with a smaller norm carry no orientation (RViz and Nav2 send unit quaternions).
@@ -746,3 +752,102 @@ def make_diagnostic_array(name: str, level: Union[int, bytes], message: str,
     arr.header = _header('', stamp)
     arr.status = [status]
     return arr
+
+
+# --------------------------------------------------------------------------------------------
+# Planner node messages: goals, empty paths, the map cloud, durations
+# --------------------------------------------------------------------------------------------
+
+def stamp_key(stamp: StampLike) -> str:
+    """A header stamp as the text ``"sec.nanosec"`` (nanoseconds zero-padded to 9 digits).
+
+    The planner node echoes this key in its /diagnostics answer so a client can find the
+    answer to its own goal.
+    """
+    t = _to_time_msg(stamp)
+    return f'{t.sec}.{t.nanosec:09d}'
+
+
+def goal_to_array(msg: PoseStamped, global_frame: str, what: str = 'goal') -> np.ndarray:
+    """A goal (or start) ``PoseStamped`` -> ``(4,)`` ``[x, y, z, yaw]``, metres / rad, map frame.
+
+    The frame must be ``global_frame`` or empty (read as ``global_frame``): the planner has no
+    tf2 here. Raises :class:`ConversionError` naming ``what`` and the reason (wrong frame,
+    non-finite position, zero quaternion), which the node reports as INVALID_INPUT.
+    """
+    frame = msg.header.frame_id
+    if frame not in ('', global_frame):
+        raise ConversionError(f"{what} in frame '{frame}': only '{global_frame}' is supported "
+                              f'(no tf2 here; transform it before sending)')
+    try:
+        return pose_stamped_to_array(msg)
+    except ConversionError as exc:
+        raise ConversionError(f'{what}: {exc}') from None
+
+
+def make_empty_path(frame_id: str, stamp: StampLike) -> Path:
+    """A ``nav_msgs/Path`` with no poses, stamped ``stamp`` in ``frame_id``.
+
+    Published on failure so that a (late) subscriber of the latched ``plan`` topic never
+    receives a stale path.
+    """
+    return Path(header=_header(frame_id, stamp))
+
+
+def decimate_indices(n: int, max_points: int) -> np.ndarray:
+    """Indices of at most ``max_points`` of ``n`` items, evenly strided (deterministic).
+
+    ``max_points <= 0`` or ``>= n`` keeps all ``n``. Returns ``(M,)`` int64, increasing.
+    """
+    if n < 0:
+        raise ConversionError(f'n must be >= 0, got {n}')
+    if max_points <= 0 or max_points >= n:
+        return np.arange(n, dtype=np.int64)
+    return np.unique(np.floor(np.arange(max_points) * (n / max_points)).astype(np.int64))
+
+
+def make_map_cloud(means: Any, opacities: Any, frame_id: str, stamp: StampLike, *,
+                   max_points: int = 0) -> PointCloud2:
+    """``PointCloud2`` of Gaussian means with their opacity, for RViz (``map_cloud``).
+
+    ``means``: ``(N, 3)`` metres in ``frame_id``; ``opacities``: ``(N,)`` in [0, 1]. Fields
+    ``x, y, z, opacity`` (FLOAT32, little-endian, 16-byte points, unorganised). At most
+    ``max_points`` points (evenly strided by :func:`decimate_indices`; 0 = all). Non-finite
+    means are dropped (``is_dense`` is then True for what is sent).
+    """
+    m = np.asarray(means, dtype=np.float64)
+    o = np.asarray(opacities, dtype=np.float64).reshape(-1)
+    if m.ndim != 2 or m.shape[1] != 3:
+        raise ConversionError(f'means must have shape (N, 3), got {m.shape}')
+    if o.shape[0] != m.shape[0]:
+        raise ConversionError(f'{o.shape[0]} opacities for {m.shape[0]} means')
+    keep = np.isfinite(m).all(axis=1) & np.isfinite(o)
+    m, o = m[keep], o[keep]
+    idx = decimate_indices(len(m), max_points)
+    data = np.empty(len(idx), dtype=np.dtype({'names': ['x', 'y', 'z', 'opacity'],
+                                              'formats': ['<f4'] * 4,
+                                              'offsets': [0, 4, 8, 12], 'itemsize': 16}))
+    data['x'], data['y'], data['z'] = m[idx, 0], m[idx, 1], m[idx, 2]
+    data['opacity'] = o[idx]
+    msg = PointCloud2()
+    msg.header = _header(frame_id, stamp)
+    msg.height = 1
+    msg.width = int(len(idx))
+    msg.fields = [PointField(name=name, offset=4 * i, datatype=PointField.FLOAT32, count=1)
+                  for i, name in enumerate(('x', 'y', 'z', 'opacity'))]
+    msg.is_bigendian = False
+    msg.point_step = 16
+    msg.row_step = 16 * int(len(idx))
+    msg.data = data.tobytes()
+    msg.is_dense = True
+    return msg
+
+
+def seconds_to_duration(seconds: float):
+    """Seconds (finite, >= 0) -> ``builtin_interfaces/Duration`` (e.g. an action's planning_time)."""
+    from builtin_interfaces.msg import Duration
+    s = float(seconds)
+    if not math.isfinite(s) or s < 0:
+        raise ConversionError(f'duration must be finite and >= 0, got {s}')
+    ns = int(round(s * _NS_PER_S))
+    return Duration(sec=ns // _NS_PER_S, nanosec=ns % _NS_PER_S)

@@ -1,34 +1,51 @@
-"""The ``planner`` node: goals in, collision-checked ``nav_msgs/Path`` with yaw out.
+"""The ``planner`` lifecycle node: goals in, collision-checked ``nav_msgs/Path`` with yaw out.
 
-Run: ``ros2 run foci_ros planner --ros-args --params-file config/planner.yaml``.
+Run: ``ros2 run foci_ros planner --ros-args --params-file config/planner.yaml`` (or
+``ros2 launch foci_ros planner.launch.py``).
+
+Lifecycle (rclpy managed node, Nav2 style): *configure* loads the scene, builds the planner and
+localizer and warms the collision kernels; *activate* starts serving goals and publishes the map
+cloud; *deactivate* cancels the running solve and stops serving; *cleanup* releases the scene.
+With ``node.autostart`` (default true) the node configures and activates itself at start-up,
+so ``ros2 run`` works without a lifecycle manager.
 
 Interface (Nav2 conventions; frames from parameters):
 
-=====================  ==================================  ===========================================
-topic                  type                                QoS
-=====================  ==================================  ===========================================
-``goal_pose`` (in)     geometry_msgs/PoseStamped           reliable, volatile, depth 5 (RViz 2D Goal)
-``initialpose`` (in)   geometry_msgs/PoseWithCovStamped    reliable, volatile, depth 5 (RViz 2D Pose)
-``points`` (in)        sensor_msgs/PointCloud2             sensor data (best effort, depth 5)
-``plan`` (out)         nav_msgs/Path                       reliable, transient local, depth 1
-``plan_markers`` (out) visualization_msgs/MarkerArray      reliable, transient local, depth 1
-``localized_pose``     geometry_msgs/PoseWithCovStamped    reliable, volatile, depth 10
-``odometry``           nav_msgs/Odometry                   reliable, volatile, depth 10
-``/diagnostics``       diagnostic_msgs/DiagnosticArray     reliable, volatile, depth 10
-=====================  ==================================  ===========================================
+===========================  ==================================  =====================================
+name                         type                                QoS
+===========================  ==================================  =====================================
+``goal_pose`` (in)           geometry_msgs/PoseStamped           reliable, volatile, depth 5 (RViz)
+``compute_path_to_pose``     nav2_msgs/action/ComputePathToPose  action (where nav2_msgs imports)
+``initialpose`` (in)         geometry_msgs/PoseWithCovStamped    reliable, volatile, depth 5 (RViz)
+``points`` (in)              sensor_msgs/PointCloud2             sensor data (best effort, depth 5)
+``plan`` (out)               nav_msgs/Path                       reliable, transient local, depth 1
+``plan_markers`` (out)       visualization_msgs/MarkerArray      reliable, transient local, depth 1
+``map_cloud`` (out)          sensor_msgs/PointCloud2             reliable, transient local, depth 1
+``localized_pose``           geometry_msgs/PoseWithCovStamped    reliable, volatile, depth 10
+``odometry``                 nav_msgs/Odometry                   reliable, volatile, depth 10
+``/diagnostics``             diagnostic_msgs/DiagnosticArray     reliable, volatile, depth 10
+===========================  ==================================  =====================================
 
-The node only translates messages and parameters; planning is :class:`foci_ros.planner.Planner`
-and localization :class:`foci_ros.localization.MapLocalizer`. Planning runs on a worker thread:
-the executor keeps serving goals and parameters during a solve, a newer goal cancels the running
-solve, and a result whose goal has been superseded is dropped, never published.
+Every goal (topic or action) gets exactly one answer: a /diagnostics message with its stamp,
+sequence number, result code and message, and one log line, as soon as it is decided; rejected
+goals (non-finite, zero quaternion, another frame) are answered INVALID_INPUT (210). A failed
+goal publishes an empty Path on ``plan`` so nothing stale stays latched. Planning runs on a
+worker thread: a newer goal (topic or action) preempts the running one, whose answer is
+CANCELED (209) and whose result is never published.
+
+The node only translates messages and parameters; planning is :class:`foci_ros.planner.Planner`,
+localization :class:`foci_ros.localization.MapLocalizer`, message building
+:mod:`foci_ros.ros.conversions` and the action server :mod:`foci_ros.ros.nav2_action`.
 """
 from __future__ import annotations
 
 import dataclasses
+import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 import rclpy
@@ -39,7 +56,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 ParameterType, SetParametersResult)
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data)
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
@@ -49,6 +66,8 @@ from . import conversions as conv
 
 #: groups whose change needs a new Planner (scene structures depend on them)
 _REBUILD_GROUPS = ("scene", "robot", "collision", "guess", "check")
+#: result codes (Nav2's ComputePathToPose codes plus CANCELED 209 and INVALID_INPUT 210)
+_CANCELED, _INVALID = "CANCELED", "INVALID_INPUT"
 
 
 def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
@@ -71,15 +90,37 @@ def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
 
 
 @dataclass
-class _Request:
+class Outcome:
+    """The one answer to one goal.
+
+    ``code`` is a key of :data:`foci_ros.planner.RESULT_CODES` and ``code_value`` its number;
+    ``path`` is the published ``nav_msgs/Path`` (empty on failure, None when nothing was
+    published); ``time_s`` seconds from receipt to the decision.
+    """
     seq: int
-    goal: np.ndarray  # (4,) map frame
-    received: float
+    code: str
+    code_value: int
+    message: str
+    path: Path | None = None
+    result: object | None = None  # the PlanResult, when the planner ran
+    time_s: float = 0.0
+
+
+@dataclass
+class _Request:
+    seq: int  # 0 for goals rejected before they became a planning request
+    goal: np.ndarray | None  # (4,) [x, y, z, yaw], metres / rad, map frame
+    received: float  # time.monotonic() at receipt
     stamp: str  # the goal message's header stamp "sec.nanosec", echoed in the answer
+    source: str  # "goal_pose" or "compute_path_to_pose"
+    start: np.ndarray | None = None  # (4,) explicit start (action use_start) or None
+    done: Callable[[Outcome], None] | None = None  # the action's completion hook
+    cancel_reason: str = ""  # set when preempted / canceled while running
+    answered: bool = field(default=False, repr=False)
 
 
-class PlannerNode(Node):
-    """rclpy wrapper of the FOCI planner (see the module docstring for the interface)."""
+class PlannerNode(LifecycleNode):
+    """rclpy lifecycle wrapper of the FOCI planner (see the module docstring for the interface)."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__("planner", **kwargs)
@@ -92,48 +133,161 @@ class PlannerNode(Node):
         except ConfigError as exc:
             self.get_logger().fatal(f"invalid parameter: {exc}")
             raise
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
         self._wake = threading.Condition(self._lock)
-        self._request: _Request | None = None
+        self._request: _Request | None = None  # queued, not started
+        self._running: _Request | None = None  # being planned
         self._seq = 0
-        self._shutdown = False
+        self._stop = False  # worker exit flag
+        self._stop_reason = ""
+        self._active = False
+        self._worker: threading.Thread | None = None
         self._initialpose: np.ndarray | None = None
         self._localized: np.ndarray | None = None
         self._last_result = None
         self._last_result_msg = "no goal yet"
+        self._last_code = "NONE"
         self._scene_msg = ""
         self._loc_status = "no scan yet"
+        self._configure_error = ""
         self.planner = None
         self.builtin = None
         self.localizer = None
+        self.action_server = None
+        self.action_status = "not configured"
+        self._entities: list = []  # (kind, handle) created by configure, destroyed by cleanup
+        self._tf = None
 
+        # diagnostics are served in every lifecycle state (a manager sees why configure failed)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.create_timer(1.0, self._publish_diagnostics)
+        if self.config.node.autostart:
+            if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                raise RuntimeError(f"configure failed: {self._configure_error}")
+            if self.trigger_activate() != TransitionCallbackReturn.SUCCESS:
+                raise RuntimeError("activate failed")
+        else:
+            self.get_logger().info("autostart is off: waiting for the configure transition")
+
+    # ------------------------------------------------------------------ lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Load the scene, build planner and localizer, warm the kernels, create the interface."""
+        try:
+            self._load_scene(self.config)
+            self._warm_up()
+        except Exception as exc:  # noqa: BLE001 - a bad scene leaves the node unconfigured
+            self._configure_error = f"{type(exc).__name__}: {exc}"
+            self.get_logger().error(f"configure failed: {self._configure_error}")
+            return TransitionCallbackReturn.FAILURE
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         reliable5 = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE,
                                durability=DurabilityPolicy.VOLATILE)
-        self.plan_pub = self.create_publisher(Path, "plan", latched)
-        self.marker_pub = self.create_publisher(MarkerArray, "plan_markers", latched)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, "localized_pose", 10)
-        self.odom_pub = self.create_publisher(Odometry, "odometry", 10)
-
-        self._load_scene(self.config)  # raises on a bad start-up scene: nothing to keep
-        self.create_subscription(PoseStamped, "goal_pose", self._on_goal, reliable5)
-        self.create_subscription(PoseWithCovarianceStamped, "initialpose", self._on_initialpose, reliable5)
-        self._scan_group = MutuallyExclusiveCallbackGroup()
-        self.create_subscription(PointCloud2, "points", self._on_points, qos_profile_sensor_data,
-                                 callback_group=self._scan_group)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.create_timer(1.0, self._publish_diagnostics)
-        self._tf = None
-        try:  # TF map -> odom only where tf2_ros exists (apt installs; not on PyPI)
-            from tf2_ros import TransformBroadcaster
-            self._tf = TransformBroadcaster(self)
-        except ImportError:
-            self.get_logger().info("tf2_ros not available: map->odom is published as poses only")
+        self.plan_pub = self._pub(Path, "plan", latched)
+        self.marker_pub = self._pub(MarkerArray, "plan_markers", latched)
+        self.map_pub = self._pub(PointCloud2, "map_cloud", latched)
+        self.pose_pub = self._pub(PoseWithCovarianceStamped, "localized_pose", 10)
+        self.odom_pub = self._pub(Odometry, "odometry", 10)
+        self._sub(PoseStamped, "goal_pose", self._on_goal, reliable5)
+        self._sub(PoseWithCovarianceStamped, "initialpose", self._on_initialpose, reliable5)
+        self._sub(PointCloud2, "points", self._on_points, qos_profile_sensor_data,
+                  callback_group=MutuallyExclusiveCallbackGroup())
+        if self._tf is None:
+            try:  # TF map -> odom only where tf2_ros exists (apt installs; not on PyPI)
+                from tf2_ros import TransformBroadcaster
+                self._tf = TransformBroadcaster(self)
+            except ImportError:
+                self.get_logger().info("tf2_ros not available: map->odom is published as poses only")
+        from .nav2_action import create_server
+        self.action_server, self.action_status = create_server(self)
+        if self.action_server is not None:
+            self.get_logger().info(self.action_status)
+        else:
+            self.get_logger().warn(self.action_status)
+        self._stop = False
         self._worker = threading.Thread(target=self._work, name="foci-planner", daemon=True)
         self._worker.start()
-        self.get_logger().info(f"ready: {self._scene_msg}; waiting for goals on 'goal_pose'")
+        self.get_logger().info(f"configured: {self._scene_msg}")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Start serving goals; publish the map cloud (latched)."""
+        ret = super().on_activate(state)  # enables the lifecycle publishers
+        if ret != TransitionCallbackReturn.SUCCESS:
+            return ret
+        self._active = True
+        self._publish_map_cloud()
+        self.get_logger().info("active: waiting for goals on 'goal_pose'"
+                               + (" and 'compute_path_to_pose'" if self.action_server else ""))
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Stop serving: cancel the queued and the running goal (answered CANCELED)."""
+        self._active = False
+        self._cancel_all("canceled: the node was deactivated")
+        self.get_logger().info("inactive: goals are rejected until activated again")
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Stop the worker and release the interface and the scene."""
+        self._release("canceled: the node was cleaned up")
+        self.get_logger().info("unconfigured: scene released")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Cancel any goal (logged as canceled by shutdown) and release everything."""
+        self._active = False
+        self._release("canceled by shutdown")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Release everything; the node goes back to unconfigured."""
+        self._active = False
+        self._release("canceled: lifecycle error")
+        return TransitionCallbackReturn.SUCCESS
+
+    def _pub(self, msg_type, topic: str, qos):
+        pub = self.create_lifecycle_publisher(msg_type, topic, qos)
+        self._entities.append(("pub", pub))
+        return pub
+
+    def _sub(self, msg_type, topic: str, callback, qos, **kwargs):
+        sub = self.create_subscription(msg_type, topic, callback, qos, **kwargs)
+        self._entities.append(("sub", sub))
+        return sub
+
+    def _release(self, reason: str) -> None:
+        self.stop_worker(reason)
+        if self.action_server is not None:
+            self.action_server.destroy()
+            self.action_server, self.action_status = None, "not configured"
+        for kind, handle in reversed(self._entities):
+            if kind == "pub":
+                self.destroy_lifecycle_publisher(handle)
+            else:
+                self.destroy_subscription(handle)
+        self._entities.clear()
+        with self._lock:
+            self.planner = self.builtin = self.localizer = None
+        self._localized = None
+
+    def stop_worker(self, reason: str = "canceled by shutdown") -> None:
+        """Cancel the queued and running goals with ``reason`` and join the worker thread."""
+        with self._wake:
+            self._stop, self._stop_reason = True, reason
+            self._wake.notify_all()
+        self._cancel_all(reason)
+        worker, self._worker = self._worker, None
+        if worker is not None and worker is not threading.current_thread():
+            worker.join(timeout=30.0)
+            if worker.is_alive():
+                self.get_logger().error("the planner thread did not stop within 30 s")
+
+    @property
+    def serving(self) -> bool:
+        """True while active (goals are planned); otherwise goals are answered and rejected."""
+        return self._active and self.planner is not None
 
     # ------------------------------------------------------------------ scene / planner
     def _load_scene(self, cfg: FociConfig) -> None:
@@ -151,6 +305,14 @@ class PlannerNode(Node):
         self._scene_msg = (f"scene '{cfg.scene.splat_path}' with {len(planner.scene)} Gaussians on "
                            f"{planner.overlap.device}, loaded in {time.perf_counter() - t0:.2f} s")
 
+    def _warm_up(self) -> None:
+        """One overlap evaluation so the collision kernels are compiled before the first goal."""
+        t0 = time.perf_counter()
+        lo, hi = self.planner.bounds
+        probe = np.array([[*(0.5 * (lo + hi)), 0.0]] * 4, dtype=np.float64)
+        self.planner.overlap.evaluate(probe, gradient=True)
+        self._scene_msg += f"; kernels warmed in {time.perf_counter() - t0:.2f} s"
+
     def _make_localizer(self, scene, cfg: FociConfig):
         if not cfg.localization.enabled:
             return None
@@ -161,6 +323,16 @@ class PlannerNode(Node):
             return None
         return MapLocalizer(scene, dataclasses.replace(cfg.localization))
 
+    def _publish_map_cloud(self) -> None:
+        n = self.config.node.map_cloud_max_points
+        planner = self.planner
+        if n <= 0 or planner is None or not self._active:
+            return
+        scene = planner.scene
+        msg = conv.make_map_cloud(scene.means, scene.opacities, self.config.node.global_frame,
+                                  self.get_clock().now().to_msg(), max_points=n)
+        self._publish(self.map_pub, msg)
+
     def _on_set_parameters(self, params) -> SetParametersResult:
         changes = {p.name: p.value for p in params if p.name in self._specs}
         try:
@@ -168,6 +340,9 @@ class PlannerNode(Node):
         except ConfigError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         rebuild = any(name.split(".")[0] in _REBUILD_GROUPS for name in changes)
+        if self.planner is None:  # unconfigured: the next configure uses the new values
+            self.config = new_cfg
+            return SetParametersResult(successful=True)
         if rebuild:
             try:
                 self._load_scene(new_cfg)
@@ -176,6 +351,7 @@ class PlannerNode(Node):
                 self.get_logger().error(msg)
                 return SetParametersResult(successful=False, reason=msg)
             self.get_logger().info(self._scene_msg)
+            self._publish_map_cloud()
         elif any(name.startswith("localization.") for name in changes):
             try:  # a new localizer for the new parameters (the map stays)
                 localizer = self._make_localizer(self.planner.scene, new_cfg)
@@ -192,48 +368,98 @@ class PlannerNode(Node):
         else:
             with self._lock:
                 self.config = new_cfg
-                if self.planner is not None:
-                    self.planner.update_config(new_cfg)
+                self.planner.update_config(new_cfg)
+            if "node.map_cloud_max_points" in changes:
+                self._publish_map_cloud()
         return SetParametersResult(successful=True)
 
-    # ------------------------------------------------------------------ inputs
-    def _frame_ok(self, frame: str, what: str) -> bool:
-        want = self.config.node.global_frame
-        if frame not in ("", want):
-            self.get_logger().error(f"rejected {what} in frame '{frame}': only '{want}' is supported "
-                                    f"(no tf2 here; transform it before sending)")
-            return False
-        return True
+    # ------------------------------------------------------------------ goals
+    def submit(self, goal: np.ndarray, stamp: str, source: str, *, start: np.ndarray | None = None,
+               done: Callable[[Outcome], None] | None = None) -> int:
+        """Queue a planning request; it preempts the queued and the running one.
 
-    def _on_goal(self, msg: PoseStamped) -> None:
-        if not self._frame_ok(msg.header.frame_id, "goal"):
-            return
-        try:
-            goal = conv.pose_stamped_to_array(msg)
-        except conv.ConversionError as exc:
-            self.get_logger().error(f"rejected goal: {exc}")
-            return
+        ``goal`` / ``start``: (4,) [x, y, z, yaw], metres / rad, map frame (``start`` None: the
+        current start, see :meth:`current_start`). ``done`` is called once with the
+        :class:`Outcome` (from the worker thread or here). Returns the goal's sequence number,
+        or 0 when it was answered at once (the node is not active).
+        """
+        received = time.monotonic()
+        if not self.serving:
+            self._finish(_Request(0, None, received, stamp, source, done=done), "UNKNOWN",
+                         f"rejected {source} goal: the planner is not active")
+            return 0
+        goal = np.asarray(goal, dtype=np.float64).copy()
+        if start is not None:
+            start = np.asarray(start, dtype=np.float64).copy()
         if self.config.robot.legged:
             goal[2] = self.config.robot.planning_height
-        stamp = f"{msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d}"
+            if start is not None:
+                start[2] = self.config.robot.planning_height
         with self._wake:
             self._seq += 1
-            dropped, self._request = self._request, _Request(self._seq, goal, time.monotonic(), stamp)
-            planner = self.planner
+            req = _Request(self._seq, goal, received, stamp, source, start=start, done=done)
+            dropped, self._request = self._request, req
+            running, planner = self._running, self.planner
+            if running is not None and not running.cancel_reason:
+                running.cancel_reason = f"preempted by a newer goal on {source} (#{req.seq})"
+            self.get_logger().info(f"goal #{req.seq} from {source}: {np.round(goal, 3).tolist()}")
             self._wake.notify()
         if dropped is not None:  # queued but never started: answer it too
-            self._answer(dropped, "CANCELED", "superseded by a newer goal before planning started")
-        if planner is not None:
-            planner.cancel()  # preempt a running solve; the worker picks the newest goal
-        self.get_logger().info(f"goal #{self._seq}: {np.round(goal, 3).tolist()}")
+            self._finish(dropped, _CANCELED, f"preempted by a newer goal on {source} (#{req.seq}) "
+                                             f"before planning started")
+        if running is not None and planner is not None:
+            planner.cancel()  # preempt the running solve; the worker then takes the newest goal
+        return req.seq
+
+    def reject(self, stamp: str, source: str, code: str, reason: str,
+               done: Callable[[Outcome], None] | None = None) -> None:
+        """Answer a goal that never becomes a planning request (``code``, e.g. INVALID_INPUT)."""
+        self._finish(_Request(0, None, time.monotonic(), stamp, source, done=done), code, reason)
+
+    def cancel_goal(self, seq: int, reason: str) -> bool:
+        """Cancel request ``seq`` if it is queued or running; False when it is already decided."""
+        with self._wake:
+            if self._request is not None and self._request.seq == seq:
+                req, self._request = self._request, None
+            elif self._running is not None and self._running.seq == seq:
+                if not self._running.cancel_reason:
+                    self._running.cancel_reason = reason
+                planner = self.planner
+                req = None
+            else:
+                return False
+        if req is not None:
+            self._finish(req, _CANCELED, reason)
+        elif planner is not None:
+            planner.cancel()
+        return True
+
+    def _cancel_all(self, reason: str) -> None:
+        with self._wake:
+            queued, self._request = self._request, None
+            running, planner = self._running, self.planner
+            if running is not None and not running.cancel_reason:
+                running.cancel_reason = reason
+        if queued is not None:
+            self._finish(queued, _CANCELED, reason)
+        if running is not None and planner is not None:
+            planner.cancel()
+
+    def _on_goal(self, msg: PoseStamped) -> None:
+        stamp = conv.stamp_key(msg.header.stamp)
+        try:
+            goal = conv.goal_to_array(msg, self.config.node.global_frame)
+        except conv.ConversionError as exc:
+            self.reject(stamp, "goal_pose", _INVALID, f"rejected goal: {exc}")
+            return
+        self.submit(goal, stamp, "goal_pose")
 
     def _on_initialpose(self, msg: PoseWithCovarianceStamped) -> None:
-        if not self._frame_ok(msg.header.frame_id, "initialpose"):
-            return
         try:
-            pose = conv.pose_with_cov_to_array(msg)
+            ps = PoseStamped(header=msg.header, pose=msg.pose.pose)
+            pose = conv.goal_to_array(ps, self.config.node.global_frame, "initialpose")
         except conv.ConversionError as exc:
-            self.get_logger().error(f"rejected initialpose: {exc}")
+            self.get_logger().error(f"rejected {exc}")
             return
         self._initialpose = pose
         self._localized = None  # a new manual pose overrides the old estimate
@@ -243,7 +469,7 @@ class PlannerNode(Node):
 
     def _on_points(self, msg: PointCloud2) -> None:
         loc = self.localizer
-        if loc is None:
+        if loc is None or not self._active:
             return
         try:
             pts = conv.pointcloud2_to_xyz(msg)
@@ -266,9 +492,10 @@ class PlannerNode(Node):
         self._loc_status = f"ok: fitness {res.fitness:.2f}, rmse {res.inlier_rmse:.3f} m, {res.time_s * 1e3:.0f} ms"
         x, y, z, yaw = self._localized.tolist()
         frame = self.config.node.global_frame
-        self.pose_pub.publish(conv.make_pose_with_cov(x, y, z, yaw, res.covariance, frame, msg.header.stamp))
-        self.odom_pub.publish(conv.make_odometry(x, y, z, yaw, res.covariance, frame, msg.header.stamp,
-                                                 child_frame_id=self.config.node.base_frame))
+        self._publish(self.pose_pub, conv.make_pose_with_cov(x, y, z, yaw, res.covariance, frame,
+                                                             msg.header.stamp))
+        self._publish(self.odom_pub, conv.make_odometry(x, y, z, yaw, res.covariance, frame, msg.header.stamp,
+                                                        child_frame_id=self.config.node.base_frame))
         if self._tf is not None:
             self._tf.sendTransform(conv.make_transform(loc.map_to_odom, frame, "odom", msg.header.stamp))
 
@@ -279,7 +506,7 @@ class PlannerNode(Node):
         return np.asarray(cfg.node.start_pose, dtype=np.float64)
 
     def current_start(self) -> tuple[np.ndarray, str]:
-        """Start pose for the next plan and where it came from."""
+        """Start pose for the next plan, (4,) [x, y, z, yaw] map frame, and where it came from."""
         if self._localized is not None:
             return self._localized.copy(), "localization"
         if self._initialpose is not None:
@@ -290,52 +517,98 @@ class PlannerNode(Node):
     def _work(self) -> None:
         while True:
             with self._wake:
-                while self._request is None and not self._shutdown:
+                while self._request is None and not self._stop:
                     self._wake.wait()
-                if self._shutdown:
+                if self._stop:
                     return
                 req, self._request = self._request, None
-                planner = self.planner
-            start, source = self.current_start()
+                self._running, planner = req, self.planner
             try:
-                result = planner.plan(start, req.goal)
-            except Exception as exc:  # noqa: BLE001 - the node must survive any planner bug
-                self.get_logger().error(f"goal #{req.seq}: planner error {type(exc).__name__}: {exc}")
-                self._answer(req, "UNKNOWN", f"planner error {type(exc).__name__}: {exc}")
-                continue
-            with self._lock:
-                stale = self._seq != req.seq
-            if stale:
-                self.get_logger().info(f"goal #{req.seq} superseded; its result is dropped")
-                self._answer(req, "CANCELED", "superseded by a newer goal; result dropped")
-                continue
-            self._last_result = result
-            if result.success:
-                self._publish_plan(result, planner)
-                self._last_result_msg = (f"goal #{req.seq}: path of {result.path_length_m:.2f} m, "
-                                         f"clearance {result.min_clearance_m:.3f} m, "
-                                         f"{result.total_time_s:.2f} s (start from {source})")
-                self.get_logger().info(self._last_result_msg)
-            else:
-                self._last_result_msg = (f"goal #{req.seq} FAILED {result.code} "
-                                         f"({result.code_value}): {result.message}; nothing published")
-                self.get_logger().error(self._last_result_msg)
-            self._answer(req, result.code, self._last_result_msg, result)
+                self._plan_one(req, planner)
+            finally:
+                with self._lock:
+                    self._running = None
 
-    def _answer(self, req: _Request, code: str, message: str, result=None) -> None:
-        """One diagnostics message per goal: its stamp, result code and message."""
+    def _plan_one(self, req: _Request, planner) -> None:
+        if req.start is not None:
+            start, source = req.start, "the action's start"
+        else:
+            start, source = self.current_start()
+        try:
+            result = planner.plan(start, req.goal)
+        except Exception as exc:  # noqa: BLE001 - the node must survive any planner bug
+            self._finish(req, "UNKNOWN", f"goal #{req.seq}: planner error {type(exc).__name__}: {exc}")
+            return
+        with self._lock:
+            reason = req.cancel_reason
+        if reason:  # preempted, canceled, deactivated or shutting down: the result is dropped
+            self._finish(req, _CANCELED, f"goal #{req.seq} {reason}; result dropped", result=result)
+            return
+        self._last_result = result
+        if result.success:
+            path = self._publish_plan(result, planner)
+            msg = (f"goal #{req.seq}: path of {result.path_length_m:.2f} m, clearance "
+                   f"{result.min_clearance_m:.3f} m, {result.total_time_s:.2f} s (start from {source})")
+            self._finish(req, result.code, msg, result=result, path=path)
+        else:
+            self._finish(req, result.code, f"goal #{req.seq} FAILED {result.code} ({result.code_value}): "
+                                           f"{result.message}", result=result)
+
+    def _finish(self, req: _Request, code: str, message: str, *, result=None, path: Path | None = None) -> None:
+        """Answer ``req`` exactly once: log line, /diagnostics, empty Path on failure, ``done``."""
         from ..planner import RESULT_CODES
-        self._publish_diagnostics(extra={"goal_stamp": req.stamp, "goal_seq": req.seq, "goal_code": code,
-                                         "goal_code_value": RESULT_CODES.get(code, 200),
-                                         "goal_message": message,
-                                         "goal_time_s": result.total_time_s if result is not None else 0.0})
+        with self._lock:
+            if req.answered:
+                return
+            req.answered = True
+        value = RESULT_CODES.get(code, 200)
+        failed = code not in ("NONE", _CANCELED)
+        if failed:
+            path = self._publish_empty_plan()
+        log = self.get_logger()
+        line = f"{req.source} goal #{req.seq} (stamp {req.stamp}): {code} ({value}): {message}"
+        if code == "NONE":  # one call site per severity (rclpy refuses to mix them)
+            log.info(line)
+        elif code == _CANCELED:
+            log.warn(line)
+        else:
+            log.error(line)
+        self._last_result_msg, self._last_code = message, code
+        outcome = Outcome(req.seq, code, value, message, path, result, time.monotonic() - req.received)
+        self._publish_diagnostics(extra={
+            "goal_stamp": req.stamp, "goal_seq": req.seq, "goal_source": req.source, "goal_code": code,
+            "goal_code_value": value, "goal_message": message,
+            "goal_time_s": result.total_time_s if result is not None else 0.0})
+        if req.done is not None:
+            try:
+                req.done(outcome)
+            except Exception as exc:  # noqa: BLE001 - a broken hook must not stop the worker
+                log.error(f"goal #{req.seq}: completion hook failed: {type(exc).__name__}: {exc}")
 
-    def _publish_plan(self, result, planner) -> None:
+    # ------------------------------------------------------------------ outputs
+    def _publish(self, pub, msg) -> bool:
+        """Publish unless the context is already shut down (Ctrl-C); never raises."""
+        if pub is None or not self.context.ok():
+            return False
+        try:
+            pub.publish(msg)
+            return True
+        except Exception:  # noqa: BLE001 - the context went away between the check and publish
+            return False
+
+    def _publish_empty_plan(self) -> Path | None:
+        if not self._entities:
+            return None
+        msg = conv.make_empty_path(self.config.node.global_frame, self.get_clock().now().to_msg())
+        return msg if self._publish(self.plan_pub, msg) else None
+
+    def _publish_plan(self, result, planner) -> Path:
         frame = self.config.node.global_frame
         stamp = self.get_clock().now().to_msg()
-        self.plan_pub.publish(conv.make_path(result.poses, frame, stamp))
+        path = conv.make_path(result.poses, frame, stamp)
+        self._publish(self.plan_pub, path)
         if not self.config.node.publish_markers:
-            return
+            return path
         poses = result.poses
         dt = poses[1, 0] - poses[0, 0] if len(poses) > 1 else 1.0
         step = max(1, int(round(self.config.node.marker_every_s / max(dt, 1e-9))))
@@ -351,39 +624,63 @@ class PlannerNode(Node):
         if len(result.guess_path):
             arr.markers.append(conv.path_marker(result.guess_path, frame, stamp, ns="astar_guess",
                                                 width=0.03, color=(1.0, 0.6, 0.0, 0.8)))
-        self.marker_pub.publish(arr)
+        self._publish(self.marker_pub, arr)
+        return path
 
     def _publish_diagnostics(self, extra: dict | None = None) -> None:
         r = self._last_result
-        level = 0 if r is None or r.success else 1
-        kv = {"scene": self.config.scene.splat_path,
-              "gaussians": len(self.planner.scene) if self.planner else 0,
-              "device": self.planner.overlap.device if self.planner else "",
+        planner = self.planner
+        level = 0 if self._last_code in ("NONE", _CANCELED) else 1
+        if planner is None and self._configure_error:
+            level = 2
+        state = "active" if self._active else ("inactive" if planner is not None else "unconfigured")
+        kv = {"state": state, "scene": self.config.scene.splat_path,
+              "gaussians": len(planner.scene) if planner else 0,
+              "device": planner.overlap.device if planner else "",
+              "action": self.action_status,
               "last_result": self._last_result_msg,
-              "last_code": r.code if r is not None else "NONE",
+              "last_code": self._last_code,
               "last_total_time_s": r.total_time_s if r is not None else 0.0,
               "localization": self._loc_status, **(extra or {})}
-        self.diag_pub.publish(conv.make_diagnostic_array("foci_ros: planner", level, self._last_result_msg,
-                                                         kv, self.get_clock().now().to_msg()))
+        if self._configure_error:
+            kv["configure_error"] = self._configure_error
+        self._publish(self.diag_pub, conv.make_diagnostic_array(
+            "foci_ros: planner", level, self._last_result_msg, kv, self.get_clock().now().to_msg()))
 
     def destroy_node(self) -> None:
-        with self._wake:
-            self._shutdown = True
-            self._wake.notify_all()
-        if self.planner is not None:
-            self.planner.cancel()
-        self._worker.join(timeout=10.0)
+        """Cancel any goal (answered "canceled by shutdown"), stop the worker, destroy the node."""
+        self._active = False
+        self.stop_worker("canceled by shutdown")
+        if self.action_server is not None:
+            self.action_server.destroy()
+            self.action_server = None
         super().destroy_node()
 
 
+class _Terminate(KeyboardInterrupt):
+    """SIGTERM, handled like Ctrl-C."""
+
+
+def _on_sigterm(signum, frame) -> None:
+    raise _Terminate()
+
+
 def main(args: list[str] | None = None) -> int:
-    """Entry point of ``ros2 run foci_ros planner``; exits 0 on SIGINT / SIGTERM."""
-    rclpy.init(args=args)
+    """Entry point of ``ros2 run foci_ros planner``; exits 0 on SIGINT / SIGTERM.
+
+    rclpy's own signal handlers are off: on Ctrl-C the context stays valid until the running
+    goal has been answered "canceled by shutdown" (no publish on a dead context, no traceback).
+    """
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGTERM, _on_sigterm)
     node = None
+    executor = None
     code = 0
     try:
         node = PlannerNode()
-        executor = MultiThreadedExecutor(num_threads=2)
+        executor = MultiThreadedExecutor(num_threads=4)
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -392,6 +689,12 @@ def main(args: list[str] | None = None) -> int:
         print(f"planner: {type(exc).__name__}: {exc}", file=sys.stderr)
         code = 1
     finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not interrupt cleanup
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        if node is not None:
+            node.stop_worker("canceled by shutdown")
+        if executor is not None:
+            executor.shutdown(timeout_sec=5.0)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
