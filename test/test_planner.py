@@ -204,3 +204,111 @@ def test_zero_collision_weight_is_never_reported_as_success(corridor):
     assert r.success == rep.collision_free  # never a success with a collision
     if not r.success:
         assert r.code in ("NO_VALID_PATH", "TIMEOUT") and "clearance" in r.message
+
+
+# ------------------------------------------------------------------ real-capture behaviour (issue 10)
+def _wall_scene(faint_at_start: bool = True, wall_y_max: float = 0.6):
+    """Floor z = 0 over [-2, 5] x [-3, 3]; a wall at x = 1.0 (1 m ahead of a start at the origin)
+    from y = -3 to ``wall_y_max``; optionally a faint (opacity 0.2) 0.3 m Gaussian at the start."""
+    from foci_ros.splat import GaussianScene
+    fx, fy = np.meshgrid(np.arange(-2, 5.01, 0.1), np.arange(-3, 3.01, 0.1))
+    floor = np.column_stack([fx.ravel(), fy.ravel(), np.zeros(fx.size)])
+    wy, wz = np.meshgrid(np.arange(-3, wall_y_max + 1e-9, 0.05), np.arange(0, 1.21, 0.05))
+    wall = np.column_stack([np.full(wy.size, 1.0), wy.ravel(), wz.ravel()])
+    means = [floor, wall]
+    scales = [np.tile([0.05, 0.05, 0.005], (len(floor), 1)), np.tile([0.005, 0.03, 0.03], (len(wall), 1))]
+    opac = [np.full(len(floor), 0.9), np.full(len(wall), 0.9)]
+    if faint_at_start:
+        means.append([[0.1, 0.05, 0.55]])
+        scales.append([[0.3, 0.3, 0.3]])
+        opac.append([0.2])
+    means = np.vstack(means)
+    return GaussianScene(means, np.vstack(scales), np.tile([1.0, 0, 0, 0], (len(means), 1)),
+                         np.concatenate(opac), name="wall")
+
+
+def test_footprint_clearing_frees_a_start_inside_a_faint_gaussian():
+    from foci_ros.check import ClearanceChecker
+    scene = _wall_scene()
+    start, goal = np.array([0.0, 0.0, 0.55, 0.0]), np.array([2.5, -1.0, 0.55, 0.0])
+    cfg = FociConfig()
+    cfg.check.footprint_distance = 0.0                 # clearing off: the old answer
+    r = Planner(scene, cfg).plan(start, goal)
+    assert r.code == "START_OCCUPIED" and "clearance -" in r.message
+    planner = Planner(scene, FociConfig())
+    r = planner.plan(start, goal)
+    assert r.success, r.message
+    assert r.footprint_cleared == 1
+    faint = len(scene) - 1
+    # the wall 1 m ahead is avoided along the whole trajectory (checked without the faint one)
+    rest = ClearanceChecker(scene.subset(np.arange(len(scene)) != faint), planner.robot)
+    assert rest.check(densify(r.poses[:, 1:5], 0.02)).collision_free
+    assert r.poses[:, 2].max() > 0.6                   # it went around the wall's end (y = 0.6)
+    # the faint Gaussian is ignored only while the robot leaves it: once clear of it, the
+    # trajectory never comes back into it
+    full = ClearanceChecker(scene, planner.robot)
+    dense = densify(r.poses[:, 1:5], 0.02)
+    clr = full.check(dense).clearances
+    out = int(np.argmax(clr > 0.0))
+    assert out > 0 and np.all(clr[out:] > 0.0)
+    # an opaque Gaussian in the footprint is a wall: no clearing
+    cfg = FociConfig()
+    cfg.check.footprint_max_opacity = 0.15
+    r = Planner(scene, cfg).plan(start, goal)
+    assert r.code == "START_OCCUPIED" and "footprint_max_opacity" in r.message
+
+
+def test_occupied_goal_plans_to_the_nearest_free_pose():
+    scene = _wall_scene(faint_at_start=False)
+    planner = Planner(scene, FociConfig())
+    start = np.array([0.0, -1.0, 0.55, 0.0])
+    goal = np.array([1.3, -1.0, 0.55, 0.0])           # the box (x 0.8 .. 1.8) cuts the wall
+    assert not planner.checker.check(goal[None]).collision_free
+    r = planner.plan(start, goal)
+    assert r.success, r.message
+    assert 0.15 < r.goal_shift_m <= planner.config.goal.search_radius
+    assert "nearest free pose" in r.message
+    assert planner.checker.check(r.goal[None]).collision_free
+    assert np.linalg.norm(r.poses[-1, 1:3] - r.goal[:2]) <= planner.config.goal.position_tolerance * 1.05
+    assert independent_check(planner, r).collision_free
+    # centred on the wall: no free pose within the search radius -> GOAL_OCCUPIED, with clearance
+    r = planner.plan(start, np.array([1.0, -1.5, 0.55, 0.0]))
+    assert r.code == "GOAL_OCCUPIED" and not r.success
+    assert "box clearance -" in r.message and "search_radius" in r.message
+
+
+def test_unsolvable_query_is_answered_within_the_budget():
+    # a doorway narrower than the body: A* (inflated by the half width only) passes it, the
+    # optimiser cannot; the budget, not the attempt count, ends the query
+    from foci_ros.splat import GaussianScene
+    floor = _wall_scene(faint_at_start=False, wall_y_max=-3.0)     # floor (+ a stub)
+    parts = []
+    for sign in (-1.0, 1.0):            # cross wall, jambs at y = +-0.31: a 0.62 m gap, 0.42 m
+        wy, wz = np.meshgrid(sign * (0.31 + np.arange(0.0, 2.7, 0.05)), np.arange(0, 1.21, 0.05))
+        parts.append(np.column_stack([np.full(wy.size, 1.0), wy.ravel(), wz.ravel()]))  # inside 2 sigma
+    side = []
+    for y in (-3.0, 3.0):                                          # side walls close the room
+        wx, wz = np.meshgrid(np.arange(-2.0, 5.0 + 1e-9, 0.05), np.arange(0, 1.21, 0.05))
+        side.append(np.column_stack([wx.ravel(), np.full(wx.size, y), wz.ravel()]))
+    for x in (-2.0, 5.0):                                          # end walls
+        wy, wz = np.meshgrid(np.arange(-3.0, 3.0 + 1e-9, 0.05), np.arange(0, 1.21, 0.05))
+        parts.append(np.column_stack([np.full(wy.size, x), wy.ravel(), wz.ravel()]))
+    cross, side = np.vstack(parts), np.vstack(side)
+    means = np.vstack([floor.means, cross, side])
+    scales = np.vstack([floor.scales, np.tile([0.005, 0.05, 0.03], (len(cross), 1)),
+                        np.tile([0.03, 0.005, 0.03], (len(side), 1))])
+    scene = GaussianScene(means, scales, np.tile([1.0, 0, 0, 0], (len(means), 1)),
+                          np.r_[floor.opacities, np.full(len(cross) + len(side), 0.9)])
+    cfg = FociConfig()
+    cfg.guess.inflation = 0.0
+    cfg.guess.voxel_size = 0.1
+    cfg.planning.time_budget = 1.5
+    cfg.planning.max_attempts = 20
+    cfg.planning.weight_escalation = 1.5
+    planner = Planner(scene, cfg)
+    r = planner.plan(np.array([-0.5, 0.0, 0.55, 0.0]), np.array([2.5, 0.0, 0.55, 0.0]))
+    assert not r.success
+    assert r.code == "TIMEOUT", (r.code, r.message)
+    assert len(planner.attempt_log) == r.attempts >= 1      # the optimiser ran (A* passed)
+    assert r.attempts < cfg.planning.max_attempts            # stopped by the budget
+    assert "time budget" in r.message
