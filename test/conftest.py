@@ -72,7 +72,7 @@ class NodeHarness:
     avoids spurious shutdown exceptions).
     """
 
-    def __init__(self, parameters=None, *, num_threads=4, wait_for_goal_sub=True):
+    def __init__(self, parameters=None, *, num_threads=4, wait_for_goal_sub=True, namespace=""):
         import threading
         import time
 
@@ -94,9 +94,9 @@ class NodeHarness:
         self.node = None
         self.client = None
         try:
-            self.node = PlannerNode(context=self.ctx, parameter_overrides=[
+            self.node = PlannerNode(context=self.ctx, namespace=namespace, parameter_overrides=[
                 Parameter(k, value=v) for k, v in params.items()])
-            self.client = rclpy.create_node("test_client", context=self.ctx)
+            self.client = rclpy.create_node("test_client", context=self.ctx, namespace=namespace)
         except BaseException:
             self.ctx.try_shutdown()
             raise
