@@ -24,9 +24,19 @@ One :meth:`MapLocalizer.update`:
    scan after :meth:`~MapLocalizer.set_pose`, or after ``relocalize_after`` rejections in a row)
    coarse stages with larger correspondence distances run first, and after repeated rejections
    the last accepted pose is tried as a second seed;
-4. a gate (fitness = inlier fraction >= ``min_fitness`` and inlier RMSE <= ``max_rmse``) accepts
-   the alignment -- then ``T_map_odom`` is re-anchored -- or rejects it: ``T_map_odom`` is kept
-   and the returned pose is the prediction.
+4. a gate accepts the alignment -- then ``T_map_odom`` is re-anchored -- or rejects it with the
+   reason: ``T_map_odom`` is kept and the returned pose is the prediction. Its quantities do not
+   depend on the sensor's noise level (an absolute RMSE bound tuned on 1 cm simulated noise
+   rejected every real Velodyne scan): inliers are scan points whose nearest map point lies within
+   the gate distance ``gate_distance * voxel_size``; fitness = inlier fraction >= ``min_fitness``;
+   inlier RMSE / gate distance <= ``max_rmse`` (real KITTI scans: fitness 0.92, ratio 0.32-0.34;
+   wrong places 0.18-0.41 and 0.51-0.53); conditioning of the normalised point-to-plane Hessian
+   >= ``min_conditioning`` (KITTI 0.13; a single wall ~0); and agreement with the prediction
+   (``max_prediction_*``) while tracking, with the seed (``max_seed_*``) while uncertain.
+
+The prediction's odometry is the robot's own (``update(odom_pose=T_odom_base)``, REP 105 ``odom``;
+``map_to_odom`` is then the correction between the map pose and it), else KISS-ICP's, else a
+constant-velocity model.
 
 Design notes (measured on the built-in scenes, see ``foci_ros/tools/bench_localization.py``):
 

@@ -427,7 +427,7 @@ def test_load_scan_bad_files(tmp_path):
     with pytest.raises(ValueError, match="not found"):
         load_scan(tmp_path / "missing.pcd")
     (tmp_path / "short.bin").write_bytes(b"\x00" * 10)
-    with pytest.raises(ValueError, match="KITTI"):
+    with pytest.raises(ValueError, match="(?i)kitti"):
         load_scan(tmp_path / "short.bin")
     (tmp_path / "garbage.ply").write_bytes(b"hello, not a ply\n")
     with pytest.raises(ValueError, match="PLY"):
@@ -563,17 +563,16 @@ def kiss_odometry(kitti):
     """KISS-ICP's own frame-to-frame odometry on the four scans, as (4, 4) poses of scans 0-3 in
     scan 0's frame.
 
-    Its config rule (voxel = max_range / 100) at 50 m: 0.5 m voxel. (At its 100 m / 1 m default,
-    KISS-ICP's second step comes out 0.73 m, 4-5 cm longer than both its own 0.5 m run and the
-    dataset's reference of 0.67-0.69 m per frame: four scans are too few for its adaptive
-    threshold at that voxel size.)"""
+    Its default 100 m range, at the voxel size the map ICP subsamples the scan with (0.25 m).
+    Measured: KISS-ICP's own result depends on its voxel by up to 5 cm on these four scans (scan 2
+    at 1.392 / 1.413 / 1.431 m forward with 0.25 / 0.5 / 1 m voxels; its adaptive threshold is
+    still at its start value after so few scans); the dataset's reference is ~0.69 m per frame."""
     from kiss_icp.config import load_config
     from kiss_icp.kiss_icp import KissICP
     scans, _ = kitti
     kcfg = load_config(None)
     kcfg.data.deskew = False
-    kcfg.data.max_range = 50.0
-    kcfg.mapping.voxel_size = 0.5
+    kcfg.mapping.voxel_size = LocalizationConfig().voxel_size
     k = KissICP(kcfg)
     poses = []
     for s in scans:
@@ -692,3 +691,16 @@ def test_prediction_disagreement_rejected(pillars):
     r = loc.update(scan_at(sim, poses[2], seed=2), odom_pose=jump)
     assert not r.accepted and "disagrees with the prediction" in r.reason, r.reason
     np.testing.assert_array_equal(loc.map_to_odom, m2o)
+
+
+def test_bench_kitti_stage(kitti):
+    """The benchmark's real-scan stage runs every prediction mode, accepts every scan, and stays
+    within 5 cm of KISS-ICP's odometry (its times are reported, not asserted)."""
+    from foci_ros.tools.bench_localization import run_kitti
+    rows = run_kitti(KITTI, repeats=1)
+    assert [r["prediction"] for r in rows] == ["robot", "kiss", "none", "identity"]
+    for r in rows:
+        assert r["scans"] == 3 and r["accepted"] == 3, r
+        assert r["max_err_m"] < 0.05, r
+        assert r["icp_points_mean"] <= LocalizationConfig().max_icp_points
+        assert r["median_ms"] > 0 and r["cpu_median_ms"] > 0

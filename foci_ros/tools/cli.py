@@ -16,6 +16,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "config": ("foci_ros.tools.commands", "config_main", "print or write the parameter YAML / reference"),
     "localize": ("foci_ros.tools.localize", "main", "localize a recorded LiDAR scan in a splat"),
     "bench": ("foci_ros.tools.bench", "bench_cli", "benchmark harness"),
+    "bench-localization": ("foci_ros.tools.bench_localization", "main",
+                           "localization benchmark: simulated drives and the real KITTI scans"),
     "eval": ("foci_ros.tools.evaluation", "eval_cli", "evaluation against baselines"),
     "inspect": ("foci_ros.tools.inspect", "main", "a capture's statistics, up axis, ground and free poses"),
     "prepare": ("foci_ros.tools.prepare", "main", "raw capture -> map-frame PLY + parameter YAML"),
