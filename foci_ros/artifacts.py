@@ -88,7 +88,7 @@ def add_artifacts(built: BuiltinScene, seed: int = 0, *, scale: float = 0.2,
     fs = rng.uniform(0.03, 0.15, size=(kf, 3))
     fo = rng.uniform(0.05, 0.3, kf)
     fq = _random_quats(rng, kf)
-    # big flat Gaussians: mostly just below the ground, tilted up to 40 degrees
+    # big flat Gaussians: mostly just below the ground, the long axis tilted up to 40 degrees
     kb = max(1, round(BIG_DENSITY * area))
     below = rng.uniform(size=kb) < 0.7
     bz = np.where(below, rng.uniform(-0.6, -0.05, kb), rng.uniform(0.2, 1.8, kb))
@@ -98,7 +98,7 @@ def add_artifacts(built: BuiltinScene, seed: int = 0, *, scale: float = 0.2,
     bo = rng.uniform(0.2, 0.9, kb)
     yaw = rng.uniform(-math.pi, math.pi, kb)
     tilt = np.radians(rng.uniform(0.0, 40.0, kb))
-    rots = np.stack([_axis_angle([math.cos(y), math.sin(y), 0.0], t) @ _axis_angle([0, 0, 1], y)
+    rots = np.stack([_axis_angle([-math.sin(y), math.cos(y), 0.0], t) @ _axis_angle([0, 0, 1], y)
                      for y, t in zip(yaw, tilt)])
     bq = rotmat_to_quat(rots)
     scene = GaussianScene(np.vstack([sc.means, fm, bm]), np.vstack([sc.scales, fs, bs]),

@@ -115,3 +115,54 @@ def test_yaw_rate_at_nominal_speed_and_budget_parsing():
     assert ev.rrt_method_name(60.0) == "rrtstar_60s"
     with pytest.raises(ValueError):
         ev.parse_budgets(["-1"])
+
+
+# ------------------------------------------------------------ --scene mode (issue 10 "done when")
+@pytest.fixture(scope="module")
+def prepared_corridor(tmp_path_factory, builtin_scene):
+    from foci_ros.artifacts import add_artifacts
+    from foci_ros.splat import save_ply
+    from foci_ros.tools.prepare import prepare
+
+    d = tmp_path_factory.mktemp("evs")
+    save_ply(add_artifacts(builtin_scene("corridor"), seed=0).file_scene, d / "raw.ply")
+    return prepare(str(d / "raw.ply"), str(d / "corridor_art.ply"), level=True, scale=5.0,
+                   outliers="none", log=lambda s: None)
+
+
+@pytest.mark.slow
+def test_scene_mode_samples_far_pairs_and_judges_every_measure(prepared_corridor, tmp_path, capsys):
+    from foci_ros.tools.eval_scene import measures_available
+
+    js = tmp_path / "rows.json"
+    measures = list(measures_available())
+    args = ["--scene", prepared_corridor["output"], "--config", prepared_corridor["yaml"],
+            "--queries", "2", "--json", str(js)] + (["--measures", *measures] if measures else [])
+    assert ev.eval_cli(args) == 0
+    out = capsys.readouterr().out
+    assert "| corridor_art.ply | foci |" in out
+    rows = json.loads(js.read_text())
+    methods = {r["method"] for r in rows}
+    assert "foci" in methods and "astar" in methods and len(methods) == max(1, len(measures)) + 1
+    diag = rows[0]["scene_diagonal_m"]
+    for r in rows:
+        assert math.hypot(r["goal"][0] - r["start"][0], r["goal"][1] - r["start"][1]) >= diag / 3
+        if r["success"]:
+            assert r["collision_free"] and r["goal_error_m"] <= ev.GOAL_TOLERANCE_M
+    assert len({(r["query"], tuple(r["start"])) for r in rows}) == 2  # same queries for every method
+
+
+@pytest.mark.parametrize("extra, needle", [
+    (["--queries", "0"], "at least 1"),
+    (["--measures", "nonsense"], "nonsense"),
+    (["corridor"], "not both"),
+])
+def test_scene_mode_errors(prepared_corridor, capsys, extra, needle):
+    assert ev.eval_cli(["--scene", prepared_corridor["output"], *extra]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert needle in err[-1] and err[-1].startswith("foci eval: error:")
+
+
+def test_scene_mode_missing_file(tmp_path, capsys):
+    assert ev.eval_cli(["--scene", str(tmp_path / "none.ply")]) == 2
+    assert "none.ply" in capsys.readouterr().err

@@ -331,3 +331,58 @@ def test_write_round_trips(tmp_path: Path) -> None:
     np.testing.assert_array_equal(s.means, b.scene.means)
     s = load_ply(p, min_opacity=MIN_OPACITY)
     assert len(s) == np.count_nonzero(b.scene.opacities >= MIN_OPACITY)
+
+
+# ----------------------------------------------------------------- capture artifacts (issue 10)
+def test_artifacts_are_opt_in_and_leave_the_clean_scene_alone(built: dict[str, BuiltinScene]) -> None:
+    from foci_ros.artifacts import add_artifacts
+
+    clean = built["corridor"]
+    before = clean.scene.means.copy()
+    art = add_artifacts(clean, seed=0)
+    np.testing.assert_array_equal(clean.scene.means, before)
+    again = scenes.build("corridor", seed=0)  # build() is unchanged by artifacts (no global state)
+    np.testing.assert_array_equal(again.scene.means, clean.scene.means)
+    np.testing.assert_array_equal(again.scene.opacities, clean.scene.opacities)
+    n = len(clean.scene)
+    sc = art.map_scene.scene
+    assert len(sc) == n + art.n_floaters + art.n_big
+    np.testing.assert_array_equal(sc.means[:n], clean.scene.means)
+    fl = slice(n, n + art.n_floaters)
+    assert np.all((sc.opacities[fl] >= 0.05) & (sc.opacities[fl] <= 0.3))
+    assert np.all((sc.means[fl, 2] >= 0.25) & (sc.means[fl, 2] <= 0.85))
+    big = slice(n + art.n_floaters, len(sc))
+    assert np.all(sc.scales[big].max(axis=1) <= 1.0) and np.all(sc.scales[big].max(axis=1) >= 0.3)
+    assert 2.0 <= art.tilt_deg <= 3.0
+    # the file frame: y down, 0.2 units per metre
+    m = art.map_to_file
+    np.testing.assert_allclose(art.file_scene.means, sc.means @ m[:3, :3].T + m[:3, 3], atol=1e-5)
+    up_in_file = m[:3, :3] @ [0, 0, 1.0] / art.scale
+    assert up_in_file[1] < -0.99
+    np.testing.assert_allclose(art.file_scene.scales, sc.scales * 0.2, rtol=1e-6)
+
+
+def test_big_flat_artifacts_below_the_ground_reach_the_body() -> None:
+    from foci_ros.artifacts import add_artifacts
+
+    art = add_artifacts(scenes.build("pillars"), seed=0)
+    sc = art.map_scene.scene
+    big = np.arange(len(sc) - art.n_big, len(sc))
+    top = sc.means[big, 2] + 2 * np.sqrt(sc.covariances[big, 2, 2])
+    below = sc.means[big, 2] < 0
+    assert below.sum() >= art.n_big // 2
+    assert np.any(below & (top > 0.4))  # some reach the body's height band (box bottom 0.4 m)
+
+
+def test_scene_cli_artifacts(tmp_path: Path) -> None:
+    from foci_ros.artifacts import add_artifacts
+    from foci_ros.splat import load_ply
+    from foci_ros.tools.commands import scene_main
+
+    out = tmp_path / "c.ply"
+    assert scene_main(["corridor", "--artifacts", "--out", str(out)]) == 0
+    ref = add_artifacts(scenes.build("corridor"), seed=0).file_scene
+    np.testing.assert_allclose(load_ply(out).means, ref.means, atol=1e-6)
+    plain = tmp_path / "p.ply"
+    assert scene_main(["corridor", "--out", str(plain)]) == 0
+    assert len(load_ply(plain)) == len(scenes.build("corridor").scene)

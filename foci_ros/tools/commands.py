@@ -76,6 +76,19 @@ def cmd_scene(args: argparse.Namespace) -> int:
         raise ValueError(f"unknown scene '{args.name}' (built-in: {', '.join(scenes.NAMES)})")
     built = scenes.build(args.name, seed=args.seed)
     from ..splat import save_ply
+    if args.artifacts:
+        from ..artifacts import add_artifacts
+        art = add_artifacts(built, seed=args.seed)
+        save_ply(art.file_scene, args.out)
+        inv = np.linalg.inv(art.map_to_file)
+        print(f"wrote {args.out}: {len(art.file_scene)} Gaussians with capture artifacts "
+              f"({art.n_floaters} faint floaters at body height, {art.n_big} big flat Gaussians, "
+              f"tilt {art.tilt_deg:.2f} deg, y down, {art.scale:g} file units per metre)")
+        print(f"  map -> file: {np.round(art.map_to_file, 6).reshape(-1).tolist()}")
+        print(f"  file -> map (scene.transform with scene.scale 1): {np.round(inv, 6).reshape(-1).tolist()}")
+        print(f"  map-frame default start {built.start.tolist()} goal {built.goal.tolist()}; "
+              f"prepare with: foci prepare {args.out} OUT.ply --level --scale {1 / art.scale:g}")
+        return 0
     save_ply(built.scene, args.out)
     print(f"wrote {args.out}: {len(built.scene)} Gaussians; default start {built.start.tolist()} "
           f"goal {built.goal.tolist()}")
@@ -121,11 +134,14 @@ def plan_main(argv: list[str] | None = None) -> int:
 
 
 def scene_main(argv: list[str] | None = None) -> int:
-    """``foci scene NAME --out FILE [--seed N]``."""
+    """``foci scene NAME --out FILE [--seed N] [--artifacts]``."""
     sc = argparse.ArgumentParser(prog="foci scene", description="write a built-in scene as a 3DGS PLY")
     sc.add_argument("name")
     sc.add_argument("--out", required=True)
     sc.add_argument("--seed", type=int, default=0)
+    sc.add_argument("--artifacts", action="store_true",
+                    help="add real-capture artifacts: faint floaters, big flat Gaussians, a 2-3 deg "
+                    "tilt, a y-down frame at 0.2 units per metre")
     sc.set_defaults(func=cmd_scene)
     return _run(sc, argv)
 

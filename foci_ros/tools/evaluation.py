@@ -837,6 +837,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true",
                    help="3-query suite (1 corridor + 2 pillars), RRT* same + 2 s")
     p.add_argument("--config", help="parameter YAML (default: config/planner.yaml)")
+    p.add_argument("--scene", action="append", metavar="FILE", help="plan sampled queries on this map "
+                   "file (repeatable; a prepared splat or a point map): FOCI per --measures and A*, "
+                   "no RRT*; pairs >= a third of the scene's diagonal apart (foci_ros.tools.eval_scene)")
+    p.add_argument("--measures", nargs="+", metavar="M", help="--scene: collision.measure values to "
+                   "compare (default: the configured one)")
     p.add_argument("--from-json", metavar="FILE", help="do not plan: print the tables of (and, with "
                    "--report, plot) the rows of an earlier --json file; SCENES name the PLYs it used")
     return p
@@ -853,6 +858,26 @@ def eval_cli(argv: Sequence[str] | None = None) -> int:
 
     if args.from_json:
         return _replay(args, log)
+    if args.scene:
+        from .eval_scene import evaluate_scenes
+        try:
+            if args.scenes:
+                raise ValueError("give map files with --scene, or scene names / PLYs as arguments, not both")
+            cfg = load_config(args.config or default_config_path())
+            n = DEFAULT_PLY_QUERIES if args.queries is None else args.queries
+            rows, setups, meta = evaluate_scenes(args.scene, cfg, n, seed=args.seed,
+                                                 measures=args.measures, log=log)
+        except (ValueError, OSError, RuntimeError) as exc:
+            print(f"foci eval: error: {exc}", file=sys.stderr)
+            return 2
+        _print_tables(rows)
+        _print_meta(meta)
+        if args.json:
+            Path(args.json).write_text(json.dumps(_json_ready(rows)))
+        if args.report:
+            for p in write_plots(args.report, rows, setups):
+                log(f"wrote {p}")
+        return 0
     try:
         cfg = load_config(args.config or default_config_path())
         budgets = parse_budgets(args.rrt_budgets or (["same", "2"] if args.quick else ["same", "60"]))

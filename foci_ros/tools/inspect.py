@@ -39,7 +39,8 @@ def free_poses(scene, cfg, spacing: float | None = None, max_poses: int = 40_000
     Args:
         scene: GaussianScene in the map frame (metres, z up, ground at 0).
         cfg: FociConfig (robot model, planning height, check sigma, scene.min_opacity).
-        spacing: grid step, metres; default: bbox diagonal / 60 rounded to 0.05 m (>= 0.1 m).
+        spacing: grid step, metres; default: diagonal / 60 rounded to 0.05 m (>= 0.1 m) of the
+            0.5-99.5 percentile box of the Gaussians above ``scene.min_opacity``.
 
     Returns:
         ``{"spacing", "xy": (P, 2) grid, "free": (P, len(YAWS)) bool, "clearance": (P,) best
@@ -52,7 +53,10 @@ def free_poses(scene, cfg, spacing: float | None = None, max_poses: int = 40_000
     checker = ClearanceChecker(scene, robot, sigma_extent=cfg.check.sigma_extent,
                                min_opacity=cfg.scene.min_opacity,
                                min_clearance=cfg.check.min_clearance)
-    lo, hi = scene.bounds()
+    kept = scene.means[scene.opacities >= cfg.scene.min_opacity].astype(np.float64)
+    if len(kept) == 0:
+        kept = scene.means.astype(np.float64)
+    lo, hi = np.percentile(kept, 0.5, axis=0), np.percentile(kept, 99.5, axis=0)  # not the stray floaters
     if spacing is None:
         spacing = max(0.1, round(float(np.linalg.norm(hi[:2] - lo[:2])) / 60 / 0.05) * 0.05)
     while True:
@@ -120,7 +124,7 @@ def plot_slab(path: str | Path, scene, cfg, free: dict, title: str = "") -> None
     ax.set_xlabel("x [m] (map frame)")
     ax.set_ylabel("y [m]")
     ax.set_title(title, fontsize=9)
-    ax.legend(loc="upper right", fontsize=7, markerscale=2)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=2, fontsize=7, markerscale=2)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -177,7 +181,8 @@ def inspect(path: str, cfg, *, up: str = "auto", scale: float | None = None,
                                                    "  (file units taken as metres: pass --scale or --scale-from)"))
     log(f"                scene.transform: {[round(float(v), 6) for v in t.reshape(-1)]}")
     args = f"--up {est.up_axis}" + (" --level" if est.tilt_deg > 0.5 else "")
-    log(f"  prepare with  foci prepare {path} OUT.ply {args} --scale {s:.6g}")
+    s_arg = f"--scale {s:.6g}" if scale or scale_from else "--scale S (metres per unit)"
+    log(f"  prepare with  foci prepare {path} OUT.ply {args} {s_arg}")
     mapped = apply_transform(sc, t, s)
     lo, hi = mapped.bounds()
     rep["map_bbox_min"], rep["map_bbox_max"] = lo.tolist(), hi.tolist()

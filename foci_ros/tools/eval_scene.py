@@ -1,0 +1,107 @@
+"""``foci eval --scene FILE [--scene FILE ...] [--config YAML] [--queries N] [--measures M ...]``:
+FOCI on the maps users bring (a prepared capture, a point-cloud map), judged like ``foci eval``.
+
+Per scene: N start/goal pairs sampled free (:func:`foci_ros.tools.evaluation.sample_queries`: box
+clearance >= 0.15 m in the largest free region) at least a third of the scene's bounding-box
+diagonal apart; each planned by FOCI once per collision measure (``collision.measure``; the
+configured one is the method ``foci``, every other one ``foci_<measure>``) and by the A* guess
+alone, and judged by the same independent clearance check. The tables are ``foci eval``'s.
+"""
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Callable, Sequence
+
+from ..config import FociConfig, parameter_specs
+from ..planner import Planner
+from .evaluation import SceneSetup, _git_commit, method_order, run_astar, run_foci, sample_queries
+
+__all__ = ["evaluate_scenes", "measures_available"]
+
+
+def measures_available() -> tuple[str, ...]:
+    """The values ``collision.measure`` accepts (empty if this build has no such parameter)."""
+    spec = parameter_specs().get("collision.measure")
+    return tuple(spec.choices) if spec is not None and spec.choices else ()
+
+
+def _setup(name: str, scene, cfg: FociConfig) -> SceneSetup:
+    t0 = time.perf_counter()
+    p = Planner(scene, cfg)
+    lo, hi = p.bounds
+    import numpy as np
+    return SceneSetup(name=name, foci=p, fixed=p, checker=p.checker,
+                      diagonal_m=float(np.linalg.norm(hi - lo)), setup_time_s=time.perf_counter() - t0)
+
+
+def evaluate_scenes(paths: Sequence[str], cfg: FociConfig, n: int, *, seed: int = 0,
+                    measures: Sequence[str] | None = None, astar: bool = True,
+                    log: Callable[[str], None] | None = None) -> tuple[list[dict], dict, dict]:
+    """Plan ``n`` sampled queries on each scene file, once per measure.
+
+    Args:
+        paths: scene files (PLY splats or point maps, loaded by :func:`foci_ros.maps.load_configured`).
+        cfg: the configuration (its ``collision.measure`` is the method ``foci``).
+        n: queries per scene (>= 1).
+        seed: sampling seed.
+        measures: measures to run (default: the configured one only).
+        astar: also judge the A* guess alone.
+        log: progress sink.
+
+    Returns:
+        ``(rows, setups by scene label (configured measure), meta)``.
+
+    Raises:
+        ValueError: bad arguments; RuntimeError: too few free queries in a scene.
+    """
+    from ..maps import load_configured
+
+    log = log or (lambda s: None)
+    if n < 1:
+        raise ValueError("--queries must be at least 1")
+    have = measures_available()
+    base = cfg.collision.measure if have else None
+    measures = list(dict.fromkeys(measures or ([base] if base else [None])))
+    for m in measures:
+        if m is not None and m not in have:
+            raise ValueError(f"unknown collision measure '{m}' (this build has: "
+                             f"{', '.join(have) or 'none'})")
+    t_all, load_start = time.perf_counter(), os.getloadavg()
+    rows: list[dict] = []
+    setups: dict[str, SceneSetup] = {}
+    for path in paths:
+        scene, _ = load_configured(cfg.scene, path)
+        label = Path(path).name
+        per = {}
+        for m in measures:
+            c = cfg if m is None or m == base else cfg.updated({"collision.measure": m})
+            per[m] = _setup(label, scene, c)
+        ref = per[measures[0]] if base not in per else per[base]
+        setups[label] = ref
+        queries = sample_queries(ref, n, seed, min_distance=ref.diagonal_m / 3.0)
+        log(f"{label}: {len(ref.foci.scene)} Gaussians, diagonal {ref.diagonal_m:.2f} m, "
+            f"{len(queries)} queries >= {ref.diagonal_m / 3:.2f} m apart; measures "
+            f"{', '.join(str(m) for m in measures)}")
+        for q in queries:
+            out = []
+            for m, st in per.items():
+                r = run_foci(st, q, "foci")
+                r["method"] = "foci" if m == base or m is None else f"foci_{m}"
+                r["measure"] = m
+                out.append(r)
+            if astar:
+                out.append(run_astar(ref, q))
+            rows.extend(out)
+            log(f"  q{q.index}: " + " | ".join(
+                f"{r['method']} {'ok' if r['success'] else r['code']} {r['solve_time_s']:.2f}s"
+                for r in out))
+    meta = {"wall_time_s": time.perf_counter() - t_all, "ompl": None, "ompl_error": "not run (--scene)",
+            "seed": seed, "measures": measures, "queries": n,
+            "setup_time_s": {k: v.setup_time_s for k, v in setups.items()},
+            "method_time_s": {m: float(sum(r["solve_time_s"] for r in rows if r["method"] == m))
+                              for m in method_order(rows)},
+            "load_average": {"start": list(load_start), "end": list(os.getloadavg())},
+            "cpu_count": os.cpu_count(), "git": _git_commit()}
+    return rows, setups, meta

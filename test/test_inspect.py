@@ -1,0 +1,86 @@
+"""foci inspect: statistics, ground, suggested transform and free poses (issue 10 item 1)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from foci_ros.check import ClearanceChecker
+from foci_ros.config import FociConfig
+from foci_ros.robot import anymal
+from foci_ros.splat import GaussianScene, save_ply
+from foci_ros.tools import inspect as ins
+from foci_ros.tools.capture import apply_transform
+
+REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+
+
+@pytest.fixture(scope="module")
+def corridor_ply(tmp_path_factory, builtin_scene):
+    p = tmp_path_factory.mktemp("ins") / "corridor.ply"
+    save_ply(builtin_scene("corridor").scene, p)
+    return p
+
+
+def test_inspect_a_map_frame_scene(corridor_ply, tmp_path, builtin_scene):
+    png, js = tmp_path / "c.png", tmp_path / "c.json"
+    assert ins.main([str(corridor_ply), "--plot", str(png), "--json", str(js)]) == 0
+    assert png.stat().st_size > 10_000
+    rep = json.loads(js.read_text())
+    sc = builtin_scene("corridor").scene
+    assert rep["n_gaussians"] == len(sc)
+    assert rep["ground"]["up_axis"] == "+z" and rep["ground"]["tilt_deg"] < 0.1
+    t = np.asarray(rep["suggested"]["scene.transform"]).reshape(4, 4)
+    np.testing.assert_allclose(t[:3, :3], np.eye(3), atol=1e-3)
+    assert abs(t[2, 3]) < 0.02
+    fp = rep["free_poses"]
+    assert 0 < fp["n_free_every_yaw"] <= fp["n_free_some_yaw"] < fp["n_grid"]
+    # the listed poses really are free by the independent check, and no pose inside the cross wall is
+    poses = np.asarray(fp["poses"])
+    mapped = apply_transform(sc, t, rep["suggested"]["scene.scale"])
+    chk = ClearanceChecker(mapped, anymal(), min_opacity=FociConfig().scene.min_opacity)
+    assert chk.check(poses).clearances.min() > -2e-3  # poses are rounded to 1 mm in the JSON
+    assert not np.any((np.abs(poses[:, 0]) < 0.1) & (np.abs(poses[:, 1]) > 0.6))
+
+
+def test_inspect_refuses_a_capture_without_ground(tmp_path, capsys):
+    rng = np.random.default_rng(0)
+    n = 3000
+    sc = GaussianScene(rng.normal(size=(n, 3)), np.full((n, 3), 0.02), np.tile([1.0, 0, 0, 0], (n, 1)),
+                       np.full(n, 0.9))
+    p = tmp_path / "blob.ply"
+    save_ply(sc, p)
+    js = tmp_path / "b.json"
+    assert ins.main([str(p), "--json", str(js)]) == 1
+    assert "no ground plane" in json.loads(js.read_text())["error"]
+    assert "no ground plane" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("extra, needle", [
+    (["--plot", "x.jpg"], ".png"),
+    (["--scale", "0"], "--scale"),
+    (["--scale", "1", "--scale-from", "0", "0", "0", "1", "0", "0", "1"], "not both"),
+])
+def test_cli_errors(corridor_ply, capsys, extra, needle):
+    assert ins.main([str(corridor_ply), *extra]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0]
+
+
+def test_missing_file(tmp_path, capsys):
+    assert ins.main([str(tmp_path / "none.ply")]) == 2
+    assert "none.ply" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (REAL / "garden.3dgs.ply").is_file(), reason="real data missing")
+def test_real_garden(tmp_path):
+    rep, usable = ins.inspect(str(REAL / "garden.3dgs.ply"), FociConfig(), scale=0.41,
+                              log=lambda s: None)
+    assert usable and rep["ground"]["up_axis"] == "-y" and rep["ground"]["up_auto"]
+    assert rep["n_gaussians"] == 70284
+    assert rep["opacity"]["p50"] == pytest.approx(0.24, abs=0.02)  # the README's median opacity
+    # at a metric scale (table top ~1.2 m across) the cropped capture holds no pose for ANYmal
+    assert rep["free_poses"]["n_free_some_yaw"] == 0

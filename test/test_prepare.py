@@ -1,0 +1,152 @@
+"""foci prepare: a raw capture -> map-frame PLY + parameter YAMLs (issue 10 item 2)."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from foci_ros.artifacts import add_artifacts
+from foci_ros.config import load_config
+from foci_ros.maps import load_configured
+from foci_ros.splat import GaussianScene, load_ply, save_ply
+from foci_ros.tools import prepare as prep
+from foci_ros.tools.capture import CaptureError
+
+REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+
+
+@pytest.fixture(scope="module")
+def corridor_capture(tmp_path_factory, builtin_scene):
+    """The corridor as a capture: y down, x0.2, tilted 3 degrees, with artifacts."""
+    art = add_artifacts(builtin_scene("corridor"), seed=1, tilt_deg=3.0, scale=0.2)
+    path = tmp_path_factory.mktemp("cap") / "corridor_capture.ply"
+    save_ply(art.file_scene, path)
+    return art, path
+
+
+def _to_file(art, p_map):
+    m = art.map_to_file
+    return m[:3, :3] @ np.asarray(p_map, float) + m[:3, 3]
+
+
+def test_recovers_rotated_scaled_tilted_scene(corridor_capture, tmp_path):
+    art, raw = corridor_capture
+    # scale from two file-frame points 6 m apart in the map (the room's long axis)
+    a, b = _to_file(art, [-3.0, 0.0, 0.0]), _to_file(art, [3.0, 0.0, 0.0])
+    rep = prep.prepare(str(raw), str(tmp_path / "out.ply"), level=True,
+                       scale_from=[*a, *b, 6.0], outliers="none", log=lambda s: None)
+    assert rep["ground"]["up_axis"] == "-y"
+    assert rep["levelled_deg"] == pytest.approx(3.0, abs=1.0)
+    # composite map -> file -> prepared map: a yaw rotation, unit scale, ground at z = 0
+    t = np.asarray(rep["transform"])
+    comp = rep["scale"] * t[:3, :3] @ art.map_to_file[:3, :3]
+    s = np.cbrt(np.linalg.det(comp))
+    assert s == pytest.approx(1.0, rel=0.01)
+    up = comp[:, 2] / s
+    assert math.degrees(math.acos(np.clip(up[2], -1, 1))) < 1.0
+    # the floor (clean-scene floor Gaussians sit 2 sigma_n, ~1 cm, below z = 0) lands at z ~ 0
+    out = load_ply(tmp_path / "out.ply")
+    p0 = rep["scale"] * (t[:3, :3] @ _to_file(art, [1.0, 1.0, 0.0])) + t[:3, 3]
+    assert abs(p0[2]) < 0.03
+    assert len(out) == rep["n_output"]
+
+
+def test_without_level_the_tilt_stays(corridor_capture, tmp_path):
+    art, raw = corridor_capture
+    rep = prep.prepare(str(raw), str(tmp_path / "o.ply"), scale=5.0, outliers="none",
+                       log=lambda s: None)
+    comp = rep["scale"] * np.asarray(rep["transform"])[:3, :3] @ art.map_to_file[:3, :3]
+    tilt = math.degrees(math.acos(np.clip(comp[2, 2] / np.cbrt(np.linalg.det(comp)), -1, 1)))
+    assert tilt == pytest.approx(3.0, abs=0.5)
+    assert rep["levelled_deg"] == 0.0
+
+
+def test_raw_yaml_reproduces_prepared_ply(corridor_capture, tmp_path):
+    _, raw = corridor_capture
+    out = tmp_path / "p.ply"
+    rep = prep.prepare(str(raw), str(out), level=True, scale=5.0, outliers="none",
+                       crop=[-100, -100, -1.0, 100, 100, 1.5], log=lambda s: None)
+    assert rep["steps"][0]["removed"] == int(np.sum(load_ply(raw).opacities < 0.1))
+    crop = next(s for s in rep["steps"] if s["step"] == "crop")
+    assert crop["removed"] > 0  # the wall tops above 1.5 m
+    prepared, _ = load_configured(load_config(rep["yaml"]).scene)
+    from_raw, _ = load_configured(load_config(rep["raw_yaml"]).scene)
+    assert len(prepared) == len(from_raw) == rep["n_output"]
+    np.testing.assert_allclose(from_raw.means, prepared.means, atol=2e-5)
+    np.testing.assert_allclose(from_raw.covariances, prepared.covariances, atol=1e-6)
+    text = Path(rep["yaml"]).read_text()
+    assert text.splitlines()[-1].strip() and "/**:" in text and "ros__parameters:" in text
+
+
+def test_outlier_step_removes_isolated_gaussians(corridor_capture, tmp_path):
+    _, raw = corridor_capture
+    rep = prep.prepare(str(raw), str(tmp_path / "s.ply"), scale=5.0, log=lambda s: None)
+    step = next(s for s in rep["steps"] if s["step"] == "outliers")
+    assert step["removed"] > 0 and step["left"] == rep["n_output"]
+
+
+def _blob(tmp_path, opacity: float, name: str) -> Path:
+    rng = np.random.default_rng(0)
+    n = 5000
+    q = np.tile([1.0, 0, 0, 0], (n, 1))
+    sc = GaussianScene(rng.normal(size=(n, 3)), np.full((n, 3), 0.02), q, np.full(n, opacity))
+    p = tmp_path / name
+    save_ply(sc, p)
+    return p
+
+
+def test_refuses_a_capture_without_ground(tmp_path, capsys):
+    src = _blob(tmp_path, 0.8, "blob.ply")
+    assert prep.main([str(src), str(tmp_path / "o.ply")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "refused" in err[0] and "no ground plane" in err[0]
+    assert not (tmp_path / "o.ply").exists() and not (tmp_path / "o.yaml").exists()
+
+
+def test_refuses_an_almost_all_faint_capture(tmp_path, capsys):
+    src = _blob(tmp_path, 0.05, "faint.ply")
+    assert prep.main([str(src), str(tmp_path / "o.ply")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "faint" in err[0]
+    with pytest.raises(CaptureError):
+        prep.prepare(str(src), str(tmp_path / "o.ply"), log=lambda s: None)
+
+
+@pytest.mark.parametrize("extra, needle", [
+    (["--scale", "2", "--scale-from", "0", "0", "0", "1", "0", "0", "1"], "not both"),
+    (["--scale", "-1"], "--scale"),
+    (["--crop", "0", "0", "0", "-1", "1", "1"], "--crop"),
+    (["--scale-from", "1", "1", "1", "1", "1", "1", "2"], "coincide"),
+    (["--scale-from", "0", "0", "0", "1", "0", "0", "0"], "positive"),
+    (["--neighbours", "0"], "--neighbours"),
+    (["--min-opacity", "2"], "--min-opacity"),
+])
+def test_cli_errors_are_one_line(corridor_capture, tmp_path, capsys, extra, needle):
+    _, raw = corridor_capture
+    assert prep.main([str(raw), str(tmp_path / "x.ply"), *extra]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0]
+    assert not (tmp_path / "x.ply").exists()
+
+
+def test_cli_file_errors(corridor_capture, tmp_path, capsys):
+    _, raw = corridor_capture
+    assert prep.main([str(tmp_path / "missing.ply"), str(tmp_path / "x.ply")]) == 2
+    assert prep.main([str(raw), str(tmp_path / "x.txt")]) == 2
+    assert prep.main([str(raw), str(raw)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3 and "x.txt" in err[1] and "overwrite" in err[2]
+    with pytest.raises(SystemExit):
+        prep.main([str(raw), str(tmp_path / "x.ply"), "--up", "up"])
+
+
+@pytest.mark.skipif(not (REAL / "garden.3dgs.ply").is_file(), reason="real data missing")
+def test_real_garden_is_y_down(tmp_path):
+    rep = prep.prepare(str(REAL / "garden.3dgs.ply"), str(tmp_path / "g.ply"), level=True,
+                       scale=0.41, log=lambda s: None)
+    assert rep["ground"]["up_axis"] == "-y"
+    g = load_ply(tmp_path / "g.ply")
+    # the plant on the table is above the ground in the prepared frame, the table feet at z ~ 0
+    assert np.percentile(g.means[:, 2], 99) > 0.5 and abs(np.percentile(g.means[:, 2], 1)) < 0.1
