@@ -48,6 +48,12 @@ class SceneConfig:
     default_sigma: float = param(0.05, "Std dev for point-only PLYs (x y z only), metres.", lo=1e-4, hi=10.0)
     max_gaussians: int = param(5_000_000, "Refuse PLYs with more vertices than this (read from the header).",
                                lo=1, hi=100_000_000)
+    knn: int = param(12, "Point-only maps (PLY x y z, PCD, .bin, .npy): each point's covariance from its k "
+                     "nearest neighbours (flat along surfaces); 0 = isotropic default_sigma.", lo=0, hi=200)
+    min_sigma: float = param(0.01, "Point-only maps with knn > 0: floor on every std dev, metres (map frame).",
+                             lo=1e-4, hi=10.0)
+    point_layout: str = param("kitti", "Record layout of a .bin point map: kitti = float32 x, y, z, intensity; "
+                              "scannet = float32 x, y, z, r, g, b.", choices=("kitti", "scannet"))
 
 
 @dataclass
