@@ -24,7 +24,7 @@ BUILD_STAMP := install/.stamp-foci_ros
 IFACE_WS := test_ws
 IFACE_STAMP := $(IFACE_WS)/install/.stamp
 IFACE_SOURCES := $(shell find test/interfaces -type f 2>/dev/null)
-DEBS := libusb-1.0-0 libgl1 libgomp1
+DEBS := libusb-1.0-0 libgl1 libgomp1 cmake g++
 
 # Private DDS domain for tests, demo and benchmarks (override: make test TEST_DOMAIN_ID=42).
 TEST_DOMAIN_ID ?= 77
@@ -77,6 +77,7 @@ $(BUILD_STAMP): $(VENV_STAMP) $(SOURCES)
 
 # (d) The test-only interfaces (cmake, g++ from Debian; generators from the venv).
 $(IFACE_STAMP): $(VENV_STAMP) $(IFACE_SOURCES)
+	$(PY) -m pip install -r test/interfaces/requirements.txt
 	rm -rf $(IFACE_WS)
 	test/interfaces/build.sh $(IFACE_WS)
 

@@ -20,6 +20,12 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
+  <!-- ComputePathToPose action (loaded lazily: without it only the topic interface runs) -->
+  <exec_depend>nav2_msgs</exec_depend>
+  <!-- launch/planner.launch.py (not on PyPI; present in every ROS 2 install) -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
 
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
