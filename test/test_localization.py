@@ -474,6 +474,29 @@ def test_cli_accepts(scan_files, tmp_path, capsys):
     assert np.array(doc["pose"]).shape == (4, 4) and np.array(doc["covariance"]).shape == (6, 6)
 
 
+def test_cli_reads_the_node_parameter_file(scan_files, tmp_path, capsys):
+    """``foci localize --config YAML`` reads the node's parameter file (config.load_config): its
+    localization.* values apply (a strict max_rmse rejects the scan), options override them."""
+    truth, _, files = scan_files
+    T = np.eye(4)
+    T[2, 3] = LIDAR_HEIGHT
+    yaml_file = tmp_path / "planner.yaml"
+    yaml_file.write_text("/**:\n  ros__parameters:\n    localization:\n      max_rmse: 0.02\n"
+                         f"      lidar_to_base: {T.reshape(-1).tolist()}\n    node:\n      base_frame: body\n")
+    args = ["corridor", str(files["corridor.pcd"]), "--init", *map(str, truth), "--config", str(yaml_file)]
+    assert localize_cli(args) == 1
+    assert "max_rmse 0.02" in capsys.readouterr().out
+    assert localize_cli(args + ["--max-rmse", "0.5"]) == 0       # the option overrides the file
+    assert "accepted" in capsys.readouterr().out
+    # the repository's own parameter file (what the node loads) works as it is
+    assert localize_cli(["corridor", str(files["corridor.pcd"]), "--init", *map(str, truth),
+                         "--lidar-height", str(LIDAR_HEIGHT), "--config", str(REPO / "config" / "planner.yaml")]) == 0
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("/**:\n  ros__parameters:\n    localization:\n      max_rmse: 7.0\n")
+    assert localize_cli(["corridor", str(files["corridor.pcd"]), "--config", str(bad)]) == 2
+    assert "localization.max_rmse" in capsys.readouterr().err
+
+
 def test_cli_scene_from_ply(scan_files, tmp_path, capsys):
     truth, _, files = scan_files
     ply = tmp_path / "corridor_splat.ply"
