@@ -10,12 +10,22 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from conftest import ros_domain_id
 from foci_ros.ros.demo import PlanClient, path_to_array, start_planner, stop_planner
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGE_FILES = ["package.xml", "setup.py", "setup.cfg", "resource", "foci_ros", "config"]
+
+
+@pytest.mark.slow
+def _nav2_msgs_available() -> bool:
+    try:
+        import nav2_msgs.action  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 @pytest.mark.slow
@@ -49,6 +59,11 @@ def test_colcon_build_run_goal_path_sigint(tmp_path):
         poses = path_to_array(msg)
         assert msg.header.frame_id == "map"
         assert np.linalg.norm(poses[-1, 1:3] - goal[:2]) < 0.1
+        if _nav2_msgs_available():  # make test sources the nav2_msgs stand-in (test_ws/)
+            assert client.wait_for_planner(30.0, action=True), log.read_text()
+            status, result = client.compute_path(np.array([2.5, -1.5, 0.55, 0.0]), 120.0)
+            assert result is not None and result.error_code == 0, log.read_text()
+            assert np.linalg.norm(path_to_array(result.path)[-1, 1:3] - [2.5, -1.5]) < 0.1
     finally:
         client.close()
         rc = stop_planner(proc)

@@ -2,9 +2,12 @@
 
 1. starts ``<prefix>/lib/foci_ros/planner --ros-args --params-file config/planner.yaml`` as a
    subprocess (the default scene: the corridor);
-2. from a second node (this process) publishes the scene's default goal on ``goal_pose``, as
-   RViz or a mission planner would;
-3. waits for ``plan`` (and ``plan_markers``), prints a one-screen summary, writes a top-down plot;
+2. from a second node (this process) sends the scene's default goal as Nav2's bt_navigator
+   would: a ``compute_path_to_pose`` action goal (nav2_msgs/action/ComputePathToPose), and prints
+   the result code; where nav2_msgs does not import it publishes the goal on ``goal_pose``
+   instead, as RViz would (and says so);
+3. waits for the result and ``plan`` (and ``plan_markers``), prints a one-screen summary, writes
+   a top-down plot;
 4. stops the planner with SIGINT and checks it exits with code 0.
 
 The process must run with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a private
@@ -105,6 +108,48 @@ class PlanClient:
         self._thread = threading.Thread(target=self.executor.spin, daemon=True)
         self._thread.start()
 
+    def action_client(self):
+        """An ActionClient for ``compute_path_to_pose``, or None where nav2_msgs does not import."""
+        if getattr(self, "_action", None) is None:
+            try:
+                from nav2_msgs.action import ComputePathToPose
+            except ImportError:
+                return None
+            from rclpy.action import ActionClient
+            self._action_type = ComputePathToPose
+            self._action = ActionClient(self.node, ComputePathToPose, "compute_path_to_pose")
+        return self._action
+
+    def compute_path(self, goal: np.ndarray, timeout: float = 120.0, frame: str = "map",
+                     planner_id: str = ""):
+        """Send a ComputePathToPose goal [x, y, z, yaw] (map frame) and wait for its result.
+
+        Returns ``(status, result)`` (action_msgs GoalStatus code, ComputePathToPose.Result);
+        ``(None, None)`` when the goal was rejected or nothing came within ``timeout`` seconds.
+        """
+        from .conversions import make_pose_stamped
+        client = self.action_client()
+        if client is None:
+            raise RuntimeError("nav2_msgs is not importable: no compute_path_to_pose client")
+        req = self._action_type.Goal()
+        req.goal = make_pose_stamped(float(goal[0]), float(goal[1]), float(goal[2]), float(goal[3]),
+                                     frame, self.node.get_clock().now().to_msg())
+        req.planner_id = planner_id
+        deadline = time.time() + timeout
+        fut = client.send_goal_async(req)
+        while not fut.done() and time.time() < deadline:
+            time.sleep(0.02)
+        handle = fut.result() if fut.done() else None
+        if handle is None or not handle.accepted:
+            return None, None
+        res_fut = handle.get_result_async()
+        while not res_fut.done() and time.time() < deadline:
+            time.sleep(0.02)
+        if not res_fut.done():
+            return None, None
+        res = res_fut.result()
+        return res.status, res.result
+
     def _on_path(self, msg) -> None:
         with self._cv:
             self.paths.append(msg)
@@ -113,13 +158,17 @@ class PlanClient:
     def _on_markers(self, msg) -> None:
         self.markers.append(msg)
 
-    def wait_for_planner(self, timeout: float) -> bool:
-        """Wait until the planner subscribes to ``goal_pose`` (it is up and matched)."""
+    def wait_for_planner(self, timeout: float, action: bool = False) -> bool:
+        """Wait until the planner subscribes to ``goal_pose`` (it is up and matched); with
+        ``action`` also until its ``compute_path_to_pose`` server is discovered."""
         deadline = time.time() + timeout
         while self.goal_pub.get_subscription_count() == 0:
             if time.time() > deadline:
                 return False
             time.sleep(0.1)
+        if action:
+            client = self.action_client()
+            return client is not None and client.wait_for_server(timeout_sec=max(0.1, deadline - time.time()))
         return True
 
     def send_goal(self, goal: np.ndarray, frame: str = "map") -> None:
@@ -183,20 +232,42 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.time()
     proc = start_planner(exe, params, log_path=log, setup_script=installed_setup_script())
     client = PlanClient()
+    use_action = client.action_client() is not None
     code = 1
     try:
-        if not client.wait_for_planner(60.0):
+        if not client.wait_for_planner(60.0, action=use_action):
             print("demo: the planner did not come up within 60 s; see the log")
             return 1
-        print(f"demo: planner up after {time.time() - t0:.1f} s; sending goal {np.round(goal, 3).tolist()} "
-              f"on goal_pose")
         t_goal = time.time()
-        client.send_goal(goal)
-        msg = client.wait_path(1, args.timeout)
-        if msg is None:
-            print(f"demo: no path within {args.timeout} s; see {log}")
-            return 1
+        if use_action:
+            from .nav2_action import ACTION_NAME
+            print(f"demo: planner up after {time.time() - t0:.1f} s; sending goal {np.round(goal, 3).tolist()} "
+                  f"as a {ACTION_NAME} action goal (nav2_msgs/action/ComputePathToPose)")
+            status, result = client.compute_path(goal, args.timeout)
+            if result is None:
+                print(f"demo: no action result within {args.timeout} s; see {log}")
+                return 1
+            from ..planner import RESULT_CODES
+            from action_msgs.msg import GoalStatus
+            names = {v: k for k, v in RESULT_CODES.items()}
+            states = {GoalStatus.STATUS_SUCCEEDED: "SUCCEEDED", GoalStatus.STATUS_ABORTED: "ABORTED",
+                      GoalStatus.STATUS_CANCELED: "CANCELED"}
+            print(f"demo: action result: error_code {result.error_code} "
+                  f"({names.get(result.error_code, '?')}), status {states.get(status, status)}, planning_time "
+                  f"{result.planning_time.sec + 1e-9 * result.planning_time.nanosec:.2f} s: {result.error_msg}")
+            if result.error_code != 0 or not result.path.poses:
+                return 1
+            msg = result.path
+        else:
+            print(f"demo: nav2_msgs not importable, so no compute_path_to_pose action here; sending goal "
+                  f"{np.round(goal, 3).tolist()} on goal_pose")
+            client.send_goal(goal)
+            msg = client.wait_path(1, args.timeout)
+            if msg is None:
+                print(f"demo: no path within {args.timeout} s; see {log}")
+                return 1
         latency = time.time() - t_goal
+        client.wait_path(1, 5.0)  # the same path on the latched plan topic (and plan_markers)
         poses = path_to_array(msg)
         time.sleep(0.3)
         guess = None
