@@ -248,11 +248,11 @@ def estimate_ground(means: np.ndarray, opacities: np.ndarray, *, up: str = "auto
 
 
 def frame_rotation(up: np.ndarray) -> np.ndarray:
-    """Rotation R (3, 3) with ``R @ up = e_z``; the map x axis is the file axis most perpendicular
-    to ``up`` (x first, then y, then z), projected onto the horizontal plane."""
+    """Rotation R (3, 3) with ``R @ up = e_z``; the map x axis is the file x axis projected onto the
+    horizontal plane (the file y axis where x is within 26 degrees of vertical)."""
     z = np.asarray(up, dtype=np.float64)
     z = z / np.linalg.norm(z)
-    e = np.eye(3)[int(np.argmin(np.abs(z) + np.array([0.0, 1e-9, 2e-9])))]
+    e = next(a for a in np.eye(3) if abs(a @ z) < 0.9)  # x unless x is (near) vertical, then y
     x = e - (e @ z) * z
     x /= np.linalg.norm(x)
     y = np.cross(z, x)

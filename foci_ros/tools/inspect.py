@@ -24,6 +24,8 @@ from .capture import AXES, CaptureError, apply_transform, estimate_ground, map_t
 
 __all__ = ["inspect", "free_poses", "plot_slab", "main"]
 
+#: A free pose needs a ground Gaussian within this distance (x, y), metres.
+GROUND_RADIUS_M = 0.5
 #: Yaws tried at every grid pose, rad.
 YAWS = tuple(math.radians(a) for a in (0.0, 45.0, 90.0, 135.0))
 
@@ -34,7 +36,9 @@ def _pct(values: np.ndarray, q=(5, 25, 50, 75, 95)) -> dict[str, float]:
 
 
 def free_poses(scene, cfg, spacing: float | None = None, max_poses: int = 40_000) -> dict:
-    """Free poses on a grid at the planning height (map frame).
+    """Free poses on a grid at the planning height (map frame): the body box clears every 2-sigma
+    ellipsoid (the independent check) and mapped ground lies under it (a Gaussian within 0.2 m of
+    z = 0 within :data:`GROUND_RADIUS_M`).
 
     Args:
         scene: GaussianScene in the map frame (metres, z up, ground at 0).
@@ -72,7 +76,18 @@ def free_poses(scene, cfg, spacing: float | None = None, max_poses: int = 40_000
     for j, yaw in enumerate(YAWS):
         poses = np.column_stack([xy, np.full(len(xy), h), np.full(len(xy), yaw)])
         clear[:, j] = checker.check(poses).clearances
-    return {"spacing": float(spacing), "xy": xy, "free": clear > checker.min_clearance,
+    # only poses over mapped ground count: a floor Gaussian (mean within +-0.2 m of z = 0) within
+    # GROUND_RADIUS_M (x, y); outside the walls of a room scan nothing is known, not free
+    from scipy.spatial import cKDTree
+    kept = scene.opacities >= cfg.scene.min_opacity
+    floor = scene.means[kept & (np.abs(scene.means[:, 2]) <= 0.2), :2].astype(np.float64)
+    if len(floor):
+        d, _ = cKDTree(floor).query(xy, k=1, distance_upper_bound=GROUND_RADIUS_M)
+        on_ground = np.isfinite(d)
+    else:
+        on_ground = np.zeros(len(xy), dtype=bool)
+    return {"spacing": float(spacing), "xy": xy, "free": (clear > checker.min_clearance) & on_ground[:, None],
+            "on_ground": on_ground,
             "clearance": clear.max(axis=1), "best_yaw": np.asarray(YAWS)[np.argmax(clear, axis=1)]}
 
 
@@ -138,9 +153,14 @@ def inspect(path: str, cfg, *, up: str = "auto", scale: float | None = None,
     Returns:
         (report, usable): the JSON-ready report and whether a ground plane was found.
     """
+    from ..maps import is_point_map, load_point_map
     from ..splat import load_ply
 
-    sc = load_ply(path)
+    if is_point_map(path):  # a point map: kNN Gaussians (scene.knn, scene.point_layout), file frame
+        file_cfg = cfg.updated({"scene.scale": 1.0, "scene.transform": np.eye(4).reshape(-1).tolist()})
+        sc = load_point_map(path, file_cfg.scene)
+    else:
+        sc = load_ply(path)
     n = len(sc)
     m = sc.means.astype(np.float64)
     smax, smin = sc.scales.max(axis=1), sc.scales.min(axis=1)
@@ -194,10 +214,13 @@ def inspect(path: str, cfg, *, up: str = "auto", scale: float | None = None,
                          "poses": [[round(float(x), 3), round(float(y), 3),
                                     round(float(cfg.robot.planning_height), 3), round(float(a), 4)]
                                    for (x, y), a in zip(fp["xy"][some][:2000], fp["best_yaw"][some][:2000])]}
+    log(f"  ground        {int(fp['on_ground'].sum())} of {len(fp['xy'])} grid poses have mapped ground "
+        f"within {GROUND_RADIUS_M:g} m")
     log(f"  free poses    {int(some.sum())} of {len(fp['xy'])} grid poses ({fp['spacing']:.2f} m "
         f"apart, z {cfg.robot.planning_height:g} m) free at some yaw, {int(every.sum())} at every yaw")
-    if some.any():
-        best = int(np.argmax(np.where(some, fp["clearance"], -np.inf)))
+    finite = some & np.isfinite(fp["clearance"])  # +inf: nothing within the check's search margin
+    if finite.any():
+        best = int(np.argmax(np.where(finite, fp["clearance"], -np.inf)))
         x, y = fp["xy"][best]
         log(f"  most clearance {fp['clearance'][best]:.2f} m at x {x:.2f} y {y:.2f} (yaw "
             f"{math.degrees(fp['best_yaw'][best]):.0f} deg)")
@@ -212,7 +235,8 @@ def build_parser() -> argparse.ArgumentParser:
     """Argument parser of ``foci inspect``."""
     p = argparse.ArgumentParser(prog="foci inspect", description=(
         "Statistics, up axis, ground plane, suggested transform and free poses of a 3DGS capture."))
-    p.add_argument("splat", help="3DGS PLY (raw or prepared)")
+    p.add_argument("splat", help="3DGS PLY (raw or prepared), or a point map (.ply x y z, .pcd, .bin, "
+                   ".npy; kNN Gaussians per scene.knn / scene.point_layout of --config)")
     p.add_argument("--plot", help="top-down PNG of the body-height slab with the free poses")
     p.add_argument("--json", help="write the report as JSON")
     p.add_argument("--up", default="auto", choices=("auto",) + AXES, help="file axis that points up")
