@@ -1,0 +1,372 @@
+"""The robot's own state (REP 105): odometry, the map -> odom correction, and the start of a plan.
+
+ROS-free (numpy only); :mod:`foci_ros.ros.robot_state` feeds it from messages.
+
+Frames (REP 105): ``map`` (the splat), ``odom`` (the robot's state estimator: continuous, drifts),
+``base`` (the robot). ``T_a_b`` is a (4, 4) float64 transform taking coordinates in ``b`` to ``a``
+(the pose of ``b`` in ``a``). Twists are body-frame (``base``) ``[vx, vy, vz, wx, wy, wz]``
+(m/s, rad/s), as ``nav_msgs/Odometry.twist`` carries them (in ``child_frame_id``).
+
+:class:`RobotState` answers :meth:`RobotState.state_at`: where the robot is in the map at time
+``t`` (seconds, the node's clock) and how fast it moves, from
+
+* ``odometry+localization``: ``T_map_odom`` (the correction, from the last accepted LiDAR scan)
+  composed with the odometry at ``t`` (interpolated in its history, or extrapolated from the
+  newest sample with its twist);
+* ``odometry+initialpose``: the same with the correction from an operator's pose estimate;
+* ``odometry``: with ``start_source = "odometry"`` and no correction: odom taken as map;
+* ``localization``: no odometry; the last localized pose, extrapolated with the velocity between
+  the last two localized poses;
+* ``initialpose``: no odometry, no localization: the operator's pose, standing;
+* ``fixed``: ``start_source = "fixed"``: the configured start pose, standing.
+
+A localization estimate expires ``max_age`` seconds after its scan; a scene change
+(:meth:`RobotState.invalidate`) drops the correction and the poses (odometry is the robot's and
+stays). Without a usable source, :meth:`RobotState.state_at` raises :class:`NoStateError` with the
+reason.
+"""
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+__all__ = ["NoStateError", "OdometrySample", "RobotState", "START_SOURCES", "integrate_twist",
+           "interpolate_pose", "pose_to_xyzyaw", "xyzyaw_to_pose", "twist_to_map_velocity", "inverse"]
+
+#: accepted values of ``start_source``
+START_SOURCES = ("auto", "odometry", "fixed")
+
+
+class NoStateError(RuntimeError):
+    """No usable robot state; the message says why (no odometry and no localization, expired,
+    invalidated by a scene change, ...)."""
+
+
+# ----------------------------------------------------------------------------- SE(3) helpers
+def xyzyaw_to_pose(xyzyaw: Sequence[float] | np.ndarray) -> np.ndarray:
+    """``[x, y, z, yaw]`` (metres, radians; roll = pitch = 0) -> (4, 4) float64 transform."""
+    x, y, z, yaw = (float(v) for v in np.asarray(xyzyaw, dtype=np.float64).reshape(4))
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0, x], [s, c, 0.0, y], [0.0, 0.0, 1.0, z], [0.0, 0.0, 0.0, 1.0]])
+
+
+def pose_to_xyzyaw(T: np.ndarray) -> np.ndarray:
+    """(4, 4) transform -> (4,) ``[x, y, z, yaw]``; yaw = heading of the x axis in the xy plane."""
+    T = np.asarray(T, dtype=np.float64)
+    return np.array([T[0, 3], T[1, 3], T[2, 3], math.atan2(T[1, 0], T[0, 0])])
+
+
+def inverse(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid (4, 4) transform."""
+    T = np.asarray(T, dtype=np.float64)
+    out = np.eye(4)
+    out[:3, :3] = T[:3, :3].T
+    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return out
+
+
+def _hat(w: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def _so3_exp(w: np.ndarray) -> np.ndarray:
+    th = float(np.linalg.norm(w))
+    K = _hat(w)
+    if th < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + math.sin(th) / th * K + (1.0 - math.cos(th)) / th ** 2 * (K @ K)
+
+
+def _so3_log(R: np.ndarray) -> np.ndarray:
+    c = float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))
+    th = math.acos(c)
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if th < 1e-9:
+        return 0.5 * v
+    if math.pi - th < 1e-6:  # near pi: axis from the symmetric part
+        A = (R + np.eye(3)) / 2.0
+        axis = A[:, int(np.argmax(np.diag(A)))]
+        return th * axis / np.linalg.norm(axis)
+    return th / (2.0 * math.sin(th)) * v
+
+
+def integrate_twist(T: np.ndarray, twist: Sequence[float] | np.ndarray, dt: float) -> np.ndarray:
+    """Pose after moving with a constant body-frame twist for ``dt`` seconds.
+
+    Args:
+        T: (4, 4) start pose ``T_frame_base``.
+        twist: (6,) ``[vx, vy, vz, wx, wy, wz]`` in the base frame (m/s, rad/s).
+        dt: seconds (may be negative: back in time).
+
+    Returns:
+        (4, 4) ``T @ exp(dt * twist^)`` -- the exact SE(3) exponential, so a constant forward
+        speed with a yaw rate moves along a circular arc.
+    """
+    xi = np.asarray(twist, dtype=np.float64).reshape(6) * float(dt)
+    v, w = xi[:3], xi[3:]
+    th = float(np.linalg.norm(w))
+    K = _hat(w)
+    if th < 1e-9:
+        V = np.eye(3) + 0.5 * K
+    else:
+        V = (np.eye(3) + (1.0 - math.cos(th)) / th ** 2 * K
+             + (th - math.sin(th)) / th ** 3 * (K @ K))
+    E = np.eye(4)
+    E[:3, :3] = _so3_exp(w)
+    E[:3, 3] = V @ v
+    return np.asarray(T, dtype=np.float64) @ E
+
+
+def interpolate_pose(T0: np.ndarray, T1: np.ndarray, s: float) -> np.ndarray:
+    """Pose a fraction ``s`` in [0, 1] of the way from ``T0`` to ``T1`` (rotation by slerp, i.e.
+    along the geodesic; translation linearly)."""
+    R0, R1 = T0[:3, :3], T1[:3, :3]
+    out = np.eye(4)
+    out[:3, :3] = R0 @ _so3_exp(s * _so3_log(R0.T @ R1))
+    out[:3, 3] = (1.0 - s) * T0[:3, 3] + s * T1[:3, 3]
+    return out
+
+
+def twist_to_map_velocity(T_map_base: np.ndarray, twist: Sequence[float] | np.ndarray) -> np.ndarray:
+    """Body twist -> the planner's (4,) ``[vx, vy, vz, yaw_rate]`` in the map frame (m/s, rad/s).
+
+    The linear velocity is rotated into the map frame; the yaw rate is the map-z component of the
+    angular velocity.
+    """
+    tw = np.asarray(twist, dtype=np.float64).reshape(6)
+    R = np.asarray(T_map_base, dtype=np.float64)[:3, :3]
+    v = R @ tw[:3]
+    w = R @ tw[3:]
+    return np.array([v[0], v[1], v[2], w[2]])
+
+
+def _check_pose(T: np.ndarray, what: str) -> np.ndarray:
+    a = np.asarray(T, dtype=np.float64)
+    if a.shape == (4,):
+        a = xyzyaw_to_pose(a)
+    if a.shape != (4, 4) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{what}: expected a finite (4, 4) transform or [x, y, z, yaw]")
+    if not np.allclose(a[:3, :3] @ a[:3, :3].T, np.eye(3), atol=1e-4) or not np.allclose(a[3], [0, 0, 0, 1]):
+        raise ValueError(f"{what}: not a rigid transform")
+    return a
+
+
+# ----------------------------------------------------------------------------- state
+@dataclass(frozen=True)
+class OdometrySample:
+    """One odometry message: ``T_odom_base`` (4, 4) at ``stamp`` (seconds) with its body twist
+    (6,) ``[vx, vy, vz, wx, wy, wz]`` (m/s, rad/s, base frame)."""
+    stamp: float
+    pose: np.ndarray
+    twist: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Stamped:
+    stamp: float
+    pose: np.ndarray     # (4, 4)
+    source: str
+
+
+class RobotState:
+    """Odometry history, the ``map -> odom`` correction and the localized / operator poses.
+
+    Args:
+        max_age: a localization estimate (correction or pose) expires this many seconds after its
+            scan (``localization.max_age``).
+        odom_timeout: odometry older than this (newest sample vs the query time) is not used, s.
+        start_source: ``"auto"`` (odometry with a correction, else localization, else the
+            operator's pose, else :class:`NoStateError`), ``"odometry"`` (as auto, but odometry
+            without a correction is taken as map-frame), ``"fixed"`` (always ``fixed_start``).
+        fixed_start: (4,) ``[x, y, z, yaw]`` map frame, for ``start_source = "fixed"``.
+        history_s: seconds of odometry kept for lookups at past stamps (scan times).
+
+    Not thread-safe by itself: the ROS wrapper serialises calls.
+    """
+
+    def __init__(self, max_age: float = 5.0, odom_timeout: float = 1.0, start_source: str = "auto",
+                 fixed_start: Sequence[float] | None = None, history_s: float = 10.0) -> None:
+        if start_source not in START_SOURCES:
+            raise ValueError(f"start_source must be one of {START_SOURCES}, got {start_source!r}")
+        if not (max_age > 0 and odom_timeout > 0 and history_s > 0):
+            raise ValueError("max_age, odom_timeout and history_s must be > 0")
+        self.max_age = float(max_age)
+        self.odom_timeout = float(odom_timeout)
+        self.start_source = start_source
+        self.fixed_start = (np.asarray(fixed_start, dtype=np.float64).reshape(4) if fixed_start is not None
+                            else np.zeros(4))
+        self.history_s = float(history_s)
+        self._odom: list[OdometrySample] = []
+        self._correction: _Stamped | None = None       # T_map_odom
+        self._localized: list[_Stamped] = []            # last two T_map_base from scans (no odometry)
+        self._manual: _Stamped | None = None            # operator pose without odometry
+        self._invalid_reason = ""
+
+    # ---------------------------------------------------------------- inputs
+    def add_odometry(self, stamp: float, T_odom_base: np.ndarray, twist: Sequence[float] | np.ndarray) -> None:
+        """Record one odometry sample. Out-of-order samples are inserted in place; samples older
+        than ``history_s`` before the newest are dropped. Raises ValueError on bad input."""
+        T = _check_pose(T_odom_base, "odometry pose")
+        tw = np.asarray(twist, dtype=np.float64).reshape(-1)
+        if tw.shape != (6,) or not np.all(np.isfinite(tw)) or not math.isfinite(stamp):
+            raise ValueError("odometry twist must be 6 finite numbers and the stamp finite")
+        s = OdometrySample(float(stamp), T, tw)
+        stamps = [o.stamp for o in self._odom]
+        i = bisect.bisect_right(stamps, s.stamp)
+        if i > 0 and stamps[i - 1] == s.stamp:
+            self._odom[i - 1] = s
+        else:
+            self._odom.insert(i, s)
+        newest = self._odom[-1].stamp
+        while self._odom and self._odom[0].stamp < newest - self.history_s:
+            self._odom.pop(0)
+
+    @property
+    def has_odometry(self) -> bool:
+        """Whether any odometry sample was received."""
+        return bool(self._odom)
+
+    def odometry_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(T_odom_base (4, 4), body twist (6,))`` at time ``t``.
+
+        Inside the history: interpolated between the two samples around ``t`` (twist of the
+        earlier). After the newest sample: extrapolated with its twist, if the newest is at most
+        ``odom_timeout`` old. Before the oldest: extrapolated back from it (within
+        ``odom_timeout``). Raises :class:`NoStateError` otherwise.
+        """
+        if not self._odom:
+            raise NoStateError("no odometry received on 'odom'")
+        stamps = [o.stamp for o in self._odom]
+        i = bisect.bisect_right(stamps, t)
+        if i == len(stamps):
+            last = self._odom[-1]
+            age = t - last.stamp
+            if age > self.odom_timeout:
+                raise NoStateError(f"odometry is {age:.2f} s old (> node.odom_timeout {self.odom_timeout} s)")
+            return integrate_twist(last.pose, last.twist, age), last.twist.copy()
+        if i == 0:
+            first = self._odom[0]
+            if first.stamp - t > self.odom_timeout:
+                raise NoStateError(f"no odometry as old as t = {t:.3f} s (oldest {first.stamp:.3f} s)")
+            return integrate_twist(first.pose, first.twist, t - first.stamp), first.twist.copy()
+        a, b = self._odom[i - 1], self._odom[i]
+        s = (t - a.stamp) / (b.stamp - a.stamp)
+        return interpolate_pose(a.pose, b.pose, s), a.twist.copy()
+
+    def set_correction(self, stamp: float, T_map_odom: np.ndarray, source: str = "localization") -> None:
+        """A new ``T_map_odom`` at ``stamp`` (``source``: ``"localization"`` -- expires after
+        ``max_age`` -- or ``"initialpose"``). Clears a previous invalidation."""
+        self._correction = _Stamped(float(stamp), _check_pose(T_map_odom, "map->odom"), source)
+        self._invalid_reason = ""
+
+    def set_localized(self, stamp: float, T_map_base: np.ndarray) -> None:
+        """A localized map pose at ``stamp`` without robot odometry (the localizer's own
+        prediction); the last two give the velocity used for extrapolation."""
+        s = _Stamped(float(stamp), _check_pose(T_map_base, "localized pose"), "localization")
+        self._localized = [p for p in self._localized if p.stamp < s.stamp][-1:] + [s]
+        self._invalid_reason = ""
+
+    def set_operator_pose(self, stamp: float, T_map_base: np.ndarray) -> None:
+        """An operator's pose estimate (``initialpose``) at ``stamp``. With odometry it becomes
+        the correction (``T_map_base @ inv(T_odom_base(stamp))``); without, the start pose."""
+        T = _check_pose(T_map_base, "initialpose")
+        self._localized = []
+        try:
+            odom, _ = self.odometry_at(stamp)
+        except NoStateError:
+            self._manual = _Stamped(float(stamp), T, "initialpose")
+            self._correction = None
+        else:
+            self._manual = None
+            self._correction = _Stamped(float(stamp), T @ inverse(odom), "initialpose")
+        self._invalid_reason = ""
+
+    def invalidate(self, reason: str) -> None:
+        """Drop the correction, the localized and the operator's pose (e.g. the scene changed);
+        odometry stays. Later :meth:`state_at` calls say ``reason`` until a new estimate."""
+        self._correction = None
+        self._localized = []
+        self._manual = None
+        self._invalid_reason = reason
+
+    # ---------------------------------------------------------------- queries
+    @property
+    def correction(self) -> tuple[float, np.ndarray, str] | None:
+        """``(stamp, T_map_odom (4, 4), source)`` or None."""
+        c = self._correction
+        return None if c is None else (c.stamp, c.pose.copy(), c.source)
+
+    def estimate_age(self, t: float) -> float | None:
+        """Seconds since the newest localization / operator estimate at ``t`` (None: none)."""
+        stamps = [p.stamp for p in self._localized]
+        for x in (self._correction, self._manual):
+            if x is not None:
+                stamps.append(x.stamp)
+        return (t - max(stamps)) if stamps else None
+
+    def state_at(self, t: float) -> tuple[np.ndarray, np.ndarray, str]:
+        """Where the robot is at time ``t`` and how it moves.
+
+        Args:
+            t: seconds on the node's clock (e.g. the time the plan will be published).
+
+        Returns:
+            ``(pose (4,) [x, y, z, yaw] map frame (metres, rad), velocity (4,) [vx, vy, vz,
+            yaw_rate] map frame (m/s, rad/s), source)``; ``source`` is one of the names in the
+            module docstring.
+
+        Raises:
+            NoStateError: no usable source, with the reason.
+        """
+        if self.start_source == "fixed":
+            return self.fixed_start.copy(), np.zeros(4), "fixed"
+        odom_err = ""
+        corr = self._correction
+        if corr is not None and corr.source == "localization" and t - corr.stamp > self.max_age:
+            expired = (f"the localization estimate is {t - corr.stamp:.1f} s old "
+                       f"(> localization.max_age {self.max_age} s)")
+            corr = None
+        else:
+            expired = ""
+        if self._odom:
+            try:
+                T_odom_base, twist = self.odometry_at(t)
+            except NoStateError as exc:
+                odom_err = str(exc)
+            else:
+                if corr is not None:
+                    T = corr.pose @ T_odom_base
+                    return pose_to_xyzyaw(T), twist_to_map_velocity(T, twist), f"odometry+{corr.source}"
+                if self.start_source == "odometry":
+                    return (pose_to_xyzyaw(T_odom_base), twist_to_map_velocity(T_odom_base, twist),
+                            "odometry")
+        if self._localized:
+            last = self._localized[-1]
+            age = t - last.stamp
+            if age <= self.max_age:
+                vel = np.zeros(4)
+                pose = pose_to_xyzyaw(last.pose)
+                if len(self._localized) == 2:
+                    prev = self._localized[0]
+                    dt = last.stamp - prev.stamp
+                    if 0 < dt <= self.max_age:
+                        p0 = pose_to_xyzyaw(prev.pose)
+                        vel = (pose - p0) / dt
+                        vel[3] = math.remainder(pose[3] - p0[3], 2 * math.pi) / dt
+                pose = pose + vel * age
+                pose[3] = math.remainder(pose[3], 2 * math.pi)
+                return pose, vel, "localization"
+            expired = expired or (f"the localization estimate is {age:.1f} s old "
+                                  f"(> localization.max_age {self.max_age} s)")
+        if self._manual is not None:
+            return pose_to_xyzyaw(self._manual.pose), np.zeros(4), "initialpose"
+        reasons = [r for r in (self._invalid_reason, expired, odom_err) if r]
+        if not reasons:
+            reasons = ["no odometry on 'odom' and no localization (no accepted scan, no initialpose)"
+                       if not self._odom else
+                       "odometry but no map->odom correction yet (no accepted scan, no initialpose)"]
+        raise NoStateError("no robot state: " + "; ".join(reasons))
