@@ -50,6 +50,8 @@
       # Maximum horizontal acceleration, m/s^2. [0.001, 100.0]
       max_acceleration: 1.0
       # Maximum |yaw rate|, rad/s. [0.001, 100.0]
+      # Replans drop the passed control points this many at a time (the start may lie in the first this-many segments): a new NLP shape, i.e. a solver build, every this many segments. [1, 50]
+      replan_shift_segments: 4
       max_yaw_rate: 1.0
       # Maximum |yaw acceleration|, rad/s^2. [0.001, 1000.0]
       max_yaw_acceleration: 2.0
@@ -146,6 +148,18 @@
       # Gauss-Newton map ICP stops once a step is below this, in metres and radians (the linear tail then leaves < 1 mm). [1e-08, 0.1]
       icp_convergence: 0.001
       # Gate correspondence distance as a multiple of voxel_size: a scan point is an inlier when its nearest map point is within gate_distance * voxel_size (independent of the sensor's noise level). [0.5, 20.0]
+      # Receding-horizon replanning while a goal is active, Hz; 0 = off (plan once per goal). [0.0, 100.0]
+      replan_rate: 0.0
+      # Wall-clock budget of one replan's IPOPT solve, seconds (a replan over budget is not published; the current trajectory stays). [0.01, 60.0]
+      replan_time_budget: 0.5
+      # IPOPT iterations of one warm-started replan (real-time iterations: the iterate is judged by the independent check like any other). [1, 10000]
+      replan_max_iter: 15
+      # Replans re-optimise the control points of the next this many seconds; later ones stay exactly as they were (0 = the whole remaining trajectory). [0.0, 3600.0]
+      replan_horizon: 6.0
+      # Replans start from the executing trajectory's state at the switch time while the measured pose is within this distance of it; farther, a full plan from the measured pose replaces it, metres. [0.0, 100.0]
+      replan_max_drift: 0.25
+      # A replan is published only if its position at the switch time is within this of the executing trajectory's (metres; velocity: 10x this in m/s, yaw: this in rad). [1e-06, 1.0]
+      replan_continuity_tolerance: 0.01
       gate_distance: 2.0
       # Gate: inlier fraction of the scan (at the gate distance) must be >= this. [0.0, 1.0]
       min_fitness: 0.5

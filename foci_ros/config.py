@@ -76,6 +76,9 @@ class TrajectoryConfig:
                                   lo=0.01, hi=10.0)
     min_samples: int = param(40, "Lower bound on K when samples = 0.", lo=2, hi=5000)
     speed_ratio: float = param(0.7, "Duration = guess length / (speed_ratio * max_velocity).", lo=0.05, hi=1.0)
+    replan_shift_segments: int = param(4, "Replans drop the passed control points this many at a time (the "
+                                       "start may lie in the first this-many segments): a new NLP shape, "
+                                       "i.e. a solver build, every this many segments.", lo=1, hi=50)
 
 
 @dataclass
@@ -194,6 +197,24 @@ class LocalizationConfig:
     max_correspondence: float = param(0.5, "ICP correspondence distance (also defines inliers), metres.",
                                       lo=0.01, hi=10.0)
     max_iterations: int = param(30, "Maximum ICP iterations (per stage).", lo=1, hi=1000)
+    replan_rate: float = param(0.0, "Receding-horizon replanning while a goal is active, Hz; 0 = off (plan "
+                               "once per goal).", lo=0.0, hi=100.0)
+    replan_time_budget: float = param(0.5, "Wall-clock budget of one replan's IPOPT solve, seconds (a replan "
+                                      "over budget is not published; the current trajectory stays).",
+                                      lo=0.01, hi=60.0)
+    replan_max_iter: int = param(15, "IPOPT iterations of one warm-started replan (real-time iterations: "
+                                 "the iterate is judged by the independent check like any other).",
+                                 lo=1, hi=10000)
+    replan_horizon: float = param(6.0, "Replans re-optimise the control points of the next this many "
+                                  "seconds; later ones stay exactly as they were (0 = the whole remaining "
+                                  "trajectory).", lo=0.0, hi=3600.0)
+    replan_max_drift: float = param(0.25, "Replans start from the executing trajectory's state at the switch "
+                                    "time while the measured pose is within this distance of it; farther, "
+                                    "a full plan from the measured pose replaces it, metres.", lo=0.0, hi=100.0)
+    replan_continuity_tolerance: float = param(0.01, "A replan is published only if its position at the "
+                                               "switch time is within this of the executing trajectory's "
+                                               "(metres; velocity: 10x this in m/s, yaw: this in rad).",
+                                               lo=1e-6, hi=1.0)
     icp_convergence: float = param(1e-3, "Gauss-Newton map ICP stops once a step is below this, in metres "
                                    "and radians (the linear tail then leaves < 1 mm).", lo=1e-8, hi=0.1)
     gate_distance: float = param(2.0, "Gate correspondence distance as a multiple of voxel_size: a scan point "

@@ -4,7 +4,7 @@ Decision variables: control points ``Q: (H, 4)`` of a uniform cubic B-spline ove
 (x, y, z, yaw), map frame, metres / rad. With ``X = PHI Q`` the K collision samples::
 
     min  w_c * overlap(X) + w_j * sum_k |jerk_k|^2 + w_g * |x_K - x_goal|^2
-    s.t. x(s0) = x_start, m x'(s0) = v_start              (start state; s0 in [0, 1): replans)
+    s.t. x(s0) = x_start, m x'(s0) = v_start              (start state; s0 in [0, B): replans)
          [m^2 x''(s0) = a_start]                          (replans: acceleration continuity)
          x'(H - 3) = 0, x''(H - 3) = 0                    (end at rest, exact on the spline)
          z control points = h                             (legged robots: bounds, exact for all s)
@@ -90,10 +90,13 @@ class ProblemShape:
     start_accel: bool = False
     #: IPOPT warm-start options (initial multipliers given)
     warm: bool = False
+    #: B: the start progress s0 may lie anywhere in [0, B) (replans drop passed control points
+    #: only B at a time, so a new NLP shape, i.e. a solver build, is needed every B segments)
+    start_segments: int = 1
 
     def key(self) -> tuple:
         return (self.n_control, self.n_samples, self.legged, self.freeze_yaw, self.start_accel,
-                self.warm)
+                self.warm, self.start_segments)
 
 
 @dataclass
@@ -124,24 +127,37 @@ def shift_multipliers(lam_g: np.ndarray, lam_x: np.ndarray, old: ConstraintLayou
     """
     if drop < 0 or old.per_segment != new.per_segment or old.n_segments - drop != new.n_segments:
         return None
-    head = np.zeros(new.head)
-    n = min(old.head, new.head)
-    head[:n] = lam_g[:n]
+    # the head (start / end / goal rows) only carries over when it has the same rows; otherwise
+    # its equality multipliers start at zero
+    head = np.asarray(lam_g[:new.head]).copy() if old.head == new.head else np.zeros(new.head)
     segs = lam_g[old.head + drop * old.per_segment: old.size]
     return np.concatenate([head, segs]), np.asarray(lam_x)[drop:].copy()
 
 
-def _start_rows(s0, derivative: int):
-    """Weights of q_0..q_3 for the n-th progress derivative at progress s0 in [0, 1] (segment 0);
-    ``s0`` may be a CasADi symbol. Returns a list of 4 expressions."""
+def _start_rows(s0, derivative: int, n_segments: int = 1):
+    """Weights of q_0 .. q_{B+2} for the n-th progress derivative at progress ``s0`` in
+    ``[0, B)`` (B = ``n_segments``: the start may lie in any of the first B segments).
+
+    ``s0`` may be a CasADi symbol (then the weights are piecewise polynomials built with
+    ``if_else``). Returns a list of B + 3 expressions.
+    """
     import math
-    mono = []
-    for p in range(4):
-        if p < derivative:
-            mono.append(0.0)
-        else:
-            mono.append(math.factorial(p) / math.factorial(p - derivative) * s0 ** (p - derivative))
-    return [sum(mono[p] * spline.BSPLINE_BASIS[p, c] for p in range(4)) for c in range(4)]
+
+    import casadi as ca
+
+    def local(t):
+        mono = [0.0 if p < derivative else
+                math.factorial(p) / math.factorial(p - derivative) * t ** (p - derivative) for p in range(4)]
+        return [sum(mono[p] * spline.BSPLINE_BASIS[p, c] for p in range(4)) for c in range(4)]
+
+    if n_segments == 1:
+        return local(s0)
+    rows = [0.0] * (n_segments + 3)
+    for i in range(n_segments):
+        inside = ca.logic_and(s0 >= i, s0 < i + 1) if i < n_segments - 1 else s0 >= i
+        for c, w in enumerate(local(s0 - i)):
+            rows[i + c] = rows[i + c] + ca.if_else(inside, w, 0.0)
+    return rows
 
 
 class TrajectoryOptimizer:
@@ -201,16 +217,17 @@ class TrajectoryOptimizer:
 
         pos_dims = [0, 1] if shape.legged else [0, 1, 2]
         free = pos_dims + ([] if shape.freeze_yaw else [3])
-        q4 = q[0:4, :]
-        r0, r1 = _start_rows(s0, 0), _start_rows(s0, 1)
-        pos0 = sum(r0[c] * q4[c, :] for c in range(4)).T
-        vel0 = sum(r1[c] * q4[c, :] for c in range(4)).T * m
-        add(pos0[free] - x_start[free], 0.0, 0.0)
-        add(vel0[free] - v_start[free], 0.0, 0.0)
+        nb = shape.start_segments
+        qb = q[0:nb + 3, :]
+
+        def at_start(derivative):
+            rows = _start_rows(s0, derivative, nb)
+            return sum(rows[c] * qb[c, :] for c in range(nb + 3)).T
+
+        add(at_start(0)[free] - x_start[free], 0.0, 0.0)
+        add(at_start(1)[free] * m - v_start[free], 0.0, 0.0)
         if shape.start_accel:
-            r2 = _start_rows(s0, 2)
-            acc0 = sum(r2[c] * q4[c, :] for c in range(4)).T * m ** 2
-            add(acc0[free] - a_start[free], 0.0, 0.0)
+            add(at_start(2)[free] * m ** 2 - a_start[free], 0.0, 0.0)
         # at rest at the end: x'(H-3) = x''(H-3) = 0 on the spline itself (q_{H-3} = q_{H-2} = q_{H-1})
         add(ca.mtimes(ca.DM(e1[None, :]), q)[:, free].T, 0.0, 0.0)
         add(ca.mtimes(ca.DM(e2[None, :]), q)[:, free].T, 0.0, 0.0)
@@ -257,7 +274,8 @@ class TrajectoryOptimizer:
         w_c, w_j, w_g = p[17], p[18], p[19]
         objective = w_c * collision + w_j * jerk_cost + w_g * goal_cost
         opts = {
-            "ipopt.max_iter": ip.max_iter, "ipopt.tol": ip.tol,
+            "ipopt.max_iter": cfg.planning.replan_max_iter if shape.warm else ip.max_iter,
+            "ipopt.tol": ip.tol,
             "ipopt.acceptable_tol": ip.acceptable_tol, "ipopt.acceptable_iter": ip.acceptable_iter,
             "ipopt.constr_viol_tol": ip.constr_viol_tol,
             "ipopt.acceptable_constr_viol_tol": ip.acceptable_constr_viol_tol,
@@ -308,9 +326,9 @@ class TrajectoryOptimizer:
     def solve(self, initial: np.ndarray, start: np.ndarray, goal: np.ndarray,
               duration: float | None = None, *, n_samples: int,
               start_velocity: np.ndarray | None = None, start_acceleration: np.ndarray | None = None,
-              time_scale: float | None = None, start_progress: float = 0.0,
+              time_scale: float | None = None, start_progress: float = 0.0, start_segments: int = 1,
               lam_g0: np.ndarray | None = None, lam_x0: np.ndarray | None = None,
-              collision_weight: float | None = None, legged: bool | None = None,
+              fixed_from: int | None = None, collision_weight: float | None = None, legged: bool | None = None,
               freeze_yaw: bool | None = None, height: float | None = None) -> SolveResult:
         """Optimise the control points from an initial guess (or a warm start).
 
@@ -327,9 +345,14 @@ class TrajectoryOptimizer:
             start_acceleration: (4,) m/s^2, rad/s^2; None leaves it free, a value constrains it
                 (replans: C2 continuity with the executing trajectory).
             time_scale: m = ds/dt, 1/s (replans keep the executing trajectory's).
-            start_progress: s0 in [0, 1): the trajectory starts inside the first segment.
+            start_progress: s0 in [0, start_segments): where the trajectory starts; control
+                points of segments wholly before s0 are held fixed (they are behind the robot).
+            start_segments: B, see :class:`ProblemShape`.
             lam_g0 / lam_x0: initial multipliers ((G,) and (H, 4)); given, the warm-start solver
-                (IPOPT warm_start_init_point) is used.
+                (IPOPT warm_start_init_point, at most ``planning.replan_max_iter`` iterations) is
+                used.
+            fixed_from: control points from this index on are held at their initial values (a
+                receding-horizon window: the tail stays exactly as it was).
             collision_weight: overrides ``weights.collision`` (the retry escalates it).
             legged / freeze_yaw / height: override the config.
         """
@@ -339,11 +362,13 @@ class TrajectoryOptimizer:
         height = cfg.robot.planning_height if height is None else height
         initial = np.asarray(initial, dtype=np.float64).copy()
         n_control = initial.shape[0]
-        if not 0.0 <= start_progress < 1.0:
-            raise ValueError(f"start_progress must lie in [0, 1), got {start_progress}")
+        if not 0.0 <= start_progress < start_segments or start_segments > n_control - 3:
+            raise ValueError(f"start_progress must lie in [0, {start_segments}) and start_segments "
+                             f"<= H - 3, got {start_progress}, {start_segments}")
         warm = lam_g0 is not None
         shape = ProblemShape(n_control, n_samples, legged, freeze_yaw,
-                             start_accel=start_acceleration is not None, warm=warm)
+                             start_accel=start_acceleration is not None, warm=warm,
+                             start_segments=start_segments)
         solver, _, terms, lbg, ubg, layout = self.solver_for(shape)
         if time_scale is None:
             if duration is None or duration <= 0:
@@ -364,6 +389,10 @@ class TrajectoryOptimizer:
         if freeze_yaw:
             lbx[:, 3] = ubx[:, 3] = start[3]
             initial[:, 3] = start[3]
+        passed = int(np.floor(start_progress))  # q_0 .. q_{passed-1} only shape passed segments
+        lbx[:passed] = ubx[:passed] = initial[:passed]
+        if fixed_from is not None and fixed_from < n_control:
+            lbx[fixed_from:] = ubx[fixed_from:] = initial[fixed_from:]
         vec = lambda a: a.ravel(order="F")  # noqa: E731 - CasADi's column-major vec
         kw = {}
         if warm:

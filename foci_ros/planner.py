@@ -118,6 +118,8 @@ class Planner:
         self._cancel = threading.Event()
         #: per attempt of the last plan: (H, K, collision weight, IPOPT status, iterations, verdict)
         self.attempt_log: list[tuple] = []
+        #: the last attempt's solve of the last plan (multipliers for warm-started replans)
+        self.last_solve: SolveResult | None = None
         self.robot = robot or load_robot(cfg.robot.model_file)
         t0 = time.perf_counter()
         keep = scene.opacities >= cfg.scene.min_opacity
@@ -303,6 +305,7 @@ class Planner:
         """
         self._cancel.clear()
         self.attempt_log = []
+        self.last_solve = None
         t_total = time.perf_counter()
         cfg = self.config
         start = np.asarray(start, dtype=np.float64).reshape(-1)
@@ -395,6 +398,7 @@ class Planner:
             total_evals += sol.cost_evaluations
             solve_time += sol.solve_time_s
             eval_time += sol.eval_time_s
+            self.last_solve = sol
             result = self._evaluate(sol, start, goal, duration, v0)
             self.attempt_log.append((n_control, n_samples, weight, sol.status, sol.iterations, result.message))
             if result.success or time.perf_counter() > deadline:

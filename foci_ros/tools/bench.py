@@ -620,6 +620,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sizes", type=lambda s: [int(float(v)) for v in s.split(",")], default=None,
                    help="comma list of N for the size sweep (overrides the default)")
     p.add_argument("--config", help="planner parameter YAML (default: config/planner.yaml)")
+    p.add_argument("--replan", action="store_true",
+                   help="receding-horizon replanning on a simulated walk per scene (bench_replan.py) "
+                        "instead of the other stages")
+    p.add_argument("--replan-modes", default="warm",
+                   help="with --replan: start modes, comma-separated from warm,primal,cold")
+    p.add_argument("--replan-max", type=int, default=0,
+                   help="with --replan: replans per walk (0: walk to the goal; --quick: 20)")
+    p.add_argument("--solver-study", action="store_true",
+                   help="with --replan: also every solver option of bench_replan.SOLVER_OPTIONS")
     return p
 
 
@@ -671,6 +680,9 @@ def bench_cli(argv: Sequence[str] | None = None) -> int:
     msum = machine["summary"]
     print(f"bench: machine {msum}; devices {', '.join(devices)}; repeats {repeats}"
           f"{' (quick)' if quick else ''}")
+    if args.replan:
+        from .bench_replan import replan_cli
+        return replan_cli(args, devices, msum)
     memory = PeakMemory()
     n_eval = 5 if quick else 20
     sweep_repeats = 1 if quick else min(repeats, 2)

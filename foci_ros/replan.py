@@ -1,0 +1,408 @@
+"""Receding-horizon replanning (ROS-free): refresh the executing trajectory from the robot's
+current state, warm-started from the previous solution.
+
+A :class:`Trajectory` is a uniform cubic B-spline (control points ``Q: (H, 4)``, map frame)
+with a fixed time scale ``m = ds/dt`` (1/s) that starts at progress ``s0`` at time ``t0``
+(seconds, any monotonic clock the caller uses). A replan at switch time ``t_s``:
+
+1. evaluates the executing trajectory at ``t_s`` (position, velocity, acceleration);
+2. shifts it to ``t_s`` *exactly*: with ``s = s0 + (t_s - t0) m``, passed control points are
+   dropped B = ``trajectory.replan_shift_segments`` at a time and the new trajectory starts at
+   progress ``s - drop`` in ``[0, B)`` of the remaining ones (the passed ones in front are held
+   fixed), so the warm start is the previous optimum itself and a new NLP shape (a solver build)
+   is needed only every B segments; the multipliers of the dropped segments' constraints are
+   dropped with them (:func:`foci_ros.optimizer.shift_multipliers`);
+3. solves the remaining horizon (same time scale, so the arrival time is kept) with the start
+   state fixed to the executing trajectory's state at ``t_s`` (position, velocity and
+   acceleration: C2 at the switch);
+   Only the control points of the next ``planning.replan_horizon`` seconds are free (a receding
+   window); the later ones stay exactly as they were;
+4. judges it (:meth:`Replanner._judge`): the independent clearance check (samples whose pose is
+   unchanged keep their clearance from the previous check), the dynamic limits, the goal, the
+   end at rest, and continuity with the executing trajectory at ``t_s`` (position, velocity,
+   yaw). Only then is it *publishable* and adopted.
+
+The measured pose decides between continuing and resetting: within
+``planning.replan_max_drift`` of the reference, the replan starts from the reference state (a
+controller tracks it; 2 cm of localization noise must not make the plan jump); farther, a full
+plan from the measured pose and velocity replaces it (``reset=True``; not continuous by design).
+A goal is done when the measured pose is within the goal tolerance, or the executing trajectory
+has ended (it reached the goal when it was checked).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import spline
+from .optimizer import SolveResult, shift_multipliers
+from .planner import PlanResult, Planner, wrap_angle
+
+
+@dataclass
+class Trajectory:
+    """An executing trajectory: B-spline, time scale, start progress and start time.
+
+    Attributes:
+        control: (H, 4) control points [x, y, z, yaw], metres / rad, map frame.
+        time_scale: m = ds/dt, 1/s.
+        start_progress: s0, progress at ``t0``.
+        t0: time at which the trajectory starts, seconds (caller's clock).
+        goal: (4,) goal pose, yaw unwrapped to the trajectory's branch.
+        n_samples: K collision samples of its NLP (kept proportional to the segments on replans).
+        solve: the solve it came from (multipliers and constraint layout for warm starts).
+    """
+    control: np.ndarray
+    time_scale: float
+    start_progress: float
+    t0: float
+    goal: np.ndarray
+    n_samples: int
+    solve: SolveResult | None = None
+    #: the clearance check of this trajectory on the absolute time grid t_k = k * dt:
+    #: grid indices (S,), poses (S, 4) and per-sample clearances (S,), metres
+    check_k: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    check_pose: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    check_clear: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def n_control(self) -> int:
+        return int(self.control.shape[0])
+
+    @property
+    def duration(self) -> float:
+        """Seconds from ``t0`` to the end (at rest)."""
+        return (self.n_control - 3 - self.start_progress) / self.time_scale
+
+    @property
+    def end_time(self) -> float:
+        return self.t0 + self.duration
+
+    def progress(self, t: float) -> float:
+        """Progress s at time ``t`` (clamped to [s0, H - 3])."""
+        s = self.start_progress + (t - self.t0) * self.time_scale
+        return float(np.clip(s, self.start_progress, self.n_control - 3))
+
+    def state(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(pose, velocity, acceleration) at time ``t``, each (4,): metres, m/s, m/s^2 and rad,
+        rad/s, rad/s^2; after the end the trajectory is at rest at its end pose."""
+        s = np.array([self.progress(t)])
+        m = self.time_scale
+        return (spline.evaluate(self.control, s, 0)[0], spline.evaluate(self.control, s, 1)[0] * m,
+                spline.evaluate(self.control, s, 2)[0] * m ** 2)
+
+    def poses(self, rate_hz: float = 20.0) -> np.ndarray:
+        """(P, 5) rows [t, x, y, z, yaw] with absolute times (``t0`` .. ``end_time``)."""
+        n = max(int(math.ceil(self.duration * rate_hz)) + 1, 2)
+        t = np.linspace(0.0, self.duration, n)
+        s = np.clip(self.start_progress + t * self.time_scale, 0.0, self.n_control - 3)
+        return np.c_[t + self.t0, spline.evaluate(self.control, s, 0)]
+
+    @classmethod
+    def from_plan(cls, result: PlanResult, t0: float, n_samples: int, solve: SolveResult | None = None,
+                  goal: np.ndarray | None = None) -> "Trajectory":
+        """The trajectory of a successful :class:`PlanResult` starting at time ``t0``."""
+        n = result.control.shape[0]
+        m = (n - 3 - result.start_progress) / result.duration_s
+        g = np.asarray(result.goal if goal is None else goal, dtype=np.float64).copy()
+        end_yaw = float(spline.evaluate(result.control, np.array([float(n - 3)]), 0)[0, 3])
+        g[3] = end_yaw + float(wrap_angle(g[3] - end_yaw))  # the branch the trajectory ends on
+        return cls(result.control.copy(), m, result.start_progress, t0, g, n_samples, solve)
+
+
+@dataclass
+class ReplanResult:
+    """Outcome of one replan.
+
+    Attributes:
+        publishable: passed the check, limits, goal and continuity: the new executing trajectory.
+        reason: why not (or what was done).
+        trajectory: the candidate (None when nothing was solved).
+        switch_time: t_s, seconds.
+        goal_reached: the goal is done (nothing more to replan).
+        reset: planned from the measured pose (drift beyond planning.replan_max_drift).
+        warm: the solve was warm-started with multipliers.
+        iterations / solve_time_s / total_time_s: IPOPT iterations, solve and whole-call seconds.
+        continuity_m / continuity_vel_mps / continuity_yaw_rad: new vs executing state at t_s.
+        plan: the planner's evaluation of the candidate (check, limits, metrics).
+    """
+    publishable: bool
+    reason: str
+    trajectory: Trajectory | None = None
+    switch_time: float = 0.0
+    goal_reached: bool = False
+    reset: bool = False
+    warm: bool = False
+    iterations: int = 0
+    solve_time_s: float = 0.0
+    total_time_s: float = 0.0
+    continuity_m: float = float("nan")
+    continuity_vel_mps: float = float("nan")
+    continuity_yaw_rad: float = float("nan")
+    plan: PlanResult | None = field(default=None, repr=False)
+
+
+class Replanner:
+    """Receding-horizon replanning of one goal on a :class:`Planner`.
+
+    Use: :meth:`plan` (or :meth:`adopt` an existing plan), then :meth:`replan` at the replanning
+    rate with the current time and measured state; :attr:`current` is what the robot executes.
+    """
+
+    def __init__(self, planner: Planner) -> None:
+        self.planner = planner
+        self.current: Trajectory | None = None
+        #: collision samples per segment of the first plan (kept on replans)
+        self._samples_per_segment = 4.0
+
+    # ------------------------------------------------------------------ goals
+    def plan(self, start: np.ndarray, goal: np.ndarray, t0: float, *,
+             start_velocity: np.ndarray | None = None) -> PlanResult:
+        """Full plan for a new goal (adopted as :attr:`current` when it succeeds)."""
+        r = self.planner.plan(start, goal, start_velocity=start_velocity)
+        if r.success:
+            self.adopt(r, t0)
+        return r
+
+    def adopt(self, result: PlanResult, t0: float) -> Trajectory:
+        """Make a successful plan the executing trajectory, starting at ``t0``."""
+        if not result.success:
+            raise ValueError(f"cannot execute a failed plan ({result.code}: {result.message})")
+        sol = self.planner.last_solve
+        if sol is not None and not np.array_equal(sol.control, result.control):
+            sol = None  # (a retry or in-place result): no multipliers of this trajectory
+        log = self.planner.attempt_log
+        k = log[-1][1] if log else 4 * (result.control.shape[0] - 3)
+        self._samples_per_segment = k / max(result.control.shape[0] - 3, 1)
+        self.current = Trajectory.from_plan(result, t0, k, sol)
+        return self.current
+
+    def goal_reached(self, t: float, pose: np.ndarray) -> bool:
+        """Whether the goal is done: the measured pose within the goal tolerance, or the executing
+        trajectory has ended."""
+        cur = self.current
+        if cur is None:
+            return False
+        cfg = self.planner.config
+        dims = [0, 1] if cfg.robot.legged else [0, 1, 2]
+        pose = np.asarray(pose, dtype=np.float64)
+        near = (np.linalg.norm(pose[dims] - cur.goal[dims]) <= cfg.goal.position_tolerance
+                and abs(float(wrap_angle(pose[3] - cur.goal[3]))) <= cfg.goal.yaw_tolerance)
+        return bool(near or t >= cur.end_time)
+
+    # ------------------------------------------------------------------ replan
+    def replan(self, t: float, pose: np.ndarray, velocity: np.ndarray | None = None, *,
+               warm: bool = True, multipliers: bool = True) -> ReplanResult:
+        """Replan the remaining horizon from switch time ``t``.
+
+        Args:
+            t: switch time, seconds (the time at which the new trajectory would take over).
+            pose: (4,) measured [x, y, z, yaw], map frame.
+            velocity: (4,) measured velocity (used only for a reset); None = the reference's.
+            warm: start from the shifted executing trajectory (False: from a fresh A* guess, the
+                cold start the benchmark compares against).
+            multipliers: with ``warm``, also warm-start the multipliers (IPOPT warm_start_init_point).
+        Returns:
+            :class:`ReplanResult`; when publishable, :attr:`current` is the new trajectory.
+        """
+        t_call = time.perf_counter()
+        cur = self.current
+        if cur is None:
+            raise RuntimeError("no executing trajectory: plan() or adopt() first")
+        cfg = self.planner.config
+        pose = np.asarray(pose, dtype=np.float64).reshape(-1)
+
+        def done(res: ReplanResult) -> ReplanResult:
+            res.switch_time = t
+            res.total_time_s = time.perf_counter() - t_call
+            return res
+
+        if pose.shape != (4,) or not np.all(np.isfinite(pose)):
+            return done(ReplanResult(False, "measured pose must be 4 finite numbers"))
+        if self.goal_reached(t, pose):
+            return done(ReplanResult(False, "goal reached", goal_reached=True))
+        ref_pose, ref_vel, ref_acc = cur.state(t)
+        dims = [0, 1] if cfg.robot.legged else [0, 1, 2]
+        drift = float(np.linalg.norm(pose[dims] - ref_pose[dims]))
+        if drift > cfg.planning.replan_max_drift:
+            return done(self._reset(t, pose, velocity, drift))
+        s_abs = cur.progress(t)
+        if cur.n_control - 3 - s_abs < 2.0:
+            return done(ReplanResult(False, "last segments: the executing trajectory runs out"))
+        bucket = max(1, cfg.trajectory.replan_shift_segments) if warm else 1
+        drop = bucket * int(math.floor(s_abs / bucket))
+        n_new = cur.n_control - drop
+        nb = min(bucket, n_new - 3)
+        if s_abs - drop >= nb:  # near the end: fewer segments than a bucket remain
+            drop = int(math.floor(s_abs))
+            n_new = cur.n_control - drop
+            nb = 1
+        s0 = min(s_abs - drop, nb - 1e-9)
+        k_new = max(int(math.ceil(self._samples_per_segment * (n_new - 3))), 16)
+        opt = self.planner.optimizer
+        lam_g = lam_x = None
+        fixed_from = None
+        if warm and cfg.planning.replan_horizon > 0:  # receding window: the tail stays as it is
+            fixed_from = int(math.floor(s0)) + int(math.ceil(cfg.planning.replan_horizon * cur.time_scale)) + 3
+        if warm:
+            initial = cur.control[drop:]
+            if multipliers and cur.solve is not None and cur.solve.layout is not None:
+                from .optimizer import ProblemShape
+                shape = ProblemShape(n_new, k_new, cfg.robot.legged, cfg.collision.freeze_yaw,
+                                     start_accel=True, warm=True, start_segments=nb)
+                shifted = shift_multipliers(cur.solve.lam_g, cur.solve.lam_x, cur.solve.layout,
+                                            opt.layout_for(shape), drop)
+                if shifted is not None:
+                    lam_g, lam_x = shifted
+        else:
+            initial = self._cold_guess(ref_pose, cur.goal, n_new, s0, cur.time_scale, ref_vel)
+            if initial is None:
+                return done(ReplanResult(False, "no A* guess from the reference state"))
+        budget_end = time.perf_counter() + cfg.planning.replan_time_budget
+        cancel = self.planner._cancel
+        saved = opt.should_stop
+        opt.should_stop = lambda: cancel.is_set() or time.perf_counter() > budget_end
+        try:
+            sol = opt.solve(initial, ref_pose, cur.goal, n_samples=k_new, start_velocity=ref_vel,
+                            start_acceleration=ref_acc, time_scale=cur.time_scale, start_progress=s0,
+                            start_segments=nb, lam_g0=lam_g, lam_x0=lam_x, fixed_from=fixed_from)
+        except RuntimeError as exc:
+            return done(ReplanResult(False, f"solver error: {exc}"))
+        finally:
+            opt.should_stop = saved
+        cand = Trajectory(sol.control, cur.time_scale, s0, t, cur.goal.copy(), k_new, sol)
+        ev = self._judge(cand, ref_pose, ref_vel, sol)
+        new_pose, new_vel, _ = cand.state(t)
+        cont = float(np.linalg.norm(new_pose[:3] - ref_pose[:3]))
+        cont_v = float(np.linalg.norm(new_vel[:3] - ref_vel[:3]))
+        cont_y = float(abs(wrap_angle(new_pose[3] - ref_pose[3])))
+        tol = cfg.planning.replan_continuity_tolerance
+        continuous = cont <= tol and cont_v <= 10 * tol and cont_y <= tol
+        why = []
+        if cancel.is_set():
+            why.append("canceled")
+        if time.perf_counter() > budget_end:
+            why.append(f"over the replan budget ({cfg.planning.replan_time_budget} s)")
+        if not ev.success:
+            why.append(ev.message)
+        if not continuous:
+            why.append(f"not continuous: {cont:.4f} m, {cont_v:.4f} m/s, {cont_y:.4f} rad at the switch")
+        ok = not why
+        res = ReplanResult(ok, "replanned" if ok else "; ".join(why), trajectory=cand,
+                           warm=lam_g is not None, iterations=sol.iterations,
+                           solve_time_s=sol.solve_time_s, continuity_m=cont,
+                           continuity_vel_mps=cont_v, continuity_yaw_rad=cont_y, plan=ev)
+        if ok:
+            self.current = cand
+        return done(res)
+
+    def check_dt(self) -> float:
+        """Time step of the check grid, seconds: at the speed and yaw-rate limits (2 % slack) a
+        step moves at most ``check.sample_spacing`` metres and 3 degrees (what
+        :func:`foci_ros.check.densify` guarantees for full plans)."""
+        cfg = self.planner.config
+        lim = cfg.limits
+        return min(cfg.check.sample_spacing / (1.02 * lim.max_velocity),
+                   math.radians(3.0) / (1.02 * lim.max_yaw_rate))
+
+    def _judge(self, cand: Trajectory, start: np.ndarray, start_velocity: np.ndarray,
+               sol: SolveResult) -> PlanResult:
+        """The planner's verdict on a candidate (from its start time to its end): clearance
+        check, dynamic limits, start state, goal and rest at the end.
+
+        The check runs on the absolute time grid of :meth:`check_dt` (plus both ends). A grid
+        sample whose pose equals, to 1e-9, the executing trajectory's pose at the same time
+        (the part beyond the receding window is unchanged) keeps that trajectory's clearance
+        from its own check; every other sample goes through :class:`ClearanceChecker`.
+        """
+        cfg = self.planner.config
+        cur = self.current
+        dt = self.check_dt()
+        t0, t1 = cand.t0, cand.end_time
+        ks = np.arange(int(math.floor(t0 / dt)) + 1, int(math.ceil(t1 / dt)))
+        times = np.r_[t0, ks * dt, t1]
+        s = np.clip(cand.start_progress + (times - t0) * cand.time_scale, 0.0, cand.n_control - 3)
+        m = cand.time_scale
+        pose = spline.evaluate(cand.control, s, 0)
+        vel = spline.evaluate(cand.control, s, 1) * m
+        acc = spline.evaluate(cand.control, s, 2) * m ** 2
+        clear = np.full(len(times), np.nan)
+        if cur is not None and len(cur.check_k):
+            idx = np.searchsorted(cur.check_k, ks)
+            idx_c = np.clip(idx, 0, len(cur.check_k) - 1)
+            same = (cur.check_k[idx_c] == ks) & (np.abs(cur.check_pose[idx_c] - pose[1:-1]).max(axis=1) < 1e-9)
+            clear[1:-1][same] = cur.check_clear[idx_c[same]]
+        todo = np.flatnonzero(np.isnan(clear))
+        checker = self.planner.checker
+        rep = checker.check(pose[todo])
+        clear[todo] = rep.clearances
+        cand.check_k, cand.check_pose, cand.check_clear = ks, pose[1:-1].copy(), clear[1:-1].copy()
+        min_c = float(clear.min())
+        collision_free = min_c > checker.min_clearance
+        dims = [0, 1] if cfg.robot.legged else [0, 1, 2]
+        speed = np.linalg.norm(vel[:, dims], axis=1)
+        accel = np.linalg.norm(acc[:, dims], axis=1)
+        lim = cfg.limits
+        slack = 1.02
+        limits_ok = bool(speed.max() <= lim.max_velocity * slack
+                         and accel.max() <= lim.max_acceleration * slack
+                         and np.abs(vel[:, 3]).max() <= lim.max_yaw_rate * slack
+                         and np.abs(acc[:, 3]).max() <= lim.max_yaw_acceleration * slack)
+        goal = cand.goal
+        goal_err = float(np.linalg.norm(pose[-1, dims] - goal[dims]))
+        yaw_err = float(abs(wrap_angle(pose[-1, 3] - goal[3])))
+        reached = (goal_err <= cfg.goal.position_tolerance * 1.05
+                   and yaw_err <= cfg.goal.yaw_tolerance * 1.05 + (math.pi if cfg.collision.freeze_yaw else 0))
+        start_err = float(np.linalg.norm(pose[0] - start))
+        start_vel_err = float(np.abs(vel[0] - start_velocity).max())
+        end_vel = float(np.abs(vel[-1]).max())
+        why = []
+        if not collision_free:
+            worst = int(np.argmin(clear))
+            why.append(f"clearance {min_c:.3f} m at t = {times[worst]:.2f} s")
+        if not limits_ok:
+            why.append("dynamic limits violated")
+        if not reached:
+            why.append(f"goal missed by {goal_err:.3f} m / {yaw_err:.3f} rad")
+        if start_err >= 1e-3 or start_vel_err >= 1e-2 or end_vel >= 1e-3:
+            why.append(f"start missed by {start_err:.4f} m / {start_vel_err:.4f} m/s, end velocity {end_vel:.4f}")
+        ok = not why
+        seg = np.linalg.norm(np.diff(pose[:, :3], axis=0), axis=1)
+        return PlanResult(
+            ok, "NONE" if ok else "NO_VALID_PATH", "collision-free trajectory" if ok else "; ".join(why),
+            start, goal, poses=np.c_[times - t0, pose], control=cand.control, duration_s=cand.duration,
+            ipopt_iterations=sol.iterations, ipopt_status=sol.status, collision_free=collision_free,
+            min_clearance_m=min_c, path_length_m=float(seg.sum()), max_speed_mps=float(speed.max()),
+            max_accel_mps2=float(accel.max()), max_yaw_rate_rps=float(np.abs(vel[:, 3]).max()),
+            max_yaw_accel_rps2=float(np.abs(acc[:, 3]).max()), goal_error_m=goal_err,
+            goal_yaw_error_rad=yaw_err, limits_ok=limits_ok, objective=sol.objective,
+            start_progress=cand.start_progress, start_speed_mps=float(speed[0]),
+            end_speed_mps=float(speed[-1]))
+
+    def _cold_guess(self, start: np.ndarray, goal: np.ndarray, n_control: int, s0: float, m: float,
+                    velocity: np.ndarray) -> np.ndarray | None:
+        """A fresh A* guess from ``start`` fitted to ``n_control`` points (cold-start reference;
+        it meets the start state at s = 0, not s0: IPOPT restores feasibility)."""
+        from .guess import GuessError, path_yaw, plan_path
+        try:
+            path = plan_path(self.planner.grid, start[:3], goal[:3])
+        except GuessError:
+            return None
+        if len(path) < 2:
+            path = np.vstack([start[:3], goal[:3]])
+        yaw = path_yaw(path, start[3], goal[3])
+        pts = np.c_[path, yaw]
+        return spline.fit_control_points(pts, n_control, start=start, end=goal,
+                                         start_derivative=velocity / m, end_rest=True)
+
+    def _reset(self, t: float, pose: np.ndarray, velocity: np.ndarray | None, drift: float) -> ReplanResult:
+        """Drift beyond planning.replan_max_drift: a full plan from the measured state."""
+        r = self.planner.plan(pose, self.current.goal, start_velocity=velocity)
+        res = ReplanResult(r.success, f"reset after {drift:.3f} m drift: {r.message}", reset=True,
+                           iterations=r.ipopt_iterations, solve_time_s=r.solve_time_s, plan=r)
+        if r.success:
+            res.trajectory = self.adopt(r, t)
+        return res

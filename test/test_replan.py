@@ -1,0 +1,171 @@
+"""Receding-horizon replanning (issue 14): exact shift, warm start, the publish gate, goal done."""
+import math
+
+import numpy as np
+import pytest
+
+from foci_ros import spline
+from foci_ros.check import ClearanceChecker, densify
+from foci_ros.config import FociConfig
+from foci_ros.optimizer import ConstraintLayout, shift_multipliers
+from foci_ros.planner import Planner
+from foci_ros.replan import Replanner, Trajectory
+from foci_ros.splat import GaussianScene
+
+
+@pytest.fixture(scope="module")
+def corridor(builtin_scene):
+    built = builtin_scene("corridor")
+    return built, Planner(built.scene, FociConfig())
+
+
+@pytest.fixture
+def replanner(corridor):
+    built, planner = corridor
+    rp = Replanner(planner)
+    r = rp.plan(built.start, built.goal, 0.0)
+    assert r.success, r.message
+    return built, planner, rp
+
+
+def test_trajectory_state_matches_the_plan_samples(replanner):
+    _, planner, rp = replanner
+    cur = rp.current
+    r_dense = planner.sample(cur.control, cur.duration, rate_hz=50.0)
+    for i in (0, 37, len(r_dense["t"]) - 1):
+        pose, vel, acc = cur.state(float(r_dense["t"][i]))
+        np.testing.assert_allclose(pose, r_dense["pose"][i], atol=1e-9)
+        np.testing.assert_allclose(vel, r_dense["vel"][i], atol=1e-9)
+        np.testing.assert_allclose(acc, r_dense["acc"][i], atol=1e-9)
+    # after the end: at rest at the end pose
+    pose, vel, _ = cur.state(cur.end_time + 5.0)
+    np.testing.assert_allclose(pose, r_dense["pose"][-1], atol=1e-12)
+    np.testing.assert_allclose(vel, 0.0, atol=1e-9)
+
+
+def test_shift_multipliers_drops_passed_segments():
+    old = ConstraintLayout(head=20, per_segment=10, n_segments=9)
+    new = ConstraintLayout(head=20, per_segment=10, n_segments=5)
+    lam = np.arange(old.size, dtype=float)
+    lam_x = np.arange(12 * 4, dtype=float).reshape(12, 4)
+    g, x = shift_multipliers(lam, lam_x, old, new, drop=4)
+    assert g.shape == (new.size,) and x.shape == (8, 4)
+    np.testing.assert_array_equal(g[:20], lam[:20])
+    np.testing.assert_array_equal(g[20:], lam[20 + 40:])  # segment 4 of the old is segment 0 now
+    np.testing.assert_array_equal(x, lam_x[4:])
+    # another head: its rows start at zero; mismatching segments: no warm multipliers
+    other = ConstraintLayout(16, 10, 9)
+    lam16 = np.arange(other.size, dtype=float)
+    g2, _ = shift_multipliers(lam16, lam_x, other, new, drop=4)
+    assert g2.shape == (new.size,)
+    assert np.all(g2[:20] == 0) and np.array_equal(g2[20:], lam16[16 + 40:])
+    assert shift_multipliers(lam, lam_x, old, new, drop=3) is None
+
+
+def test_replan_is_continuous_and_checked(replanner):
+    _, planner, rp = replanner
+    before = rp.current
+    t = 0.35 * before.duration
+    ref_pose, ref_vel, ref_acc = before.state(t)
+    measured = ref_pose + np.array([0.015, -0.01, 0.0, math.radians(1.0)])  # localization noise
+    res = rp.replan(t, measured)
+    assert res.publishable, res.reason
+    assert rp.current is res.trajectory and res.switch_time == t
+    pose, vel, acc = rp.current.state(t)
+    tol = planner.config.planning.replan_continuity_tolerance
+    assert np.linalg.norm(pose[:3] - ref_pose[:3]) <= tol and res.continuity_m <= tol
+    np.testing.assert_allclose(vel, ref_vel, atol=1e-3)
+    np.testing.assert_allclose(acc, ref_acc, atol=1e-2)  # C2 at the switch
+    # it ends at rest at the same goal, no later than the trajectory it replaces
+    end_pose, end_vel, _ = rp.current.state(rp.current.end_time)
+    np.testing.assert_allclose(end_vel, 0.0, atol=1e-4)
+    assert np.linalg.norm(end_pose[:2] - before.goal[:2]) <= planner.config.goal.position_tolerance * 1.05
+    assert rp.current.end_time == pytest.approx(before.end_time, abs=1e-6)
+    # an independent re-check of what would be published (from the switch time on)
+    checker = ClearanceChecker(planner.scene, planner.robot, sigma_extent=2.0, min_opacity=0.1)
+    assert checker.check(densify(rp.current.poses(50.0)[:, 1:5], 0.02)).collision_free
+
+
+def test_warm_start_needs_fewer_iterations_than_cold(corridor):
+    built, planner = corridor
+    iters = {}
+    for mode, kw in (("warm", {}), ("cold", {"warm": False})):
+        rp = Replanner(planner)
+        assert rp.plan(built.start, built.goal, 0.0).success
+        counts = []
+        for t in (0.6, 1.2, 1.8, 2.4):
+            pose, _, _ = rp.current.state(t)
+            res = rp.replan(t, pose, **kw)
+            assert res.trajectory is not None, res.reason
+            counts.append(res.iterations)
+        iters[mode] = counts
+    # the same queries (same switch times from the same first plan): warm < cold, each time
+    assert all(w < c for w, c in zip(iters["warm"], iters["cold"])), iters
+    assert sum(iters["warm"]) * 2 <= sum(iters["cold"]), iters
+
+
+def test_exact_shift_keeps_the_trajectory(replanner):
+    # the warm start is the executing trajectory itself: with no iterations allowed the candidate
+    # equals it from the switch time on
+    _, planner, rp = replanner
+    cur = rp.current
+    t = 1.3
+    s_abs = cur.progress(t)
+    drop = 4 * int(s_abs // 4)
+    q = cur.control[drop:]
+    s = np.linspace(s_abs - drop, q.shape[0] - 3, 50)
+    np.testing.assert_allclose(spline.evaluate(q, s), spline.evaluate(cur.control, s + drop), atol=1e-12)
+
+
+def test_replan_failing_the_check_is_not_publishable(corridor):
+    # the map changes: a wall of Gaussians appears across the remaining path. Without a
+    # collision cost the optimiser keeps the old path through it, the independent check (on
+    # the new map) fails, and the replan must not be adopted.
+    built, _ = corridor
+    base = Planner(built.scene, FociConfig())
+    rp0 = Replanner(base)
+    r = rp0.plan(built.start, built.goal, 0.0)
+    assert r.success
+    t_block = 0.75 * rp0.current.duration
+    p_block, _, _ = rp0.current.state(t_block)
+    n = 200
+    rng = np.random.default_rng(1)
+    means = p_block[:3] + np.c_[rng.uniform(-0.6, 0.6, n), rng.uniform(-0.6, 0.6, n), rng.uniform(-0.4, 0.4, n)]
+    sc = built.scene
+    blocked = GaussianScene(means=np.r_[sc.means, means], scales=np.r_[sc.scales, np.full((n, 3), 0.05)],
+                            rotations=np.r_[sc.rotations, np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))],
+                            opacities=np.r_[sc.opacities, np.ones(n)])
+    cfg = FociConfig()
+    cfg.weights.collision = 0.0
+    changed = Planner(blocked, cfg)
+    rp = Replanner(changed)
+    rp.adopt(r, 0.0)  # the executing trajectory, planned on the old map
+    executing = rp.current
+    t = 0.3 * executing.duration
+    pose, _, _ = executing.state(t)
+    res = rp.replan(t, pose)
+    assert res.trajectory is not None and res.plan is not None
+    assert not res.plan.collision_free
+    assert not res.publishable and "clearance" in res.reason
+    assert rp.current is executing  # kept: nothing was adopted
+
+
+def test_goal_done_within_tolerance(replanner):
+    _, planner, rp = replanner
+    cur = rp.current
+    res = rp.replan(cur.end_time - 0.05, cur.goal.copy())
+    assert res.goal_reached and not res.publishable
+    far = cur.state(0.5)[0]
+    assert not rp.goal_reached(0.5, far)
+    assert rp.goal_reached(cur.end_time + 0.1, far)  # the executing trajectory has ended
+
+
+def test_drift_beyond_the_limit_resets_from_the_measured_pose(replanner):
+    built, planner, rp = replanner
+    t = 0.5
+    pose, _, _ = rp.current.state(t)
+    measured = pose + np.array([0.0, planner.config.planning.replan_max_drift + 0.1, 0.0, 0.0])
+    res = rp.replan(t, measured, np.zeros(4))
+    assert res.reset
+    if res.publishable:
+        np.testing.assert_allclose(rp.current.state(t)[0][:2], measured[:2], atol=1e-3)
