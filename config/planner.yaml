@@ -24,6 +24,12 @@
       default_sigma: 0.05
       # Refuse PLYs with more vertices than this (read from the header). [1, 100000000]
       max_gaussians: 5000000
+      # Point-only maps (PLY x y z, PCD, .bin, .npy): each point's covariance from its k nearest neighbours (flat along surfaces); 0 = isotropic default_sigma. [0, 200]
+      knn: 12
+      # Point-only maps with knn > 0: floor on every std dev, metres (map frame). [0.0001, 10.0]
+      min_sigma: 0.01
+      # Record layout of a .bin point map: kitti = float32 x, y, z, intensity; scannet = float32 x, y, z, r, g, b. {kitti, scannet}
+      point_layout: kitti
     robot:
       # Robot model YAML (Gaussians + box); empty = built-in ANYmal.
       model_file: ''
@@ -44,14 +50,14 @@
       min_samples: 40
       # Duration = guess length / (speed_ratio * max_velocity). [0.05, 1.0]
       speed_ratio: 0.7
+      # Replans drop the passed control points this many at a time (the start may lie in the first this-many segments): a new NLP shape, i.e. a solver build, every this many segments. [1, 50]
+      replan_shift_segments: 4
     limits:
       # Maximum horizontal speed, m/s. [0.001, 100.0]
       max_velocity: 1.0
       # Maximum horizontal acceleration, m/s^2. [0.001, 100.0]
       max_acceleration: 1.0
       # Maximum |yaw rate|, rad/s. [0.001, 100.0]
-      # Replans drop the passed control points this many at a time (the start may lie in the first this-many segments): a new NLP shape, i.e. a solver build, every this many segments. [1, 50]
-      replan_shift_segments: 4
       max_yaw_rate: 1.0
       # Maximum |yaw acceleration|, rad/s^2. [0.001, 1000.0]
       max_yaw_acceleration: 2.0
@@ -67,6 +73,8 @@
       position_tolerance: 0.02
       # Hard bound on the end yaw's difference to the goal yaw, rad. [0.0001, 3.141592653589793]
       yaw_tolerance: 0.05
+      # An occupied goal is replaced by the nearest free pose (same yaw) within this distance, metres (Nav2 planners' tolerance); 0 = GOAL_OCCUPIED at once. [0.0, 100.0]
+      search_radius: 0.5
     collision:
       # Warp device for the collision kernels. {auto, cpu, cuda} (read-only)
       device: auto
@@ -76,6 +84,8 @@
       step_height: 0.2
       # Keep yaw constant at the start yaw (fixed-orientation ablation).
       freeze_yaw: false
+      # Collision measure per robot/environment Gaussian pair: 'integral' = the paper's overlap integral N(d; 0, Sigma_i + Sigma_j); 'peak' = exp(-d^T (Sigma_i + Sigma_j)^-1 d / 2) / ((2 pi)^1.5 sqrt(det Sigma_j)), which does not fade with the environment Gaussian's size (every kept Gaussian a wall, as the clearance check sees it); 'peak_opacity' = the same times the opacity (what rendering sees). {integral, peak, peak_opacity}
+      measure: integral
     guess:
       # Occupancy voxel edge, metres. [0.02, 10.0]
       voxel_size: 0.2
@@ -83,6 +93,8 @@
       inflation: 0.1
       # Refuse grids with more cells than this. [1000, 1000000000]
       max_cells: 20000000
+      # A* occupancy: 'extent' = every cell whose centre column (body-height slab) a Gaussian's check.sigma_extent ellipsoid reaches; 'means' = only cells holding a mean. {extent, means}
+      occupancy: extent
     ipopt:
       # Maximum IPOPT iterations. [1, 100000]
       max_iter: 150
@@ -125,9 +137,13 @@
       warm_start_push: 1.0e-06
       # Warm starts: IPOPT mu_init (initial barrier parameter). [1e-12, 1000.0]
       warm_start_mu_init: 0.001
+      # Footprint clearing: Gaussians fainter than footprint_max_opacity that overlap the box at the start pose are ignored (cost, check, A*) while the robot leaves them: on the leading poses within this distance of the start that are not deeper in them; metres, 0 = off. [0.0, 10.0]
+      footprint_distance: 1.0
+      # Only Gaussians with opacity below this are cleared from the start footprint (an opaque one is a wall: START_OCCUPIED). [0.0, 1.01]
+      footprint_max_opacity: 0.5
     planning:
-      # Wall-clock budget for one goal, seconds. [0.1, 3600.0]
-      time_budget: 30.0
+      # Wall-clock budget for one goal, seconds; bounds every IPOPT solve too (its stop callback and max_wall_time). [0.1, 3600.0]
+      time_budget: 5.0
       # Optimisation attempts per goal (escalating collision weight). [1, 20]
       max_attempts: 3
       # Collision weight factor between attempts. [1.0, 1000.0]
@@ -145,9 +161,6 @@
       max_correspondence: 0.5
       # Maximum ICP iterations (per stage). [1, 1000]
       max_iterations: 30
-      # Gauss-Newton map ICP stops once a step is below this, in metres and radians (the linear tail then leaves < 1 mm). [1e-08, 0.1]
-      icp_convergence: 0.001
-      # Gate correspondence distance as a multiple of voxel_size: a scan point is an inlier when its nearest map point is within gate_distance * voxel_size (independent of the sensor's noise level). [0.5, 20.0]
       # Receding-horizon replanning while a goal is active, Hz; 0 = off (plan once per goal). [0.0, 100.0]
       replan_rate: 0.0
       # Wall-clock budget of one replan's IPOPT solve, seconds (a replan over budget is not published; the current trajectory stays). [0.01, 60.0]
@@ -160,6 +173,9 @@
       replan_max_drift: 0.25
       # A replan is published only if its position at the switch time is within this of the executing trajectory's (metres; velocity: 10x this in m/s, yaw: this in rad). [1e-06, 1.0]
       replan_continuity_tolerance: 0.01
+      # Gauss-Newton map ICP stops once a step is below this, in metres and radians (the linear tail then leaves < 1 mm). [1e-08, 0.1]
+      icp_convergence: 0.001
+      # Gate correspondence distance as a multiple of voxel_size: a scan point is an inlier when its nearest map point is within gate_distance * voxel_size (independent of the sensor's noise level). [0.5, 20.0]
       gate_distance: 2.0
       # Gate: inlier fraction of the scan (at the gate distance) must be >= this. [0.0, 1.0]
       min_fitness: 0.5

@@ -9,8 +9,10 @@ covariance ``C_j``) and environment Gaussians ``i``::
     Sigma_j(psi)   = R(psi) C_j R(psi)^T            (covariances rotate with yaw too)
     N(d; 0, S)     = (2 pi)^(-3/2) det(S)^(-1/2) exp(-d^T S^-1 d / 2)
 
-``measure = "peak"`` replaces each term by ``o_i c_j exp(-d^T S^-1 d / 2)`` with the environment
-Gaussian's opacity ``o_i`` and the robot Gaussian's own peak density
+``measure = "peak"`` replaces each term by ``w_i c_j exp(-d^T S^-1 d / 2)`` with ``w_i = 1`` (every
+kept Gaussian is a wall, as the clearance check judges it) or, for ``peak_opacity``, the
+environment Gaussian's opacity ``w_i = o_i`` (what rendering sees), and the robot Gaussian's own
+peak density
 ``c_j = (2 pi)^(-3/2) det(C_j)^(-1/2)`` (a yaw-invariant constant): for a small environment
 Gaussian it equals ``o_i`` times the integral term, but it does not fade as ``det(Sigma_i)`` grows,
 so a large flat Gaussian that the clearance check calls a wall costs as much as a small one.
@@ -50,7 +52,7 @@ from .robot import RobotModel
 
 NORM_3D = (2.0 * math.pi) ** -1.5
 #: collision measures (``collision.measure``) and their kernel codes
-MEASURES = {"integral": 0, "peak": 1}
+MEASURES = {"integral": 0, "peak": 1, "peak_opacity": 1}
 
 
 # ----------------------------------------------------------------------------- numpy reference
@@ -65,8 +67,8 @@ def overlap_reference(points: np.ndarray, robot: RobotModel, means: np.ndarray,
         robot: robot Gaussians in the base frame.
         means: (N, 3) environment means, metres, map frame.
         covariances: (N, 3, 3) environment covariances, m^2.
-        measure: ``integral`` or ``peak`` (see the module doc).
-        opacities: (N,) in [0, 1], used by ``peak`` (None = all 1).
+        measure: ``integral``, ``peak`` or ``peak_opacity`` (see the module doc).
+        opacities: (N,) in [0, 1], the weights of ``peak_opacity`` (None = all 1).
         cleared: (N,) bool: Gaussians left out for the first ``n_near`` points (None = none).
         n_near: number of leading points that ignore the cleared Gaussians.
     Returns:
@@ -91,7 +93,8 @@ def overlap_reference(points: np.ndarray, robot: RobotModel, means: np.ndarray,
             if measure == "integral":
                 w = NORM_3D / np.sqrt(np.linalg.det(s))
             else:
-                w = opac[use] * NORM_3D / math.sqrt(np.linalg.det(robot.covariances[j]))
+                o = opac[use] if measure == "peak_opacity" else 1.0
+                w = o * NORM_3D / math.sqrt(np.linalg.det(robot.covariances[j]))
             per_point[k] += np.sum(w * np.exp(-0.5 * q))
     return float(per_point.sum()), per_point
 
@@ -354,8 +357,8 @@ class OverlapField:
             means: (N, 3) environment means, metres, map frame.
             covariances: (N, 3, 3) environment covariances, m^2, map frame.
             robot: the robot model (base frame Gaussians).
-            measure: ``integral`` (the paper's) or ``peak`` (see the module doc).
-            opacities: (N,) in [0, 1], the weights of ``peak`` (None = all 1).
+            measure: ``integral`` (the paper's), ``peak`` or ``peak_opacity`` (see the module doc).
+            opacities: (N,) in [0, 1], the weights of ``peak_opacity`` (None = all 1).
             tolerance: relative cut (see module doc); ignored when ``brute_force``.
             device: ``auto``, ``cpu``, ``cuda`` or a Warp device name.
             brute_force: evaluate every pair (the exact sum).
@@ -390,6 +393,8 @@ class OverlapField:
         opac = np.ones(len(means)) if opacities is None else np.asarray(opacities, dtype=np.float64)
         if opac.shape != (len(means),):
             raise ValueError(f"{len(means)} means but opacities of shape {opac.shape}")
+        if measure != "peak_opacity":
+            opac = np.ones(len(means))
         self._weight = wp.array(opac, dtype=wp.float64, device=dev)
         rnorm = NORM_3D / np.sqrt(np.linalg.det(np.asarray(robot.covariances, dtype=np.float64)))
         self._rnorm = wp.array(rnorm, dtype=wp.float64, device=dev)

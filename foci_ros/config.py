@@ -105,6 +105,9 @@ class GoalConfig:
                                       lo=1e-4, hi=100.0)
     yaw_tolerance: float = param(0.05, "Hard bound on the end yaw's difference to the goal yaw, rad.",
                                  lo=1e-4, hi=math.pi)
+    search_radius: float = param(0.5, "An occupied goal is replaced by the nearest free pose (same yaw) "
+                                 "within this distance, metres (Nav2 planners' tolerance); 0 = "
+                                 "GOAL_OCCUPIED at once.", lo=0.0, hi=100.0)
 
 
 @dataclass
@@ -118,6 +121,12 @@ class CollisionConfig:
                                "(z + 3 sigma_z) are terrain for the legs, left out of the overlap cost "
                                "(the clearance check still sees them); negative = keep all.", lo=-1e3, hi=1e3)
     freeze_yaw: bool = param(False, "Keep yaw constant at the start yaw (fixed-orientation ablation).")
+    measure: str = param("integral", "Collision measure per robot/environment Gaussian pair: 'integral' = "
+                         "the paper's overlap integral N(d; 0, Sigma_i + Sigma_j); 'peak' = "
+                         "exp(-d^T (Sigma_i + Sigma_j)^-1 d / 2) / ((2 pi)^1.5 sqrt(det Sigma_j)), which "
+                         "does not fade with the environment Gaussian's size (every kept Gaussian a wall, "
+                         "as the clearance check sees it); 'peak_opacity' = the same times the opacity "
+                         "(what rendering sees).", choices=("integral", "peak", "peak_opacity"))
 
 
 @dataclass
@@ -126,6 +135,9 @@ class GuessConfig:
     voxel_size: float = param(0.2, "Occupancy voxel edge, metres.", lo=0.02, hi=10.0)
     inflation: float = param(0.1, "Extra inflation beyond the robot's half width, metres.", lo=0.0, hi=10.0)
     max_cells: int = param(20_000_000, "Refuse grids with more cells than this.", lo=1000, hi=1_000_000_000)
+    occupancy: str = param("extent", "A* occupancy: 'extent' = every cell whose centre column (body-height "
+                           "slab) a Gaussian's check.sigma_extent ellipsoid reaches; 'means' = only cells "
+                           "holding a mean.", choices=("extent", "means"))
 
 
 @dataclass
@@ -169,11 +181,20 @@ class CheckConfig:
                                    lo=1e-12, hi=0.5)
     warm_start_mu_init: float = param(1e-3, "Warm starts: IPOPT mu_init (initial barrier parameter).",
                                       lo=1e-12, hi=1e3)
+    footprint_distance: float = param(1.0, "Footprint clearing: Gaussians fainter than footprint_max_opacity "
+                                      "that overlap the box at the start pose are ignored (cost, check, "
+                                      "A*) while the robot leaves them: on the leading poses within this "
+                                      "distance of the start that are not deeper in them; metres, 0 = off.",
+                                      lo=0.0, hi=10.0)
+    footprint_max_opacity: float = param(0.5, "Only Gaussians with opacity below this are cleared from the "
+                                         "start footprint (an opaque one is a wall: START_OCCUPIED).",
+                                         lo=0.0, hi=1.01)
 
 @dataclass
 class PlanningConfig:
     """Retry policy and budgets."""
-    time_budget: float = param(30.0, "Wall-clock budget for one goal, seconds.", lo=0.1, hi=3600.0)
+    time_budget: float = param(5.0, "Wall-clock budget for one goal, seconds; bounds every IPOPT solve too "
+                               "(its stop callback and max_wall_time).", lo=0.1, hi=3600.0)
     max_attempts: int = param(3, "Optimisation attempts per goal (escalating collision weight).", lo=1, hi=20)
     weight_escalation: float = param(5.0, "Collision weight factor between attempts.", lo=1.0, hi=1000.0)
 

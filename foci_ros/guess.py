@@ -38,7 +38,8 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 __all__ = [
-    "GuessError", "GridTooLargeError", "OccupancyGrid", "build_occupancy", "mark_extents", "plan_path",
+    "GuessError", "GridTooLargeError", "OccupancyGrid", "build_occupancy", "mark_extents", "mark_extents_warp",
+    "plan_path",
     "path_yaw", "path_length", "resample_polyline",
 ]
 
@@ -231,11 +232,15 @@ def build_occupancy(means: np.ndarray, opacities: np.ndarray, *, voxel_size: flo
         idx = np.clip(idx, 0, shape - 1)
         occupied[tuple(idx.T)] = True
     if covariances is not None:
-        cov = np.asarray(covariances, dtype=np.float64).reshape(-1, 3, 3)
+        cov = np.asarray(covariances).reshape(-1, 3, 3)
         if len(cov) != len(means):
             raise ValueError(f"{len(means)} means but {len(cov)} covariances")
-        mark_extents(occupied, lo, float(voxel_size), used, cov[use], float(sigma_extent),
-                     z_band if planar else None)
+        if planar:   # one Warp launch; the numpy mark_extents is its reference
+            mark_extents_warp(occupied, lo, float(voxel_size), means, cov, float(sigma_extent),
+                              z_band, use)
+        else:
+            idx = np.flatnonzero(use)
+            mark_extents(occupied, lo, float(voxel_size), means[idx], cov[idx], float(sigma_extent), None)
 
     if occupied.any():
         dist = ndimage.distance_transform_edt(~occupied, sampling=voxel_size)
@@ -289,7 +294,8 @@ def mark_extents(occupied: np.ndarray, lo: np.ndarray, voxel: float, means: np.n
             restricted to the band) or (nx, ny, nz) without (3D: the voxel centre).
         lo: (ndim,) float64 grid minimum corner, metres, map frame.
         voxel: cell edge, metres.
-        means: (G, 3) float64 metres; covariances (G, 3, 3) float64 m^2, map frame.
+        means: (G, 3) float64 metres; covariances (G, 3, 3) m^2 (symmetric, any float type), map
+            frame.
         sigma_extent: k.
         z_band: (zmin, zmax) metres in 2D, None in 3D.
         max_pairs: (Gaussian, cell) pairs evaluated per chunk (bounds memory).
@@ -299,28 +305,37 @@ def mark_extents(occupied: np.ndarray, lo: np.ndarray, voxel: float, means: np.n
     k2 = sigma_extent * sigma_extent
     ndim = occupied.ndim
     shape = np.asarray(occupied.shape)
-    cov = 0.5 * (covariances + covariances.transpose(0, 2, 1))
-    cov = cov + np.eye(3) * 1e-12                 # degenerate (flat) splats stay invertible
-    sd = np.sqrt(np.stack([cov[:, 0, 0], cov[:, 1, 1], cov[:, 2, 2]], axis=1))
-    sel = np.ones(len(means), dtype=bool)
+    eps = 1e-12                                   # degenerate (flat) splats stay invertible
+    zz = covariances[:, 2, 2].astype(np.float64) + eps
+    mz = means[:, 2]
     if z_band is not None:                        # the ellipsoid's z range must meet the band
-        sel = ((means[:, 2] + sigma_extent * sd[:, 2] >= z_band[0])
-               & (means[:, 2] - sigma_extent * sd[:, 2] <= z_band[1]))
-    mu, cov, sd = means[sel], cov[sel], sd[sel]
-    if len(mu) == 0:
+        kz = sigma_extent * np.sqrt(zz)
+        sel = np.flatnonzero((mz + kz >= z_band[0]) & (mz - kz <= z_band[1]))
+    else:
+        sel = np.arange(len(means))
+    if len(sel) == 0:
         return
-    ext = sigma_extent * sd[:, :ndim]
+    mu = np.asarray(means[sel], dtype=np.float64)
+    c = {(a, b): covariances[sel, a, b].astype(np.float64) for a, b in
+         ((0, 0), (1, 1), (0, 1), (0, 2), (1, 2))}
+    sxx, syy, sxy, sxz, syz, szz = c[0, 0] + eps, c[1, 1] + eps, c[0, 1], c[0, 2], c[1, 2], zz[sel]
+    ext = sigma_extent * np.sqrt(np.column_stack([sxx, syy, szz][:ndim]))
     # cells whose centre lo + (i + 0.5) v lies in [mu - ext, mu + ext]
     c_lo = np.maximum(np.ceil((mu[:, :ndim] - ext - lo) / voxel - 0.5), 0).astype(np.int64)
     c_hi = np.minimum(np.floor((mu[:, :ndim] + ext - lo) / voxel - 0.5), shape - 1).astype(np.int64)
+    some = np.flatnonzero(np.all(c_hi >= c_lo, axis=1))     # boxes holding at least one centre
+    if len(some) == 0:
+        return
+    mu, c_lo, c_hi = mu[some], c_lo[some], c_hi[some]
+    sxx, syy, sxy, sxz, syz, szz = (v[some] for v in (sxx, syy, sxy, sxz, syz, szz))
     if ndim == 2:
-        sxx, syy, sxy = cov[:, 0, 0], cov[:, 1, 1], cov[:, 0, 1]
         det = sxx * syy - sxy * sxy
         ia, ib, ic = syy / det, -sxy / det, sxx / det          # Sigma_pp^-1 = [[ia, ib], [ib, ic]]
-        szx, szy = cov[:, 2, 0], cov[:, 2, 1]
-        wx, wy = szx * ia + szy * ib, szx * ib + szy * ic      # Sigma_zp Sigma_pp^-1
-        var_z = np.maximum(cov[:, 2, 2] - (wx * szx + wy * szy), 1e-18)
+        wx, wy = sxz * ia + syz * ib, sxz * ib + syz * ic      # Sigma_zp Sigma_pp^-1
+        var_z = np.maximum(szz - (wx * sxz + wy * syz), 1e-18)
     else:
+        cov = np.stack([np.stack([sxx, sxy, sxz], -1), np.stack([sxy, syy, syz], -1),
+                        np.stack([sxz, syz, szz], -1)], axis=1)
         inv = np.linalg.inv(cov)
     for g, cells in _cell_pairs(c_lo, c_hi, ndim, max_pairs):
         d = lo + (cells + 0.5) * voxel - mu[g, :ndim]
@@ -335,6 +350,103 @@ def mark_extents(occupied: np.ndarray, lo: np.ndarray, voxel: float, means: np.n
         hit = q <= k2
         if hit.any():
             occupied[tuple(cells[hit].T)] = True
+
+
+_EXTENT_KERNELS: dict | None = None
+
+
+def _extent_kernels() -> dict:
+    """The Warp kernels of :func:`mark_extents_warp`, defined on first use (Warp loads lazily)."""
+    global _EXTENT_KERNELS
+    if _EXTENT_KERNELS is not None:
+        return _EXTENT_KERNELS
+    import warp as wp
+
+    wp.config.quiet = True
+
+    @wp.kernel
+    def extent_columns(means: wp.array(dtype=wp.vec3d), covs: wp.array(dtype=wp.mat33f),
+                       use: wp.array(dtype=wp.int32), lo_x: wp.float64, lo_y: wp.float64,
+                       voxel: wp.float64, z0: wp.float64, z1: wp.float64, k: wp.float64,
+                       occ: wp.array2d(dtype=wp.int32)):
+        """One thread per Gaussian: mark the columns (x, y cell centre, z in [z0, z1]) its
+        k-sigma ellipsoid reaches (the module doc's exact slab test)."""
+        i = wp.tid()
+        if use[i] == 0:
+            return
+        c = covs[i]
+        eps = wp.float64(1e-12)
+        sxx = wp.float64(c[0, 0]) + eps
+        syy = wp.float64(c[1, 1]) + eps
+        szz = wp.float64(c[2, 2]) + eps
+        sxy = wp.float64(c[0, 1])
+        sxz = wp.float64(c[0, 2])
+        syz = wp.float64(c[1, 2])
+        mu = means[i]
+        kz = k * wp.sqrt(szz)
+        if mu[2] + kz < z0 or mu[2] - kz > z1:
+            return
+        half = wp.float64(0.5)
+        ex = k * wp.sqrt(sxx)
+        ey = k * wp.sqrt(syy)
+        nx = occ.shape[0]
+        ny = occ.shape[1]
+        x_lo = wp.max(int(wp.ceil((mu[0] - ex - lo_x) / voxel - half)), 0)
+        x_hi = wp.min(int(wp.floor((mu[0] + ex - lo_x) / voxel - half)), nx - 1)
+        y_lo = wp.max(int(wp.ceil((mu[1] - ey - lo_y) / voxel - half)), 0)
+        y_hi = wp.min(int(wp.floor((mu[1] + ey - lo_y) / voxel - half)), ny - 1)
+        if x_hi < x_lo or y_hi < y_lo:
+            return
+        det = sxx * syy - sxy * sxy
+        ia = syy / det
+        ib = -sxy / det
+        ic = sxx / det
+        wx = sxz * ia + syz * ib
+        wy = sxz * ib + syz * ic
+        var_z = wp.max(szz - (wx * sxz + wy * syz), wp.float64(1e-18))
+        k2 = k * k
+        for ix in range(x_lo, x_hi + 1):
+            dx = lo_x + (wp.float64(ix) + half) * voxel - mu[0]
+            for iy in range(y_lo, y_hi + 1):
+                dy = lo_y + (wp.float64(iy) + half) * voxel - mu[1]
+                q = ia * dx * dx + wp.float64(2.0) * ib * dx * dy + ic * dy * dy
+                if q > k2:
+                    continue
+                zs = mu[2] + wx * dx + wy * dy
+                dz = wp.clamp(zs, z0, z1) - zs
+                if q + dz * dz / var_z <= k2:
+                    occ[ix, iy] = 1
+
+    _EXTENT_KERNELS = {"wp": wp, "extent_columns": extent_columns}
+    return _EXTENT_KERNELS
+
+
+def mark_extents_warp(occupied: np.ndarray, lo: np.ndarray, voxel: float, means: np.ndarray,
+                      covariances: np.ndarray, sigma_extent: float, z_band: tuple[float, float],
+                      use: np.ndarray | None = None) -> None:
+    """:func:`mark_extents` for the 2D (column) case as one Warp CPU launch, one thread per
+    Gaussian (the numpy version is its reference in the tests).
+
+    Args:
+        occupied: bool (nx, ny), marked in place.
+        lo: (2,) grid minimum corner, metres. voxel: cell edge, metres.
+        means: (N, 3) metres; covariances (N, 3, 3) m^2 (symmetric), map frame.
+        sigma_extent: k. z_band: (zmin, zmax) metres.
+        use: (N,) bool, the Gaussians to consider (None: all).
+    """
+    if len(means) == 0:
+        return
+    kk = _extent_kernels()
+    wp = kk["wp"]
+    n = len(means)
+    mask = np.ones(n, np.int32) if use is None else np.asarray(use, dtype=np.int32)
+    occ = wp.array(occupied.astype(np.int32), dtype=wp.int32, device="cpu")
+    wp.launch(kk["extent_columns"], dim=n, device="cpu", inputs=[
+        wp.array(np.ascontiguousarray(means, dtype=np.float64), dtype=wp.vec3d, device="cpu"),
+        wp.array(np.ascontiguousarray(covariances, dtype=np.float32), dtype=wp.mat33f, device="cpu"),
+        wp.array(mask, dtype=wp.int32, device="cpu"), float(lo[0]), float(lo[1]), float(voxel),
+        float(z_band[0]), float(z_band[1]), float(sigma_extent), occ])
+    occupied |= occ.numpy().astype(bool)
 
 
 def _neighbour_offsets(ndim: int) -> list[tuple[int, ...]]:

@@ -145,7 +145,7 @@ def test_cull_grid_cut_is_sound():
 
 
 # ------------------------------------------------------------------ measures (issue 10)
-@pytest.mark.parametrize("measure", ["integral", "peak"])
+@pytest.mark.parametrize("measure", ["integral", "peak", "peak_opacity"])
 @pytest.mark.parametrize("brute", [True, False])
 def test_each_measure_matches_numpy_reference(measure, brute):
     rng = np.random.default_rng(11)
@@ -162,7 +162,7 @@ def test_each_measure_matches_numpy_reference(measure, brute):
     np.testing.assert_allclose(field.per_point(pts), ref_pp, rtol=1e-4, atol=1e-9 * ref)
 
 
-@pytest.mark.parametrize("measure", ["integral", "peak"])
+@pytest.mark.parametrize("measure", ["integral", "peak", "peak_opacity"])
 def test_each_measure_gradient_matches_central_differences(measure):
     rng = np.random.default_rng(12)
     means, covs = random_scene(rng, 500, spread=2.0)
@@ -198,7 +198,7 @@ def test_peak_measure_culled_keeps_large_flat_gaussians():
     opac = np.r_[rng.uniform(0.1, 1.0, 2000), 0.9]
     robot = anymal()
     pts = np.r_[random_points(rng, 30), [[6.2, 0.3, 0.45, 0.2], [5.5, -0.4, 0.5, 1.0]]]
-    for measure in ("integral", "peak"):
+    for measure in ("integral", "peak", "peak_opacity"):
         brute = OverlapField(means, covs, robot, brute_force=True, device="cpu", measure=measure,
                              opacities=opac)
         culled = OverlapField(means, covs, robot, tolerance=1e-7, device="cpu", measure=measure,
@@ -224,7 +224,7 @@ def test_cleared_gaussians_skip_only_the_leading_points():
     pts = random_points(rng, 10)
     cleared = np.zeros(len(means), dtype=bool)
     cleared[rng.choice(len(means), 60, replace=False)] = True
-    for measure in ("integral", "peak"):
+    for measure in ("integral", "peak", "peak_opacity"):
         field = OverlapField(means, covs, robot, tolerance=1e-9, device="cpu", measure=measure)
         full = field.per_point(pts)
         field.set_cleared(cleared, n_near=4)

@@ -392,3 +392,21 @@ def test_occupied_end_connects_when_the_caller_judged_it_free():
     leg = int(np.flatnonzero(~blocked)[0])
     assert leg * 0.01 < 0.3 + INFLATE + 3 * VOXEL
     assert not grid.occupied[tuple(cells[leg:].T)].any()
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_extent_warp_kernel_matches_numpy(seed):
+    from foci_ros.guess import mark_extents, mark_extents_warp
+    rng = np.random.default_rng(seed)
+    n = 3000
+    means = rng.uniform([-4, -4, -0.5], [4, 4, 1.5], (n, 3))
+    covs = np.stack([flat_gaussian_cov(s, yaw=y, tilt=t) for s, y, t in zip(
+        np.exp(rng.normal(np.log(0.1), 1.0, (n, 3))), rng.uniform(-3, 3, n), rng.uniform(-1.5, 1.5, n))])
+    covs = covs.astype(np.float32).astype(np.float64)        # the values the kernel reads
+    use = rng.uniform(size=n) < 0.8
+    lo, shape = np.array([-5.0, -5.0]), (50, 50)
+    a, b = np.zeros(shape, bool), np.zeros(shape, bool)
+    mark_extents_warp(a, lo, 0.2, means, covs, 2.0, Z_BAND, use)
+    mark_extents(b, lo, 0.2, means[use], covs[use], 2.0, Z_BAND)
+    assert 100 < b.sum() < b.size - 100
+    np.testing.assert_array_equal(a, b)
