@@ -219,12 +219,16 @@
       odom_reset_rotation: 10.0
       # KISS-ICP motion compensation; needs per-point timestamps.
       deskew: false
+      # A localization estimate (map->odom correction, or the pose without odometry) expires this many seconds after its scan; plans then need a new scan or initialpose. [0.01, 1000000.0]
+      max_age: 5.0
+      # Frame of the LiDAR (lidar_to_base is its pose in the base frame). Scans in another frame are transformed by TF where tf2_ros imports, else rejected.
+      lidar_frame: lidar
     node:
       # Frame of goals, paths and the splat. (read-only)
       global_frame: map
       # Robot base frame (ANYmal stacks call it 'base'). (read-only)
       base_frame: base
-      # Fallback start [x, y, z, yaw] without localization or initialpose.
+      # Start [x, y, z, yaw] with start_source = fixed (and the localizer's first seed without any other pose).
       start_pose: [0.0, 0.0, 0.55, 0.0]
       # For a built-in scene, use its default start as the fallback.
       use_scene_start: true
@@ -238,3 +242,11 @@
       planner_id: GridBased
       # Gaussian means published on map_cloud (evenly decimated); 0 = none. [0, 100000000]
       map_cloud_max_points: 200000
+      # The robot's odometry frame (REP 105): 'odom' messages are in it and map->odom is published to it. (read-only)
+      odom_frame: odom
+      # Start of a plan: 'auto' = map->base from odometry + localization (or initialpose), else localization alone, else the built-in scene's start (use_scene_start), else the goal fails saying why; 'odometry' = as auto, odometry without a correction taken as map-frame; 'fixed' = start_pose. {auto, odometry, fixed}
+      start_source: auto
+      # Odometry whose newest message is older than this is not used, seconds. [0.001, 10000.0]
+      odom_timeout: 1.0
+      # Seconds from reading the robot's state to publishing the plan, over which the start is extrapolated with the odometry twist; < 0 = the median of the last 5 planning times (0.5 s before the first). [-1.0, 60.0]
+      start_lead_time: -1.0

@@ -286,6 +286,12 @@ class LocalizationConfig:
     odom_reset_rotation: float = param(10.0, "Same, for the rotation between prediction and accepted pose, "
                                        "degrees.", lo=0.0, hi=180.0)
     deskew: bool = param(False, "KISS-ICP motion compensation; needs per-point timestamps.")
+    max_age: float = param(5.0, "A localization estimate (map->odom correction, or the pose without "
+                           "odometry) expires this many seconds after its scan; plans then need a new "
+                           "scan or initialpose.", lo=0.01, hi=1e6)
+    lidar_frame: str = param("lidar", "Frame of the LiDAR (lidar_to_base is its pose in the base frame). "
+                             "Scans in another frame are transformed by TF where tf2_ros imports, "
+                             "else rejected.")
 
     def validate(self) -> None:
         """Check every field and the cross-field rules; raises ConfigError naming the field."""
@@ -311,8 +317,8 @@ class NodeParams:
     """ROS-facing settings of the planner node (frames and start pose)."""
     global_frame: str = param("map", "Frame of goals, paths and the splat.", read_only=True)
     base_frame: str = param("base", "Robot base frame (ANYmal stacks call it 'base').", read_only=True)
-    start_pose: list = param([0.0, 0.0, 0.55, 0.0], "Fallback start [x, y, z, yaw] without localization "
-                             "or initialpose.", length=4)
+    start_pose: list = param([0.0, 0.0, 0.55, 0.0], "Start [x, y, z, yaw] with start_source = fixed (and "
+                             "the localizer's first seed without any other pose).", length=4)
     use_scene_start: bool = param(True, "For a built-in scene, use its default start as the fallback.")
     publish_markers: bool = param(True, "Publish plan_markers (robot Gaussians along the path, A* guess).")
     marker_every_s: float = param(0.5, "Robot Gaussians drawn every this many seconds.", lo=0.01, hi=100.0)
@@ -322,6 +328,19 @@ class NodeParams:
                             "(Nav2's default behaviour trees ask for 'GridBased'); others get INVALID_PLANNER.")
     map_cloud_max_points: int = param(200_000, "Gaussian means published on map_cloud (evenly decimated); "
                                       "0 = none.", lo=0, hi=100_000_000)
+    odom_frame: str = param("odom", "The robot's odometry frame (REP 105): 'odom' messages are in it and "
+                            "map->odom is published to it.", read_only=True)
+    start_source: str = param("auto", "Start of a plan: 'auto' = map->base from odometry + localization "
+                              "(or initialpose), else localization alone, else the built-in scene's start "
+                              "(use_scene_start), else the goal fails saying why; 'odometry' = as auto, "
+                              "odometry without a correction taken as map-frame; 'fixed' = start_pose.",
+                              choices=("auto", "odometry", "fixed"))
+    odom_timeout: float = param(1.0, "Odometry whose newest message is older than this is not used, "
+                                "seconds.", lo=0.001, hi=1e4)
+    start_lead_time: float = param(-1.0, "Seconds from reading the robot's state to publishing the plan, "
+                                   "over which the start is extrapolated with the odometry twist; < 0 = "
+                                   "the median of the last 5 planning times (0.5 s before the first).",
+                                   lo=-1.0, hi=60.0)
 
 
 @dataclass

@@ -342,19 +342,27 @@ class MapLocalizer:
         """(M, 3) float64 map target points (map frame, metres), e.g. for visualisation."""
         return np.asarray(self._target.points).copy()
 
-    def set_pose(self, pose: np.ndarray | Sequence[float]) -> None:
+    def set_pose(self, pose: np.ndarray | Sequence[float], odom_pose: np.ndarray | None = None) -> None:
         """Seed the localizer (e.g. from RViz ``initialpose``).
 
         Args:
             pose: (4, 4) ``T_map_base`` or (4,) ``[x, y, z, yaw]`` (metres, radians), map frame.
+            odom_pose: optional (4, 4) ``T_odom_base`` of the robot's own odometry at the time
+                ``pose`` refers to: ``T_map_odom = pose @ inv(odom_pose)`` and the next scans are
+                expected with ``update(odom_pose=...)``.
 
-        With odometry, ``T_map_odom`` is set so that the current odometry pose maps to ``pose``
-        (odometry itself keeps running). Without odometry the pose is taken as the last pose and
-        the constant-velocity model is reset.
+        Without ``odom_pose``: with KISS-ICP odometry, ``T_map_odom`` is set so that the current
+        odometry pose maps to ``pose`` (odometry itself keeps running); without odometry the pose
+        is taken as the last pose and the constant-velocity model is reset.
         """
         T = _as_pose(pose)
         self._seed_pose = T
-        if self._odom_source == "external" or (self._odom_source != "none" and self._kiss is not None):
+        if odom_pose is not None:
+            ext = _as_pose(odom_pose)
+            self._odom_source = "external"
+            self._T_odom_base = ext
+            self._T_map_odom = T @ _inv(ext)
+        elif self._odom_source == "external" or (self._odom_source != "none" and self._kiss is not None):
             self._T_map_odom = T @ _inv(self._T_odom_base)
         else:
             self._T_odom_base = T

@@ -259,15 +259,19 @@ class RobotState:
 
     def set_correction(self, stamp: float, T_map_odom: np.ndarray, source: str = "localization") -> None:
         """A new ``T_map_odom`` at ``stamp`` (``source``: ``"localization"`` -- expires after
-        ``max_age`` -- or ``"initialpose"``). Clears a previous invalidation."""
+        ``max_age`` -- or ``"initialpose"``). Supersedes an operator pose without odometry; clears a
+        previous invalidation."""
         self._correction = _Stamped(float(stamp), _check_pose(T_map_odom, "map->odom"), source)
+        self._manual = None
         self._invalid_reason = ""
 
     def set_localized(self, stamp: float, T_map_base: np.ndarray) -> None:
         """A localized map pose at ``stamp`` without robot odometry (the localizer's own
-        prediction); the last two give the velocity used for extrapolation."""
+        prediction); the last two give the velocity used for extrapolation. Supersedes an operator
+        pose (it does not come back when this estimate expires)."""
         s = _Stamped(float(stamp), _check_pose(T_map_base, "localized pose"), "localization")
         self._localized = [p for p in self._localized if p.stamp < s.stamp][-1:] + [s]
+        self._manual = None
         self._invalid_reason = ""
 
     def set_operator_pose(self, stamp: float, T_map_base: np.ndarray) -> None:

@@ -139,6 +139,11 @@ def test_localization_without_odometry_extrapolates_and_expires():
     np.testing.assert_allclose(pose, [0.25, 0.0, 0.55, 0.15], atol=1e-9)
     with pytest.raises(NoStateError, match="s old"):
         rs.state_at(11.5)
+    # an operator pose is superseded by localization: it does not come back on expiry
+    rs.set_operator_pose(11.5, xyzyaw_to_pose([5.0, 0.0, 0.55, 0.0]))
+    rs.set_localized(11.6, xyzyaw_to_pose([0.0, 0.0, 0.55, 0.0]))
+    with pytest.raises(NoStateError, match="s old"):
+        rs.state_at(13.0)
     # an operator pose without odometry: the start, standing, until a new estimate
     rs.set_operator_pose(11.5, xyzyaw_to_pose([2.0, 0.0, 0.55, 0.0]))
     pose, vel, src = rs.state_at(100.0)

@@ -365,6 +365,43 @@ def make_transform(matrix: Any, frame_id: str, child_frame_id: str, stamp: Stamp
     return msg
 
 
+def _pose_to_matrix(position, orientation, what: str) -> np.ndarray:
+    """(4, 4) transform from a Point/Vector3 and a Quaternion message; ConversionError if bad."""
+    p = np.array([position.x, position.y, position.z], dtype=np.float64)
+    if not np.isfinite(p).all():
+        raise ConversionError(f'{what}: position has non-finite components: {p.tolist()}')
+    try:
+        R = quaternion_to_rotation_matrix(orientation.x, orientation.y, orientation.z, orientation.w)
+    except ConversionError as exc:
+        raise ConversionError(f'{what}: {exc}') from None
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = p
+    return T
+
+
+def odometry_to_pose_twist(msg: Odometry) -> Tuple[float, np.ndarray, np.ndarray]:
+    """``nav_msgs/Odometry`` -> ``(stamp seconds, T_frame_child (4, 4), twist (6,))``.
+
+    The pose is ``child_frame_id`` (the robot base) in ``header.frame_id`` (``odom``) with the
+    full 3D rotation; the twist ``[vx, vy, vz, wx, wy, wz]`` (m/s, rad/s) is in the child frame,
+    as REP 105 / nav_msgs define it. Raises :class:`ConversionError` on non-finite values or a
+    zero quaternion.
+    """
+    T = _pose_to_matrix(msg.pose.pose.position, msg.pose.pose.orientation, 'odometry pose')
+    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
+    tw = np.array([lin.x, lin.y, lin.z, ang.x, ang.y, ang.z], dtype=np.float64)
+    if not np.isfinite(tw).all():
+        raise ConversionError(f'odometry twist has non-finite components: {tw.tolist()}')
+    return time_to_seconds(msg.header.stamp), T, tw
+
+
+def transform_to_matrix(msg) -> np.ndarray:
+    """``geometry_msgs/TransformStamped`` (or ``Transform``) -> (4, 4) parent <- child transform."""
+    tr = getattr(msg, 'transform', msg)
+    return _pose_to_matrix(tr.translation, tr.rotation, 'transform')
+
+
 def make_path(poses: Any, frame_id: str, stamp: StampLike) -> Path:
     """``nav_msgs/Path`` from a ``(P, 5)`` array of ``[t, x, y, z, yaw]`` rows.
 

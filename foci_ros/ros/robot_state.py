@@ -1,0 +1,301 @@
+"""The node's robot state (REP 105): ``odom`` in, scans localized against the map, map->odom out.
+
+Translates messages for :class:`foci_ros.state.RobotState` (the logic: odometry history,
+extrapolation, staleness, composing transforms) and :class:`foci_ros.localization.MapLocalizer`.
+
+=========================  =====================================  ========================================
+topic                      type                                   notes
+=========================  =====================================  ========================================
+``odom`` (in)              nav_msgs/Odometry                      the robot's state estimator: pose of
+                                                                  ``node.base_frame`` in ``node.odom_frame``,
+                                                                  body twist; reliable, depth 50
+``localized_pose`` (out)   geometry_msgs/PoseWithCovStamped       map pose of each accepted scan
+``odometry`` (out)         nav_msgs/Odometry                      same pose, ``map`` -> base, with the
+                                                                  twist (body frame) at the scan time
+``map_to_odom`` (out)      geometry_msgs/TransformStamped         the correction map -> odom (also on
+                                                                  /tf where tf2_ros imports)
+=========================  =====================================  ========================================
+
+With robot odometry, each scan is localized with the odometry at the scan's stamp as the
+prediction (no KISS-ICP) and ``map -> odom`` is the correction between the localized pose and
+that odometry. Without it the localizer runs its own odometry (KISS-ICP) and no map -> odom is
+published (KISS-ICP's internal frame is not the robot's ``odom``). Where ``tf2_ros`` imports
+(apt installs; not on PyPI) TF supplies ``odom -> base`` when no ``odom`` messages arrive and
+transforms scans from other frames into ``localization.lidar_frame``; without it a scan in any
+other frame is rejected with the reason.
+"""
+from __future__ import annotations
+
+import statistics
+import threading
+from collections import deque
+from typing import Any, Callable
+
+import numpy as np
+from geometry_msgs.msg import PoseWithCovarianceStamped, TransformStamped
+from nav_msgs.msg import Odometry
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from ..config import FociConfig
+from ..state import NoStateError, RobotState, inverse, pose_to_xyzyaw, xyzyaw_to_pose
+from . import conversions as conv
+
+__all__ = ["RobotStateBridge", "NoStateError"]
+
+#: planning time assumed before any plan was timed (node.start_lead_time < 0), seconds
+_FIRST_LEAD_S = 0.5
+
+
+class RobotStateBridge:
+    """Odometry, localization and TF for one planner node.
+
+    Args:
+        node: the rclpy node (its clock and logger are used).
+        config: the node's current config.
+        create_pub: ``(msg_type, topic, qos) -> publisher`` (the node's lifecycle publishers).
+        create_sub: ``(msg_type, topic, callback, qos) -> subscription``.
+        publish: ``(publisher, msg) -> bool``, publishing unless the context is shut down.
+
+    Thread-safe: the odometry callback, the scan callback and the planning worker may call in
+    concurrently.
+    """
+
+    def __init__(self, node: Any, config: FociConfig, create_pub: Callable, create_sub: Callable,
+                 publish: Callable) -> None:
+        self.node = node
+        self.config = config
+        self._publish = publish
+        self._lock = threading.RLock()
+        self.state = RobotState(max_age=config.localization.max_age, odom_timeout=config.node.odom_timeout,
+                                start_source=config.node.start_source, fixed_start=config.node.start_pose)
+        self._plan_times: deque[float] = deque(maxlen=5)
+        self._seeded: Any = None            # the localizer object last seeded
+        self._last_odom_msg = -1e18         # node-clock seconds of the last 'odom' message
+        self.odom_status = "no odometry yet"
+        self.loc_status = "no scan yet"
+        self.last_source = ""
+        self.pose_pub = create_pub(PoseWithCovarianceStamped, "localized_pose", 10)
+        self.odom_pub = create_pub(Odometry, "odometry", 10)
+        self.m2o_pub = create_pub(TransformStamped, "map_to_odom", 10)
+        create_sub(Odometry, "odom", self.on_odometry,
+                   QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
+        self.tf_buffer = self.tf_broadcaster = None
+        try:  # TF only where tf2_ros exists (apt installs; not on PyPI)
+            from tf2_ros import Buffer, TransformBroadcaster, TransformListener
+            self.tf_buffer = Buffer()
+            self._tf_listener = TransformListener(self.tf_buffer, node)
+            self.tf_broadcaster = TransformBroadcaster(node)
+            node.create_timer(0.05, self._poll_tf_odometry)
+        except ImportError:
+            node.get_logger().info("tf2_ros not available: odometry from 'odom' only, map->odom as "
+                                   "messages only, scans must be in localization.lidar_frame")
+
+    # ---------------------------------------------------------------- config / time
+    def update_config(self, config: FociConfig) -> None:
+        """Apply new node / localization parameters (ages, start source, fixed start)."""
+        with self._lock:
+            self.config = config
+            s = self.state
+            s.max_age = float(config.localization.max_age)
+            s.odom_timeout = float(config.node.odom_timeout)
+            s.start_source = config.node.start_source
+            s.fixed_start = np.asarray(config.node.start_pose, dtype=np.float64).copy()
+
+    def now(self) -> float:
+        """The node clock, seconds."""
+        return self.node.get_clock().now().nanoseconds * 1e-9
+
+    def _stamp_seconds(self, stamp) -> float:
+        t = conv.time_to_seconds(stamp)
+        return t if t > 0 else self.now()
+
+    # ---------------------------------------------------------------- queries
+    def state_at(self, t: float) -> tuple[np.ndarray, np.ndarray, str]:
+        """``(pose (4,) [x, y, z, yaw] map frame, velocity (4,) [vx, vy, vz, yaw_rate] map frame,
+        source)`` at node-clock time ``t`` seconds; raises :class:`NoStateError` with the reason."""
+        with self._lock:
+            return self.state.state_at(t)
+
+    def lead_time(self) -> float:
+        """Seconds between reading the state and publishing the plan (``node.start_lead_time``,
+        or the median of the last planning times when it is negative)."""
+        lead = float(self.config.node.start_lead_time)
+        if lead >= 0:
+            return lead
+        with self._lock:
+            return statistics.median(self._plan_times) if self._plan_times else _FIRST_LEAD_S
+
+    def start_for_plan(self) -> tuple[float, np.ndarray, np.ndarray, str]:
+        """``(t_start, pose (4,), velocity (4,), source)`` for a plan started now: the state at
+        ``t_start = now + lead_time()``, the time the plan is expected to be published (its Path
+        is stamped with it). Raises :class:`NoStateError`."""
+        t = self.now() + self.lead_time()
+        pose, vel, source = self.state_at(t)
+        self.last_source = source
+        return t, pose, vel, source
+
+    def record_plan_time(self, seconds: float) -> None:
+        """Feed the measured time from reading the state to publishing (for ``lead_time``)."""
+        with self._lock:
+            self._plan_times.append(float(seconds))
+
+    def invalidate(self, reason: str) -> None:
+        """Drop every estimate (scene change); odometry stays."""
+        with self._lock:
+            self.state.invalidate(reason)
+            self._seeded = None
+        self.loc_status = f"invalidated: {reason}"
+
+    def diagnostics(self) -> dict[str, Any]:
+        """Key/values for /diagnostics: estimate age, odometry and localization status, source."""
+        t = self.now()
+        with self._lock:
+            age = self.state.estimate_age(t)
+            try:
+                _, _, source = self.state.state_at(t)
+            except NoStateError as exc:
+                source = str(exc)
+        return {"localization_age_s": round(age, 3) if age is not None else "none",
+                "localization_max_age_s": self.config.localization.max_age,
+                "odometry": self.odom_status, "robot_state": source, "localization": self.loc_status}
+
+    # ---------------------------------------------------------------- inputs
+    def on_odometry(self, msg: Odometry) -> None:
+        """``odom`` callback: frames checked (``node.odom_frame`` -> ``node.base_frame``), sample
+        stored; a bad message is logged and dropped."""
+        n = self.config.node
+        frame, child = msg.header.frame_id, msg.child_frame_id
+        if frame not in ("", n.odom_frame) or child not in ("", n.base_frame):
+            self.odom_status = (f"rejected odometry '{frame}' -> '{child}': expected '{n.odom_frame}' -> "
+                                f"'{n.base_frame}'")
+            self.node.get_logger().error(self.odom_status, throttle_duration_sec=2.0)
+            return
+        try:
+            stamp, T, twist = conv.odometry_to_pose_twist(msg)
+            stamp = stamp if stamp > 0 else self.now()
+            with self._lock:
+                self.state.add_odometry(stamp, T, twist)
+        except (conv.ConversionError, ValueError) as exc:
+            self.odom_status = f"rejected odometry: {exc}"
+            self.node.get_logger().error(self.odom_status, throttle_duration_sec=2.0)
+            return
+        self._last_odom_msg = self.now()
+        self.odom_status = f"ok: last at {stamp:.3f} s"
+
+    def _poll_tf_odometry(self) -> None:
+        """Where tf2_ros imports and no ``odom`` messages arrive: odom -> base from TF (the twist
+        from the last two lookups)."""
+        if self.tf_buffer is None or self.now() - self._last_odom_msg < self.config.node.odom_timeout:
+            return
+        n = self.config.node
+        try:
+            from rclpy.time import Time
+            tf = self.tf_buffer.lookup_transform(n.odom_frame, n.base_frame, Time())
+        except Exception:  # noqa: BLE001 - no TF yet: nothing to add
+            return
+        stamp = self._stamp_seconds(tf.header.stamp)
+        T = conv.transform_to_matrix(tf)
+        with self._lock:
+            twist = np.zeros(6)
+            try:
+                T0, _ = self.state.odometry_at(stamp - 0.05)
+                d = inverse(T0) @ T
+                twist[:3] = d[:3, 3] / 0.05
+                twist[5] = np.arctan2(d[1, 0], d[0, 0]) / 0.05
+            except NoStateError:
+                pass
+            self.state.add_odometry(stamp, T, twist)
+        self.odom_status = f"ok (TF): last at {stamp:.3f} s"
+
+    def on_initialpose(self, stamp, pose: np.ndarray, localizer: Any) -> None:
+        """An operator's pose estimate (4,) map frame at ``stamp``: the correction (with odometry)
+        or the start pose, and the localizer's seed."""
+        t = self._stamp_seconds(stamp)
+        T = xyzyaw_to_pose(pose)
+        with self._lock:
+            self.state.set_operator_pose(t, T)
+            try:
+                odom, _ = self.state.odometry_at(t)
+            except NoStateError:
+                odom = None
+            if localizer is not None:
+                localizer.set_pose(T, odom_pose=odom)
+                self._seeded = localizer
+
+    def _scan_to_lidar(self, msg) -> np.ndarray:
+        """(N, 3) points in ``localization.lidar_frame``; ValueError with the reason otherwise."""
+        want = self.config.localization.lidar_frame
+        frame = msg.header.frame_id
+        pts = conv.pointcloud2_to_xyz(msg)
+        if frame == want:
+            return pts
+        if not frame:
+            raise ValueError(f"scan has no header.frame_id (expected localization.lidar_frame '{want}')")
+        if self.tf_buffer is None:
+            raise ValueError(f"scan in frame '{frame}', expected localization.lidar_frame '{want}' "
+                             f"(no tf2_ros here to transform it)")
+        try:
+            tf = self.tf_buffer.lookup_transform(want, frame, msg.header.stamp)
+        except Exception as exc:  # noqa: BLE001 - any TF failure is a rejection with its text
+            raise ValueError(f"scan in frame '{frame}': no TF to '{want}' ({exc})") from None
+        T = conv.transform_to_matrix(tf)
+        return pts @ T[:3, :3].T + T[:3, 3]
+
+    def on_scan(self, msg, localizer: Any, fallback_seed: Callable[[], np.ndarray]) -> str:
+        """Localize one ``points`` message; publishes the pose, odometry and map -> odom.
+
+        ``fallback_seed()`` gives the localizer's first seed when no state exists. Returns the
+        status line (also in :attr:`loc_status`).
+        """
+        try:
+            pts = self._scan_to_lidar(msg)
+        except ValueError as exc:
+            self.loc_status = f"rejected scan: {exc}"
+            return self.loc_status
+        if len(pts) < 100:
+            self.loc_status = f"rejected scan: only {len(pts)} finite points"
+            return self.loc_status
+        t = self._stamp_seconds(msg.header.stamp)
+        with self._lock:
+            try:
+                T_odom, twist = self.state.odometry_at(t)
+            except NoStateError:
+                T_odom, twist = None, None
+            if self._seeded is not localizer:
+                try:
+                    seed = self.state.state_at(t)[0]
+                except NoStateError:
+                    seed = np.asarray(fallback_seed(), dtype=np.float64)
+                localizer.set_pose(seed, odom_pose=T_odom)
+                self._seeded = localizer
+        res = localizer.update(pts, stamp=t, odom_pose=T_odom)
+        if not res.accepted:
+            self.loc_status = f"alignment rejected ({res.reason}); kept the last map->odom"
+            return self.loc_status
+        with self._lock:
+            if T_odom is not None:
+                T_map_odom = localizer.map_to_odom
+                self.state.set_correction(t, T_map_odom, "localization")
+                body_twist = twist
+            else:
+                T_map_odom = None
+                self.state.set_localized(t, res.pose)
+                _, vel, _ = self.state.state_at(t)
+                R = res.pose[:3, :3]
+                body_twist = np.concatenate([R.T @ vel[:3], R.T @ np.array([0.0, 0.0, vel[3]])])
+        cfg = self.config
+        frame, base = cfg.node.global_frame, cfg.node.base_frame
+        x, y, z, yaw = pose_to_xyzyaw(res.pose).tolist()
+        self._publish(self.pose_pub, conv.make_pose_with_cov(x, y, z, yaw, res.covariance, frame, msg.header.stamp))
+        self._publish(self.odom_pub, conv.make_odometry(x, y, z, yaw, res.covariance, frame, msg.header.stamp,
+                                                        child_frame_id=base, twist=body_twist))
+        if T_map_odom is not None:
+            tf = conv.make_transform(T_map_odom, frame, cfg.node.odom_frame, msg.header.stamp)
+            self._publish(self.m2o_pub, tf)
+            if self.tf_broadcaster is not None:
+                self.tf_broadcaster.sendTransform(tf)
+        where = "map->odom corrected" if T_map_odom is not None else "no robot odometry: map->odom not published"
+        self.loc_status = (f"ok: fitness {res.fitness:.2f}, rmse {res.inlier_rmse:.3f} m, "
+                           f"{res.time_s * 1e3:.0f} ms; {where}")
+        return self.loc_status
+
