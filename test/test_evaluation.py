@@ -150,6 +150,34 @@ def test_scene_mode_samples_far_pairs_and_judges_every_measure(prepared_corridor
         if r["success"]:
             assert r["collision_free"] and r["goal_error_m"] <= ev.GOAL_TOLERANCE_M
     assert len({(r["query"], tuple(r["start"])) for r in rows}) == 2  # same queries for every method
+    for r in rows:
+        if r["method"].startswith("foci"):
+            if r["collision_free"] or not r["poses"]:
+                assert r["offender"] is None
+            else:  # the offender is the Gaussian of the judged path's smallest clearance
+                assert r["offender"]["clearance_m"] == pytest.approx(r["min_clearance_m"], abs=1e-9)
+                assert r["offender"]["class"] in ("faint", "big", "surface")
+    assert "colliding final trajectories" in out
+
+
+def test_offender_classes(builtin_scene):
+    from foci_ros.tools.eval_scene import _setup, offender
+    from foci_ros.splat import GaussianScene
+
+    base = builtin_scene("corridor").scene
+    n = len(base)
+    extra = GaussianScene(np.array([[2.0, 1.0, 0.55], [-2.0, -1.0, 0.55]]),
+                          np.array([[0.05, 0.05, 0.05], [0.6, 0.3, 0.005]]),
+                          np.tile([1.0, 0, 0, 0], (2, 1)), np.array([0.2, 0.9]))
+    sc = GaussianScene(np.vstack([base.means, extra.means]), np.vstack([base.scales, extra.scales]),
+                       np.vstack([base.rotations, extra.rotations]),
+                       np.concatenate([base.opacities, extra.opacities]))
+    st = _setup("c", sc, FociConfig())
+    assert offender(st, [[2.0, 1.0, 0.55, 0.0]])["class"] == "faint"
+    assert offender(st, [[-2.0, -1.0, 0.55, 0.0]])["class"] == "big"
+    assert offender(st, [[0.0, 2.0, 0.55, 0.0]])["class"] == "surface"  # inside the cross wall
+    assert offender(st, np.zeros((0, 4))) is None
+    assert n + 2 == len(st.foci.scene) + int(np.sum(sc.opacities < 0.1))
 
 
 @pytest.mark.parametrize("extra, needle", [

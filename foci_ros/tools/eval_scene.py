@@ -18,7 +18,7 @@ from ..config import FociConfig, parameter_specs
 from ..planner import Planner
 from .evaluation import SceneSetup, _git_commit, method_order, run_astar, run_foci, sample_queries
 
-__all__ = ["evaluate_scenes", "measures_available"]
+__all__ = ["evaluate_scenes", "measures_available", "offender", "offender_table"]
 
 
 def measures_available() -> tuple[str, ...]:
@@ -34,6 +34,53 @@ def _setup(name: str, scene, cfg: FociConfig) -> SceneSetup:
     import numpy as np
     return SceneSetup(name=name, foci=p, fixed=p, checker=p.checker,
                       diagonal_m=float(np.linalg.norm(hi - lo)), setup_time_s=time.perf_counter() - t0)
+
+
+#: Offender classes of a rejected trajectory (the Gaussian of its smallest clearance).
+FAINT_OPACITY = 0.3
+BIG_SIGMA_M = 0.25
+
+
+def offender(setup: SceneSetup, poses) -> dict | None:
+    """The Gaussian a (colliding) trajectory comes closest to, by the independent check.
+
+    Returns:
+        ``{"class": "faint" | "big" | "surface", "opacity", "max_sigma_m", "min_sigma_m", "z_m",
+        "clearance_m"}`` (faint: opacity < 0.3; big: largest sigma > 0.25 m; else surface), or
+        None without poses.
+    """
+    import numpy as np
+
+    from ..check import densify
+    from .evaluation import CHECK_SPACING_M, CHECK_SPACING_RAD
+
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4)
+    if len(poses) == 0:
+        return None
+    rep = setup.checker.check(densify(poses, CHECK_SPACING_M, CHECK_SPACING_RAD))
+    if rep.worst_gaussian < 0:
+        return None
+    sc = setup.foci.scene
+    g = int(rep.worst_gaussian)
+    op, smax, smin = float(sc.opacities[g]), float(sc.scales[g].max()), float(sc.scales[g].min())
+    cls = "faint" if op < FAINT_OPACITY else ("big" if smax > BIG_SIGMA_M else "surface")
+    return {"class": cls, "opacity": op, "max_sigma_m": smax, "min_sigma_m": smin,
+            "z_m": float(sc.means[g, 2]), "clearance_m": float(rep.min_clearance_m)}
+
+
+def offender_table(rows: Sequence[dict]) -> str:
+    """Markdown: per scene and FOCI method, queries whose final trajectory the check rejected (or
+    that failed on a colliding best trajectory), by the offending Gaussian's class."""
+    lines = ["| scene | method | colliding final trajectories | faint (opacity < 0.3) | big (sigma > 0.25 m) "
+             "| surface |", "|---|---|---|---|---|---|"]
+    keys = list(dict.fromkeys((r["scene"], r["method"]) for r in rows if r["method"].startswith("foci")))
+    for scene, method in keys:
+        sel = [r for r in rows if r["scene"] == scene and r["method"] == method]
+        off = [r["offender"] for r in sel if r.get("offender")]
+        cnt = {c: sum(1 for o in off if o["class"] == c) for c in ("faint", "big", "surface")}
+        lines.append(f"| {scene} | {method} | {len(off)}/{len(sel)} | {cnt['faint']} | {cnt['big']} | "
+                     f"{cnt['surface']} |")
+    return "\n".join(lines)
 
 
 def evaluate_scenes(paths: Sequence[str], cfg: FociConfig, n: int, *, seed: int = 0,
@@ -90,6 +137,7 @@ def evaluate_scenes(paths: Sequence[str], cfg: FociConfig, n: int, *, seed: int 
                 r = run_foci(st, q, "foci")
                 r["method"] = "foci" if m == base or m is None else f"foci_{m}"
                 r["measure"] = m
+                r["offender"] = offender(st, r["poses"]) if not r["collision_free"] else None
                 out.append(r)
             if astar:
                 out.append(run_astar(ref, q))

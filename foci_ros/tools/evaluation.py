@@ -870,7 +870,10 @@ def eval_cli(argv: Sequence[str] | None = None) -> int:
         except (ValueError, OSError, RuntimeError) as exc:
             print(f"foci eval: error: {exc}", file=sys.stderr)
             return 2
+        from .eval_scene import offender_table
         _print_tables(rows)
+        print()
+        print(offender_table(rows))
         _print_meta(meta)
         if args.json:
             Path(args.json).write_text(json.dumps(_json_ready(rows)))
