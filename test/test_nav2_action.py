@@ -79,7 +79,7 @@ def path_array(msg):
 
 
 def wait_running(h, timeout=10.0):
-    assert h.wait_until(lambda: h.node._running is not None, timeout), "the goal never started planning"
+    assert h.wait_until(lambda: h.node.goals.running is not None, timeout), "the goal never started planning"
 
 
 def test_action_goal_returns_path_and_code(h):
@@ -132,13 +132,13 @@ def test_action_invalid_goals_are_aborted_with_a_reason(h, case):
         g.start.pose.position.y, want, text = math.inf, 210, "start"
     else:
         g.planner_id, want, text = "NavfnPlanner", ComputePathToPose.Result.INVALID_PLANNER, "NavfnPlanner"
-    seq = h.node._seq
+    seq = h.node.goals.seq
     h.paths.clear()
     res = wait(send(h, g)[1], 10.0)
     assert res.status == GoalStatus.STATUS_ABORTED
     assert res.result.error_code == want and text in res.result.error_msg, res.result
     assert not res.result.path.poses and res.result.path.header.frame_id == "map"
-    assert h.node._seq == seq  # never became a planning request
+    assert h.node.goals.seq == seq  # never became a planning request
     key = f"{g.goal.header.stamp.sec}.{g.goal.header.stamp.nanosec:09d}"
     answer = h.wait_answer(key, 5.0)
     assert answer is not None and int(answer["goal_code_value"]) == want
@@ -170,7 +170,7 @@ def test_newer_action_goal_preempts_older(h):
     try:
         first, fut1 = send(h, goal_msg(h, 2.5, 1.5, 0.0))
         wait_running(h)
-        seq1 = h.node._running.seq
+        seq1 = h.node.goals.running.seq
         second, fut2 = send(h, goal_msg(h, 2.5, -1.5, 0.0))
         res1 = wait(fut1, 60.0)
         assert res1.status == GoalStatus.STATUS_ABORTED
@@ -337,11 +337,12 @@ def test_ctrl_c_during_a_solve_is_clean(tmp_path):
     from foci_ros.ros.demo import PlanClient
     log = tmp_path / "planner.log"
     env = dict(os.environ, PYTHONPATH=f"{ROOT}:{os.environ.get('PYTHONPATH', '')}")
-    args = [sys.executable, "-m", "foci_ros.ros.planner_node", "--ros-args", "-p", "localization.enabled:=false"]
+    args = [sys.executable, "-m", "foci_ros.ros.planner_node", "--ros-args", "-r", "__ns:=/ctrl_c",
+            "-p", "localization.enabled:=false"]
     args += [a for k, v in SLOW.items() for a in ("-p", f"{k}:={v}")]
     with open(log, "w") as out:
         proc = subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
-    client = PlanClient(ros_domain_id())
+    client = PlanClient(ros_domain_id(), namespace="/ctrl_c")  # not the module's in-process planner
     try:
         assert client.wait_for_planner(90.0), log.read_text()
         client.send_goal(np.array([1.5, 0.0, 0.55, math.pi / 2]))

@@ -87,7 +87,7 @@ def test_nan_zero_quaternion_and_wrong_frame_goals_answered_invalid_input(harnes
     """Each bad goal gets one INVALID_INPUT (210) answer with its reason within 1 s, an empty
     Path (stamped, map frame) replaces the latched plan, and the next good goal is planned."""
     harness.paths.clear()
-    seq = harness.node._seq
+    seq = harness.node.goals.seq
     nan_goal = PoseStamped()
     nan_goal.header.frame_id = "map"
     nan_goal.pose.position.x = math.nan
@@ -116,7 +116,7 @@ def test_nan_zero_quaternion_and_wrong_frame_goals_answered_invalid_input(harnes
     assert "non-finite" in reasons["inf"][0]["goal_message"]
     assert "quaternion" in reasons["zero_quat"][0]["goal_message"]
     assert "odom" in reasons["frame"][0]["goal_message"]
-    assert harness.node._seq == seq  # none of them became a planning request
+    assert harness.node.goals.seq == seq  # none of them became a planning request
     paths = harness.wait_paths(4, 5.0)
     assert len(paths) == 4 and all(not p.poses and p.header.frame_id == "map" for p in paths)
     assert all(p.header.stamp.sec > 0 for p in paths)

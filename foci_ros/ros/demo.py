@@ -82,7 +82,8 @@ def stop_planner(proc: subprocess.Popen, timeout: float = 20.0) -> int:
 class PlanClient:
     """A tiny rclpy node that sends goals and collects ``plan`` / ``plan_markers`` messages."""
 
-    def __init__(self, domain_id: int | None = None) -> None:
+    def __init__(self, domain_id: int | None = None, namespace: str = "") -> None:
+        """A client node on ``domain_id`` (default ROS_DOMAIN_ID) in ``namespace`` (the planner's)."""
         import rclpy
         from geometry_msgs.msg import PoseStamped
         from nav_msgs.msg import Path as PathMsg
@@ -93,7 +94,7 @@ class PlanClient:
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=int(domain_id if domain_id is not None
                                                      else os.environ["ROS_DOMAIN_ID"]))
-        self.node = rclpy.create_node("foci_demo_client", context=self.ctx)
+        self.node = rclpy.create_node("foci_demo_client", context=self.ctx, namespace=namespace)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.paths: list = []

@@ -44,7 +44,6 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -63,6 +62,9 @@ from visualization_msgs.msg import MarkerArray
 
 from ..config import ConfigError, FociConfig, ParamSpec, parameter_specs
 from . import conversions as conv
+from .goal_queue import GoalQueue, GoalRequest, Outcome
+
+__all__ = ["PlannerNode", "Outcome", "main"]
 
 #: groups whose change needs a new Planner (scene structures depend on them)
 _REBUILD_GROUPS = ("scene", "robot", "collision", "guess", "check")
@@ -89,36 +91,6 @@ def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
     return d
 
 
-@dataclass
-class Outcome:
-    """The one answer to one goal.
-
-    ``code`` is a key of :data:`foci_ros.planner.RESULT_CODES` and ``code_value`` its number;
-    ``path`` is the published ``nav_msgs/Path`` (empty on failure, None when nothing was
-    published); ``time_s`` seconds from receipt to the decision.
-    """
-    seq: int
-    code: str
-    code_value: int
-    message: str
-    path: Path | None = None
-    result: object | None = None  # the PlanResult, when the planner ran
-    time_s: float = 0.0
-
-
-@dataclass
-class _Request:
-    seq: int  # 0 for goals rejected before they became a planning request
-    goal: np.ndarray | None  # (4,) [x, y, z, yaw], metres / rad, map frame
-    received: float  # time.monotonic() at receipt
-    stamp: str  # the goal message's header stamp "sec.nanosec", echoed in the answer
-    source: str  # "goal_pose" or "compute_path_to_pose"
-    start: np.ndarray | None = None  # (4,) explicit start (action use_start) or None
-    done: Callable[[Outcome], None] | None = None  # the action's completion hook
-    cancel_reason: str = ""  # set when preempted / canceled while running
-    answered: bool = field(default=False, repr=False)
-
-
 class PlannerNode(LifecycleNode):
     """rclpy lifecycle wrapper of the FOCI planner (see the module docstring for the interface)."""
 
@@ -134,12 +106,7 @@ class PlannerNode(LifecycleNode):
             self.get_logger().fatal(f"invalid parameter: {exc}")
             raise
         self._lock = threading.RLock()
-        self._wake = threading.Condition(self._lock)
-        self._request: _Request | None = None  # queued, not started
-        self._running: _Request | None = None  # being planned
-        self._seq = 0
-        self._stop = False  # worker exit flag
-        self._stop_reason = ""
+        self.goals = GoalQueue()
         self._active = False
         self._worker: threading.Thread | None = None
         self._initialpose: np.ndarray | None = None
@@ -205,7 +172,7 @@ class PlannerNode(LifecycleNode):
             self.get_logger().info(self.action_status)
         else:
             self.get_logger().warn(self.action_status)
-        self._stop = False
+        self.goals.restart()
         self._worker = threading.Thread(target=self._work, name="foci-planner", daemon=True)
         self._worker.start()
         self.get_logger().info(f"configured: {self._scene_msg}")
@@ -274,9 +241,7 @@ class PlannerNode(LifecycleNode):
 
     def stop_worker(self, reason: str = "canceled by shutdown") -> None:
         """Cancel the queued and running goals with ``reason`` and join the worker thread."""
-        with self._wake:
-            self._stop, self._stop_reason = True, reason
-            self._wake.notify_all()
+        self.goals.stop()
         self._cancel_all(reason)
         worker, self._worker = self._worker, None
         if worker is not None and worker is not threading.current_thread():
@@ -385,7 +350,7 @@ class PlannerNode(LifecycleNode):
         """
         received = time.monotonic()
         if not self.serving:
-            self._finish(_Request(0, None, received, stamp, source, done=done), "UNKNOWN",
+            self._finish(GoalRequest(0, None, received, stamp, source, done=done), "UNKNOWN",
                          f"rejected {source} goal: the planner is not active")
             return 0
         goal = np.asarray(goal, dtype=np.float64).copy()
@@ -395,15 +360,9 @@ class PlannerNode(LifecycleNode):
             goal[2] = self.config.robot.planning_height
             if start is not None:
                 start[2] = self.config.robot.planning_height
-        with self._wake:
-            self._seq += 1
-            req = _Request(self._seq, goal, received, stamp, source, start=start, done=done)
-            dropped, self._request = self._request, req
-            running, planner = self._running, self.planner
-            if running is not None and not running.cancel_reason:
-                running.cancel_reason = f"preempted by a newer goal on {source} (#{req.seq})"
-            self.get_logger().info(f"goal #{req.seq} from {source}: {np.round(goal, 3).tolist()}")
-            self._wake.notify()
+        req, dropped, running = self.goals.push(goal, received, stamp, source, start=start, done=done)
+        planner = self.planner
+        self.get_logger().info(f"goal #{req.seq} from {source}: {np.round(goal, 3).tolist()}")
         if dropped is not None:  # queued but never started: answer it too
             self._finish(dropped, _CANCELED, f"preempted by a newer goal on {source} (#{req.seq}) "
                                              f"before planning started")
@@ -414,36 +373,23 @@ class PlannerNode(LifecycleNode):
     def reject(self, stamp: str, source: str, code: str, reason: str,
                done: Callable[[Outcome], None] | None = None) -> None:
         """Answer a goal that never becomes a planning request (``code``, e.g. INVALID_INPUT)."""
-        self._finish(_Request(0, None, time.monotonic(), stamp, source, done=done), code, reason)
+        self._finish(GoalRequest(0, None, time.monotonic(), stamp, source, done=done), code, reason)
 
     def cancel_goal(self, seq: int, reason: str) -> bool:
         """Cancel request ``seq`` if it is queued or running; False when it is already decided."""
-        with self._wake:
-            if self._request is not None and self._request.seq == seq:
-                req, self._request = self._request, None
-            elif self._running is not None and self._running.seq == seq:
-                if not self._running.cancel_reason:
-                    self._running.cancel_reason = reason
-                planner = self.planner
-                req = None
-            else:
-                return False
-        if req is not None:
+        where, req = self.goals.cancel(seq, reason)
+        if where == "queued":
             self._finish(req, _CANCELED, reason)
-        elif planner is not None:
-            planner.cancel()
-        return True
+        elif where == "running" and self.planner is not None:
+            self.planner.cancel()
+        return bool(where)
 
     def _cancel_all(self, reason: str) -> None:
-        with self._wake:
-            queued, self._request = self._request, None
-            running, planner = self._running, self.planner
-            if running is not None and not running.cancel_reason:
-                running.cancel_reason = reason
+        queued, running = self.goals.cancel_all(reason)
         if queued is not None:
             self._finish(queued, _CANCELED, reason)
-        if running is not None and planner is not None:
-            planner.cancel()
+        if running is not None and self.planner is not None:
+            self.planner.cancel()
 
     def _on_goal(self, msg: PoseStamped) -> None:
         stamp = conv.stamp_key(msg.header.stamp)
@@ -516,31 +462,29 @@ class PlannerNode(LifecycleNode):
     # ------------------------------------------------------------------ worker
     def _work(self) -> None:
         while True:
-            with self._wake:
-                while self._request is None and not self._stop:
-                    self._wake.wait()
-                if self._stop:
-                    return
-                req, self._request = self._request, None
-                self._running, planner = req, self.planner
+            req = self.goals.take()
+            if req is None:
+                return
             try:
-                self._plan_one(req, planner)
+                self._plan_one(req, self.planner)
             finally:
-                with self._lock:
-                    self._running = None
+                self.goals.finished(req)
 
-    def _plan_one(self, req: _Request, planner) -> None:
+    def _plan_one(self, req: GoalRequest, planner) -> None:
         if req.start is not None:
             start, source = req.start, "the action's start"
         else:
             start, source = self.current_start()
         try:
-            result = planner.plan(start, req.goal)
+            for _ in range(3):  # a cancel meant for the previous goal may land in this solve: redo it
+                result = planner.plan(start, req.goal)
+                if (result.code != _CANCELED or self.goals.cancel_reason(req) or self.goals.queued is not None
+                        or self.goals.stopped):
+                    break
         except Exception as exc:  # noqa: BLE001 - the node must survive any planner bug
             self._finish(req, "UNKNOWN", f"goal #{req.seq}: planner error {type(exc).__name__}: {exc}")
             return
-        with self._lock:
-            reason = req.cancel_reason
+        reason = self.goals.cancel_reason(req)
         if reason:  # preempted, canceled, deactivated or shutting down: the result is dropped
             self._finish(req, _CANCELED, f"goal #{req.seq} {reason}; result dropped", result=result)
             return
@@ -554,13 +498,11 @@ class PlannerNode(LifecycleNode):
             self._finish(req, result.code, f"goal #{req.seq} FAILED {result.code} ({result.code_value}): "
                                            f"{result.message}", result=result)
 
-    def _finish(self, req: _Request, code: str, message: str, *, result=None, path: Path | None = None) -> None:
+    def _finish(self, req: GoalRequest, code: str, message: str, *, result=None, path: Path | None = None) -> None:
         """Answer ``req`` exactly once: log line, /diagnostics, empty Path on failure, ``done``."""
         from ..planner import RESULT_CODES
-        with self._lock:
-            if req.answered:
-                return
-            req.answered = True
+        if not self.goals.claim_answer(req):
+            return
         value = RESULT_CODES.get(code, 200)
         failed = code not in ("NONE", _CANCELED)
         if failed:
