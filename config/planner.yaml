@@ -112,7 +112,7 @@
       acceptable_obj_change_tol: 0.001
       # IPOPT linear solver. {mumps}
       linear_solver: mumps
-      # IPOPT hessian_approximation. {limited-memory}
+      # IPOPT hessian_approximation: 'limited-memory' (L-BFGS) or 'exact' (exact for the jerk, goal and constraint terms, per-point Gauss-Newton blocks for the overlap). {limited-memory, exact}
       hessian_approximation: limited-memory
       # IPOPT mu_strategy. {monotone, adaptive}
       mu_strategy: adaptive
@@ -130,6 +130,17 @@
       # Check the box every this many metres (and 3 degrees) along the path. [0.005, 1.0]
       sample_spacing: 0.05
       # IPOPT nlp_scaling_method. {gradient-based, none, equilibration-based}
+      # Warm starts: IPOPT acceptable_iter (consecutive acceptable iterates before it stops). [0, 1000]
+      warm_start_acceptable_iter: 1
+    check:
+      # Environment Gaussians are ellipsoids of this many sigmas. [0.5, 5.0]
+      sigma_extent: 2.0
+      # Gaussians fainter than this (or than scene.min_opacity) are no obstacles: not in the check, the A* grid or the collision cost. [0.0, 1.0]
+      min_opacity: 0.1
+      # Required clearance between the box and the ellipsoids, metres. [-1.0, 10.0]
+      min_clearance: 0.0
+      # Check the box every this many metres (and 3 degrees) along the path. [0.005, 1.0]
+      sample_spacing: 0.05
       nlp_scaling_method: gradient-based
       # CasADi symbols of everything but the overlap callback: 'sx' (one SX function, less overhead per iteration) or 'mx'. {sx, mx}
       expression_graph: sx
@@ -141,6 +152,18 @@
       footprint_distance: 1.0
       # Only Gaussians with opacity below this are cleared from the start footprint (an opaque one is a wall: START_OCCUPIED). [0.0, 1.01]
       footprint_max_opacity: 0.5
+      # Receding-horizon replanning while a goal is active, Hz; 0 = off (plan once per goal). [0.0, 100.0]
+      replan_rate: 0.0
+      # Wall-clock budget of one replan's IPOPT solve, seconds (a replan over budget is not published; the current trajectory stays). [0.01, 60.0]
+      replan_time_budget: 0.5
+      # IPOPT iterations of one warm-started replan (real-time iterations: the iterate is judged by the independent check like any other). [1, 10000]
+      replan_max_iter: 5
+      # Replans re-optimise the control points of the next this many seconds; later ones stay exactly as they were (0 = the whole remaining trajectory). [0.0, 3600.0]
+      replan_horizon: 4.0
+      # Replans start from the executing trajectory's state at the switch time while the measured pose is within this distance of it; farther, a full plan from the measured pose replaces it, metres. [0.0, 100.0]
+      replan_max_drift: 0.25
+      # A replan is published only if its position at the switch time is within this of the executing trajectory's (metres; velocity: 10x this in m/s, yaw: this in rad). [1e-06, 1.0]
+      replan_continuity_tolerance: 0.01
     planning:
       # Wall-clock budget for one goal, seconds; bounds every IPOPT solve too (its stop callback and max_wall_time). [0.1, 3600.0]
       time_budget: 5.0
@@ -161,18 +184,6 @@
       max_correspondence: 0.5
       # Maximum ICP iterations (per stage). [1, 1000]
       max_iterations: 30
-      # Receding-horizon replanning while a goal is active, Hz; 0 = off (plan once per goal). [0.0, 100.0]
-      replan_rate: 0.0
-      # Wall-clock budget of one replan's IPOPT solve, seconds (a replan over budget is not published; the current trajectory stays). [0.01, 60.0]
-      replan_time_budget: 0.5
-      # IPOPT iterations of one warm-started replan (real-time iterations: the iterate is judged by the independent check like any other). [1, 10000]
-      replan_max_iter: 15
-      # Replans re-optimise the control points of the next this many seconds; later ones stay exactly as they were (0 = the whole remaining trajectory). [0.0, 3600.0]
-      replan_horizon: 6.0
-      # Replans start from the executing trajectory's state at the switch time while the measured pose is within this distance of it; farther, a full plan from the measured pose replaces it, metres. [0.0, 100.0]
-      replan_max_drift: 0.25
-      # A replan is published only if its position at the switch time is within this of the executing trajectory's (metres; velocity: 10x this in m/s, yaw: this in rad). [1e-06, 1.0]
-      replan_continuity_tolerance: 0.01
       # Gauss-Newton map ICP stops once a step is below this, in metres and radians (the linear tail then leaves < 1 mm). [1e-08, 0.1]
       icp_convergence: 0.001
       # Gate correspondence distance as a multiple of voxel_size: a scan point is an inlier when its nearest map point is within gate_distance * voxel_size (independent of the sensor's noise level). [0.5, 20.0]

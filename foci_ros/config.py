@@ -152,8 +152,10 @@ class IpoptConfig:
     acceptable_obj_change_tol: float = param(1e-3, "IPOPT acceptable_obj_change_tol: stop once the objective "
                                              "stagnates (relative change) while feasible.", lo=0.0, hi=1e3)
     linear_solver: str = param("mumps", "IPOPT linear solver.", choices=("mumps",))
-    hessian_approximation: str = param("limited-memory", "IPOPT hessian_approximation.",
-                                       choices=("limited-memory",))
+    hessian_approximation: str = param("limited-memory", "IPOPT hessian_approximation: 'limited-memory' "
+                                       "(L-BFGS) or 'exact' (exact for the jerk, goal and constraint "
+                                       "terms, per-point Gauss-Newton blocks for the overlap).",
+                                       choices=("limited-memory", "exact"))
     mu_strategy: str = param("adaptive", "IPOPT mu_strategy.", choices=("monotone", "adaptive"))
     mu_oracle: str = param("loqo", "IPOPT mu_oracle for the adaptive strategy (loqo: cheaper and fewer "
                            "iterations here than quality-function).",
@@ -166,6 +168,20 @@ class IpoptConfig:
 class CheckConfig:
     """Independent clearance check of every published path."""
     sigma_extent: float = param(2.0, "Environment Gaussians are ellipsoids of this many sigmas.", lo=0.5, hi=5.0)
+    min_clearance: float = param(0.0, "Required clearance between the box and the ellipsoids, metres.",
+                                 lo=-1.0, hi=10.0)
+    sample_spacing: float = param(0.05, "Check the box every this many metres (and 3 degrees) along the path.",
+                                  lo=0.005, hi=1.0)
+    warm_start_acceptable_iter: int = param(1, "Warm starts: IPOPT acceptable_iter (consecutive acceptable "
+                                            "iterates before it stops).", lo=0, hi=1000)
+
+
+@dataclass
+class CheckConfig:
+    """Independent clearance check of every published path."""
+    sigma_extent: float = param(2.0, "Environment Gaussians are ellipsoids of this many sigmas.", lo=0.5, hi=5.0)
+    min_opacity: float = param(0.1, "Gaussians fainter than this (or than scene.min_opacity) are no obstacles: "
+                               "not in the check, the A* grid or the collision cost.", lo=0.0, hi=1.0)
     min_clearance: float = param(0.0, "Required clearance between the box and the ellipsoids, metres.",
                                  lo=-1.0, hi=10.0)
     sample_spacing: float = param(0.05, "Check the box every this many metres (and 3 degrees) along the path.",
@@ -187,6 +203,24 @@ class CheckConfig:
                                       "distance of the start that are not deeper in them; metres, 0 = off.",
                                       lo=0.0, hi=10.0)
     footprint_max_opacity: float = param(0.5, "Only Gaussians with opacity below this are cleared from the "
+    replan_rate: float = param(0.0, "Receding-horizon replanning while a goal is active, Hz; 0 = off (plan "
+                               "once per goal).", lo=0.0, hi=100.0)
+    replan_time_budget: float = param(0.5, "Wall-clock budget of one replan's IPOPT solve, seconds (a replan "
+                                      "over budget is not published; the current trajectory stays).",
+                                      lo=0.01, hi=60.0)
+    replan_max_iter: int = param(5, "IPOPT iterations of one warm-started replan (real-time iterations: "
+                                 "the iterate is judged by the independent check like any other).",
+                                 lo=1, hi=10000)
+    replan_horizon: float = param(4.0, "Replans re-optimise the control points of the next this many "
+                                  "seconds; later ones stay exactly as they were (0 = the whole remaining "
+                                  "trajectory).", lo=0.0, hi=3600.0)
+    replan_max_drift: float = param(0.25, "Replans start from the executing trajectory's state at the switch "
+                                    "time while the measured pose is within this distance of it; farther, "
+                                    "a full plan from the measured pose replaces it, metres.", lo=0.0, hi=100.0)
+    replan_continuity_tolerance: float = param(0.01, "A replan is published only if its position at the "
+                                               "switch time is within this of the executing trajectory's "
+                                               "(metres; velocity: 10x this in m/s, yaw: this in rad).",
+                                               lo=1e-6, hi=1.0)
                                          "start footprint (an opaque one is a wall: START_OCCUPIED).",
                                          lo=0.0, hi=1.01)
 
@@ -218,24 +252,6 @@ class LocalizationConfig:
     max_correspondence: float = param(0.5, "ICP correspondence distance (also defines inliers), metres.",
                                       lo=0.01, hi=10.0)
     max_iterations: int = param(30, "Maximum ICP iterations (per stage).", lo=1, hi=1000)
-    replan_rate: float = param(0.0, "Receding-horizon replanning while a goal is active, Hz; 0 = off (plan "
-                               "once per goal).", lo=0.0, hi=100.0)
-    replan_time_budget: float = param(0.5, "Wall-clock budget of one replan's IPOPT solve, seconds (a replan "
-                                      "over budget is not published; the current trajectory stays).",
-                                      lo=0.01, hi=60.0)
-    replan_max_iter: int = param(15, "IPOPT iterations of one warm-started replan (real-time iterations: "
-                                 "the iterate is judged by the independent check like any other).",
-                                 lo=1, hi=10000)
-    replan_horizon: float = param(6.0, "Replans re-optimise the control points of the next this many "
-                                  "seconds; later ones stay exactly as they were (0 = the whole remaining "
-                                  "trajectory).", lo=0.0, hi=3600.0)
-    replan_max_drift: float = param(0.25, "Replans start from the executing trajectory's state at the switch "
-                                    "time while the measured pose is within this distance of it; farther, "
-                                    "a full plan from the measured pose replaces it, metres.", lo=0.0, hi=100.0)
-    replan_continuity_tolerance: float = param(0.01, "A replan is published only if its position at the "
-                                               "switch time is within this of the executing trajectory's "
-                                               "(metres; velocity: 10x this in m/s, yaw: this in rad).",
-                                               lo=1e-6, hi=1.0)
     icp_convergence: float = param(1e-3, "Gauss-Newton map ICP stops once a step is below this, in metres "
                                    "and radians (the linear tail then leaves < 1 mm).", lo=1e-8, hi=0.1)
     gate_distance: float = param(2.0, "Gate correspondence distance as a multiple of voxel_size: a scan point "

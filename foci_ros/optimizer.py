@@ -269,7 +269,8 @@ class TrajectoryOptimizer:
             x, jerk_cost, goal_cost, g_all = lin(q, p)
         else:
             x, jerk_cost, goal_cost, g_all, lbg, ubg, layout = self._expressions(ca.MX, shape, q, p)
-        cb = CollisionCallback("overlap", self.overlap, k)
+        cb = CollisionCallback("overlap", self.overlap, k,
+                               gauss_newton=ip.hessian_approximation == "exact")
         collision = cb(x)
         w_c, w_j, w_g = p[17], p[18], p[19]
         objective = w_c * collision + w_j * jerk_cost + w_g * goal_cost
@@ -294,7 +295,8 @@ class TrajectoryOptimizer:
                          "ipopt.warm_start_slack_bound_push": ip.warm_start_push,
                          "ipopt.warm_start_slack_bound_frac": ip.warm_start_push,
                          "ipopt.warm_start_mult_bound_push": ip.warm_start_push,
-                         "ipopt.mu_init": ip.warm_start_mu_init})
+                         "ipopt.mu_init": ip.warm_start_mu_init,
+                         "ipopt.acceptable_iter": ip.warm_start_acceptable_iter})
         stop = StopCallback("stop", 4 * h, g_all.numel(), p.numel(), lambda: self.should_stop())
         opts["iteration_callback"] = stop
         nlp = {"x": ca.vec(q), "p": p, "f": objective, "g": g_all}
