@@ -122,14 +122,14 @@
       limited_memory_max_history: 50
       # IPOPT print_level. [0, 12]
       print_level: 0
-    check:
-      # Environment Gaussians are ellipsoids of this many sigmas. [0.5, 5.0]
-      sigma_extent: 2.0
-      # Required clearance between the box and the ellipsoids, metres. [-1.0, 10.0]
-      min_clearance: 0.0
-      # Check the box every this many metres (and 3 degrees) along the path. [0.005, 1.0]
-      sample_spacing: 0.05
       # IPOPT nlp_scaling_method. {gradient-based, none, equilibration-based}
+      nlp_scaling_method: gradient-based
+      # CasADi symbols of everything but the overlap callback: 'sx' (one SX function, less overhead per iteration) or 'mx'. {sx, mx}
+      expression_graph: sx
+      # Warm starts (replanning): IPOPT warm_start_*bound_push/frac, how far the given point and multipliers are pushed off the bounds. [1e-12, 0.5]
+      warm_start_push: 1.0e-06
+      # Warm starts: IPOPT mu_init (initial barrier parameter). [1e-12, 1000.0]
+      warm_start_mu_init: 0.001
       # Warm starts: IPOPT acceptable_iter (consecutive acceptable iterates before it stops). [0, 1000]
       warm_start_acceptable_iter: 1
     check:
@@ -141,17 +141,17 @@
       min_clearance: 0.0
       # Check the box every this many metres (and 3 degrees) along the path. [0.005, 1.0]
       sample_spacing: 0.05
-      nlp_scaling_method: gradient-based
-      # CasADi symbols of everything but the overlap callback: 'sx' (one SX function, less overhead per iteration) or 'mx'. {sx, mx}
-      expression_graph: sx
-      # Warm starts (replanning): IPOPT warm_start_*bound_push/frac, how far the given point and multipliers are pushed off the bounds. [1e-12, 0.5]
-      warm_start_push: 1.0e-06
-      # Warm starts: IPOPT mu_init (initial barrier parameter). [1e-12, 1000.0]
-      warm_start_mu_init: 0.001
       # Footprint clearing: Gaussians fainter than footprint_max_opacity that overlap the box at the start pose are ignored (cost, check, A*) while the robot leaves them: on the leading poses within this distance of the start that are not deeper in them; metres, 0 = off. [0.0, 10.0]
       footprint_distance: 1.0
       # Only Gaussians with opacity below this are cleared from the start footprint (an opaque one is a wall: START_OCCUPIED). [0.0, 1.01]
       footprint_max_opacity: 0.5
+    planning:
+      # Wall-clock budget for one goal, seconds; bounds every IPOPT solve too (its stop callback and max_wall_time). [0.1, 3600.0]
+      time_budget: 5.0
+      # Optimisation attempts per goal (escalating collision weight). [1, 20]
+      max_attempts: 3
+      # Collision weight factor between attempts. [1.0, 1000.0]
+      weight_escalation: 5.0
       # Receding-horizon replanning while a goal is active, Hz; 0 = off (plan once per goal). [0.0, 100.0]
       replan_rate: 0.0
       # Wall-clock budget of one replan's IPOPT solve, seconds (a replan over budget is not published; the current trajectory stays). [0.01, 60.0]
@@ -164,13 +164,6 @@
       replan_max_drift: 0.25
       # A replan is published only if its position at the switch time is within this of the executing trajectory's (metres; velocity: 10x this in m/s, yaw: this in rad). [1e-06, 1.0]
       replan_continuity_tolerance: 0.01
-    planning:
-      # Wall-clock budget for one goal, seconds; bounds every IPOPT solve too (its stop callback and max_wall_time). [0.1, 3600.0]
-      time_budget: 5.0
-      # Optimisation attempts per goal (escalating collision weight). [1, 20]
-      max_attempts: 3
-      # Collision weight factor between attempts. [1.0, 1000.0]
-      weight_escalation: 5.0
     localization:
       # Localize from LiDAR scans on 'points'.
       enabled: true

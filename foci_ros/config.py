@@ -162,16 +162,16 @@ class IpoptConfig:
                            choices=("loqo", "probing", "quality-function"))
     limited_memory_max_history: int = param(50, "IPOPT L-BFGS history length.", lo=1, hi=500)
     print_level: int = param(0, "IPOPT print_level.", lo=0, hi=12)
-
-
-@dataclass
-class CheckConfig:
-    """Independent clearance check of every published path."""
-    sigma_extent: float = param(2.0, "Environment Gaussians are ellipsoids of this many sigmas.", lo=0.5, hi=5.0)
-    min_clearance: float = param(0.0, "Required clearance between the box and the ellipsoids, metres.",
-                                 lo=-1.0, hi=10.0)
-    sample_spacing: float = param(0.05, "Check the box every this many metres (and 3 degrees) along the path.",
-                                  lo=0.005, hi=1.0)
+    nlp_scaling_method: str = param("gradient-based", "IPOPT nlp_scaling_method.",
+                                    choices=("gradient-based", "none", "equilibration-based"))
+    expression_graph: str = param("sx", "CasADi symbols of everything but the overlap callback: 'sx' "
+                                  "(one SX function, less overhead per iteration) or 'mx'.",
+                                  choices=("sx", "mx"))
+    warm_start_push: float = param(1e-6, "Warm starts (replanning): IPOPT warm_start_*bound_push/frac, "
+                                   "how far the given point and multipliers are pushed off the bounds.",
+                                   lo=1e-12, hi=0.5)
+    warm_start_mu_init: float = param(1e-3, "Warm starts: IPOPT mu_init (initial barrier parameter).",
+                                      lo=1e-12, hi=1e3)
     warm_start_acceptable_iter: int = param(1, "Warm starts: IPOPT acceptable_iter (consecutive acceptable "
                                             "iterates before it stops).", lo=0, hi=1000)
 
@@ -186,23 +186,23 @@ class CheckConfig:
                                  lo=-1.0, hi=10.0)
     sample_spacing: float = param(0.05, "Check the box every this many metres (and 3 degrees) along the path.",
                                   lo=0.005, hi=1.0)
-
-    nlp_scaling_method: str = param("gradient-based", "IPOPT nlp_scaling_method.",
-                                    choices=("gradient-based", "none", "equilibration-based"))
-    expression_graph: str = param("sx", "CasADi symbols of everything but the overlap callback: 'sx' "
-                                  "(one SX function, less overhead per iteration) or 'mx'.",
-                                  choices=("sx", "mx"))
-    warm_start_push: float = param(1e-6, "Warm starts (replanning): IPOPT warm_start_*bound_push/frac, "
-                                   "how far the given point and multipliers are pushed off the bounds.",
-                                   lo=1e-12, hi=0.5)
-    warm_start_mu_init: float = param(1e-3, "Warm starts: IPOPT mu_init (initial barrier parameter).",
-                                      lo=1e-12, hi=1e3)
     footprint_distance: float = param(1.0, "Footprint clearing: Gaussians fainter than footprint_max_opacity "
                                       "that overlap the box at the start pose are ignored (cost, check, "
                                       "A*) while the robot leaves them: on the leading poses within this "
                                       "distance of the start that are not deeper in them; metres, 0 = off.",
                                       lo=0.0, hi=10.0)
     footprint_max_opacity: float = param(0.5, "Only Gaussians with opacity below this are cleared from the "
+                                         "start footprint (an opaque one is a wall: START_OCCUPIED).",
+                                         lo=0.0, hi=1.01)
+
+
+@dataclass
+class PlanningConfig:
+    """Retry policy and budgets."""
+    time_budget: float = param(5.0, "Wall-clock budget for one goal, seconds; bounds every IPOPT solve too "
+                               "(its stop callback and max_wall_time).", lo=0.1, hi=3600.0)
+    max_attempts: int = param(3, "Optimisation attempts per goal (escalating collision weight).", lo=1, hi=20)
+    weight_escalation: float = param(5.0, "Collision weight factor between attempts.", lo=1.0, hi=1000.0)
     replan_rate: float = param(0.0, "Receding-horizon replanning while a goal is active, Hz; 0 = off (plan "
                                "once per goal).", lo=0.0, hi=100.0)
     replan_time_budget: float = param(0.5, "Wall-clock budget of one replan's IPOPT solve, seconds (a replan "
@@ -221,16 +221,6 @@ class CheckConfig:
                                                "switch time is within this of the executing trajectory's "
                                                "(metres; velocity: 10x this in m/s, yaw: this in rad).",
                                                lo=1e-6, hi=1.0)
-                                         "start footprint (an opaque one is a wall: START_OCCUPIED).",
-                                         lo=0.0, hi=1.01)
-
-@dataclass
-class PlanningConfig:
-    """Retry policy and budgets."""
-    time_budget: float = param(5.0, "Wall-clock budget for one goal, seconds; bounds every IPOPT solve too "
-                               "(its stop callback and max_wall_time).", lo=0.1, hi=3600.0)
-    max_attempts: int = param(3, "Optimisation attempts per goal (escalating collision weight).", lo=1, hi=20)
-    weight_escalation: float = param(5.0, "Collision weight factor between attempts.", lo=1.0, hi=1000.0)
 
 
 _IDENTITY16 = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]
