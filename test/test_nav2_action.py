@@ -331,9 +331,17 @@ def test_namespaced_node_reads_the_shipped_yaml(tmp_path):
         ctx.try_shutdown()
 
 
+def client_answers(client):
+    """The per-goal /diagnostics answers a PlanClient's node has collected."""
+    time.sleep(0.3)
+    return list(client.answers)
+
+
 @pytest.mark.slow
-def test_ctrl_c_during_a_solve_is_clean(tmp_path):
-    """SIGINT while a goal is being planned: exit 0, no traceback, the goal canceled by shutdown."""
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_during_a_solve_is_clean(tmp_path, sig):
+    """SIGINT / SIGTERM while a goal is being planned: exit 0, no traceback, the goal canceled by
+    shutdown (and answered so on /diagnostics before the node goes)."""
     from foci_ros.ros.demo import PlanClient
     log = tmp_path / "planner.log"
     env = dict(os.environ, PYTHONPATH=f"{ROOT}:{os.environ.get('PYTHONPATH', '')}")
@@ -343,6 +351,10 @@ def test_ctrl_c_during_a_solve_is_clean(tmp_path):
     with open(log, "w") as out:
         proc = subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
     client = PlanClient(ros_domain_id(), namespace="/ctrl_c")  # not the module's in-process planner
+    from diagnostic_msgs.msg import DiagnosticArray
+    client.answers = []
+    client.node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: client.answers.extend(
+        {v.key: v.value for v in s.values} for s in m.status), 50)
     try:
         assert client.wait_for_planner(90.0), log.read_text()
         client.send_goal(np.array([1.5, 0.0, 0.55, math.pi / 2]))
@@ -350,8 +362,9 @@ def test_ctrl_c_during_a_solve_is_clean(tmp_path):
         while "goal #1 from goal_pose" not in log.read_text() and time.time() < deadline:
             time.sleep(0.05)
         time.sleep(0.3)  # inside the (multi-second) solve
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         rc = proc.wait(timeout=30)
+        answer = client_answers(client)
     finally:
         client.close()
         if proc.poll() is None:
@@ -361,3 +374,5 @@ def test_ctrl_c_during_a_solve_is_clean(tmp_path):
     assert "Traceback" not in text and "context is invalid" not in text, text
     assert "goal #1" in text and "canceled by shutdown" in text, text
     assert "preempted" not in text, text
+    assert any(a.get("goal_code") == "CANCELED" and "canceled by shutdown" in a.get("goal_message", "")
+               for a in answer), answer
