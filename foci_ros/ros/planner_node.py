@@ -18,11 +18,13 @@ name                         type                                QoS
 ``compute_path_to_pose``     nav2_msgs/action/ComputePathToPose  action (where nav2_msgs imports)
 ``initialpose`` (in)         geometry_msgs/PoseWithCovStamped    reliable, volatile, depth 5 (RViz)
 ``points`` (in)              sensor_msgs/PointCloud2             sensor data (best effort, depth 5)
+``odom`` (in)                nav_msgs/Odometry                   reliable, depth 50 (robot odometry)
 ``plan`` (out)               nav_msgs/Path                       reliable, transient local, depth 1
 ``plan_markers`` (out)       visualization_msgs/MarkerArray      reliable, transient local, depth 1
 ``map_cloud`` (out)          sensor_msgs/PointCloud2             reliable, transient local, depth 1
 ``localized_pose``           geometry_msgs/PoseWithCovStamped    reliable, volatile, depth 10
 ``odometry``                 nav_msgs/Odometry                   reliable, volatile, depth 10
+``map_to_odom``              geometry_msgs/TransformStamped      reliable, volatile, depth 10 (+ /tf)
 ``/diagnostics``             diagnostic_msgs/DiagnosticArray     reliable, volatile, depth 10
 ===========================  ==================================  =====================================
 
@@ -50,7 +52,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
-from nav_msgs.msg import Odometry, Path
+from nav_msgs.msg import Path
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
@@ -93,6 +95,10 @@ def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
 
 class PlannerNode(LifecycleNode):
     """rclpy lifecycle wrapper of the FOCI planner (see the module docstring for the interface)."""
+
+    #: odometry, localization, map->odom and the plans' start (:mod:`foci_ros.ros.robot_state`);
+    #: None while unconfigured
+    robot_state = None
 
     def __init__(self, **kwargs) -> None:
         super().__init__("planner", **kwargs)
@@ -154,18 +160,12 @@ class PlannerNode(LifecycleNode):
         self.plan_pub = self._pub(Path, "plan", latched)
         self.marker_pub = self._pub(MarkerArray, "plan_markers", latched)
         self.map_pub = self._pub(PointCloud2, "map_cloud", latched)
-        self.pose_pub = self._pub(PoseWithCovarianceStamped, "localized_pose", 10)
-        self.odom_pub = self._pub(Odometry, "odometry", 10)
+        from .robot_state import RobotStateBridge  # odom in; localized_pose, odometry, map_to_odom out
+        self.robot_state = RobotStateBridge(self, self.config, self._pub, self._sub, self._publish)
         self._sub(PoseStamped, "goal_pose", self._on_goal, reliable5)
         self._sub(PoseWithCovarianceStamped, "initialpose", self._on_initialpose, reliable5)
         self._sub(PointCloud2, "points", self._on_points, qos_profile_sensor_data,
                   callback_group=MutuallyExclusiveCallbackGroup())
-        if self._tf is None:
-            try:  # TF map -> odom only where tf2_ros exists (apt installs; not on PyPI)
-                from tf2_ros import TransformBroadcaster
-                self._tf = TransformBroadcaster(self)
-            except ImportError:
-                self.get_logger().info("tf2_ros not available: map->odom is published as poses only")
         from .nav2_action import create_server
         self.action_server, self.action_status = create_server(self)
         if self.action_server is not None:
@@ -238,6 +238,7 @@ class PlannerNode(LifecycleNode):
         with self._lock:
             self.planner = self.builtin = self.localizer = None
         self._localized = None
+        self.robot_state = None
 
     def stop_worker(self, reason: str = "canceled by shutdown") -> None:
         """Cancel the queued and running goals with ``reason`` and join the worker thread."""
@@ -305,6 +306,7 @@ class PlannerNode(LifecycleNode):
         except ConfigError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         rebuild = any(name.split(".")[0] in _REBUILD_GROUPS for name in changes)
+        old_scene = self.config.scene
         if self.planner is None:  # unconfigured: the next configure uses the new values
             self.config = new_cfg
             return SetParametersResult(successful=True)
@@ -317,6 +319,8 @@ class PlannerNode(LifecycleNode):
                 return SetParametersResult(successful=False, reason=msg)
             self.get_logger().info(self._scene_msg)
             self._publish_map_cloud()
+            if self.robot_state is not None and new_cfg.scene != old_scene:  # the old pose means nothing here
+                self.robot_state.invalidate(f"scene changed to '{new_cfg.scene.splat_path}'")
         elif any(name.startswith("localization.") for name in changes):
             try:  # a new localizer for the new parameters (the map stays)
                 localizer = self._make_localizer(self.planner.scene, new_cfg)
@@ -336,6 +340,8 @@ class PlannerNode(LifecycleNode):
                 self.planner.update_config(new_cfg)
             if "node.map_cloud_max_points" in changes:
                 self._publish_map_cloud()
+        if self.robot_state is not None:
+            self.robot_state.update_config(self.config)
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ goals
@@ -408,42 +414,18 @@ class PlannerNode(LifecycleNode):
             self.get_logger().error(f"rejected {exc}")
             return
         self._initialpose = pose
-        self._localized = None  # a new manual pose overrides the old estimate
-        if self.localizer is not None:
-            self.localizer.set_pose(pose)
+        if self.robot_state is not None:  # the map->odom correction (with odometry) or the start; the seed
+            self.robot_state.on_initialpose(msg.header.stamp, pose, self.localizer)
         self.get_logger().info(f"initial pose {np.round(pose, 3).tolist()}")
 
     def _on_points(self, msg: PointCloud2) -> None:
         loc = self.localizer
         if loc is None or not self._active:
             return
-        try:
-            pts = conv.pointcloud2_to_xyz(msg)
-        except conv.ConversionError as exc:
-            self._loc_status = f"rejected scan: {exc}"
-            self.get_logger().error(self._loc_status)
-            return
-        if len(pts) < 100:
-            self._loc_status = f"rejected scan: only {len(pts)} finite points"
-            self.get_logger().warn(self._loc_status)
-            return
-        if loc.last_good is None and self._initialpose is None and self._localized is None:
-            loc.set_pose(self._fallback_start())
-        res = loc.update(pts)
-        if not res.accepted:
-            self._loc_status = f"alignment rejected ({res.reason}); kept the last map->odom"
+        # frame check, odometry at the scan's stamp, localization, localized_pose / odometry / map->odom
+        self._loc_status = self.robot_state.on_scan(msg, loc, self._fallback_start)
+        if not self._loc_status.startswith("ok"):
             self.get_logger().warn(self._loc_status, throttle_duration_sec=2.0)
-            return
-        self._localized = np.asarray(res.pose_xyzyaw, dtype=np.float64)
-        self._loc_status = f"ok: fitness {res.fitness:.2f}, rmse {res.inlier_rmse:.3f} m, {res.time_s * 1e3:.0f} ms"
-        x, y, z, yaw = self._localized.tolist()
-        frame = self.config.node.global_frame
-        self._publish(self.pose_pub, conv.make_pose_with_cov(x, y, z, yaw, res.covariance, frame,
-                                                             msg.header.stamp))
-        self._publish(self.odom_pub, conv.make_odometry(x, y, z, yaw, res.covariance, frame, msg.header.stamp,
-                                                        child_frame_id=self.config.node.base_frame))
-        if self._tf is not None:
-            self._tf.sendTransform(conv.make_transform(loc.map_to_odom, frame, "odom", msg.header.stamp))
 
     def _fallback_start(self) -> np.ndarray:
         cfg = self.config
@@ -452,12 +434,32 @@ class PlannerNode(LifecycleNode):
         return np.asarray(cfg.node.start_pose, dtype=np.float64)
 
     def current_start(self) -> tuple[np.ndarray, str]:
-        """Start pose for the next plan, (4,) [x, y, z, yaw] map frame, and where it came from."""
-        if self._localized is not None:
-            return self._localized.copy(), "localization"
-        if self._initialpose is not None:
-            return self._initialpose.copy(), "initialpose"
-        return self._fallback_start(), "parameter"
+        """Start pose for the next plan, (4,) [x, y, z, yaw] map frame, and where it came from
+        (see :meth:`start_state`; raises NoStateError)."""
+        _, pose, _, source = self.start_state()
+        return pose, source
+
+    def start_state(self) -> tuple[float | None, np.ndarray, np.ndarray | None, str]:
+        """``(t_start, start (4,), velocity (4,) or None, source)`` of a plan started now.
+
+        The robot's state (map frame) at ``t_start``, the node-clock time (seconds) the plan is
+        expected to be published, from odometry + localization (``robot_state``); with
+        ``node.start_source = auto`` and none of them, a built-in scene's default start
+        (``node.use_scene_start``; ``t_start`` None, standing). Raises
+        :class:`foci_ros.state.NoStateError` with the reason otherwise.
+        """
+        from ..state import NoStateError
+        rs = self.robot_state
+        if rs is None:
+            raise NoStateError("no robot state: the node is not configured")
+        try:
+            return rs.start_for_plan()
+        except NoStateError as exc:
+            cfg = self.config.node
+            if cfg.start_source == "auto" and cfg.use_scene_start and self.builtin is not None:
+                return None, np.asarray(self.builtin.start, dtype=np.float64).copy(), None, \
+                    f"the built-in scene's start ({exc})"
+            raise
 
     # ------------------------------------------------------------------ worker
     def _work(self) -> None:
@@ -471,13 +473,19 @@ class PlannerNode(LifecycleNode):
                 self.goals.finished(req)
 
     def _plan_one(self, req: GoalRequest, planner) -> None:
+        from ..state import NoStateError
+        t_read, t_start, velocity = time.monotonic(), None, None
         if req.start is not None:
             start, source = req.start, "the action's start"
         else:
-            start, source = self.current_start()
+            try:  # where the robot will be when the plan is published, and its velocity
+                t_start, start, velocity, source = self.start_state()
+            except NoStateError as exc:
+                self._finish(req, "TF_ERROR", f"goal #{req.seq}: {exc}")
+                return
         try:
             for _ in range(3):  # a cancel meant for the previous goal may land in this solve: redo it
-                result = planner.plan(start, req.goal)
+                result = planner.plan(start, req.goal, start_velocity=velocity)
                 if (result.code != _CANCELED or self.goals.cancel_reason(req) or self.goals.queued is not None
                         or self.goals.stopped):
                     break
@@ -490,10 +498,15 @@ class PlannerNode(LifecycleNode):
             return
         self._last_result = result
         if result.success:
-            path = self._publish_plan(result, planner)
+            path = self._publish_plan(result, planner, t_start)
+            if self.robot_state is not None and t_start is not None:
+                self.robot_state.record_plan_time(time.monotonic() - t_read)
             msg = (f"goal #{req.seq}: path of {result.path_length_m:.2f} m, clearance "
                    f"{result.min_clearance_m:.3f} m, {result.total_time_s:.2f} s (start from {source})")
             self._finish(req, result.code, msg, result=result, path=path)
+            if self.config.planning.replan_rate > 0 and req.done is None:  # topic goals (issue 14)
+                from .replanning import replan_loop
+                replan_loop(self, req, planner, result, t_start)
         else:
             self._finish(req, result.code, f"goal #{req.seq} FAILED {result.code} ({result.code_value}): "
                                            f"{result.message}", result=result)
@@ -544,9 +557,12 @@ class PlannerNode(LifecycleNode):
         msg = conv.make_empty_path(self.config.node.global_frame, self.get_clock().now().to_msg())
         return msg if self._publish(self.plan_pub, msg) else None
 
-    def _publish_plan(self, result, planner) -> Path:
+    def _publish_plan(self, result, planner, t_start: float | None = None) -> Path:
+        """Path (stamped ``t_start``, node-clock seconds, the time its first pose refers to; None:
+        now) and markers."""
         frame = self.config.node.global_frame
-        stamp = self.get_clock().now().to_msg()
+        stamp = (self.get_clock().now().to_msg() if t_start is None
+                 else conv.ns_to_time(int(round(t_start * 1e9))))
         path = conv.make_path(result.poses, frame, stamp)
         self._publish(self.plan_pub, path)
         if not self.config.node.publish_markers:
@@ -583,7 +599,8 @@ class PlannerNode(LifecycleNode):
               "last_result": self._last_result_msg,
               "last_code": self._last_code,
               "last_total_time_s": r.total_time_s if r is not None else 0.0,
-              "localization": self._loc_status, **(extra or {})}
+              "localization": self._loc_status,
+              **(self.robot_state.diagnostics() if self.robot_state is not None else {}), **(extra or {})}
         if self._configure_error:
             kv["configure_error"] = self._configure_error
         self._publish(self.diag_pub, conv.make_diagnostic_array(
