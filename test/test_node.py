@@ -227,3 +227,46 @@ def test_markers_and_initialpose_start(harness):
         assert all(m.header.frame_id == "map" for m in markers[-1].markers)
     finally:  # entities are destroyed with the harness (not while the executor spins)
         harness.node._initialpose = None  # later tests start from the scene default again
+
+
+def test_published_path_starts_and_ends_at_rest(harness):
+    """Issue 12 item 3 at the node: a standing start and an end at rest, on the spline sampled
+    at 200 Hz (first and last 5 ms segments) and on the published Path."""
+    harness.paths.clear()
+    harness.send(2.0, 1.0, 0.0)
+    paths = harness.wait_paths(1, nonempty=True)
+    assert paths, "no path"
+    r = harness.node._last_result
+    arr = path_array(paths[-1])
+    np.testing.assert_allclose(arr[:, :2], r.poses[:, 1:3], atol=1e-9)  # the result we resample
+    a_max = harness.node.config.limits.max_acceleration
+    dense = harness.node.planner.sample(r.control, r.duration_s, 200.0, start_progress=r.start_progress)
+    t, xy = dense["t"], dense["pose"][:, :2]
+    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1) / np.diff(t)
+    # from rest with |a| <= a_max the mean speed over the first (last) segment is <= a_max dt / 2
+    assert seg[0] <= 1.05 * a_max * (t[1] - t[0]) / 2 + 1e-6, seg[:3]
+    assert seg[-1] <= 1.05 * a_max * (t[-1] - t[-2]) / 2 + 1e-6, seg[-3:]
+    assert np.abs(dense["vel"][0]).max() < 1e-6 and np.abs(dense["vel"][-1]).max() < 1e-6
+    # the published Path (its own sample rate) too: stamps give the time between poses
+    stamps = np.array([p.header.stamp.sec + 1e-9 * p.header.stamp.nanosec for p in paths[-1].poses])
+    v = np.linalg.norm(np.diff(arr[:, :2], axis=0), axis=1) / np.diff(stamps)
+    assert v[0] <= 1.05 * a_max * (stamps[1] - stamps[0]) / 2 + 1e-6
+    assert v[-1] <= 1.05 * a_max * (stamps[-1] - stamps[-2]) / 2 + 1e-6
+    assert v.max() > 0.3  # it does move in between
+
+
+def test_goal_at_the_start_gives_a_followable_path_or_a_clear_answer(harness):
+    start = np.asarray(harness.node.current_start()[0], dtype=float)  # where the next plan starts
+    harness.paths.clear()
+    key = harness.send(float(start[0]), float(start[1]), float(start[3]) + 1.0)  # same place, turn 1 rad
+    answer = harness.wait_answer(key, 60.0)
+    assert answer is not None
+    if answer["goal_code"] == "NONE":
+        paths = harness.wait_paths(1, 10.0, nonempty=True)
+        arr = path_array(paths[-1])
+        assert len(arr) >= 2  # never a 1-pose path
+        assert np.linalg.norm(arr[:, :2] - start[:2], axis=1).max() < 0.2
+        assert abs((arr[-1, 3] - (start[3] + 1.0) + math.pi) % (2 * math.pi) - math.pi) < 0.1
+    else:
+        assert answer["goal_code"] != "UNKNOWN" and answer["goal_message"], answer
+        assert all(not p.poses for p in harness.wait_paths(1, 5.0))
