@@ -376,3 +376,19 @@ def test_ctrl_c_during_a_solve_is_clean(tmp_path, sig):
     assert "preempted" not in text, text
     assert any(a.get("goal_code") == "CANCELED" and "canceled by shutdown" in a.get("goal_message", "")
                for a in answer), answer
+
+
+def test_the_action_type_has_nav2s_jazzy_definition():
+    """The fields and constants bt_navigator relies on (nav2_msgs 1.3, jazzy)."""
+    goal, result = ComputePathToPose.Goal, ComputePathToPose.Result
+    assert goal.get_fields_and_field_types() == {
+        "goal": "geometry_msgs/PoseStamped", "start": "geometry_msgs/PoseStamped",
+        "planner_id": "string", "use_start": "boolean"}
+    assert result.get_fields_and_field_types() == {
+        "path": "nav_msgs/Path", "planning_time": "builtin_interfaces/Duration",
+        "error_code": "uint16", "error_msg": "string"}
+    assert ComputePathToPose.Feedback.get_fields_and_field_types() == {}
+    from foci_ros.planner import RESULT_CODES
+    for name in ("NONE", "UNKNOWN", "INVALID_PLANNER", "TF_ERROR", "START_OUTSIDE_MAP", "GOAL_OUTSIDE_MAP",
+                 "START_OCCUPIED", "GOAL_OCCUPIED", "TIMEOUT", "NO_VALID_PATH"):
+        assert getattr(result, name) == RESULT_CODES[name], name

@@ -32,10 +32,11 @@ prefix="$("$py" -c 'import sys; print(sys.prefix)')"
 export AMENT_PREFIX_PATH="$prefix" CMAKE_PREFIX_PATH="$prefix" PATH="$venv/bin:$PATH" VIRTUAL_ENV="$venv"
 unset PYTHONPATH COLCON_PREFIX_PATH
 mkdir -p "$ws"
+ws="$(cd "$ws" && pwd)"  # absolute: colcon runs from inside it
 cd "$ws"
 "$venv/bin/colcon" build --paths "$here"/*/ --build-base "$ws/build" --install-base "$ws/install" \
   --merge-install --cmake-args -DPython3_EXECUTABLE="$py" -DBUILD_TESTING=OFF \
   > "$ws/build.log" 2>&1 || { tail -40 "$ws/build.log" >&2; echo "build.sh: failed, log $ws/build.log" >&2; exit 1; }
 test -f "$ws/install/setup.bash"
 touch "$ws/install/.stamp"
-echo "build.sh: built $(ls "$here" | grep -v build.sh | tr '\n' ' ')into $ws/install"
+echo "build.sh: built $(cd "$here" && ls -d */ | tr -d / | tr '\n' ' ')into $ws/install"
