@@ -185,8 +185,8 @@
       min_fitness: 0.5
       # Gate: inlier RMSE divided by the gate distance must be <= this (unitless; a correct alignment of real scans scores 0.3, a random one 0.6-0.7). [0.0, 1.0]
       max_rmse: 0.5
-      # Gate: smallest / largest eigenvalue of the point-to-plane ICP Hessian (rotation columns scaled by the RMS lever arm) must be >= this; below it the scan does not constrain every direction (a single wall). [0.0, 1.0]
-      min_conditioning: 0.01
+      # Gate: smallest / largest eigenvalue of the point-to-plane ICP Hessian (rotation columns scaled by the RMS lever arm) must be >= this; below it the scan does not constrain every direction (measured: one wall 0, the floor alone 0.003, the corridor 0.015-0.03, KITTI 0.13). [0.0, 1.0]
+      min_conditioning: 0.005
       # Gate while tracking: reject an alignment farther than this from the odometry / constant-velocity prediction, metres. [0.0, 1000.0]
       max_prediction_translation: 1.0
       # Same, for the rotation, degrees. [0.0, 180.0]

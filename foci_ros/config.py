@@ -252,9 +252,10 @@ class LocalizationConfig:
     max_rmse: float = param(0.5, "Gate: inlier RMSE divided by the gate distance must be <= this (unitless; "
                             "a correct alignment of real scans scores 0.3, a random one 0.6-0.7).",
                             lo=0.0, hi=1.0)
-    min_conditioning: float = param(0.01, "Gate: smallest / largest eigenvalue of the point-to-plane ICP "
+    min_conditioning: float = param(0.005, "Gate: smallest / largest eigenvalue of the point-to-plane ICP "
                                     "Hessian (rotation columns scaled by the RMS lever arm) must be >= this; "
-                                    "below it the scan does not constrain every direction (a single wall).",
+                                    "below it the scan does not constrain every direction (measured: one "
+                                    "wall 0, the floor alone 0.003, the corridor 0.015-0.03, KITTI 0.13).",
                                     lo=0.0, hi=1.0)
     max_prediction_translation: float = param(1.0, "Gate while tracking: reject an alignment farther than "
                                               "this from the odometry / constant-velocity prediction, "

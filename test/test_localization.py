@@ -688,13 +688,21 @@ def test_single_wall_is_degenerate(corridor):
     r = loc.update(wall)
     assert not r.accepted
     assert "degenerate" in r.reason, r.reason
-    assert r.conditioning < 0.01
+    assert r.conditioning < 1e-3
     assert r.fitness > 0.9               # the fit itself is fine: only the conditioning fails
+    # the floor alone leaves the horizontal motion free: rejected too (the unconstrained ICP
+    # slides off, or the conditioning says so)
+    floor = pts[world[:, 2] < 0.05]
+    loc = MapLocalizer(b.scene, LocalizationConfig(lidar_to_base=EXTRINSIC))   # fresh KISS-ICP
+    loc.set_pose(pose)
+    r = loc.update(floor)
+    assert not r.accepted, r.reason
     # the full scan from the same pose is well conditioned and accepted
+    loc = MapLocalizer(b.scene, LocalizationConfig(lidar_to_base=EXTRINSIC))
     loc.set_pose(pose)
     r = loc.update(pts)
     assert r.accepted, r.reason
-    assert r.conditioning > 0.01
+    assert r.conditioning > 2 * LocalizationConfig().min_conditioning
 
 
 def test_prediction_disagreement_rejected(pillars):
