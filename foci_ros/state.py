@@ -230,12 +230,13 @@ class RobotState:
         """Whether any odometry sample was received."""
         return bool(self._odom)
 
-    def odometry_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+    def odometry_at(self, t: float, now: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``(T_odom_base (4, 4), body twist (6,))`` at time ``t``.
 
         Inside the history: interpolated between the two samples around ``t`` (twist of the
         earlier). After the newest sample: extrapolated with its twist, if the newest is at most
-        ``odom_timeout`` old. Before the oldest: extrapolated back from it (within
+        ``odom_timeout`` old at ``now`` (default ``t``; the query may lie in the future, e.g. the
+        time a plan will be published). Before the oldest: extrapolated back from it (within
         ``odom_timeout``). Raises :class:`NoStateError` otherwise.
         """
         if not self._odom:
@@ -244,10 +245,10 @@ class RobotState:
         i = bisect.bisect_right(stamps, t)
         if i == len(stamps):
             last = self._odom[-1]
-            age = t - last.stamp
+            age = (t if now is None else now) - last.stamp
             if age > self.odom_timeout:
                 raise NoStateError(f"odometry is {age:.2f} s old (> node.odom_timeout {self.odom_timeout} s)")
-            return integrate_twist(last.pose, last.twist, age), last.twist.copy()
+            return integrate_twist(last.pose, last.twist, t - last.stamp), last.twist.copy()
         if i == 0:
             first = self._odom[0]
             if first.stamp - t > self.odom_timeout:
@@ -312,11 +313,13 @@ class RobotState:
                 stamps.append(x.stamp)
         return (t - max(stamps)) if stamps else None
 
-    def state_at(self, t: float) -> tuple[np.ndarray, np.ndarray, str]:
+    def state_at(self, t: float, now: float | None = None) -> tuple[np.ndarray, np.ndarray, str]:
         """Where the robot is at time ``t`` and how it moves.
 
         Args:
             t: seconds on the node's clock (e.g. the time the plan will be published).
+            now: the current time, seconds, for the staleness checks (odometry timeout,
+                ``max_age``); default ``t``. Extrapolation always runs to ``t``.
 
         Returns:
             ``(pose (4,) [x, y, z, yaw] map frame (metres, rad), velocity (4,) [vx, vy, vz,
@@ -329,16 +332,17 @@ class RobotState:
         if self.start_source == "fixed":
             return self.fixed_start.copy(), np.zeros(4), "fixed"
         odom_err = ""
+        now = t if now is None else float(now)
         corr = self._correction
-        if corr is not None and corr.source == "localization" and t - corr.stamp > self.max_age:
-            expired = (f"the localization estimate is {t - corr.stamp:.1f} s old "
+        if corr is not None and corr.source == "localization" and now - corr.stamp > self.max_age:
+            expired = (f"the localization estimate is {now - corr.stamp:.1f} s old "
                        f"(> localization.max_age {self.max_age} s)")
             corr = None
         else:
             expired = ""
         if self._odom:
             try:
-                T_odom_base, twist = self.odometry_at(t)
+                T_odom_base, twist = self.odometry_at(t, now)
             except NoStateError as exc:
                 odom_err = str(exc)
             else:
@@ -351,7 +355,7 @@ class RobotState:
         if self._localized:
             last = self._localized[-1]
             age = t - last.stamp
-            if age <= self.max_age:
+            if now - last.stamp <= self.max_age:
                 vel = np.zeros(4)
                 pose = pose_to_xyzyaw(last.pose)
                 if len(self._localized) == 2:
@@ -364,7 +368,7 @@ class RobotState:
                 pose = pose + vel * age
                 pose[3] = math.remainder(pose[3], 2 * math.pi)
                 return pose, vel, "localization"
-            expired = expired or (f"the localization estimate is {age:.1f} s old "
+            expired = expired or (f"the localization estimate is {now - last.stamp:.1f} s old "
                                   f"(> localization.max_age {self.max_age} s)")
         if self._manual is not None:
             return pose_to_xyzyaw(self._manual.pose), np.zeros(4), "initialpose"

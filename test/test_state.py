@@ -83,6 +83,10 @@ def test_odometry_extrapolated_over_the_planning_time():
     # odometry that stopped: refused after odom_timeout, with the reason
     with pytest.raises(NoStateError, match="odometry is 1.50 s old"):
         rs.state_at(13.5)
+    # a query 1.5 s in the future of fresh odometry (a long planning time) is extrapolated
+    pose, _, _ = rs.state_at(13.5, now=12.0)
+    np.testing.assert_allclose(pose, pose_to_xyzyaw(T_map_odom @ xyzyaw_to_pose([0.5 * 3.5, 0, 0.55, 0])),
+                               atol=1e-9)
 
 
 def test_localization_estimate_expires_and_scene_change_invalidates():

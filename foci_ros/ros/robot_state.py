@@ -112,9 +112,11 @@ class RobotStateBridge:
     # ---------------------------------------------------------------- queries
     def state_at(self, t: float) -> tuple[np.ndarray, np.ndarray, str]:
         """``(pose (4,) [x, y, z, yaw] map frame, velocity (4,) [vx, vy, vz, yaw_rate] map frame,
-        source)`` at node-clock time ``t`` seconds; raises :class:`NoStateError` with the reason."""
+        source)`` at node-clock time ``t`` seconds (may be in the future: extrapolated; staleness
+        is judged now); raises :class:`NoStateError` with the reason."""
+        now = self.now()
         with self._lock:
-            return self.state.state_at(t)
+            return self.state.state_at(t, now)
 
     def lead_time(self) -> float:
         """Seconds between reading the state and publishing the plan (``node.start_lead_time``,
@@ -129,8 +131,10 @@ class RobotStateBridge:
         """``(t_start, pose (4,), velocity (4,), source)`` for a plan started now: the state at
         ``t_start = now + lead_time()``, the time the plan is expected to be published (its Path
         is stamped with it). Raises :class:`NoStateError`."""
-        t = self.now() + self.lead_time()
-        pose, vel, source = self.state_at(t)
+        now = self.now()
+        t = now + self.lead_time()
+        with self._lock:
+            pose, vel, source = self.state.state_at(t, now)
         self.last_source = source
         return t, pose, vel, source
 
