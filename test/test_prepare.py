@@ -150,3 +150,16 @@ def test_real_garden_is_y_down(tmp_path):
     g = load_ply(tmp_path / "g.ply")
     # the plant on the table is above the ground in the prepared frame, the table feet at z ~ 0
     assert np.percentile(g.means[:, 2], 99) > 0.5 and abs(np.percentile(g.means[:, 2], 1)) < 0.1
+
+
+def test_json_report_and_unwritable_json(corridor_capture, tmp_path, capsys):
+    import json
+    _, raw = corridor_capture
+    js = tmp_path / "r.json"
+    assert prep.main([str(raw), str(tmp_path / "a.ply"), "--scale", "5", "--json", str(js)]) == 0
+    rep = json.loads(js.read_text())
+    assert [s["step"] for s in rep["steps"]] == ["opacity", "max-scale", "outliers"]
+    assert rep["n_output"] == rep["steps"][-1]["left"]
+    capsys.readouterr()
+    assert prep.main([str(raw), str(tmp_path / "b.ply"), "--json", str(tmp_path / "no" / "r.json")]) == 2
+    assert "r.json" in capsys.readouterr().err

@@ -263,9 +263,9 @@ def main(argv: list[str] | None = None) -> int:
         cfg = load_config(args.config or default_config_path())
         rep, usable = inspect(args.splat, cfg, up=args.up, scale=args.scale, scale_from=args.scale_from,
                               level=not args.no_level, plot=args.plot)
+        if args.json:
+            Path(args.json).write_text(json.dumps(rep, indent=1))
     except (SplatError, ConfigError, ValueError, OSError) as exc:
         print(f"foci inspect: error: {exc}", file=sys.stderr)
         return 2
-    if args.json:
-        Path(args.json).write_text(json.dumps(rep, indent=1))
     return 0 if usable else 1

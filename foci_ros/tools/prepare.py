@@ -214,5 +214,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"foci prepare: error: {exc}", file=sys.stderr)
         return 2
     if args.json:
-        Path(args.json).write_text(json.dumps(report, indent=1))
+        try:
+            Path(args.json).write_text(json.dumps(report, indent=1))
+        except OSError as exc:
+            print(f"foci prepare: error: {exc}", file=sys.stderr)
+            return 2
     return 0
