@@ -84,3 +84,11 @@ def test_real_garden(tmp_path):
     assert rep["opacity"]["p50"] == pytest.approx(0.24, abs=0.02)  # the README's median opacity
     # at a metric scale (table top ~1.2 m across) the cropped capture holds no pose for ANYmal
     assert rep["free_poses"]["n_free_some_yaw"] == 0
+
+
+def test_plan_without_poses_points_to_inspect(corridor_ply, capsys):
+    from foci_ros.tools.commands import plan_main
+
+    assert plan_main([str(corridor_ply)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--start and --goal" in err[0] and "foci inspect" in err[0]

@@ -44,7 +44,7 @@ def test_knn_without_floor_matches_the_sample_covariance():
     assert np.linalg.det(quat_to_rotmat(quat)).min() > 0.99
 
 
-@pytest.mark.parametrize("ext", [".npy", ".bin", ".ply"])
+@pytest.mark.parametrize("ext", [".npy", ".bin", ".ply", ".pcd"])
 def test_point_files_load_as_knn_gaussians(tmp_path, ext):
     pts, normal = _plane(n=2000)
     p = tmp_path / f"map{ext}"
@@ -52,6 +52,10 @@ def test_point_files_load_as_knn_gaussians(tmp_path, ext):
         np.save(p, pts)
     elif ext == ".bin":
         np.column_stack([pts, np.zeros(len(pts))]).astype("<f4").tofile(p)
+    elif ext == ".pcd":
+        head = (f"VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {len(pts)}\n"
+                f"HEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {len(pts)}\nDATA ascii\n")
+        p.write_text(head + "\n".join(f"{x:.7f} {y:.7f} {z:.7f}" for x, y, z in pts) + "\n")
     else:
         import plyfile
         arr = np.zeros(len(pts), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])

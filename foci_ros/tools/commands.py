@@ -40,7 +40,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
     goal = _pose(args.goal, "goal")
     if start is None or goal is None:
         if built is None:
-            raise ValueError("--start and --goal are required for a PLY scene")
+            raise ValueError("--start and --goal are required for a PLY scene (`foci inspect "
+                             f"{args.scene} --plot free.png` shows the free poses to pick them from)")
         start = built.start if start is None else start
         goal = built.goal if goal is None else goal
     t0 = time.perf_counter()
