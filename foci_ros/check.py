@@ -12,6 +12,13 @@ separates the box from ``mu_i``; the ellipsoid reaches ``k sqrt(u^T Sigma_i u)``
 is a sound lower bound on the gap between box and ellipsoid (positive => disjoint). A mean inside
 the box gives ``clearance_i = -(depth to the nearest face) - k sigma_min,i`` (negative).
 
+That bound can be far below the true gap for large flat Gaussians (the plane normal to ``u`` is
+not the plate's). Pairs it does not clear are re-judged exactly (:func:`exact_sign_clearance`):
+the box point ``x*`` of least Mahalanobis square ``q*`` (a 3-variable box QP, solved over its 27
+active sets) gives the separating plane normal to ``Sigma^-1 (x* - mu)`` with gap
+``sqrt(q*) (sqrt(q*) - k) / |Sigma^-1 (x* - mu)|``, positive exactly when the k-sigma ellipsoid
+misses the box; the larger of the two bounds is the clearance.
+
 Candidates: every Gaussian with a clearance below ``search_margin`` lies within
 ``r_box + k sigma_max,i + search_margin`` of the box centre (``r_box`` the box's 3D
 circumradius). The Gaussians are split into buckets by their largest std dev; each bucket is
@@ -29,13 +36,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from itertools import product
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from .robot import RobotModel
 
-__all__ = ["ClearanceReport", "ClearanceChecker", "densify", "box_clearance"]
+__all__ = ["ClearanceReport", "ClearanceChecker", "densify", "box_clearance", "exact_sign_clearance",
+           "mahalanobis_to_box"]
 
 
 @dataclass
@@ -116,6 +125,75 @@ def box_clearance(mu: np.ndarray, cov6: np.ndarray, sigma_min: np.ndarray, centr
     depth = np.minimum(np.minimum(half[0] - np.abs(lx), half[1] - np.abs(ly)), half[2] - np.abs(lz))
     inside = -np.maximum(depth, 0.0) - sigma_extent * sigma_min
     return np.where(outside, out, inside)
+
+
+def mahalanobis_to_box(mu: np.ndarray, cov6: np.ndarray, centre: np.ndarray, yaw: np.ndarray,
+                       half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exact minimum over the box of the Mahalanobis square ``(x - mu)^T Sigma^-1 (x - mu)``.
+
+    A convex QP in 3 variables with bounds: every one of the 27 active sets (each coordinate at
+    its lower bound, upper bound or free) is solved in closed form; the smallest objective over
+    the feasible candidates is the optimum (the optimum is one of them).
+
+    Args:
+        mu, cov6, centre, yaw, half: as in :func:`box_clearance` (K pairs).
+    Returns:
+        (q* (K,) float64, v (K, 3) float64 = x* - mu in the box frame, metres).
+    """
+    c, s = np.cos(yaw), np.sin(yaw)
+    rel = mu - centre
+    m = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], rel[:, 2]], axis=1)
+    cov = np.empty((len(mu), 3, 3))
+    for (a, b), col in zip(((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)), range(6)):
+        cov[:, a, b] = cov[:, b, a] = cov6[:, col]
+    rot = np.zeros((len(mu), 3, 3))                # box frame -> map frame
+    rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -s, s, c, 1.0
+    cov_b = np.einsum("kba,kbc,kcd->kad", rot, cov, rot) + np.eye(3) * 1e-12
+    A = np.linalg.inv(cov_b)
+    best_q = np.full(len(mu), np.inf)
+    best_y = np.zeros((len(mu), 3))
+    for pattern in product((-1, 0, 1), repeat=3):
+        fixed = [a for a in range(3) if pattern[a] != 0]
+        free = [a for a in range(3) if pattern[a] == 0]
+        y = np.empty((len(mu), 3))
+        for a in fixed:
+            y[:, a] = pattern[a] * half[a]
+        if free:
+            rhs = -np.einsum("kuf,kf->ku", A[:, free][:, :, fixed], y[:, fixed] - m[:, fixed]) \
+                if fixed else np.zeros((len(mu), len(free)))
+            y[:, free] = m[:, free] + np.linalg.solve(A[:, free][:, :, free], rhs[..., None])[..., 0]
+            ok = np.all(np.abs(y[:, free]) <= half[free] * (1 + 1e-12), axis=1)
+        else:
+            ok = np.ones(len(mu), dtype=bool)
+        d = y - m
+        q = np.einsum("ka,kab,kb->k", d, A, d)
+        better = ok & (q < best_q)
+        best_q[better] = q[better]
+        best_y[better] = y[better]
+    return best_q, best_y - m
+
+
+def exact_sign_clearance(mu: np.ndarray, cov6: np.ndarray, sigma_min: np.ndarray, centre: np.ndarray,
+                         yaw: np.ndarray, half: np.ndarray, sigma_extent: float) -> np.ndarray:
+    """:func:`box_clearance`, tightened: also the separating plane through the box point x* of
+    least Mahalanobis distance q* (normal ``u = Sigma^-1 (x* - mu)``), whose gap
+    ``sqrt(q*) (sqrt(q*) - k) / |u|`` is positive exactly when the ellipsoid misses the box.
+    The larger of the two lower bounds is returned (metres; positive <=> disjoint)."""
+    out = box_clearance(mu, cov6, sigma_min, centre, yaw, half, sigma_extent)
+    if len(mu) == 0:
+        return out
+    q, v = mahalanobis_to_box(mu, cov6, centre, yaw, half)
+    c, s = np.cos(yaw), np.sin(yaw)
+    cov = np.empty((len(mu), 3, 3))
+    for (a, b), col in zip(((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)), range(6)):
+        cov[:, a, b] = cov[:, b, a] = cov6[:, col]
+    vm = np.stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1], v[:, 2]], axis=1)  # map frame
+    u = np.linalg.solve(cov + np.eye(3) * 1e-12, vm[..., None])[..., 0]
+    un = np.linalg.norm(u, axis=1)
+    sq = np.sqrt(np.maximum(q, 0.0))
+    gap = np.where((q > sigma_extent ** 2) & (un > 0), sq * (sq - sigma_extent) / np.where(un > 0, un, 1.0),
+                   -np.inf)
+    return np.maximum(out, gap)
 
 
 class ClearanceChecker:
@@ -219,9 +297,20 @@ class ClearanceChecker:
         centres = self.box_centres(poses)
         s_ = np.repeat(np.arange(len(poses)), len(sel))
         g_ = np.tile(sel, len(poses))
-        val = box_clearance(self.means[g_], self.cov6[g_], self.sigma_min[g_], centres[s_],
-                            poses[s_, 3], self.box_half, self.sigma_extent)
-        return val.reshape(len(poses), len(sel))
+        return self._clearance(g_, centres[s_], poses[s_, 3]).reshape(len(poses), len(sel))
+
+    def _clearance(self, g_: np.ndarray, centres: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+        """Clearance of pairs (filtered Gaussian g_, box at centre / yaw), metres: the fast
+        separating-plane bound, tightened by :func:`exact_sign_clearance` where it is not above
+        ``min_clearance`` (so the collision decision has the exact sign at k sigma)."""
+        val = box_clearance(self.means[g_], self.cov6[g_], self.sigma_min[g_], centres, yaw,
+                            self.box_half, self.sigma_extent)
+        low = np.flatnonzero(val <= self.min_clearance)
+        if len(low):
+            gl = g_[low]
+            val[low] = exact_sign_clearance(self.means[gl], self.cov6[gl], self.sigma_min[gl],
+                                            centres[low], yaw[low], self.box_half, self.sigma_extent)
+        return val
 
     def footprint(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The Gaussians the box overlaps at one pose (clearance <= ``min_clearance``).
@@ -290,9 +379,7 @@ class ClearanceChecker:
                 continue
             for p0 in range(0, len(si), self.max_pairs):
                 s_, g_ = si[p0:p0 + self.max_pairs], gi[p0:p0 + self.max_pairs]
-                val = box_clearance(self.means[g_], self.cov6[g_], self.sigma_min[g_],
-                                    centres[a:b][s_], poses[a:b, 3][s_], self.box_half,
-                                    self.sigma_extent)
+                val = self._clearance(g_, centres[a:b][s_], poses[a:b, 3][s_])
                 if runs is not None:
                     val = np.where(s_ + a < runs[g_], np.inf, val)
                 np.minimum.at(clear, s_ + a, val)

@@ -131,6 +131,9 @@ class Planner:
         if cfg.robot.legged and cfg.collision.step_height >= 0:
             top = self.scene.means[:, 2] + 3.0 * np.sqrt(np.maximum(covs[:, 2, 2], 0.0))
             field_mask = top >= cfg.collision.step_height
+        #: Gaussians fainter than this are no obstacles for the cost, the A* grid or the check
+        self.obstacle_opacity = max(cfg.scene.min_opacity, cfg.check.min_opacity)
+        field_mask &= self.scene.opacities >= self.obstacle_opacity
         #: the Gaussians in the overlap cost (all but the terrain under a legged robot)
         self.field_mask = field_mask
         self.overlap = OverlapField(self.scene.means[field_mask], covs[field_mask], self.robot,
@@ -138,14 +141,16 @@ class Planner:
                                     measure=cfg.collision.measure,
                                     opacities=self.scene.opacities[field_mask])
         self.optimizer = TrajectoryOptimizer(self.overlap, cfg)
-        self.optimizer.should_stop = self._cancel.is_set
+        #: perf_counter() deadline of the running plan (inf outside plan()); stops IPOPT
+        self._deadline = math.inf
+        self.optimizer.should_stop = lambda: self._cancel.is_set() or time.perf_counter() > self._deadline
         h = cfg.robot.planning_height
         z_lo = h + self.robot.box_offset[2] - self.robot.box_size[2] / 2
         z_hi = h + self.robot.box_offset[2] + self.robot.box_size[2] / 2
         self._grid_kw = dict(
             voxel_size=cfg.guess.voxel_size,
             inflation_radius=self.robot.half_width + cfg.guess.inflation,
-            min_opacity=cfg.scene.min_opacity,
+            min_opacity=self.obstacle_opacity,
             planar_height=h if cfg.robot.legged else None,
             z_band=(z_lo - 0.05, z_hi + 0.05) if cfg.robot.legged else None,
             max_cells=cfg.guess.max_cells, sigma_extent=cfg.check.sigma_extent,
@@ -155,7 +160,7 @@ class Planner:
         self._cleared = np.zeros(0, dtype=np.int64)
         self._cleared_grid: tuple = ((), self.grid)   # (cleared indices, grid without them)
         self.checker = ClearanceChecker(self.scene, self.robot, sigma_extent=cfg.check.sigma_extent,
-                                        min_opacity=cfg.scene.min_opacity,
+                                        min_opacity=self.obstacle_opacity,
                                         min_clearance=cfg.check.min_clearance)
         self.setup_time_s = time.perf_counter() - t0
         lo, hi = self.scene.bounds()
@@ -312,6 +317,7 @@ class Planner:
         goal = np.asarray(goal, dtype=np.float64).reshape(-1)
 
         def fail(code: str, message: str, **kw) -> PlanResult:
+            self._deadline = math.inf
             r = PlanResult(False, code, message, start, goal, **kw)
             r.total_time_s = time.perf_counter() - t_total
             return r
@@ -376,8 +382,7 @@ class Planner:
         total_iters = total_evals = 0
         solve_time = eval_time = 0.0
         deadline = t_total + cfg.planning.time_budget
-        # the budget bounds every IPOPT solve too (polled after each iteration)
-        self.optimizer.should_stop = lambda: self._cancel.is_set() or time.perf_counter() > deadline
+        self._deadline = deadline   # the budget bounds every IPOPT solve too (stop callback)
         attempt = 0
         for attempt in range(1, cfg.planning.max_attempts + 1):
             if attempt > 1:
@@ -421,6 +426,7 @@ class Planner:
         if not result.success and time.perf_counter() > deadline and result.code == "NO_VALID_PATH":
             result.code = "TIMEOUT"
             result.message = f"time budget {cfg.planning.time_budget} s spent: " + result.message
+        self._deadline = math.inf
         return result
 
     def _evaluate(self, sol: SolveResult, start: np.ndarray, goal: np.ndarray, duration: float,

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from foci_ros.check import ClearanceChecker, densify
+from foci_ros.check import ClearanceChecker, densify, exact_sign_clearance, mahalanobis_to_box
 from foci_ros.robot import anymal
 from foci_ros.splat import GaussianScene
 
@@ -38,8 +38,9 @@ def random_scene(rng: np.random.Generator, n: int, n_large: int = 0) -> Gaussian
     return make_scene(means, scales, q, opac)
 
 
-def brute_force(scene, robot, poses, sigma_extent=2.0, min_opacity=0.1):
-    """Reference: the same bound over ALL Gaussians, one pose at a time, written plainly.
+def brute_force(scene, robot, poses, sigma_extent=2.0, min_opacity=0.1, min_clearance=0.0):
+    """Reference: the same bound over ALL Gaussians, one pose at a time, written plainly; pairs
+    it does not clear (<= min_clearance) take the exact-sign bound (tested on its own below).
 
     Returns (S,) per-pose minimum clearance and (S,) index of the minimising Gaussian.
     """
@@ -63,6 +64,12 @@ def brute_force(scene, robot, poses, sigma_extent=2.0, min_opacity=0.1):
         clear[out_] = d[out_] - sigma_extent * np.sqrt(np.einsum("ka,kab,kb->k", u, cov[out_], u))
         depth = np.min(half - np.abs(local[~out_]), axis=1)
         clear[~out_] = -depth - sigma_extent * sig_min[~out_]
+        low = clear <= min_clearance
+        if low.any():
+            c6 = np.stack([cov[low][:, 0, 0], cov[low][:, 1, 1], cov[low][:, 2, 2], cov[low][:, 0, 1],
+                           cov[low][:, 0, 2], cov[low][:, 1, 2]], axis=1)
+            clear[low] = exact_sign_clearance(mu[low], c6, sig_min[low], np.tile(centre, (low.sum(), 1)),
+                                              np.full(low.sum(), yaw), half, sigma_extent)
         if len(clear):
             j = int(np.argmin(clear))
             out[k], arg[k] = clear[j], keep[j]
@@ -77,7 +84,8 @@ def random_poses(rng, s):
 def compare(scene, poses, **kw):
     chk = ClearanceChecker(scene, ROBOT, **kw)
     rep = chk.check(poses)
-    ref, arg = brute_force(scene, ROBOT, poses, sigma_extent=kw.get("sigma_extent", 2.0))
+    ref, arg = brute_force(scene, ROBOT, poses, sigma_extent=kw.get("sigma_extent", 2.0),
+                           min_clearance=kw.get("min_clearance", 0.0))
     margin = chk.search_margin
     exact = ref <= margin
     np.testing.assert_allclose(rep.clearances[exact], ref[exact], rtol=0, atol=1e-9)
@@ -222,3 +230,93 @@ def test_check_time_many_poses():
     print(f"\ncheck 500 poses / {n} Gaussians: {dt * 1e3:.1f} ms")
     assert rep.collision_free
     assert dt < 3.0
+
+
+# ------------------------------------------------------------------ exact-sign clearance (issue 10)
+def _pairs(rng, k, flat=True):
+    """Random Gaussian/box pairs near the box: (mu, cov (k,3,3), cov6, sigma_min, centre, yaw)."""
+    mu = rng.uniform([-1.5, -1.2, -0.8], [1.5, 1.2, 0.8], (k, 3))
+    q = rng.normal(size=(k, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    sig = np.exp(rng.normal(np.log(0.2), 0.8, (k, 3)))
+    if flat:
+        sig[: k // 2, 2] = 1e-3                                   # plates like the garden's
+    from foci_ros.splat import covariances_from
+    cov = covariances_from(sig, q).astype(np.float64)
+    cov6 = np.stack([cov[:, 0, 0], cov[:, 1, 1], cov[:, 2, 2], cov[:, 0, 1], cov[:, 0, 2], cov[:, 1, 2]], 1)
+    return mu, cov, cov6, sig.min(axis=1), np.zeros((k, 3)), rng.uniform(-3, 3, k)
+
+
+def test_mahalanobis_to_box_satisfies_the_kkt_conditions():
+    rng = np.random.default_rng(20)
+    mu, cov, cov6, _, centre, yaw = _pairs(rng, 400)
+    half = ROBOT.box_size / 2
+    q, v = mahalanobis_to_box(mu, cov6, centre, yaw, half)
+    for i in range(len(mu)):
+        c, s = math.cos(yaw[i]), math.sin(yaw[i])
+        r = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        a = np.linalg.inv(r.T @ cov[i] @ r)
+        m = r.T @ (mu[i] - centre[i])
+        y = v[i] + m                                   # the minimiser, box frame
+        assert np.all(np.abs(y) <= half + 1e-9)
+        assert q[i] == pytest.approx(v[i] @ a @ v[i], rel=1e-5, abs=1e-12)
+        g = 2 * a @ v[i]                               # gradient of the objective at y
+        scale = max(1.0, np.abs(g).max())
+        for ax in range(3):                            # KKT of min over a box (convex: optimal)
+            if abs(y[ax]) < half[ax] - 1e-9:
+                assert abs(g[ax]) <= 1e-5 * scale
+            elif y[ax] > 0:
+                assert g[ax] <= 1e-5 * scale
+            else:
+                assert g[ax] >= -1e-5 * scale
+
+
+def test_exact_sign_clearance_is_sound_and_tighter():
+    rng = np.random.default_rng(21)
+    mu, cov, cov6, smin, centre, yaw = _pairs(rng, 300)
+    half = ROBOT.box_size / 2
+    k = 2.0
+    from foci_ros.check import box_clearance
+    old = box_clearance(mu, cov6, smin, centre, yaw, half, k)
+    new = exact_sign_clearance(mu, cov6, smin, centre, yaw, half, k)
+    assert np.all(new >= old - 1e-12)
+    # dense samples of the box: inside-ellipsoid points exist  <=>  clearance <= 0
+    g = np.linspace(-1, 1, 21)
+    box = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3) * half
+    # and the true gap (sampled ellipsoid surface to the box) is never below the clearance
+    sph = rng.normal(size=(4000, 3))
+    sph /= np.linalg.norm(sph, axis=1, keepdims=True)
+    rescued = 0
+    for i in range(len(mu)):
+        c, s = math.cos(yaw[i]), math.sin(yaw[i])
+        r = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        pts = box @ r.T + centre[i]
+        d = pts - mu[i]
+        inside = np.einsum("na,ab,nb->n", d, np.linalg.inv(cov[i]), d) <= k * k
+        if inside.any():
+            assert new[i] <= 1e-9
+        ev, vec = np.linalg.eigh(cov[i])
+        surf = mu[i] + k * (sph * np.sqrt(np.maximum(ev, 0))) @ vec.T
+        loc = (surf - centre[i]) @ r
+        gap = np.linalg.norm(loc - np.clip(loc, -half, half), axis=1).min()
+        assert new[i] <= gap + 1e-6
+        rescued += bool(old[i] <= 0 < new[i])
+    assert rescued >= 5                                  # flat Gaussians the old bound rejected
+
+
+def test_flat_gaussian_beside_the_box_is_not_a_false_wall():
+    # a large flat plate (sigmas 0.74 / 0.17 / 1e-3 m, as in the garden capture) 3 cm under the
+    # box's bottom face, its mean 0.8 m beyond the box: disjoint, but the mean-direction bound
+    # sees the plate's 1.48 m half length and calls it a wall
+    box_bottom = H - ROBOT.box_size[2] / 2
+    scene = make_scene([[1.3, 0.0, box_bottom - 0.03]], [0.74, 0.17, 1e-3], opacities=[0.9])
+    chk = ClearanceChecker(scene, ROBOT)
+    pose = np.array([[0.0, 0.0, H, 0.0]])
+    rep = chk.check(pose)
+    from foci_ros.check import box_clearance
+    old = box_clearance(chk.means, chk.cov6, chk.sigma_min, chk.box_centres(pose), pose[:, 3],
+                        chk.box_half, 2.0)
+    assert old[0] < -0.5
+    assert rep.collision_free and rep.min_clearance_m == pytest.approx(0.03 - 2e-3, abs=2e-3)
+    # 5 cm lower, the box cuts the plate
+    assert not chk.check(np.array([[0.0, 0.0, H - 0.05, 0.0]])).collision_free
