@@ -53,8 +53,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Path
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                ParameterType, SetParametersResult)
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -62,8 +61,10 @@ from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_prof
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
-from ..config import ConfigError, FociConfig, ParamSpec, parameter_specs
+from ..config import ConfigError, FociConfig, parameter_specs
 from . import conversions as conv
+from .markers import plan_markers
+from .parameters import declare_all
 from .goal_queue import GoalQueue, GoalRequest, Outcome
 
 __all__ = ["PlannerNode", "Outcome", "main"]
@@ -72,25 +73,6 @@ __all__ = ["PlannerNode", "Outcome", "main"]
 _REBUILD_GROUPS = ("scene", "robot", "collision", "guess", "check")
 #: result codes (Nav2's ComputePathToPose codes plus CANCELED 209 and INVALID_INPUT 210)
 _CANCELED, _INVALID = "CANCELED", "INVALID_INPUT"
-
-
-def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
-    """ROS parameter descriptor (description, range, read-only) from a config spec."""
-    types = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
-             float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING,
-             list: ParameterType.PARAMETER_DOUBLE_ARRAY}
-    d = ParameterDescriptor(name=spec.name, type=types[spec.type], description=spec.description,
-                            read_only=spec.read_only)
-    if spec.type is float and spec.lo is not None:
-        d.floating_point_range = [FloatingPointRange(from_value=float(spec.lo), to_value=float(spec.hi),
-                                                     step=0.0)]
-    if spec.type is int and spec.lo is not None:
-        d.integer_range = [IntegerRange(from_value=int(spec.lo), to_value=int(spec.hi), step=0)]
-    if spec.choices:
-        d.additional_constraints = "one of: " + ", ".join(spec.choices)
-    if spec.length:
-        d.additional_constraints = f"{spec.length} numbers"
-    return d
 
 
 class PlannerNode(LifecycleNode):
@@ -103,9 +85,7 @@ class PlannerNode(LifecycleNode):
     def __init__(self, **kwargs) -> None:
         super().__init__("planner", **kwargs)
         self._specs = parameter_specs()
-        for name, spec in self._specs.items():
-            self.declare_parameter(name, spec.default, _descriptor(spec))
-        values = {name: self.get_parameter(name).value for name in self._specs}
+        values = declare_all(self, self._specs)
         try:
             self.config = FociConfig().updated(values)
         except ConfigError as exc:
@@ -567,22 +547,8 @@ class PlannerNode(LifecycleNode):
         self._publish(self.plan_pub, path)
         if not self.config.node.publish_markers:
             return path
-        poses = result.poses
-        dt = poses[1, 0] - poses[0, 0] if len(poses) > 1 else 1.0
-        step = max(1, int(round(self.config.node.marker_every_s / max(dt, 1e-9))))
-        idx = sorted(set(range(0, len(poses), step)) | {len(poses) - 1})
-        rm, rc = planner.robot.world_gaussians(poses[idx, 1:5])
-        w, v = np.linalg.eigh(rc.reshape(-1, 3, 3))
-        m = planner.robot.n_gaussians
-        colours = np.tile(np.array([[0.1, 0.8, 0.1, 0.6], [0.9, 0.1, 0.1, 0.6], [0.1, 0.2, 0.9, 0.6]])[
-            np.arange(m) % 3], (len(idx), 1))
-        arr = conv.make_marker_array(frame, stamp, gaussian_means=rm.reshape(-1, 3), gaussian_rotations=v,
-                                     gaussian_sigmas=np.sqrt(np.maximum(w, 0)), gaussian_color=colours,
-                                     gaussian_ns="robot", path_xyz=poses[:, 1:4], path_ns="plan")
-        if len(result.guess_path):
-            arr.markers.append(conv.path_marker(result.guess_path, frame, stamp, ns="astar_guess",
-                                                width=0.03, color=(1.0, 0.6, 0.0, 0.8)))
-        self._publish(self.marker_pub, arr)
+        self._publish(self.marker_pub, plan_markers(result.poses, planner.robot, result.guess_path, frame, stamp,
+                                                    every_s=self.config.node.marker_every_s))
         return path
 
     def _publish_diagnostics(self, extra: dict | None = None) -> None:
