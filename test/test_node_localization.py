@@ -244,3 +244,76 @@ def test_map_to_odom_is_the_correction_with_robot_odometry(loc_harness):
     T = transform_to_matrix(tf) @ xyzyaw_to_pose(origin_odom)
     np.testing.assert_allclose(pose_to_xyzyaw(T)[:2], est[:2], atol=1e-3)
     assert "map->odom corrected" in h.node._loc_status
+
+
+class FakeTF:
+    """Stand-in for tf2_ros (not on PyPI): a Buffer answering fixed transforms, a broadcaster
+    that records what it sends. Installed into sys.modules before the node configures."""
+
+    def __init__(self, transforms):
+        import types
+        self.transforms = transforms      # (target, source) -> (4, 4) T_target_source
+        self.sent = []
+        fake = self
+        mod = types.ModuleType("tf2_ros")
+
+        class Buffer:
+            def lookup_transform(self, target, source, time):
+                if (target, source) not in fake.transforms:
+                    raise LookupError(f"no transform {target} <- {source}")
+                from foci_ros.ros.conversions import make_transform
+                return make_transform(fake.transforms[(target, source)], target, source, 0.0)
+
+        class TransformListener:
+            def __init__(self, buffer, node):
+                pass
+
+        class TransformBroadcaster:
+            def __init__(self, node):
+                pass
+
+            def sendTransform(self, tf):
+                fake.sent.append(tf)
+        mod.Buffer, mod.TransformListener, mod.TransformBroadcaster = Buffer, TransformListener, TransformBroadcaster
+        self.module = mod
+
+
+def test_tf_transforms_scans_and_broadcasts_map_to_odom(loc_harness, monkeypatch):
+    """Where tf2_ros imports: a scan in another frame (a 'velodyne' frame rotated 90 degrees and
+    shifted from the LiDAR frame) is transformed by TF and localizes; map->odom goes on /tf.
+    (tf2_ros is not on PyPI: a stand-in module answers the lookups.)"""
+    T_lidar_velodyne = xyzyaw_to_pose([0.1, -0.05, 0.02, math.pi / 2])
+    tf = FakeTF({("lidar", "velodyne"): T_lidar_velodyne})
+    monkeypatch.setitem(__import__("sys").modules, "tf2_ros", tf.module)
+    h = loc_harness()
+    assert h.node.robot_state.tf_buffer is not None
+    stop = threading.Event()
+    th = threading.Thread(target=odom_walker, args=(h, stop, h.now(), np.zeros(4), 0.0), daemon=True)
+    th.start()
+    try:
+        assert h.wait_until(lambda: h.node.robot_state.state.has_odometry, 5.0)
+        h.initialpose(TRUTH + np.array([0.2, 0.1, 0.0, 0.05]))
+        time.sleep(0.3)
+        pts = h.sim.scan(xyzyaw_to_matrix(TRUTH), seed=2)               # LiDAR frame
+        T = np.linalg.inv(T_lidar_velodyne)
+        in_velodyne = pts @ T[:3, :3].T + T[:3, 3]
+        k = len(h.poses)
+        for _ in range(3):
+            h.scan_pub.publish(xyz_to_pointcloud2(in_velodyne, "velodyne", h.client.get_clock().now().to_msg()))
+            if h.wait_until(lambda: len(h.poses) > k, 3.0):
+                break
+        assert len(h.poses) > k, h.node._loc_status
+        assert h.wait_until(lambda: tf.sent, 3.0)
+    finally:
+        stop.set()
+        th.join(timeout=5)
+    est = h.poses[-1]
+    assert np.linalg.norm(est[:2] - TRUTH[:2]) < 0.05, est
+    assert abs(math.remainder(est[3] - TRUTH[3], 2 * math.pi)) < math.radians(1)
+    sent = tf.sent[-1]
+    assert sent.header.frame_id == "map" and sent.child_frame_id == "odom"
+    np.testing.assert_allclose(pose_to_xyzyaw(transform_to_matrix(sent))[:2], est[:2], atol=1e-3)  # odom = origin
+    # a frame TF cannot resolve is still rejected, with TF's reason
+    h.node._loc_status = ""
+    h.scan(TRUTH, frame="camera")
+    assert h.wait_until(lambda: "no TF to 'lidar'" in h.node._loc_status, 3.0), h.node._loc_status
