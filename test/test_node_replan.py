@@ -1,0 +1,133 @@
+"""Replanning in the node (issue 14): odometry moves the robot along the published plan; the node
+replans at planning.replan_rate, every published replan is collision-free and continuous with the
+trajectory it replaces, and a replan that fails the check is not published."""
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+
+from conftest import NodeHarness
+from foci_ros.check import ClearanceChecker, densify
+from foci_ros.ros.conversions import make_odometry, time_to_seconds
+from test_node import path_array
+
+
+def stamped(msg):
+    """(P, 5) [t, x, y, z, yaw] of a Path with absolute pose stamps (node clock, seconds)."""
+    arr = path_array(msg)
+    t = np.array([time_to_seconds(p.header.stamp) for p in msg.poses])
+    return np.c_[t, arr]
+
+
+def interpolate(track, t):
+    """Pose (4,) and map-frame velocity (4,) of a stamped track at time t (clamped at the ends)."""
+    ts = track[:, 0]
+    if t <= ts[0]:
+        return track[0, 1:].copy(), np.zeros(4)
+    if t >= ts[-1]:
+        return track[-1, 1:].copy(), np.zeros(4)
+    i = int(np.searchsorted(ts, t)) - 1
+    a = (t - ts[i]) / (ts[i + 1] - ts[i])
+    p0, p1 = track[i, 1:], track[i + 1, 1:]
+    d = p1 - p0
+    d[3] = math.remainder(d[3], 2 * math.pi)
+    return p0 + a * d, d / (ts[i + 1] - ts[i])
+
+
+class WalkHarness(NodeHarness):
+    """The robot follows the newest non-empty plan perfectly; its odometry (odom = map, the node
+    takes odometry as map-frame) goes out at 50 Hz."""
+
+    def __init__(self, parameters):
+        super().__init__(parameters)
+        self.odom_pub = self.client.create_publisher(Odometry, "odom", 50)
+        self.diags = []
+        self.client.create_subscription(DiagnosticArray, "/diagnostics", self._on_replan_diag, 50)
+        self.track = None
+        self.start = np.asarray(self.node.builtin.start, dtype=np.float64)
+        self._stop = threading.Event()
+        self._odom_thread = threading.Thread(target=self._odometry, daemon=True)
+        self._odom_thread.start()
+
+    def _on_replan_diag(self, msg):
+        for s in msg.status:
+            kv = {v.key: v.value for v in s.values}
+            if "replans_published" in kv:
+                self.diags.append(kv)
+
+    def now(self):
+        return self.client.get_clock().now().nanoseconds * 1e-9
+
+    def _odometry(self):
+        while not self._stop.is_set():
+            with self.cv:
+                nonempty = [p for p in self.paths if p.poses]
+                if nonempty:
+                    self.track = stamped(nonempty[-1])
+            t = self.now()
+            if self.track is None:
+                pose, vel = self.start.copy(), np.zeros(4)
+            else:
+                pose, vel = interpolate(self.track, t)
+            c, s = math.cos(pose[3]), math.sin(pose[3])
+            twist = [c * vel[0] + s * vel[1], -s * vel[0] + c * vel[1], 0.0, 0.0, 0.0, vel[3]]
+            msg = make_odometry(*[float(v) for v in pose], None, "odom",
+                                self.client.get_clock().now().to_msg(), "base", twist=twist)
+            try:
+                self.odom_pub.publish(msg)
+            except Exception:  # noqa: BLE001 - shutting down
+                return
+            time.sleep(0.02)
+
+    def close(self):
+        self._stop.set()
+        self._odom_thread.join(timeout=5)
+        super().close()
+
+
+@pytest.fixture
+def walk():
+    h = WalkHarness({"planning.replan_rate": 10.0, "node.start_source": "odometry"})
+    yield h
+    h.close()
+
+
+def test_replans_follow_the_walk_and_stay_continuous(walk):
+    node = walk.node
+    built = node.builtin
+    time.sleep(0.5)  # odometry flowing
+    walk.send(*built.goal[:2], built.goal[3])
+    paths = walk.wait_paths(7, timeout=60.0, nonempty=True)
+    assert len(paths) >= 7, f"{len(paths)} paths (1 plan + replans) within 60 s"
+    checker = ClearanceChecker(node.planner.scene, node.planner.robot, sigma_extent=2.0, min_opacity=0.1)
+    tracks = [stamped(p) for p in paths]
+    for prev, new in zip(tracks, tracks[1:]):
+        assert checker.check(densify(new[:, 1:], 0.02)).collision_free
+        # continuity at the switch: the new path starts where the one it replaces is at that time
+        ref, _ = interpolate(prev, new[0, 0])
+        assert np.linalg.norm(new[0, 1:3] - ref[:2]) < 0.01 + 1e-3, (new[0], ref)
+        assert abs(math.remainder(new[0, 4] - ref[3], 2 * math.pi)) < 0.02
+        assert new[0, 0] > prev[0, 0]  # each starts later than the one before
+        # the same goal, reached at rest
+        assert np.linalg.norm(new[-1, 1:3] - built.goal[:2]) < 0.05
+    assert walk.wait_until(lambda: walk.diags and int(walk.diags[-1]["replans_published"]) >= 6, 5.0)
+
+
+def test_replan_failing_the_check_is_not_published(walk):
+    node = walk.node
+    built = node.builtin
+    time.sleep(0.5)
+    walk.send(*built.goal[:2], built.goal[3])
+    assert len(walk.wait_paths(3, timeout=60.0, nonempty=True)) >= 3
+    # from now on every candidate fails the independent check (a clearance no path can have)
+    node.planner.checker.min_clearance = 100.0
+    time.sleep(0.3)  # a replan already past its check may still come out
+    n = len([p for p in walk.paths if p.poses])
+    assert walk.wait_until(lambda: walk.diags and int(walk.diags[-1]["replans_rejected"]) >= 3, 10.0), \
+        walk.diags[-1:]
+    assert len([p for p in walk.paths if p.poses]) == n  # nothing published after the rejections
+    assert "clearance" in walk.diags[-1]["replan_last"]
