@@ -1,0 +1,285 @@
+"""Scan-to-map registration: the map target (prepared once), point-to-plane ICP, gate quantities.
+
+:class:`MapTarget` holds what every scan is aligned to: the Gaussian means (opacity-filtered, one
+per ``map_voxel_size`` voxel, the most opaque), their normals (the splat's own smallest axis, or
+estimated from 12 neighbours for near-isotropic Gaussians) and one nearest-neighbour index over
+them, built once. :meth:`MapTarget.align` runs point-to-plane ICP (a Gauss-Newton loop over that
+index, or Open3D's ``registration_icp``), :meth:`MapTarget.evaluate` the gate's noise-independent
+quantities, :meth:`MapTarget.covariance` the pose covariance. Used by
+:class:`foci_ros.localization.MapLocalizer`.
+
+``T_a_b`` is a (4, 4) transform taking frame ``b`` to ``a``; points are (N, 3) float64 metres.
+Open3D is imported lazily (in :class:`MapTarget`).
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .config import LocalizationConfig
+
+__all__ = ["MapTarget", "voxel_subsample"]
+
+
+def _se3_exp(omega: np.ndarray, v: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """(4, 4) rigid motion: rotation ``exp([omega]x)`` about ``centre`` followed by translation ``v``."""
+    th = float(np.linalg.norm(omega))
+    K = np.array([[0.0, -omega[2], omega[1]], [omega[2], 0.0, -omega[0]], [-omega[1], omega[0], 0.0]])
+    if th < 1e-12:
+        R = np.eye(3) + K
+    else:
+        R = np.eye(3) + math.sin(th) / th * K + (1.0 - math.cos(th)) / th ** 2 * (K @ K)
+    out = np.eye(4)
+    out[:3, :3] = R
+    out[:3, 3] = centre - R @ centre + v
+    return out
+
+
+def voxel_subsample(points: np.ndarray, voxel: float, priority: np.ndarray | None = None) -> np.ndarray:
+    """Indices of one point per occupied voxel (a real point, not the voxel centroid).
+
+    Unlike centroid averaging, this never creates points off the surface (at corners, or between
+    the two faces of a thin wall).
+
+    Args:
+        points: (N, 3) float, metres.
+        voxel: voxel edge, metres (> 0).
+        priority: optional (N,) float; the point with the largest priority wins its voxel
+            (default: the first point in input order).
+
+    Returns:
+        (M,) int64 sorted indices into ``points``.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) == 0:
+        return np.zeros(0, dtype=np.int64)
+    keys = np.floor(pts / voxel).astype(np.int64)
+    keys -= keys.min(axis=0)
+    dims = keys.max(axis=0) + 1
+    order = None
+    if priority is not None:
+        order = np.argsort(-np.asarray(priority, dtype=np.float64), kind="stable")
+        keys = keys[order]
+    if float(dims[0]) * float(dims[1]) * float(dims[2]) < 2.0 ** 62:
+        lin = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
+        _, first = np.unique(lin, return_index=True)
+    else:  # absurd extents: fall back to row-unique (slower, no overflow)
+        _, first = np.unique(keys, axis=0, return_index=True)
+    idx = first if order is None else order[first]
+    return np.sort(idx).astype(np.int64)
+
+
+
+class MapTarget:
+    """The map every scan is aligned to, prepared once.
+
+    Args:
+        scene: anything with ``means`` (N, 3) metres map frame, ``opacities`` (N,) and
+            ``normals()`` -> (N, 3) (e.g. :class:`foci_ros.splat.GaussianScene`); ``scales``
+            (N, 3), when present, tells flat Gaussians (real normals) from near-isotropic ones.
+        config: the localization parameters (``min_opacity``, ``map_voxel_size``, ``icp_method``,
+            ``max_correspondence``, ``max_iterations``, ``icp_convergence``, ``gate_distance``,
+            ``voxel_size`` are used).
+
+    Attributes:
+        points: (M, 3) float64 target points, map frame, metres.
+        normals: (M, 3) float64 unit normals.
+        n_points: M.
+        n_estimated_normals: how many normals were estimated from neighbours.
+
+    Raises:
+        ValueError: fewer than 10 usable Gaussians.
+    """
+
+    def __init__(self, scene: Any, config: LocalizationConfig) -> None:
+        import open3d as o3d  # lazy
+
+        self.config = config
+        self._o3d = o3d
+        self._reg = o3d.pipelines.registration
+        means = np.asarray(scene.means, dtype=np.float64)
+        opac = np.asarray(scene.opacities, dtype=np.float64).reshape(-1)
+        normals = np.asarray(scene.normals(), dtype=np.float64)
+        keep = (opac >= config.min_opacity) & np.all(np.isfinite(means), axis=1)
+        if hasattr(scene, "scales"):
+            sc = np.sort(np.asarray(scene.scales, dtype=np.float64), axis=1)
+            flat = sc[:, 0] < 0.7 * sc[:, 1]        # a clear smallest axis -> a real normal
+        else:
+            flat = np.ones(len(means), dtype=bool)
+        flat &= np.all(np.isfinite(normals), axis=1) & (np.linalg.norm(normals, axis=1) > 0.5)
+        means, normals, opac, flat = means[keep], normals[keep], opac[keep], flat[keep]
+        if config.map_voxel_size > 0:
+            sel = voxel_subsample(means, config.map_voxel_size, priority=opac)
+            means, normals, flat = means[sel], normals[sel], flat[sel]
+        if len(means) < 10:
+            raise ValueError(f"map has only {len(means)} Gaussians with opacity >= "
+                             f"{config.min_opacity}; cannot localize")
+        normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+        target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(means))
+        target.normals = o3d.utility.Vector3dVector(np.where(flat[:, None], normals, 0.0))
+        if not flat.all():
+            # Few neighbours (12): larger neighbourhoods straddle both faces of thin walls and tilt
+            # the normals there (measured: 30 neighbours -> 6 cm pose bias in the corridor).
+            est = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(means))
+            est.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(12))
+            n_est = np.asarray(est.normals)
+            normals = np.where(flat[:, None], normals, n_est)
+            target.normals = o3d.utility.Vector3dVector(normals)
+        self._target = target
+        self.points = np.asarray(target.points).copy()
+        self.normals = np.asarray(target.normals).copy()
+        # One nearest-neighbour index over the map, built once: the Gauss-Newton ICP and the gate
+        # (for both ICP methods) query it.
+        # float32: a third faster than float64 queries; distances are used to ~1e-6 m only.
+        self._nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(self.points.astype(np.float32)))
+        self._nns.knn_index()
+        self.n_points = len(means)
+        self.n_estimated_normals = int((~flat).sum())
+
+    def align(self, points_base: np.ndarray, T_init: np.ndarray,
+              max_correspondence: float | None = None,
+              max_iterations: int | None = None,
+              stats: bool = True) -> tuple[np.ndarray, float, float, np.ndarray]:
+        """Point-to-plane ICP of base-frame points to the map target.
+
+        Args:
+            points_base: (N, 3) float64, metres, base frame (already subsampled).
+            T_init: (4, 4) initial ``T_map_base``.
+            max_correspondence, max_iterations: default to the config values.
+            stats: compute fitness / RMSE / correspondences at the final pose (one more
+                nearest-neighbour query); False returns ``(T, nan, nan, empty)`` (the gate
+                computes its own, :meth:`evaluate`).
+
+        Returns:
+            ``(T_map_base (4, 4), fitness, inlier_rmse, correspondences (K, 2) int)`` where fitness
+            is the inlier fraction (nearest map point within ``max_correspondence``), inlier_rmse
+            the RMS point-to-point distance of the inliers (metres, both as Open3D defines them)
+            and correspondences pairs ``[source index, target index]`` at the final pose.
+        """
+        c = self.config
+        d_max = float(c.max_correspondence if max_correspondence is None else max_correspondence)
+        iters = int(c.max_iterations if max_iterations is None else max_iterations)
+        if len(points_base) == 0:
+            return np.asarray(T_init, dtype=np.float64).copy(), 0.0, float("inf"), np.zeros((0, 2), np.int64)
+        if c.icp_method == "open3d":
+            o3d, reg = self._o3d, self._reg
+            source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_base))
+            crit = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=iters)
+            res = reg.registration_icp(source, self._target, d_max, np.asarray(T_init, dtype=np.float64),
+                                       reg.TransformationEstimationPointToPlane(), crit)
+            return (np.asarray(res.transformation, dtype=np.float64).copy(), float(res.fitness),
+                    float(res.inlier_rmse), np.asarray(res.correspondence_set, dtype=np.int64))
+        return self._align_gauss_newton(points_base, np.asarray(T_init, dtype=np.float64), d_max, iters, stats)
+
+    def _nearest(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest target point of each query: (index (K,), squared distance (K,))."""
+        o3c = self._o3d.core
+        idx, d2 = self._nns.knn_search(o3c.Tensor(np.ascontiguousarray(q, dtype=np.float32)), 1)
+        return idx.numpy().reshape(-1).astype(np.int64), d2.numpy().reshape(-1).astype(np.float64)
+
+    def _align_gauss_newton(self, src: np.ndarray, T: np.ndarray, d_max: float, iters: int,
+                            stats: bool = True) -> tuple[np.ndarray, float, float, np.ndarray]:
+        """Point-to-plane Gauss-Newton ICP over the prebuilt Open3D NNS index.
+
+        Same objective, correspondence rule (nearest map point within ``d_max``) and result
+        definitions as ``registration_icp`` with ``TransformationEstimationPointToPlane``, but the
+        nearest-neighbour index over the map is built once in ``__init__`` instead of on every call.
+        """
+        T = T.copy()
+        tgt, nrm = self.points, self.normals
+        d2_max = d_max * d_max
+        for _ in range(iters):
+            p = src @ T[:3, :3].T + T[:3, 3]
+            idx, d2 = self._nearest(p)
+            ok = d2 <= d2_max
+            if np.count_nonzero(ok) < 6:
+                break
+            pi, qi, ni = p[ok], tgt[idx[ok]], nrm[idx[ok]]
+            ctr = T[:3, 3]
+            r = np.einsum("ij,ij->i", pi - qi, ni)
+            J = np.hstack([np.cross(pi - ctr, ni), ni])      # d r / d(omega, v) about ctr
+            H = J.T @ J
+            g = J.T @ r
+            try:
+                xi = -np.linalg.solve(H + 1e-9 * np.trace(H) * np.eye(6), g)
+            except np.linalg.LinAlgError:
+                break
+            dT = _se3_exp(xi[:3], xi[3:], ctr)
+            T = dT @ T
+            eps = self.config.icp_convergence
+            if np.linalg.norm(xi[:3]) < eps and np.linalg.norm(xi[3:]) < eps:
+                break      # the step is below eps metres and eps radians: converged
+        if not stats:
+            return T, float("nan"), float("nan"), np.zeros((0, 2), np.int64)
+        p = src @ T[:3, :3].T + T[:3, 3]
+        idx, d2 = self._nearest(p)
+        ok = d2 <= d2_max
+        k = int(np.count_nonzero(ok))
+        fitness = k / len(src)
+        rmse = float(np.sqrt(d2[ok].mean())) if k else float("inf")
+        corr = np.column_stack([np.nonzero(ok)[0], idx[ok]]).astype(np.int64)
+        return T, fitness, rmse, corr
+
+    def evaluate(self, points_base: np.ndarray, T: np.ndarray) -> dict[str, Any]:
+        """The gate's quantities for base-frame points at pose ``T`` (one nearest-neighbour query).
+
+        Args:
+            points_base: (N, 3) float64, metres, base frame.
+            T: (4, 4) ``T_map_base``.
+
+        Returns:
+            dict with ``gate_distance`` (metres, ``gate_distance * voxel_size``), ``fitness``
+            (fraction of points whose nearest map point is within it), ``inlier_rmse`` (metres,
+            point-to-point RMS of those), ``rmse_ratio`` (``inlier_rmse / gate_distance``),
+            ``conditioning`` (smallest / largest eigenvalue of the point-to-plane Gauss-Newton
+            Hessian ``J^T J`` of the inliers, rows ``[(p - t) x n / L, n]`` with ``L`` the RMS
+            lever arm, so rotation and translation are both unitless; ~0 when a direction is
+            unconstrained, e.g. a scan of one wall) and ``correspondences`` ((K, 2) int64
+            ``[source index, target index]``).
+        """
+        c = self.config
+        d_gate = float(c.gate_distance * c.voxel_size)
+        out: dict[str, Any] = {"gate_distance": d_gate, "fitness": 0.0, "inlier_rmse": float("inf"),
+                               "rmse_ratio": float("inf"), "conditioning": 0.0,
+                               "correspondences": np.zeros((0, 2), np.int64)}
+        if len(points_base) == 0:
+            return out
+        p = points_base @ T[:3, :3].T + T[:3, 3]
+        idx, d2 = self._nearest(p)
+        ok = d2 <= d_gate * d_gate
+        k = int(np.count_nonzero(ok))
+        out["fitness"] = k / len(points_base)
+        out["correspondences"] = np.column_stack([np.nonzero(ok)[0], idx[ok]]).astype(np.int64)
+        if k == 0:
+            return out
+        out["inlier_rmse"] = float(np.sqrt(d2[ok].mean()))
+        out["rmse_ratio"] = out["inlier_rmse"] / d_gate
+        if k >= 6:
+            pi, ni = p[ok], self.normals[idx[ok]]
+            arm = pi - T[:3, 3]
+            L = max(float(np.sqrt((arm * arm).sum(axis=1).mean())), 1e-6)
+            J = np.hstack([np.cross(arm, ni) / L, ni])
+            w = np.linalg.eigvalsh(J.T @ J)
+            out["conditioning"] = float(max(w[0], 0.0) / w[-1]) if w[-1] > 0 else 0.0
+        return out
+
+    def covariance(self, src_pts: np.ndarray, corr: np.ndarray, T: np.ndarray) -> np.ndarray:
+        """Point-to-plane pose covariance (6, 6): sigma^2 (J^T J)^-1, J rows = [n, (p - c) x n]."""
+        if len(corr) < 6:
+            return np.eye(6) * 1e3
+        p = src_pts[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
+        q = self.points[corr[:, 1]]
+        n = self.normals[corr[:, 1]]
+        res = np.einsum("ij,ij->i", p - q, n)
+        J = np.hstack([n, np.cross(p - T[:3, 3], n)])
+        H = J.T @ J
+        dof = max(len(res) - 6, 1)
+        sigma2 = max(float(res @ res) / dof, 1e-6)
+        try:
+            cov = sigma2 * np.linalg.inv(H + 1e-9 * np.eye(6))
+        except np.linalg.LinAlgError:
+            return np.eye(6) * 1e3
+        cov = 0.5 * (cov + cov.T)
+        return np.minimum(cov, 1e3) if np.all(np.isfinite(cov)) else np.eye(6) * 1e3
