@@ -402,8 +402,11 @@ class PlannerNode(LifecycleNode):
         loc = self.localizer
         if loc is None or not self._active:
             return
+        rs = self.robot_state
+        if rs is None:  # released meanwhile
+            return
         # frame check, odometry at the scan's stamp, localization, localized_pose / odometry / map->odom
-        self._loc_status = self.robot_state.on_scan(msg, loc, self._fallback_start)
+        self._loc_status = rs.on_scan(msg, loc, self._fallback_start)
         if not self._loc_status.startswith("ok"):
             self.get_logger().warn(self._loc_status, throttle_duration_sec=2.0)
 
