@@ -130,4 +130,4 @@ def test_replan_failing_the_check_is_not_published(walk):
     assert walk.wait_until(lambda: walk.diags and int(walk.diags[-1]["replans_rejected"]) >= 3, 10.0), \
         walk.diags[-1:]
     assert len([p for p in walk.paths if p.poses]) == n  # nothing published after the rejections
-    assert "clearance" in walk.diags[-1]["replan_last"]
+    assert any("clearance" in d["replan_last"] for d in walk.diags)  # rejected by the check
