@@ -116,6 +116,11 @@ def walk_record(name: str, walk: dict, *, device: str, machine: str, mode: str) 
         "replan_time_s": _pct(times, 50), "replan_time_p95_s": _pct(times, 95),
         "replan_time_max_s": _pct(times, 100),
         "replan_solve_time_s": _pct([r.solve_time_s for r in res], 50),
+        # where the time goes: the overlap kernel inside the solve, IPOPT + CasADi (the rest of
+        # the solve), and everything outside the solve (shift, check, continuity)
+        "replan_kernel_time_s": _pct([r.trajectory.solve.eval_time_s for r in res
+                                      if r.trajectory is not None and r.trajectory.solve is not None], 50),
+        "replan_outside_solve_s": _pct([r.total_time_s - r.solve_time_s for r in res], 50),
         "replan_iterations": _pct(its, 50), "replan_iterations_p95": _pct(its, 95),
         "continuity_error_m": max((r.continuity_m for r in pub), default=None),
         "continuity_vel_error_mps": max((r.continuity_vel_mps for r in pub), default=None),
@@ -192,7 +197,9 @@ def one_line(rec: dict) -> str:
             f"({_f(rec.get('full_plan_iterations'), '{:.0f}')} it); {rec['replans']} replans, "
             f"success {_f(rec['replan_success'], '{:.2f}')}, median {_f(rec['replan_time_s'])} s, "
             f"p95 {_f(rec['replan_time_p95_s'])} s, it {_f(rec['replan_iterations'], '{:.0f}')}, "
-            f"continuity {_f(rec['continuity_error_m'], '{:.2e}')} m, goal {rec['goal_reached']}")
+            f"continuity {_f(rec['continuity_error_m'], '{:.2e}')} m, goal {rec['goal_reached']}; "
+            f"median solve {_f(rec.get('replan_solve_time_s'))} s (kernel {_f(rec.get('replan_kernel_time_s'))} s), "
+            f"outside the solve {_f(rec.get('replan_outside_solve_s'))} s")
 
 
 def markdown_table(runs: Sequence[dict]) -> str:
