@@ -40,7 +40,7 @@ def test_inspect_a_map_frame_scene(corridor_ply, tmp_path, builtin_scene):
     # the listed poses really are free by the independent check, and no pose inside the cross wall is
     poses = np.asarray(fp["poses"])
     mapped = apply_transform(sc, t, rep["suggested"]["scene.scale"])
-    chk = ClearanceChecker(mapped, anymal(), min_opacity=FociConfig().scene.min_opacity)
+    chk = ClearanceChecker(mapped, anymal(), min_opacity=ins.obstacle_opacity(FociConfig()))
     assert chk.check(poses).clearances.min() > -2e-3  # poses are rounded to 1 mm in the JSON
     assert not np.any((np.abs(poses[:, 0]) < 0.1) & (np.abs(poses[:, 1]) > 0.6))
 

@@ -4,9 +4,9 @@ robot can stand in it.
 Prints the Gaussian count, bounding box (full and 2nd-98th percentile), opacity and scale
 percentiles, the estimated up axis and ground plane (:mod:`foci_ros.tools.capture`), the
 suggested ``scene.*`` transform, and the free poses: a grid of poses at the planning height whose
-body box clears every 2-sigma ellipsoid (the planner's own :class:`foci_ros.check.ClearanceChecker`,
-Gaussians with opacity >= ``scene.min_opacity``) at 4 yaws. ``--plot`` draws the body-height slab
-top-down in the suggested map frame with a metric grid and the free poses marked, so a start and
+body box clears every 2-sigma ellipsoid (the planner's own :class:`foci_ros.check.ClearanceChecker`
+on the planner's obstacles: opacity >= max(scene.min_opacity, check.min_opacity)) at 4 yaws, with
+mapped ground under it. ``--plot`` draws the body-height slab top-down in the suggested map frame with a metric grid and the free poses marked, so a start and
 a goal can be read off it. Exit codes: 0, 1 when the capture is not a usable map (the statistics
 are still printed), 2 bad input.
 """
@@ -35,6 +35,12 @@ def _pct(values: np.ndarray, q=(5, 25, 50, 75, 95)) -> dict[str, float]:
     return {f"p{k}": float(x) for k, x in zip(q, v)}
 
 
+def obstacle_opacity(cfg) -> float:
+    """Gaussians at least this opaque are obstacles (as the planner: max of scene.min_opacity and
+    check.min_opacity)."""
+    return max(float(cfg.scene.min_opacity), float(getattr(cfg.check, "min_opacity", 0.0)))
+
+
 def free_poses(scene, cfg, spacing: float | None = None, max_poses: int = 40_000) -> dict:
     """Free poses on a grid at the planning height (map frame): the body box clears every 2-sigma
     ellipsoid (the independent check) and mapped ground lies under it (a Gaussian within 0.2 m of
@@ -55,9 +61,9 @@ def free_poses(scene, cfg, spacing: float | None = None, max_poses: int = 40_000
 
     robot = load_robot(cfg.robot.model_file)
     checker = ClearanceChecker(scene, robot, sigma_extent=cfg.check.sigma_extent,
-                               min_opacity=cfg.scene.min_opacity,
+                               min_opacity=obstacle_opacity(cfg),
                                min_clearance=cfg.check.min_clearance)
-    kept = scene.means[scene.opacities >= cfg.scene.min_opacity].astype(np.float64)
+    kept = scene.means[scene.opacities >= obstacle_opacity(cfg)].astype(np.float64)
     if len(kept) == 0:
         kept = scene.means.astype(np.float64)
     lo, hi = np.percentile(kept, 0.5, axis=0), np.percentile(kept, 99.5, axis=0)  # not the stray floaters
@@ -72,14 +78,27 @@ def free_poses(scene, cfg, spacing: float | None = None, max_poses: int = 40_000
     gx, gy = np.meshgrid(xs, ys, indexing="ij")
     xy = np.column_stack([gx.ravel(), gy.ravel()])
     h = cfg.robot.planning_height
+    from scipy.spatial import cKDTree
     clear = np.full((len(xy), len(YAWS)), -np.inf)
+    # a kept mean within the box's smallest half extent of its centre is inside the box at every
+    # yaw: such poses are occupied without the exact check (which dense captures make slow)
+    centre_z = h + float(robot.box_offset[2])
+    r_in = 0.5 * float(np.min(robot.box_size))
+    kept_means = scene.means[scene.opacities >= obstacle_opacity(cfg)].astype(np.float64)
+    hit = np.zeros(len(xy), dtype=bool)
+    if len(kept_means) and np.allclose(robot.box_offset[:2], 0.0):
+        d, _ = cKDTree(kept_means).query(np.column_stack([xy, np.full(len(xy), centre_z)]), k=1,
+                                         distance_upper_bound=r_in)
+        hit = np.isfinite(d)
+    todo = np.flatnonzero(~hit)
     for j, yaw in enumerate(YAWS):
-        poses = np.column_stack([xy, np.full(len(xy), h), np.full(len(xy), yaw)])
-        clear[:, j] = checker.check(poses).clearances
+        if len(todo) == 0:
+            break
+        poses = np.column_stack([xy[todo], np.full(len(todo), h), np.full(len(todo), yaw)])
+        clear[todo, j] = checker.check(poses).clearances
     # only poses over mapped ground count: a floor Gaussian (mean within +-0.2 m of z = 0) within
     # GROUND_RADIUS_M (x, y); outside the walls of a room scan nothing is known, not free
-    from scipy.spatial import cKDTree
-    kept = scene.opacities >= cfg.scene.min_opacity
+    kept = scene.opacities >= obstacle_opacity(cfg)
     floor = scene.means[kept & (np.abs(scene.means[:, 2]) <= 0.2), :2].astype(np.float64)
     if len(floor):
         d, _ = cKDTree(floor).query(xy, k=1, distance_upper_bound=GROUND_RADIUS_M)
@@ -111,7 +130,7 @@ def plot_slab(path: str | Path, scene, cfg, free: dict, title: str = "") -> None
     z_hi = h + robot.box_offset[2] + robot.box_size[2] / 2
     k = cfg.check.sigma_extent
     sz = k * np.sqrt(np.maximum(scene.covariances[:, 2, 2], 0.0))
-    kept = scene.opacities >= cfg.scene.min_opacity
+    kept = scene.opacities >= obstacle_opacity(cfg)
     slab = kept & (scene.means[:, 2] + sz >= z_lo) & (scene.means[:, 2] - sz <= z_hi)
     lo, hi = scene.bounds()
     aspect = (hi[1] - lo[1] + 1e-9) / (hi[0] - lo[0] + 1e-9)
@@ -120,7 +139,7 @@ def plot_slab(path: str | Path, scene, cfg, free: dict, title: str = "") -> None
     ax.scatter(scene.means[other, 0], scene.means[other, 1], s=0.15, c="0.85", linewidths=0,
                rasterized=True, label="other Gaussians (floor, above the body)")
     sc = ax.scatter(scene.means[slab, 0], scene.means[slab, 1], s=0.6, c=scene.opacities[slab],
-                    cmap="viridis", vmin=cfg.scene.min_opacity, vmax=1.0, linewidths=0,
+                    cmap="viridis", vmin=obstacle_opacity(cfg), vmax=1.0, linewidths=0,
                     rasterized=True, label=f"body slab z {z_lo:.2f}-{z_hi:.2f} m ({k:g} sigma)")
     fig.colorbar(sc, ax=ax, label="opacity", fraction=0.04, pad=0.02)
     xy, fr = free["xy"], free["free"]
