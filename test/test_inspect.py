@@ -74,7 +74,6 @@ def test_missing_file(tmp_path, capsys):
     assert "none.ply" in capsys.readouterr().err
 
 
-@pytest.mark.slow
 @pytest.mark.skipif(not (REAL / "garden.3dgs.ply").is_file(), reason="real data missing")
 def test_real_garden(tmp_path):
     rep, usable = ins.inspect(str(REAL / "garden.3dgs.ply"), FociConfig(), scale=0.41,
