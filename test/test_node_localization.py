@@ -317,3 +317,19 @@ def test_tf_transforms_scans_and_broadcasts_map_to_odom(loc_harness, monkeypatch
     h.node._loc_status = ""
     h.scan(TRUTH, frame="camera")
     assert h.wait_until(lambda: "no TF to 'lidar'" in h.node._loc_status, 3.0), h.node._loc_status
+
+
+def test_cleanup_releases_the_robot_state(loc_harness, monkeypatch):
+    """Lifecycle cleanup drops the robot state (and its TF timer); configure builds a new one."""
+    tf = FakeTF({})
+    monkeypatch.setitem(__import__("sys").modules, "tf2_ros", tf.module)
+    h = loc_harness()
+    node = h.node
+    bridge = node.robot_state
+    assert bridge._tf_timer is not None
+    from rclpy.lifecycle import TransitionCallbackReturn
+    assert node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
+    assert node.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
+    assert node.robot_state is None and bridge._tf_timer is None
+    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    assert node.robot_state is not None and node.robot_state is not bridge

@@ -218,6 +218,8 @@ class PlannerNode(LifecycleNode):
         with self._lock:
             self.planner = self.builtin = self.localizer = None
         self._localized = None
+        if self.robot_state is not None:
+            self.robot_state.close()
         self.robot_state = None
 
     def stop_worker(self, reason: str = "canceled by shutdown") -> None:

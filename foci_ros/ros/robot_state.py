@@ -80,15 +80,23 @@ class RobotStateBridge:
         create_sub(Odometry, "odom", self.on_odometry,
                    QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
         self.tf_buffer = self.tf_broadcaster = None
+        self._tf_timer = None
         try:  # TF only where tf2_ros exists (apt installs; not on PyPI)
             from tf2_ros import Buffer, TransformBroadcaster, TransformListener
             self.tf_buffer = Buffer()
             self._tf_listener = TransformListener(self.tf_buffer, node)
             self.tf_broadcaster = TransformBroadcaster(node)
-            node.create_timer(0.05, self._poll_tf_odometry)
+            self._tf_timer = node.create_timer(0.05, self._poll_tf_odometry)
         except ImportError:
             node.get_logger().info("tf2_ros not available: odometry from 'odom' only, map->odom as "
                                    "messages only, scans must be in localization.lidar_frame")
+
+    def close(self) -> None:
+        """Stop the TF polling timer (the publishers and subscriptions belong to the node's
+        lifecycle entities and are destroyed with them)."""
+        if self._tf_timer is not None:
+            self.node.destroy_timer(self._tf_timer)
+            self._tf_timer = None
 
     # ---------------------------------------------------------------- config / time
     def update_config(self, config: FociConfig) -> None:
