@@ -735,3 +735,16 @@ def test_bench_kitti_stage(kitti):
         assert r["max_err_m"] < 0.05, r
         assert r["icp_points_mean"] <= LocalizationConfig().max_icp_points
         assert r["median_ms"] > 0 and r["cpu_median_ms"] > 0
+
+
+def test_cli_kitti_pair_from_identity(kitti, kiss_odometry, tmp_path, capsys):
+    """The issue's trial: `foci localize MAP SCAN --init 0 0 0 0` with real Velodyne scans (the
+    map a point file, Gaussians from its points) is accepted, at KISS-ICP's forward motion."""
+    out = tmp_path / "r.json"
+    rc = localize_cli([str(KITTI / "000000.bin"), str(KITTI / "000002.bin"), "--init", "0", "0", "0", "0",
+                       "--json", str(out)])
+    printed = capsys.readouterr().out
+    assert rc == 0, printed
+    doc = json.loads(out.read_text())
+    assert doc["accepted"] and doc["reason"] == "ok"
+    assert abs(doc["pose_xyzyaw"][0] - kiss_odometry[2][0, 3]) < 0.05, doc["pose_xyzyaw"]
