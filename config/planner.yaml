@@ -122,7 +122,7 @@
       limited_memory_max_history: 50
       # IPOPT print_level. [0, 12]
       print_level: 0
-      # IPOPT nlp_scaling_method. {gradient-based, none, equilibration-based}
+      # IPOPT nlp_scaling_method (equilibration-based needs HSL's MC19, not available here). {gradient-based, none}
       nlp_scaling_method: gradient-based
       # CasADi symbols of everything but the overlap callback: 'sx' (one SX function, less overhead per iteration) or 'mx'. {sx, mx}
       expression_graph: sx

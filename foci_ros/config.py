@@ -162,8 +162,8 @@ class IpoptConfig:
                            choices=("loqo", "probing", "quality-function"))
     limited_memory_max_history: int = param(50, "IPOPT L-BFGS history length.", lo=1, hi=500)
     print_level: int = param(0, "IPOPT print_level.", lo=0, hi=12)
-    nlp_scaling_method: str = param("gradient-based", "IPOPT nlp_scaling_method.",
-                                    choices=("gradient-based", "none", "equilibration-based"))
+    nlp_scaling_method: str = param("gradient-based", "IPOPT nlp_scaling_method (equilibration-based needs "
+                                    "HSL's MC19, not available here).", choices=("gradient-based", "none"))
     expression_graph: str = param("sx", "CasADi symbols of everything but the overlap callback: 'sx' "
                                   "(one SX function, less overhead per iteration) or 'mx'.",
                                   choices=("sx", "mx"))

@@ -36,7 +36,7 @@ SOLVER_OPTIONS = {
     "baseline (L-BFGS, SX, gradient scaling)": {},
     "MX expression graph": {"ipopt.expression_graph": "mx"},
     "no NLP scaling": {"ipopt.nlp_scaling_method": "none"},
-    "equilibration scaling": {"ipopt.nlp_scaling_method": "equilibration-based"},
+    "exact Hessian (Gauss-Newton overlap)": {"ipopt.hessian_approximation": "exact"},
     "mu_strategy monotone": {"ipopt.mu_strategy": "monotone"},
     "L-BFGS history 10": {"ipopt.limited_memory_max_history": 10},
     "warm push 1e-3": {"ipopt.warm_start_push": 1e-3},
