@@ -85,7 +85,7 @@
       # Keep yaw constant at the start yaw (fixed-orientation ablation).
       freeze_yaw: false
       # Collision measure per robot/environment Gaussian pair: 'integral' = the paper's overlap integral N(d; 0, Sigma_i + Sigma_j); 'peak' = exp(-d^T (Sigma_i + Sigma_j)^-1 d / 2) / ((2 pi)^1.5 sqrt(det Sigma_j)), which does not fade with the environment Gaussian's size (every kept Gaussian a wall, as the clearance check sees it); 'peak_opacity' = the same times the opacity (what rendering sees). {integral, peak, peak_opacity}
-      measure: integral
+      measure: peak
     guess:
       # Occupancy voxel edge, metres. [0.02, 10.0]
       voxel_size: 0.2
@@ -135,8 +135,8 @@
     check:
       # Environment Gaussians are ellipsoids of this many sigmas. [0.5, 5.0]
       sigma_extent: 2.0
-      # Gaussians fainter than this (or than scene.min_opacity) are no obstacles: not in the check, the A* grid or the collision cost. [0.0, 1.0]
-      min_opacity: 0.1
+      # Gaussians fainter than this (or than scene.min_opacity) are no obstacles: not in the check, the A* grid or the collision cost (faint floaters of real captures; 0.3 as the issue-10 evaluation protocol). [0.0, 1.0]
+      min_opacity: 0.3
       # Required clearance between the box and the ellipsoids, metres. [-1.0, 10.0]
       min_clearance: 0.0
       # Check the box every this many metres (and 3 degrees) along the path. [0.005, 1.0]

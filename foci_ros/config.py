@@ -121,7 +121,7 @@ class CollisionConfig:
                                "(z + 3 sigma_z) are terrain for the legs, left out of the overlap cost "
                                "(the clearance check still sees them); negative = keep all.", lo=-1e3, hi=1e3)
     freeze_yaw: bool = param(False, "Keep yaw constant at the start yaw (fixed-orientation ablation).")
-    measure: str = param("integral", "Collision measure per robot/environment Gaussian pair: 'integral' = "
+    measure: str = param("peak", "Collision measure per robot/environment Gaussian pair: 'integral' = "
                          "the paper's overlap integral N(d; 0, Sigma_i + Sigma_j); 'peak' = "
                          "exp(-d^T (Sigma_i + Sigma_j)^-1 d / 2) / ((2 pi)^1.5 sqrt(det Sigma_j)), which "
                          "does not fade with the environment Gaussian's size (every kept Gaussian a wall, "
@@ -180,8 +180,9 @@ class IpoptConfig:
 class CheckConfig:
     """Independent clearance check of every published path."""
     sigma_extent: float = param(2.0, "Environment Gaussians are ellipsoids of this many sigmas.", lo=0.5, hi=5.0)
-    min_opacity: float = param(0.1, "Gaussians fainter than this (or than scene.min_opacity) are no obstacles: "
-                               "not in the check, the A* grid or the collision cost.", lo=0.0, hi=1.0)
+    min_opacity: float = param(0.3, "Gaussians fainter than this (or than scene.min_opacity) are no obstacles: "
+                               "not in the check, the A* grid or the collision cost (faint floaters of real "
+                               "captures; 0.3 as the issue-10 evaluation protocol).", lo=0.0, hi=1.0)
     min_clearance: float = param(0.0, "Required clearance between the box and the ellipsoids, metres.",
                                  lo=-1.0, hi=10.0)
     sample_spacing: float = param(0.05, "Check the box every this many metres (and 3 degrees) along the path.",

@@ -16,7 +16,10 @@ Extent test of a column (exact, vectorised over (Gaussian, cell) pairs): for the
 ``z* = mu_z + Sigma_zp Sigma_pp^-1 (c - mu_p)`` with the marginal value
 ``(c - mu_p)^T Sigma_pp^-1 (c - mu_p)``; z* is clamped to the slab, which adds
 ``(z_c - z*)^2 / sigma_z|p^2`` (the conditional variance). Only cells whose centre lies in the
-bounding box of the marginal ellipse are visited.
+bounding box of the marginal ellipse are visited. The 2D marking is one Warp CPU launch, one
+thread per Gaussian (:func:`mark_extents_warp`); :func:`mark_extents` is the numpy version (3D,
+and the reference the tests compare the kernel with). A cell that an ellipsoid reaches only
+between cell centres (a sliver thinner than a cell) is marked through the cell of its mean only.
 
 Cells within ``inflation_radius`` (Euclidean, metres, between cell centres) of an occupied cell
 are *blocked*. The free cells form a graph (8-connected in 2D, 26-connected in 3D, no corner

@@ -209,7 +209,8 @@ def test_zero_collision_weight_is_never_reported_as_success(corridor):
 # ------------------------------------------------------------------ real-capture behaviour (issue 10)
 def _wall_scene(faint_at_start: bool = True, wall_y_max: float = 0.6):
     """Floor z = 0 over [-2, 5] x [-3, 3]; a wall at x = 1.0 (1 m ahead of a start at the origin)
-    from y = -3 to ``wall_y_max``; optionally a faint (opacity 0.2) 0.3 m Gaussian at the start."""
+    from y = -3 to ``wall_y_max``; optionally a faint (opacity 0.4: above check.min_opacity, below
+    check.footprint_max_opacity) 0.3 m Gaussian at the start."""
     from foci_ros.splat import GaussianScene
     fx, fy = np.meshgrid(np.arange(-2, 5.01, 0.1), np.arange(-3, 3.01, 0.1))
     floor = np.column_stack([fx.ravel(), fy.ravel(), np.zeros(fx.size)])
@@ -221,7 +222,7 @@ def _wall_scene(faint_at_start: bool = True, wall_y_max: float = 0.6):
     if faint_at_start:
         means.append([[0.1, 0.05, 0.55]])
         scales.append([[0.3, 0.3, 0.3]])
-        opac.append([0.2])
+        opac.append([0.4])
     means = np.vstack(means)
     return GaussianScene(means, np.vstack(scales), np.tile([1.0, 0, 0, 0], (len(means), 1)),
                          np.concatenate(opac), name="wall")
@@ -253,7 +254,7 @@ def test_footprint_clearing_frees_a_start_inside_a_faint_gaussian():
     assert out > 0 and np.all(clr[out:] > 0.0)
     # an opaque Gaussian in the footprint is a wall: no clearing
     cfg = FociConfig()
-    cfg.check.footprint_max_opacity = 0.15
+    cfg.check.footprint_max_opacity = 0.35
     r = Planner(scene, cfg).plan(start, goal)
     assert r.code == "START_OCCUPIED" and "footprint_max_opacity" in r.message
 
@@ -312,3 +313,18 @@ def test_unsolvable_query_is_answered_within_the_budget():
     assert len(planner.attempt_log) == r.attempts >= 1      # the optimiser ran (A* passed)
     assert r.attempts < cfg.planning.max_attempts            # stopped by the budget
     assert "time budget" in r.message
+
+
+def test_gaussians_below_check_min_opacity_are_no_obstacles():
+    scene = _wall_scene()
+    scene.opacities[-1] = 0.2                         # the start Gaussian: fainter than 0.3
+    start, goal = np.array([0.0, 0.0, 0.55, 0.0]), np.array([2.5, -1.0, 0.55, 0.0])
+    planner = Planner(scene, FociConfig())
+    assert planner.config.check.min_opacity == 0.3
+    r = planner.plan(start, goal)
+    assert r.success and r.footprint_cleared == 0, r.message
+    assert planner.checker.n_gaussians == int(np.sum(scene.opacities >= 0.3))
+    cfg = FociConfig()
+    cfg.check.min_opacity = 0.1                       # judged as before: cleared from the footprint
+    r = Planner(scene, cfg).plan(start, goal)
+    assert r.success and r.footprint_cleared == 1, r.message
