@@ -52,24 +52,39 @@ def voxel_subsample(points: np.ndarray, voxel: float, priority: np.ndarray | Non
     Returns:
         (M,) int64 sorted indices into ``points``.
     """
-    pts = np.asarray(points, dtype=np.float64)
+    pts = np.asarray(points)
     if len(pts) == 0:
         return np.zeros(0, dtype=np.int64)
-    keys = np.floor(pts / voxel).astype(np.int64)
-    keys -= keys.min(axis=0)
-    dims = keys.max(axis=0) + 1
+    # Keys as three contiguous float32 / int32 rows while the extent allows: numpy's axis-0
+    # reductions over an (N, 3) array are strided and slow (a 124k-point scan: 13 -> ~5 ms CPU).
+    # A float32 key can move a point lying within ~1e-7 relative of a voxel face to the next voxel.
+    kf = np.floor(np.ascontiguousarray(pts.T, dtype=np.float32) * np.float32(1.0 / voxel))   # (3, N)
+    lo, hi = kf.min(axis=1), kf.max(axis=1)
+    small = bool(np.all(np.maximum(np.abs(lo), np.abs(hi)) < 2 ** 22)) and \
+        float(np.prod(hi.astype(np.float64) - lo + 1)) < 2.0 ** 31
     order = None
     if priority is not None:
         order = np.argsort(-np.asarray(priority, dtype=np.float64), kind="stable")
-        keys = keys[order]
-    if float(dims[0]) * float(dims[1]) * float(dims[2]) < 2.0 ** 62:
-        lin = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
+    if small:
+        k = (kf - lo[:, None]).astype(np.int32)
+        d = (hi - lo + 1).astype(np.int32)
+        if order is not None:
+            k = k[:, order]
+        lin = (k[0] * d[1] + k[1]) * d[2] + k[2]
         _, first = np.unique(lin, return_index=True)
-    else:  # absurd extents: fall back to row-unique (slower, no overflow)
-        _, first = np.unique(keys, axis=0, return_index=True)
+    else:  # huge extents: int64 keys, then row-unique where even those could overflow
+        keys = np.floor(np.asarray(pts, dtype=np.float64) / voxel).astype(np.int64)
+        keys -= keys.min(axis=0)
+        dims = keys.max(axis=0) + 1
+        if order is not None:
+            keys = keys[order]
+        if float(dims[0]) * float(dims[1]) * float(dims[2]) < 2.0 ** 62:
+            lin = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
+            _, first = np.unique(lin, return_index=True)
+        else:
+            _, first = np.unique(keys, axis=0, return_index=True)
     idx = first if order is None else order[first]
     return np.sort(idx).astype(np.int64)
-
 
 
 class MapTarget:
