@@ -131,3 +131,21 @@ def test_replan_failing_the_check_is_not_published(walk):
         walk.diags[-1:]
     assert len([p for p in walk.paths if p.poses]) == n  # nothing published after the rejections
     assert any("clearance" in d["replan_last"] for d in walk.diags)  # rejected by the check
+
+
+def test_newer_goal_preempts_the_replanning(walk):
+    built = walk.node.builtin
+    time.sleep(0.5)
+    walk.send(*built.goal[:2], built.goal[3])
+    assert len(walk.wait_paths(3, timeout=60.0, nonempty=True)) >= 3
+    other = np.array([2.5, -1.5])  # through the same doorway, another corner
+    walk.send(*other, 0.0)
+
+    def ends_at_other():
+        return [p for p in walk.paths if p.poses and np.linalg.norm(path_array(p)[-1, :2] - other) < 0.05]
+    assert walk.wait_until(ends_at_other, 60.0), "no plan for the newer goal"
+    first_new = walk.paths.index(ends_at_other()[0])
+    time.sleep(1.0)
+    later = [p for p in walk.paths[first_new:] if p.poses]
+    # after the preemption every published path (the plan and its replans) goes to the new goal
+    assert all(np.linalg.norm(path_array(p)[-1, :2] - other) < 0.05 for p in later)
