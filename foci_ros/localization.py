@@ -396,7 +396,7 @@ class MapLocalizer:
                     if d > c.max_correspondence:
                         T = self.align(src_pts, T, max_correspondence=float(d), stats=False)[0]
             T = self.align(src_pts, T, stats=False)[0]
-            ev = self.evaluate(src_pts, T)
+            ev = self._map.evaluate(src_pts, T, reuse_last_query=True)
             problems = self._gate(ev, seed, T, uncertain)
             cand = (not problems, ev["fitness"] - ev["rmse_ratio"], T, ev, problems)
             if best is None or cand[:2] > best[:2]:

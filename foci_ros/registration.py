@@ -150,6 +150,7 @@ class MapTarget:
         # float32: a third faster than float64 queries; distances are used to ~1e-6 m only.
         self._nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(self.points.astype(np.float32)))
         self._nns.knn_index()
+        self._last_query: tuple | None = None
         self.n_points = len(means)
         self.n_estimated_normals = int((~flat).sum())
 
@@ -205,6 +206,7 @@ class MapTarget:
         T = T.copy()
         tgt, nrm = self.points, self.normals
         d2_max = d_max * d_max
+        self._last_query = None
         for _ in range(iters):
             p = src @ T[:3, :3].T + T[:3, 3]
             idx, d2 = self._nearest(p)
@@ -221,11 +223,15 @@ class MapTarget:
                 xi = -np.linalg.solve(H + 1e-9 * np.trace(H) * np.eye(6), g)
             except np.linalg.LinAlgError:
                 break
+            T_query = T
             dT = _se3_exp(xi[:3], xi[3:], ctr)
             T = dT @ T
             eps = self.config.icp_convergence
             if np.linalg.norm(xi[:3]) < eps and np.linalg.norm(xi[3:]) < eps:
-                break      # the step is below eps metres and eps radians: converged
+                # converged: the step is below eps metres and eps radians; this last query (before
+                # the step) can stand for the final pose in evaluate(reuse_last_query=True)
+                self._last_query = (src, T_query, p, idx, d2)
+                break
         if not stats:
             return T, float("nan"), float("nan"), np.zeros((0, 2), np.int64)
         p = src @ T[:3, :3].T + T[:3, 3]
@@ -237,12 +243,18 @@ class MapTarget:
         corr = np.column_stack([np.nonzero(ok)[0], idx[ok]]).astype(np.int64)
         return T, fitness, rmse, corr
 
-    def evaluate(self, points_base: np.ndarray, T: np.ndarray) -> dict[str, Any]:
+    def evaluate(self, points_base: np.ndarray, T: np.ndarray,
+                 reuse_last_query: bool = False) -> dict[str, Any]:
         """The gate's quantities for base-frame points at pose ``T`` (one nearest-neighbour query).
 
         Args:
             points_base: (N, 3) float64, metres, base frame.
             T: (4, 4) ``T_map_base``.
+            reuse_last_query: when the last Gauss-Newton :meth:`align` of these same points
+                converged, use its last nearest-neighbour query instead of a new one: it was made
+                at the pose before the final step, which is below ``icp_convergence`` (1 mm /
+                1 mrad), so the quantities are those of a pose within that of ``T`` (saves one of
+                the ~6 queries of a tracked scan).
 
         Returns:
             dict with ``gate_distance`` (metres, ``gate_distance * voxel_size``), ``fitness``
@@ -261,8 +273,12 @@ class MapTarget:
                                "correspondences": np.zeros((0, 2), np.int64)}
         if len(points_base) == 0:
             return out
-        p = points_base @ T[:3, :3].T + T[:3, 3]
-        idx, d2 = self._nearest(p)
+        last = getattr(self, "_last_query", None)
+        if reuse_last_query and last is not None and last[0] is points_base:
+            _, T, p, idx, d2 = last
+        else:
+            p = points_base @ T[:3, :3].T + T[:3, 3]
+            idx, d2 = self._nearest(p)
         ok = d2 <= d_gate * d_gate
         k = int(np.count_nonzero(ok))
         out["fitness"] = k / len(points_base)

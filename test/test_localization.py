@@ -748,3 +748,23 @@ def test_cli_kitti_pair_from_identity(kitti, kiss_odometry, tmp_path, capsys):
     doc = json.loads(out.read_text())
     assert doc["accepted"] and doc["reason"] == "ok"
     assert abs(doc["pose_xyzyaw"][0] - kiss_odometry[2][0, 3]) < 0.05, doc["pose_xyzyaw"]
+
+
+def test_gate_reuse_of_the_last_icp_query_matches_a_fresh_one(kitti):
+    """evaluate(reuse_last_query=True) after a converged Gauss-Newton ICP gives the quantities of
+    a fresh query at the final pose (it used the query before the last sub-millimetre step)."""
+    from foci_ros.registration import voxel_subsample as vs
+    scans, loc = kitti
+    target = loc._map
+    src = scans[1][vs(scans[1], 0.25)][::5]
+    T = target.align(src, xyzyaw_to_matrix([0.65, 0.0, 0.0, 0.0]), stats=False)[0]
+    assert target._last_query is not None and target._last_query[0] is src      # converged
+    reused = target.evaluate(src, T, reuse_last_query=True)
+    fresh = target.evaluate(src, T)
+    assert abs(reused["fitness"] - fresh["fitness"]) < 0.005
+    assert abs(reused["inlier_rmse"] - fresh["inlier_rmse"]) < 0.002
+    assert reused["conditioning"] == pytest.approx(fresh["conditioning"], rel=0.02)
+    # other points (or no converged ICP) get a fresh query
+    other = src[::2].copy()
+    np.testing.assert_allclose(target.evaluate(other, T, reuse_last_query=True)["fitness"],
+                               target.evaluate(other, T)["fitness"])
