@@ -183,8 +183,8 @@
       gate_distance: 2.0
       # Gate: inlier fraction of the scan (at the gate distance) must be >= this. [0.0, 1.0]
       min_fitness: 0.5
-      # Gate: inlier RMSE divided by the gate distance must be <= this (unitless; a correct alignment of real scans scores 0.3, a random one 0.6-0.7). [0.0, 1.0]
-      max_rmse: 0.5
+      # Gate: inlier RMSE divided by the gate distance must be <= this (unitless; measured: correct alignments of real KITTI scans 0.28-0.34, simulated 0.1; foreign scans and wrong places 0.47-0.53). [0.0, 1.0]
+      max_rmse: 0.42
       # Gate: smallest / largest eigenvalue of the point-to-plane ICP Hessian (rotation columns scaled by the RMS lever arm) must be >= this; below it the scan does not constrain every direction (measured: one wall 0, the floor alone 0.003, the corridor 0.015-0.03, KITTI 0.13). [0.0, 1.0]
       min_conditioning: 0.005
       # Gate while tracking: reject an alignment farther than this from the odometry / constant-velocity prediction, metres. [0.0, 1000.0]

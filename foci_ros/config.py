@@ -250,9 +250,9 @@ class LocalizationConfig:
                                  "voxel_size (independent of the sensor's noise level).", lo=0.5, hi=20.0)
     min_fitness: float = param(0.5, "Gate: inlier fraction of the scan (at the gate distance) must be >= this.",
                                lo=0.0, hi=1.0)
-    max_rmse: float = param(0.5, "Gate: inlier RMSE divided by the gate distance must be <= this (unitless; "
-                            "a correct alignment of real scans scores 0.3, a random one 0.6-0.7).",
-                            lo=0.0, hi=1.0)
+    max_rmse: float = param(0.42, "Gate: inlier RMSE divided by the gate distance must be <= this (unitless; "
+                            "measured: correct alignments of real KITTI scans 0.28-0.34, simulated 0.1; "
+                            "foreign scans and wrong places 0.47-0.53).", lo=0.0, hi=1.0)
     min_conditioning: float = param(0.005, "Gate: smallest / largest eigenvalue of the point-to-plane ICP "
                                     "Hessian (rotation columns scaled by the RMS lever arm) must be >= this; "
                                     "below it the scan does not constrain every direction (measured: one "

@@ -660,6 +660,21 @@ def test_kitti_foreign_scan_rejected(kitti):
     assert r.fitness < 0.5 or r.inlier_rmse / 0.5 > 0.5
 
 
+@pytest.mark.parametrize("name", ["corridor", "pillars", "hall"])
+def test_simulated_indoor_scan_against_the_kitti_map_rejected_on_quality(kitti, builtin_scene, name):
+    """A built-in scene's scan against the KITTI street map: the coarse stages find a fit with up
+    to 0.67 fitness, but its RMSE / gate distance (0.47-0.49) or fitness fails -- not only the
+    seed-distance check (measured: the corridor scan passed fitness and a 0.5 RMSE bound)."""
+    scans, loc = kitti
+    b = builtin_scene(name)
+    sim = LidarSimulator(b.mesh_vertices, b.mesh_triangles)
+    loc.reset()
+    loc.set_pose(np.zeros(4))
+    r = loc.update(scan_at(sim, b.start, seed=1))
+    assert not r.accepted
+    assert "inlier_rmse" in r.reason or "fitness" in r.reason, r.reason
+
+
 @pytest.mark.parametrize("seed", [[0.0, 3.0, 0.0, 0.5], [10.0, -4.0, 0.0, 2.0], [5.0, 0.0, 0.0, 0.0]])
 def test_kitti_scan_in_the_wrong_place_rejected(kitti, seed):
     """Scan 2 seeded metres away from where it was taken: whatever ICP converges to is rejected,
