@@ -118,8 +118,8 @@
       mu_strategy: adaptive
       # IPOPT mu_oracle for the adaptive strategy (loqo: cheaper and fewer iterations here than quality-function). {loqo, probing, quality-function}
       mu_oracle: loqo
-      # IPOPT L-BFGS history length. [1, 500]
-      limited_memory_max_history: 50
+      # IPOPT L-BFGS history length (5: a few more iterations than 50 but each cheaper; 15 random queries per built-in scene: median solve 0.22/0.15/0.22 -> 0.21/0.13/0.14 s on the CPU). [1, 500]
+      limited_memory_max_history: 5
       # IPOPT print_level. [0, 12]
       print_level: 0
       # IPOPT nlp_scaling_method (equilibration-based needs HSL's MC19, not available here). {gradient-based, none}

@@ -160,7 +160,9 @@ class IpoptConfig:
     mu_oracle: str = param("loqo", "IPOPT mu_oracle for the adaptive strategy (loqo: cheaper and fewer "
                            "iterations here than quality-function).",
                            choices=("loqo", "probing", "quality-function"))
-    limited_memory_max_history: int = param(50, "IPOPT L-BFGS history length.", lo=1, hi=500)
+    limited_memory_max_history: int = param(5, "IPOPT L-BFGS history length (5: a few more iterations than "
+                                            "50 but each cheaper; 15 random queries per built-in scene: median "
+                                            "solve 0.22/0.15/0.22 -> 0.21/0.13/0.14 s on the CPU).", lo=1, hi=500)
     print_level: int = param(0, "IPOPT print_level.", lo=0, hi=12)
     nlp_scaling_method: str = param("gradient-based", "IPOPT nlp_scaling_method (equilibration-based needs "
                                     "HSL's MC19, not available here).", choices=("gradient-based", "none"))

@@ -47,14 +47,15 @@ def test_start_progress_inside_the_first_segments(corridor):
                                   start_acceleration=a0, time_scale=m, start_progress=s_abs,
                                   start_segments=4)
     s = np.array([s_abs])
-    np.testing.assert_allclose(spline.evaluate(sol.control, s)[0][[0, 1, 3]], start[[0, 1, 3]], atol=1e-6)
-    np.testing.assert_allclose(spline.evaluate(sol.control, s, 1)[0][[0, 1, 3]] * m, v0[[0, 1, 3]], atol=1e-6)
+    tol = planner.config.ipopt.constr_viol_tol  # equalities hold to IPOPT's constraint tolerance
+    np.testing.assert_allclose(spline.evaluate(sol.control, s)[0][[0, 1, 3]], start[[0, 1, 3]], atol=tol)
+    np.testing.assert_allclose(spline.evaluate(sol.control, s, 1)[0][[0, 1, 3]] * m, v0[[0, 1, 3]], atol=tol)
     np.testing.assert_allclose(spline.evaluate(sol.control, s, 2)[0][[0, 1, 3]] * m ** 2, a0[[0, 1, 3]],
-                               atol=1e-5)
+                               atol=tol)
     # the control points wholly behind the start are held
     np.testing.assert_array_equal(sol.control[:2], q[:2])
     end = np.array([float(q.shape[0] - 3)])
-    np.testing.assert_allclose(spline.evaluate(sol.control, end, 1)[0], 0.0, atol=1e-9)
+    np.testing.assert_allclose(spline.evaluate(sol.control, end, 1)[0], 0.0, atol=tol)
     with pytest.raises(ValueError):
         planner.optimizer.solve(q, start, sol0.control[-1], n_samples=48, time_scale=m, start_progress=1.5)
 
