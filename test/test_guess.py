@@ -396,7 +396,7 @@ def test_occupied_end_connects_when_the_caller_judged_it_free():
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_extent_warp_kernel_matches_numpy(seed):
-    from foci_ros.guess import mark_extents, mark_extents_warp
+    from foci_ros.extents import mark_extents, mark_extents_warp
     rng = np.random.default_rng(seed)
     n = 3000
     means = rng.uniform([-4, -4, -0.5], [4, 4, 1.5], (n, 3))

@@ -371,7 +371,8 @@ def bench_occupancy(scene_names: Sequence[str], sizes: Sequence[int], repeats: i
     """
     from .. import scenes
     from ..config import FociConfig
-    from ..guess import build_occupancy, mark_extents, mark_extents_warp
+    from ..extents import mark_extents, mark_extents_warp
+    from ..guess import build_occupancy
     from ..robot import anymal
     from ..splat import GaussianScene
 
