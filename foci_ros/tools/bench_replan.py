@@ -33,11 +33,12 @@ MODES = {"warm": dict(warm=True, multipliers=True), "primal": dict(warm=True, mu
 
 #: the solver-option study: label -> config overrides (same queries, one run)
 SOLVER_OPTIONS = {
-    "baseline (L-BFGS, SX, gradient scaling)": {},
+    "baseline (config: L-BFGS history 5, SX, gradient scaling)": {},
     "MX expression graph": {"ipopt.expression_graph": "mx"},
     "no NLP scaling": {"ipopt.nlp_scaling_method": "none"},
     "exact Hessian (Gauss-Newton overlap)": {"ipopt.hessian_approximation": "exact"},
     "mu_strategy monotone": {"ipopt.mu_strategy": "monotone"},
+    "L-BFGS history 50 (the earlier default)": {"ipopt.limited_memory_max_history": 50},
     "L-BFGS history 10": {"ipopt.limited_memory_max_history": 10},
     "warm push 1e-3": {"ipopt.warm_start_push": 1e-3},
     "warm push 1e-9": {"ipopt.warm_start_push": 1e-9},
