@@ -237,15 +237,22 @@ class Planner:
                           f"opacity >= check.footprint_max_opacity = {cc.footprint_max_opacity}")
         return np.sort(idx), ""
 
-    def _free_goal(self, goal: np.ndarray) -> tuple[np.ndarray | None, float, str]:
+    def _free_goal(self, goal: np.ndarray, start: np.ndarray,
+                   cleared: np.ndarray) -> tuple[np.ndarray | None, float, str]:
         """The goal (4,) if its box is free, else the nearest free pose with the same yaw within
         ``goal.search_radius`` (rings ``check.sample_spacing`` apart): (pose, shift metres, "");
-        (None, 0, GOAL_OCCUPIED message with the clearance) when there is none."""
+        (None, 0, GOAL_OCCUPIED message with the clearance) when there is none. A goal near the
+        start is judged with the start's footprint clearing (the check of start -> goal)."""
         cfg = self.config
-        rep = self.checker.check(goal[None])
-        if rep.collision_free:
+        if len(cleared):
+            rep = self.checker.check(np.vstack([start, goal]), ignore=cleared,
+                                     ignore_distance=cfg.check.footprint_distance)
+            clr = float(rep.clearances[1])
+        else:
+            clr = self.checker.check(goal[None]).min_clearance_m
+        if clr > self.checker.min_clearance:
             return goal, 0.0, ""
-        msg = f"goal pose collides (box clearance {rep.min_clearance_m:.3f} m)"
+        msg = f"goal pose collides (box clearance {clr:.3f} m)"
         radius = cfg.goal.search_radius
         step = min(cfg.check.sample_spacing, max(radius, 1e-9))
         cands, dist = [], []
@@ -343,7 +350,7 @@ class Planner:
         cleared, why = self._footprint(start)
         if cleared is None:
             return fail("START_OCCUPIED", why)
-        free_goal, goal_shift, why = self._free_goal(goal)
+        free_goal, goal_shift, why = self._free_goal(goal, start, cleared)
         if free_goal is None:
             return fail("GOAL_OCCUPIED", why)
         goal = free_goal

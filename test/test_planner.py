@@ -328,3 +328,12 @@ def test_gaussians_below_check_min_opacity_are_no_obstacles():
     cfg.check.min_opacity = 0.1                       # judged as before: cleared from the footprint
     r = Planner(scene, cfg).plan(start, goal)
     assert r.success and r.footprint_cleared == 1, r.message
+
+
+def test_goal_at_the_start_inside_a_faint_gaussian_is_not_occupied():
+    # the goal's box overlaps the same cleared Gaussian as the start: judged with the clearing
+    planner = Planner(_wall_scene(), FociConfig())
+    start = np.array([0.0, 0.0, 0.55, 0.0])
+    r = planner.plan(start, start.copy())
+    assert r.success and r.code == "NONE", r.message
+    assert np.linalg.norm(r.poses[:, 1:3] - start[:2], axis=1).max() < 1e-3
