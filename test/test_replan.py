@@ -169,3 +169,19 @@ def test_drift_beyond_the_limit_resets_from_the_measured_pose(replanner):
     assert res.reset
     if res.publishable:
         np.testing.assert_allclose(rp.current.state(t)[0][:2], measured[:2], atol=1e-3)
+
+
+def test_bench_replan_quick_records(tmp_path):
+    import json
+
+    from foci_ros.tools.bench import bench_cli
+    out = tmp_path / "replan.json"
+    assert bench_cli(["--replan", "--quick", "--devices", "cpu", "--json", str(out)]) == 0
+    recs = json.loads(out.read_text())
+    assert len(recs) == 1
+    r = recs[0]
+    assert r["variant"] == "replan" and r["scene"] == "corridor" and r["mode"] == "warm"
+    assert r["replans"] == 20 and 0.0 <= r["replan_success"] <= 1.0
+    assert 0 < r["replan_time_s"] <= r["replan_time_p95_s"] <= r["replan_time_max_s"]
+    assert r["published_collision_free"] and r["continuity_error_m"] <= 0.01
+    assert r["full_plan_success"] and r["full_plan_s"] > 0
