@@ -251,7 +251,8 @@ def bench_plan(label: str, gscene, start: np.ndarray, goal: np.ndarray, *, devic
         brute_check = device != "cpu" or pairs <= BRUTE_PAIR_BUDGET_CPU
     if brute_check:
         brute = OverlapField(planner.scene.means[mask], planner.scene.covariances[mask], planner.robot,
-                             brute_force=True, device=device)
+                             brute_force=True, device=device, measure=planner.overlap.measure,
+                             opacities=planner.scene.opacities[mask])
         err = relative_error(planner.overlap, brute, pts)
         rec.update(rel_err_vs_brute=err["max"], rel_err_value=err["value"],
                    rel_err_grad=err["gradient"], brute_eval_time_s=err["brute_time_s"],
