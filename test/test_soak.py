@@ -1,6 +1,8 @@
 """A short soak: goals in a row with random preemption to the installed node (pillars)."""
 import os
 
+import pytest
+
 from foci_ros.tools.soak import run_soak
 
 
