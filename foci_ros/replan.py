@@ -299,6 +299,35 @@ class Replanner:
             self.current = cand
         return done(res)
 
+    def prepare_next(self, *, multipliers: bool = True) -> float:
+        """Build (if not cached) the solver the replans will need once the robot passes the next
+        B = ``trajectory.replan_shift_segments`` segments, so that no replan pays for a build.
+
+        Call it between replans (the node does, after each tick's replan). Returns the seconds
+        spent building (0 when it was already cached or nothing is executing).
+        """
+        cur = self.current
+        if cur is None:
+            return 0.0
+        from .optimizer import ProblemShape
+        cfg = self.planner.config
+        bucket = max(1, cfg.trajectory.replan_shift_segments)
+        opt = self.planner.optimizer
+        before = opt.build_time_s
+        # this bucket's shape (a trajectory just adopted from a full plan has another one) and
+        # the next bucket's
+        for k in (0, 1):
+            drop = bucket * (int(math.floor(cur.start_progress / bucket)) + k)
+            n_new = cur.n_control - drop
+            if n_new - 3 < 2:
+                break
+            nb = min(bucket, n_new - 3)
+            k_new = max(int(math.ceil(self._samples_per_segment * (n_new - 3))), 16)
+            opt.solver_for(ProblemShape(n_new, k_new, cfg.robot.legged, cfg.collision.freeze_yaw,
+                                        start_accel=True, warm=multipliers and cur.solve is not None,
+                                        start_segments=nb))
+        return opt.build_time_s - before
+
     def check_dt(self) -> float:
         """Time step of the check grid, seconds: at the speed and yaw-rate limits (2 % slack) a
         step moves at most ``check.sample_spacing`` metres and 3 degrees (what

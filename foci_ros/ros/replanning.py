@@ -47,6 +47,7 @@ def replan_loop(node: Any, req: Any, planner: Any, result: Any, t_start: float |
     rp = Replanner(planner)
     t0 = t_start if t_start is not None else (rs.now() if rs is not None else 0.0)
     rp.adopt(result, t0)
+    rp.prepare_next()  # the replans' first NLP shapes, before the first tick
     stats = {"replans": 0, "replans_published": 0, "replans_rejected": 0, "replan_last": "",
              "replan_time_s": 0.0, "replan_goal_reached": False}
     last_diag = 0.0
@@ -103,3 +104,4 @@ def replan_loop(node: Any, req: Any, planner: Any, result: Any, t_start: float |
             stats["replan_last"] = f"kept the current trajectory: {res.reason}"
             log.warn(f"goal #{req.seq}: replan not published: {res.reason}")
         diag()
+        rp.prepare_next()  # the solver the next segments need, built in the tick's idle time

@@ -53,7 +53,8 @@ def _pct(values: Sequence[float], q: float) -> float | None:
 
 def simulate_walk(planner, start: np.ndarray, goal: np.ndarray, *, rate_hz: float = 10.0,
                   pos_noise: float = 0.02, yaw_noise_deg: float = 1.0, seed: int = 0,
-                  max_replans: int = 0, warm: bool = True, multipliers: bool = True) -> dict[str, Any]:
+                  max_replans: int = 0, warm: bool = True, multipliers: bool = True,
+                  prebuild: bool = True) -> dict[str, Any]:
     """Walk one query with replanning; per-replan lists and the first plan.
 
     Args:
@@ -64,6 +65,8 @@ def simulate_walk(planner, start: np.ndarray, goal: np.ndarray, *, rate_hz: floa
         yaw_noise_deg: std dev of the measured yaw, degrees.
         max_replans: stop after this many replans (0: walk to the goal).
         warm / multipliers: start mode (:data:`MODES`).
+        prebuild: build the next NLP shape between replans (:meth:`Replanner.prepare_next`, as
+            the node does); its time is recorded as ``prebuild_time_s``, outside the replans.
     Returns:
         dict with ``plan`` (PlanResult), ``results`` (list of ReplanResult), ``goal_reached``,
         ``walk_s`` (simulated seconds), ``build_time_s`` (solver builds during the walk).
@@ -72,10 +75,13 @@ def simulate_walk(planner, start: np.ndarray, goal: np.ndarray, *, rate_hz: floa
     rng = np.random.default_rng(seed)
     rp = Replanner(planner)
     first = rp.plan(start, goal, 0.0)
-    out: dict[str, Any] = {"plan": first, "results": [], "goal_reached": False, "walk_s": 0.0}
+    out: dict[str, Any] = {"plan": first, "results": [], "goal_reached": False, "walk_s": 0.0,
+                           "prebuild_time_s": 0.0}
     if not first.success:
         return out
     builds0 = planner.optimizer.build_time_s
+    if warm and prebuild:  # the node does this right after publishing the plan
+        out["prebuild_time_s"] += rp.prepare_next(multipliers=multipliers)
     dt = 1.0 / rate_hz
     t = 0.0
     while True:
@@ -88,6 +94,8 @@ def simulate_walk(planner, start: np.ndarray, goal: np.ndarray, *, rate_hz: floa
             out["goal_reached"] = True
             break
         res = rp.replan(t, measured, true_vel, warm=warm, multipliers=multipliers)
+        if warm and prebuild:  # between replans (as the node does), not inside the timed call
+            out["prebuild_time_s"] += rp.prepare_next(multipliers=multipliers)
         if res.goal_reached:
             out["goal_reached"] = True
             break
@@ -98,7 +106,7 @@ def simulate_walk(planner, start: np.ndarray, goal: np.ndarray, *, rate_hz: floa
         if t > rp.current.end_time + 1.0:
             break
     out["walk_s"] = t
-    out["build_time_s"] = planner.optimizer.build_time_s - builds0
+    out["build_time_s"] = planner.optimizer.build_time_s - builds0 - out["prebuild_time_s"]
     out["final"] = rp.current
     return out
 
@@ -129,6 +137,7 @@ def walk_record(name: str, walk: dict, *, device: str, machine: str, mode: str) 
         "published_collision_free": all(r.plan.collision_free for r in pub),
         "resets": sum(r.reset for r in res), "goal_reached": walk["goal_reached"],
         "walk_s": walk["walk_s"], "solver_build_time_s": walk.get("build_time_s"),
+        "prebuild_time_s": walk.get("prebuild_time_s"),
         "first_plan_success": first.success, "first_plan_total_s": first.total_time_s,
         "first_plan_iterations": first.ipopt_iterations,
         "reasons": sorted({r.reason for r in res if not r.publishable})[:5],
