@@ -36,6 +36,9 @@ def _setup(name: str, scene, cfg: FociConfig) -> SceneSetup:
                       diagonal_m=float(np.linalg.norm(hi - lo)), setup_time_s=time.perf_counter() - t0)
 
 
+#: Pose samples per scene before the sampler gives up (a map without room for the robot fails
+#: in seconds, not after the default suite's 200,000 exact checks).
+MAX_TRIES = 50_000
 #: Offender classes of a rejected trajectory (the Gaussian of its smallest clearance).
 FAINT_OPACITY = 0.3
 BIG_SIGMA_M = 0.25
@@ -127,7 +130,7 @@ def evaluate_scenes(paths: Sequence[str], cfg: FociConfig, n: int, *, seed: int 
             per[m] = _setup(label, scene, c)
         ref = per[measures[0]] if base not in per else per[base]
         setups[label] = ref
-        queries = sample_queries(ref, n, seed, min_distance=ref.diagonal_m / 3.0)
+        queries = sample_queries(ref, n, seed, min_distance=ref.diagonal_m / 3.0, max_tries=MAX_TRIES)
         log(f"{label}: {len(ref.foci.scene)} Gaussians, diagonal {ref.diagonal_m:.2f} m, "
             f"{len(queries)} queries >= {ref.diagonal_m / 3:.2f} m apart; measures "
             f"{', '.join(str(m) for m in measures)}")

@@ -199,11 +199,20 @@ def sample_queries(setup: SceneSetup, n: int, seed: int, *, margin: float = POSE
     grid, region = _free_component(setup)
     lo, hi = setup.foci.bounds
     h = setup.height
+    # a kept mean within the box's smallest half extent of its centre is inside the box: such a
+    # pose fails the exact check anyway (same draws, same result; dense captures check slowly)
+    from scipy.spatial import cKDTree
+    chk = setup.checker
+    r_in = float(np.min(chk.box_half))
+    tree = cKDTree(chk.means) if len(chk.means) else None
 
     def draw() -> np.ndarray | None:
         p = np.array([rng.uniform(lo[0], hi[0]), rng.uniform(lo[1], hi[1]), h,
                       rng.uniform(-math.pi, math.pi)])
         if not grid.contains(p[:3]) or not region[grid.cell_of(p[:3])]:
+            return None
+        if tree is not None and math.isfinite(
+                tree.query(chk.box_centres(p[None])[0], k=1, distance_upper_bound=r_in)[0]):
             return None
         if setup.checker.check(p[None]).min_clearance_m < margin:
             return None
