@@ -168,7 +168,7 @@ def test_offender_classes(builtin_scene):
     n = len(base)
     extra = GaussianScene(np.array([[2.0, 1.0, 0.55], [-2.0, -1.0, 0.55]]),
                           np.array([[0.05, 0.05, 0.05], [0.6, 0.3, 0.005]]),
-                          np.tile([1.0, 0, 0, 0], (2, 1)), np.array([0.2, 0.9]))
+                          np.tile([1.0, 0, 0, 0], (2, 1)), np.array([0.4, 0.9]))
     sc = GaussianScene(np.vstack([base.means, extra.means]), np.vstack([base.scales, extra.scales]),
                        np.vstack([base.rotations, extra.rotations]),
                        np.concatenate([base.opacities, extra.opacities]))
@@ -177,7 +177,7 @@ def test_offender_classes(builtin_scene):
     assert offender(st, [[-2.0, -1.0, 0.55, 0.0]])["class"] == "big"
     assert offender(st, [[0.0, 2.0, 0.55, 0.0]])["class"] == "surface"  # inside the cross wall
     assert offender(st, np.zeros((0, 4))) is None
-    assert n + 2 == len(st.foci.scene) + int(np.sum(sc.opacities < 0.1))
+    assert n + 2 == len(st.foci.scene) + int(np.sum(sc.opacities < FociConfig().scene.min_opacity))
 
 
 @pytest.mark.parametrize("extra, needle", [

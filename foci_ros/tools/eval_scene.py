@@ -40,7 +40,7 @@ def _setup(name: str, scene, cfg: FociConfig) -> SceneSetup:
 #: in seconds, not after the default suite's 200,000 exact checks).
 MAX_TRIES = 50_000
 #: Offender classes of a rejected trajectory (the Gaussian of its smallest clearance).
-FAINT_OPACITY = 0.3
+FAINT_OPACITY = 0.5
 BIG_SIGMA_M = 0.25
 
 
@@ -49,7 +49,7 @@ def offender(setup: SceneSetup, poses) -> dict | None:
 
     Returns:
         ``{"class": "faint" | "big" | "surface", "opacity", "max_sigma_m", "min_sigma_m", "z_m",
-        "clearance_m"}`` (faint: opacity < 0.3; big: largest sigma > 0.25 m; else surface), or
+        "clearance_m"}`` (faint: opacity < 0.5; big: largest sigma > 0.25 m; else surface), or
         None without poses.
     """
     import numpy as np
@@ -74,7 +74,7 @@ def offender(setup: SceneSetup, poses) -> dict | None:
 def offender_table(rows: Sequence[dict]) -> str:
     """Markdown: per scene and FOCI method, queries whose final trajectory the check rejected (or
     that failed on a colliding best trajectory), by the offending Gaussian's class."""
-    lines = ["| scene | method | colliding final trajectories | faint (opacity < 0.3) | big (sigma > 0.25 m) "
+    lines = ["| scene | method | colliding final trajectories | faint (opacity < 0.5) | big (sigma > 0.25 m) "
              "| surface |", "|---|---|---|---|---|---|"]
     keys = list(dict.fromkeys((r["scene"], r["method"]) for r in rows if r["method"].startswith("foci")))
     for scene, method in keys:
