@@ -16,7 +16,8 @@ from typing import Callable, Sequence
 
 from ..config import FociConfig, parameter_specs
 from ..planner import Planner
-from .evaluation import SceneSetup, _git_commit, method_order, run_astar, run_foci, sample_queries
+from .eval_report import method_order
+from .evaluation import SceneSetup, _git_commit, run_astar, run_foci, sample_queries
 
 __all__ = ["evaluate_scenes", "measures_available", "offender", "offender_table"]
 
