@@ -78,6 +78,7 @@ import numpy as np
 
 from .config import LocalizationConfig
 from .registration import MapTarget, voxel_subsample
+from .state import matrix_to_xyzyaw, xyzyaw_to_matrix
 
 __all__ = [
     "LocalizationConfig",
@@ -140,20 +141,6 @@ class LocalizationResult:
                 v = None
             out[f.name] = v
         return out
-
-
-# ----------------------------------------------------------------------------- pose helpers
-def xyzyaw_to_matrix(xyzyaw: Sequence[float] | np.ndarray) -> np.ndarray:
-    """``[x, y, z, yaw]`` (metres, radians; roll = pitch = 0) -> (4, 4) float64 transform."""
-    x, y, z, yaw = (float(v) for v in np.asarray(xyzyaw, dtype=np.float64).reshape(4))
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0, x], [s, c, 0.0, y], [0.0, 0.0, 1.0, z], [0.0, 0.0, 0.0, 1.0]])
-
-
-def matrix_to_xyzyaw(T: np.ndarray) -> np.ndarray:
-    """(4, 4) transform -> (4,) ``[x, y, z, yaw]``; yaw = heading of the x axis in the xy plane."""
-    T = np.asarray(T, dtype=np.float64)
-    return np.array([T[0, 3], T[1, 3], T[2, 3], math.atan2(T[1, 0], T[0, 0])])
 
 
 def _as_pose(pose: np.ndarray | Sequence[float]) -> np.ndarray:

@@ -35,7 +35,7 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ["NoStateError", "OdometrySample", "RobotState", "START_SOURCES", "integrate_twist",
-           "interpolate_pose", "pose_to_xyzyaw", "xyzyaw_to_pose", "twist_to_map_velocity", "inverse"]
+           "interpolate_pose", "matrix_to_xyzyaw", "xyzyaw_to_matrix", "twist_to_map_velocity", "inverse"]
 
 #: accepted values of ``start_source``
 START_SOURCES = ("auto", "odometry", "fixed")
@@ -47,14 +47,14 @@ class NoStateError(RuntimeError):
 
 
 # ----------------------------------------------------------------------------- SE(3) helpers
-def xyzyaw_to_pose(xyzyaw: Sequence[float] | np.ndarray) -> np.ndarray:
+def xyzyaw_to_matrix(xyzyaw: Sequence[float] | np.ndarray) -> np.ndarray:
     """``[x, y, z, yaw]`` (metres, radians; roll = pitch = 0) -> (4, 4) float64 transform."""
     x, y, z, yaw = (float(v) for v in np.asarray(xyzyaw, dtype=np.float64).reshape(4))
     c, s = math.cos(yaw), math.sin(yaw)
     return np.array([[c, -s, 0.0, x], [s, c, 0.0, y], [0.0, 0.0, 1.0, z], [0.0, 0.0, 0.0, 1.0]])
 
 
-def pose_to_xyzyaw(T: np.ndarray) -> np.ndarray:
+def matrix_to_xyzyaw(T: np.ndarray) -> np.ndarray:
     """(4, 4) transform -> (4,) ``[x, y, z, yaw]``; yaw = heading of the x axis in the xy plane."""
     T = np.asarray(T, dtype=np.float64)
     return np.array([T[0, 3], T[1, 3], T[2, 3], math.atan2(T[1, 0], T[0, 0])])
@@ -147,7 +147,7 @@ def twist_to_map_velocity(T_map_base: np.ndarray, twist: Sequence[float] | np.nd
 def _check_pose(T: np.ndarray, what: str) -> np.ndarray:
     a = np.asarray(T, dtype=np.float64)
     if a.shape == (4,):
-        a = xyzyaw_to_pose(a)
+        a = xyzyaw_to_matrix(a)
     if a.shape != (4, 4) or not np.all(np.isfinite(a)):
         raise ValueError(f"{what}: expected a finite (4, 4) transform or [x, y, z, yaw]")
     if not np.allclose(a[:3, :3] @ a[:3, :3].T, np.eye(3), atol=1e-4) or not np.allclose(a[3], [0, 0, 0, 1]):
@@ -348,21 +348,21 @@ class RobotState:
             else:
                 if corr is not None:
                     T = corr.pose @ T_odom_base
-                    return pose_to_xyzyaw(T), twist_to_map_velocity(T, twist), f"odometry+{corr.source}"
+                    return matrix_to_xyzyaw(T), twist_to_map_velocity(T, twist), f"odometry+{corr.source}"
                 if self.start_source == "odometry":
-                    return (pose_to_xyzyaw(T_odom_base), twist_to_map_velocity(T_odom_base, twist),
+                    return (matrix_to_xyzyaw(T_odom_base), twist_to_map_velocity(T_odom_base, twist),
                             "odometry")
         if self._localized:
             last = self._localized[-1]
             age = t - last.stamp
             if now - last.stamp <= self.max_age:
                 vel = np.zeros(4)
-                pose = pose_to_xyzyaw(last.pose)
+                pose = matrix_to_xyzyaw(last.pose)
                 if len(self._localized) == 2:
                     prev = self._localized[0]
                     dt = last.stamp - prev.stamp
                     if 0 < dt <= self.max_age:
-                        p0 = pose_to_xyzyaw(prev.pose)
+                        p0 = matrix_to_xyzyaw(prev.pose)
                         vel = (pose - p0) / dt
                         vel[3] = math.remainder(pose[3] - p0[3], 2 * math.pi) / dt
                 pose = pose + vel * age
@@ -371,7 +371,7 @@ class RobotState:
             expired = expired or (f"the localization estimate is {now - last.stamp:.1f} s old "
                                   f"(> localization.max_age {self.max_age} s)")
         if self._manual is not None:
-            return pose_to_xyzyaw(self._manual.pose), np.zeros(4), "initialpose"
+            return matrix_to_xyzyaw(self._manual.pose), np.zeros(4), "initialpose"
         reasons = [r for r in (self._invalid_reason, expired, odom_err) if r]
         if not reasons:
             reasons = ["no odometry on 'odom' and no localization (no accepted scan, no initialpose)"

@@ -590,18 +590,9 @@ def kiss_odometry(kitti):
     Measured: KISS-ICP's own result depends on its voxel by up to 5 cm on these four scans (scan 2
     at 1.392 / 1.413 / 1.431 m forward with 0.25 / 0.5 / 1 m voxels; its adaptive threshold is
     still at its start value after so few scans); the dataset's reference is ~0.69 m per frame."""
-    from kiss_icp.config import load_config
-    from kiss_icp.kiss_icp import KissICP
+    from foci_ros.tools.bench_localization import kiss_reference
     scans, _ = kitti
-    kcfg = load_config(None)
-    kcfg.data.deskew = False
-    kcfg.mapping.voxel_size = LocalizationConfig().voxel_size
-    k = KissICP(kcfg)
-    poses = []
-    for s in scans:
-        k.register_frame(np.ascontiguousarray(s), np.zeros(0))
-        poses.append(np.asarray(k.last_pose, dtype=np.float64).copy())
-    return poses
+    return kiss_reference(scans)
 
 
 def test_kitti_scans_accepted_and_match_kiss_icp_odometry(kitti, kiss_odometry):

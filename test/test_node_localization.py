@@ -17,7 +17,7 @@ from conftest import NodeHarness
 from foci_ros.localization import xyzyaw_to_matrix
 from foci_ros.ros.conversions import (make_odometry, make_pose_with_cov, pose_with_cov_to_array,
                                       time_to_seconds, transform_to_matrix, xyz_to_pointcloud2)
-from foci_ros.state import pose_to_xyzyaw, xyzyaw_to_pose
+from foci_ros.state import matrix_to_xyzyaw
 from foci_ros.tools.lidar_sim import LidarSimulator
 from test_node import path_array
 
@@ -114,12 +114,12 @@ def test_scan_localizes_and_the_next_plan_starts_there(loc_harness):
 
 def odom_walker(h, stop, t0, origin_odom, v=0.5, rate=50.0):
     """Publish the robot's odometry: walking at v m/s along its x axis from origin_odom at t0."""
-    T0 = xyzyaw_to_pose(origin_odom)
+    T0 = xyzyaw_to_matrix(origin_odom)
     while not stop.is_set():
         t = h.now()
         T = T0.copy()
         T[:3, 3] += T0[:3, :3] @ np.array([v * (t - t0), 0.0, 0.0])
-        x, y, z, yaw = pose_to_xyzyaw(T)
+        x, y, z, yaw = matrix_to_xyzyaw(T)
         stamp = h.client.get_clock().now().to_msg()
         stamp.sec, stamp.nanosec = int(t), int(round((t - int(t)) * 1e9)) % 1_000_000_000
         h.odom_pub.publish(make_odometry(x, y, z, yaw, None, "odom", stamp, "base", twist=[v, 0, 0, 0, 0, 0]))
@@ -241,8 +241,8 @@ def test_map_to_odom_is_the_correction_with_robot_odometry(loc_harness):
     tf = h.m2o[-1]
     assert tf.header.frame_id == "map" and tf.child_frame_id == "odom"
     # map->odom composed with the robot's odometry gives the localized pose
-    T = transform_to_matrix(tf) @ xyzyaw_to_pose(origin_odom)
-    np.testing.assert_allclose(pose_to_xyzyaw(T)[:2], est[:2], atol=1e-3)
+    T = transform_to_matrix(tf) @ xyzyaw_to_matrix(origin_odom)
+    np.testing.assert_allclose(matrix_to_xyzyaw(T)[:2], est[:2], atol=1e-3)
     assert "map->odom corrected" in h.node._loc_status
 
 
@@ -282,7 +282,7 @@ def test_tf_transforms_scans_and_broadcasts_map_to_odom(loc_harness, monkeypatch
     """Where tf2_ros imports: a scan in another frame (a 'velodyne' frame rotated 90 degrees and
     shifted from the LiDAR frame) is transformed by TF and localizes; map->odom goes on /tf.
     (tf2_ros is not on PyPI: a stand-in module answers the lookups.)"""
-    T_lidar_velodyne = xyzyaw_to_pose([0.1, -0.05, 0.02, math.pi / 2])
+    T_lidar_velodyne = xyzyaw_to_matrix([0.1, -0.05, 0.02, math.pi / 2])
     tf = FakeTF({("lidar", "velodyne"): T_lidar_velodyne})
     monkeypatch.setitem(__import__("sys").modules, "tf2_ros", tf.module)
     h = loc_harness()
@@ -312,7 +312,7 @@ def test_tf_transforms_scans_and_broadcasts_map_to_odom(loc_harness, monkeypatch
     assert abs(math.remainder(est[3] - TRUTH[3], 2 * math.pi)) < math.radians(1)
     sent = tf.sent[-1]
     assert sent.header.frame_id == "map" and sent.child_frame_id == "odom"
-    np.testing.assert_allclose(pose_to_xyzyaw(transform_to_matrix(sent))[:2], est[:2], atol=1e-3)  # odom = origin
+    np.testing.assert_allclose(matrix_to_xyzyaw(transform_to_matrix(sent))[:2], est[:2], atol=1e-3)  # odom = origin
     # a frame TF cannot resolve is still rejected, with TF's reason
     h.node._loc_status = ""
     h.scan(TRUTH, frame="camera")

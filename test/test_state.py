@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from foci_ros.state import (NoStateError, RobotState, integrate_twist, interpolate_pose, inverse,
-                            pose_to_xyzyaw, twist_to_map_velocity, xyzyaw_to_pose)
+                            matrix_to_xyzyaw, twist_to_map_velocity, xyzyaw_to_matrix)
 
 
 def euler_integrate(T, twist, dt, n=20000):
@@ -28,13 +28,13 @@ def euler_integrate(T, twist, dt, n=20000):
 
 
 def test_integrate_twist_straight_and_arc():
-    T0 = xyzyaw_to_pose([1.0, 2.0, 0.5, math.pi / 2])
+    T0 = xyzyaw_to_matrix([1.0, 2.0, 0.5, math.pi / 2])
     # straight: 0.5 m/s along the body x (= map +y at yaw 90 deg) for 0.74 s
     T = integrate_twist(T0, [0.5, 0, 0, 0, 0, 0], 0.74)
-    np.testing.assert_allclose(pose_to_xyzyaw(T), [1.0, 2.37, 0.5, math.pi / 2], atol=1e-12)
+    np.testing.assert_allclose(matrix_to_xyzyaw(T), [1.0, 2.37, 0.5, math.pi / 2], atol=1e-12)
     # arc: v = 0.5 m/s, yaw rate 0.5 rad/s for 2 s -> radius 1 m, 1 rad of arc
     T = integrate_twist(np.eye(4), [0.5, 0, 0, 0, 0, 0.5], 2.0)
-    np.testing.assert_allclose(pose_to_xyzyaw(T), [math.sin(1.0), 1 - math.cos(1.0), 0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(matrix_to_xyzyaw(T), [math.sin(1.0), 1 - math.cos(1.0), 0, 1.0], atol=1e-12)
     # a general 3D twist against fine Euler steps; and back in time undoes it
     tw = [0.3, -0.2, 0.1, 0.2, -0.1, 0.4]
     T = integrate_twist(T0, tw, 1.5)
@@ -43,18 +43,18 @@ def test_integrate_twist_straight_and_arc():
 
 
 def test_interpolate_and_inverse():
-    A = xyzyaw_to_pose([0, 0, 0, 3.0])
-    B = xyzyaw_to_pose([2, 4, 0, -3.0])          # across the +-pi seam: the short way round
+    A = xyzyaw_to_matrix([0, 0, 0, 3.0])
+    B = xyzyaw_to_matrix([2, 4, 0, -3.0])          # across the +-pi seam: the short way round
     np.testing.assert_allclose(interpolate_pose(A, B, 0.0), A, atol=1e-12)
     np.testing.assert_allclose(interpolate_pose(A, B, 1.0), B, atol=1e-9)
-    mid = pose_to_xyzyaw(interpolate_pose(A, B, 0.5))
+    mid = matrix_to_xyzyaw(interpolate_pose(A, B, 0.5))
     np.testing.assert_allclose(mid[:3], [1, 2, 0], atol=1e-12)
     assert abs(abs(mid[3]) - math.pi) < 1e-9
     np.testing.assert_allclose(inverse(B) @ B, np.eye(4), atol=1e-12)
 
 
 def test_twist_to_map_velocity():
-    T = xyzyaw_to_pose([0, 0, 0, math.pi / 2])
+    T = xyzyaw_to_matrix([0, 0, 0, math.pi / 2])
     np.testing.assert_allclose(twist_to_map_velocity(T, [1.0, 0.5, 0, 0, 0, 0.3]), [-0.5, 1.0, 0, 0.3],
                                atol=1e-12)
 
@@ -62,7 +62,7 @@ def test_twist_to_map_velocity():
 def walking(rs: RobotState, t0: float, t1: float, v: float = 0.5, rate: float = 50.0, yaw: float = 0.0):
     """Odometry of a robot walking at v m/s along its x axis (yaw fixed), from x = 0 at t0."""
     for t in np.arange(t0, t1 + 1e-9, 1.0 / rate):
-        rs.add_odometry(float(t), xyzyaw_to_pose([v * (t - t0) * math.cos(yaw), v * (t - t0) * math.sin(yaw),
+        rs.add_odometry(float(t), xyzyaw_to_matrix([v * (t - t0) * math.cos(yaw), v * (t - t0) * math.sin(yaw),
                                                   0.55, yaw]), [v, 0, 0, 0, 0, 0])
 
 
@@ -70,12 +70,12 @@ def test_odometry_extrapolated_over_the_planning_time():
     """The issue's case: at 0.5 m/s the start 0.74 s later is 0.37 m ahead, moving at 0.5 m/s."""
     rs = RobotState(max_age=5.0, odom_timeout=1.0)
     walking(rs, 10.0, 12.0)
-    T_map_odom = xyzyaw_to_pose([3.0, -1.0, 0.0, math.pi / 2])
+    T_map_odom = xyzyaw_to_matrix([3.0, -1.0, 0.0, math.pi / 2])
     rs.set_correction(11.9, T_map_odom)
     pose, vel, src = rs.state_at(12.74)
     assert src == "odometry+localization"
-    expect = T_map_odom @ xyzyaw_to_pose([0.5 * 2.74, 0, 0.55, 0])
-    np.testing.assert_allclose(pose, pose_to_xyzyaw(expect), atol=1e-9)
+    expect = T_map_odom @ xyzyaw_to_matrix([0.5 * 2.74, 0, 0.55, 0])
+    np.testing.assert_allclose(pose, matrix_to_xyzyaw(expect), atol=1e-9)
     np.testing.assert_allclose(vel, [0.0, 0.5, 0.0, 0.0], atol=1e-12)   # +x of odom is +y of map
     # inside the history: interpolated (a scan stamp between two samples)
     T, _ = rs.odometry_at(11.111)
@@ -85,7 +85,7 @@ def test_odometry_extrapolated_over_the_planning_time():
         rs.state_at(13.5)
     # a query 1.5 s in the future of fresh odometry (a long planning time) is extrapolated
     pose, _, _ = rs.state_at(13.5, now=12.0)
-    np.testing.assert_allclose(pose, pose_to_xyzyaw(T_map_odom @ xyzyaw_to_pose([0.5 * 3.5, 0, 0.55, 0])),
+    np.testing.assert_allclose(pose, matrix_to_xyzyaw(T_map_odom @ xyzyaw_to_matrix([0.5 * 3.5, 0, 0.55, 0])),
                                atol=1e-9)
 
 
@@ -106,10 +106,10 @@ def test_localization_estimate_expires_and_scene_change_invalidates():
         rs.state_at(50.0)
     assert rs.has_odometry and rs.correction is None
     # an operator pose after the switch: with odometry it becomes the correction (never expires)
-    rs.set_operator_pose(50.0, xyzyaw_to_pose([1.0, 1.0, 0.55, 0.0]))
+    rs.set_operator_pose(50.0, xyzyaw_to_matrix([1.0, 1.0, 0.55, 0.0]))
     stamp, T, source = rs.correction
     assert source == "initialpose"
-    np.testing.assert_allclose(T @ rs.odometry_at(50.0)[0], xyzyaw_to_pose([1.0, 1.0, 0.55, 0.0]), atol=1e-9)
+    np.testing.assert_allclose(T @ rs.odometry_at(50.0)[0], xyzyaw_to_matrix([1.0, 1.0, 0.55, 0.0]), atol=1e-9)
     pose, vel, src = rs.state_at(50.0)
     assert src == "odometry+initialpose"
     np.testing.assert_allclose(pose, [1.0, 1.0, 0.55, 0.0], atol=1e-9)
@@ -135,8 +135,8 @@ def test_no_odometry_no_localization_says_so():
 
 def test_localization_without_odometry_extrapolates_and_expires():
     rs = RobotState(max_age=1.0)
-    rs.set_localized(10.0, xyzyaw_to_pose([0.0, 0.0, 0.55, 0.1]))
-    rs.set_localized(10.2, xyzyaw_to_pose([0.1, 0.0, 0.55, 0.12]))
+    rs.set_localized(10.0, xyzyaw_to_matrix([0.0, 0.0, 0.55, 0.1]))
+    rs.set_localized(10.2, xyzyaw_to_matrix([0.1, 0.0, 0.55, 0.12]))
     pose, vel, src = rs.state_at(10.5)
     assert src == "localization"
     np.testing.assert_allclose(vel, [0.5, 0.0, 0.0, 0.1], atol=1e-9)
@@ -144,12 +144,12 @@ def test_localization_without_odometry_extrapolates_and_expires():
     with pytest.raises(NoStateError, match="s old"):
         rs.state_at(11.5)
     # an operator pose is superseded by localization: it does not come back on expiry
-    rs.set_operator_pose(11.5, xyzyaw_to_pose([5.0, 0.0, 0.55, 0.0]))
-    rs.set_localized(11.6, xyzyaw_to_pose([0.0, 0.0, 0.55, 0.0]))
+    rs.set_operator_pose(11.5, xyzyaw_to_matrix([5.0, 0.0, 0.55, 0.0]))
+    rs.set_localized(11.6, xyzyaw_to_matrix([0.0, 0.0, 0.55, 0.0]))
     with pytest.raises(NoStateError, match="s old"):
         rs.state_at(13.0)
     # an operator pose without odometry: the start, standing, until a new estimate
-    rs.set_operator_pose(11.5, xyzyaw_to_pose([2.0, 0.0, 0.55, 0.0]))
+    rs.set_operator_pose(11.5, xyzyaw_to_matrix([2.0, 0.0, 0.55, 0.0]))
     pose, vel, src = rs.state_at(100.0)
     assert src == "initialpose" and np.allclose(pose, [2.0, 0.0, 0.55, 0.0]) and not vel.any()
 
@@ -168,7 +168,7 @@ def test_bad_inputs_rejected():
     # out-of-order odometry lands in place; history is bounded
     rs = RobotState(history_s=1.0)
     for t in (0.0, 0.4, 0.2, 3.0):
-        rs.add_odometry(t, xyzyaw_to_pose([t, 0, 0, 0]), np.zeros(6))
+        rs.add_odometry(t, xyzyaw_to_matrix([t, 0, 0, 0]), np.zeros(6))
     with pytest.raises(NoStateError, match="no odometry as old"):
         rs.odometry_at(0.3)
     np.testing.assert_allclose(rs.odometry_at(3.0)[0][0, 3], 3.0)

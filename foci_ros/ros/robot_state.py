@@ -37,7 +37,7 @@ from nav_msgs.msg import Odometry
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from ..config import FociConfig
-from ..state import NoStateError, RobotState, inverse, pose_to_xyzyaw, xyzyaw_to_pose
+from ..state import NoStateError, RobotState, inverse, matrix_to_xyzyaw, xyzyaw_to_matrix
 from . import conversions as conv
 
 __all__ = ["RobotStateBridge", "NoStateError"]
@@ -223,7 +223,7 @@ class RobotStateBridge:
         """An operator's pose estimate (4,) map frame at ``stamp``: the correction (with odometry)
         or the start pose, and the localizer's seed."""
         t = self._stamp_seconds(stamp)
-        T = xyzyaw_to_pose(pose)
+        T = xyzyaw_to_matrix(pose)
         with self._lock:
             self.state.set_operator_pose(t, T)
             try:
@@ -297,7 +297,7 @@ class RobotStateBridge:
                 body_twist = np.concatenate([R.T @ vel[:3], R.T @ np.array([0.0, 0.0, vel[3]])])
         cfg = self.config
         frame, base = cfg.node.global_frame, cfg.node.base_frame
-        x, y, z, yaw = pose_to_xyzyaw(res.pose).tolist()
+        x, y, z, yaw = matrix_to_xyzyaw(res.pose).tolist()
         self._publish(self.pose_pub, conv.make_pose_with_cov(x, y, z, yaw, res.covariance, frame, msg.header.stamp))
         self._publish(self.odom_pub, conv.make_odometry(x, y, z, yaw, res.covariance, frame, msg.header.stamp,
                                                         child_frame_id=base, twist=body_twist))
