@@ -30,6 +30,18 @@ def random_points(rng, k):
     return np.c_[rng.uniform(-2, 2, (k, 2)), rng.uniform(0.4, 0.7, k), rng.uniform(-4, 4, k)]
 
 
+def central_differences(cost, pts, eps=1e-5):
+    """(K, 4) central finite differences of the scalar ``cost(points)`` at ``pts``."""
+    fd = np.zeros_like(pts)
+    for k in range(len(pts)):
+        for a in range(4):
+            p1, p2 = pts.copy(), pts.copy()
+            p1[k, a] += eps
+            p2[k, a] -= eps
+            fd[k, a] = (cost(p1) - cost(p2)) / (2 * eps)
+    return fd
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("brute", [True, False])
 def test_value_matches_numpy_reference(seed, brute):
@@ -53,15 +65,7 @@ def test_gradient_matches_central_differences(seed):
     pts = random_points(rng, 8)
     field = OverlapField(means, covs, robot, brute_force=True, device="cpu")
     _, grad = field.evaluate(pts)
-    eps = 1e-5
-    fd = np.zeros_like(grad)
-    for k in range(len(pts)):
-        for a in range(4):
-            p1, p2 = pts.copy(), pts.copy()
-            p1[k, a] += eps
-            p2[k, a] -= eps
-            fd[k, a] = (overlap_reference(p1, robot, means, covs)[0]
-                        - overlap_reference(p2, robot, means, covs)[0]) / (2 * eps)
+    fd = central_differences(lambda p: overlap_reference(p, robot, means, covs)[0], pts)
     assert np.abs(fd).max() > 1.0
     rel = np.abs(grad - fd).max() / np.abs(fd).max()
     assert rel < 1e-3
@@ -172,15 +176,8 @@ def test_each_measure_gradient_matches_central_differences(measure):
     field = OverlapField(means, covs, robot, brute_force=True, device="cpu", measure=measure,
                          opacities=opac)
     _, grad = field.evaluate(pts)
-    eps = 1e-5
-    fd = np.zeros_like(grad)
-    for k in range(len(pts)):
-        for a in range(4):
-            p1, p2 = pts.copy(), pts.copy()
-            p1[k, a] += eps
-            p2[k, a] -= eps
-            fd[k, a] = (overlap_reference(p1, robot, means, covs, measure=measure, opacities=opac)[0]
-                        - overlap_reference(p2, robot, means, covs, measure=measure, opacities=opac)[0]) / (2 * eps)
+    fd = central_differences(
+        lambda p: overlap_reference(p, robot, means, covs, measure=measure, opacities=opac)[0], pts)
     assert np.abs(fd).max() > 0.5
     assert np.abs(grad - fd).max() / np.abs(fd).max() < 1e-3
     np.testing.assert_allclose(grad[:, 3], fd[:, 3], rtol=1e-3, atol=1e-3 * np.abs(fd).max())
