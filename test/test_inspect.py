@@ -85,6 +85,27 @@ def test_real_garden(tmp_path):
     assert rep["free_poses"]["n_free_some_yaw"] == 0
 
 
+def test_printed_prepare_line_runs(tmp_path, capsys, builtin_scene):
+    """The "prepare with" line of a y-down capture parses and runs as printed (``--up=-y``)."""
+    import shlex
+
+    from foci_ros.artifacts import add_artifacts
+    from foci_ros.tools import prepare as prep
+
+    art = add_artifacts(builtin_scene("corridor"), seed=1, tilt_deg=3.0, scale=0.2)
+    raw = tmp_path / "raw.ply"
+    save_ply(art.file_scene, raw)
+    assert ins.main([str(raw), "--scale", "5"]) == 0
+    line = [ln for ln in capsys.readouterr().out.splitlines() if "prepare with" in ln][0]
+    argv = shlex.split(line.split("foci prepare", 1)[1])
+    assert argv[:2] == [str(raw), "OUT.ply"] and "--up=-y" in argv
+    argv[1] = str(tmp_path / "out.ply")
+    js = tmp_path / "p.json"
+    assert prep.main([*argv, "--outliers", "none", "--json", str(js)]) == 0
+    rep = json.loads(js.read_text())
+    assert rep["ground"]["up_axis"] == "-y" and not rep["ground"]["up_auto"] and rep["scale"] == 5.0
+
+
 def test_plan_without_poses_points_to_inspect(corridor_ply, capsys):
     from foci_ros.tools.commands import plan_main
 

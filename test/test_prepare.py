@@ -142,6 +142,25 @@ def test_cli_file_errors(corridor_capture, tmp_path, capsys):
         prep.main([str(raw), str(tmp_path / "x.ply"), "--up", "up"])
 
 
+def test_up_axis_with_a_leading_minus(corridor_capture, tmp_path):
+    """``--up -y`` (space, as the docs write it) is the given axis, the same as ``--up=-y``;
+    argparse alone read ``-y`` as an option and stopped with "expected one argument"."""
+    import json
+    _, raw = corridor_capture
+    reps = []
+    for i, up in enumerate((["--up", "-y"], ["--up=-y"])):
+        js = tmp_path / f"r{i}.json"
+        assert prep.main([str(raw), str(tmp_path / f"u{i}.ply"), *up, "--scale", "5", "--outliers", "none",
+                          "--json", str(js)]) == 0
+        reps.append(json.loads(js.read_text()))
+    for rep in reps:
+        assert rep["ground"]["up_axis"] == "-y" and rep["ground"]["up_auto"] is False
+    assert reps[0]["transform"] == reps[1]["transform"]
+    # a given axis really is used: +x is no up axis of this capture, so it is refused
+    assert prep.main([str(raw), str(tmp_path / "x.ply"), "--up", "+x", "--scale", "5"]) == 2
+    assert not (tmp_path / "x.ply").exists()
+
+
 @pytest.mark.skipif(not (REAL / "garden.3dgs.ply").is_file(), reason="real data missing")
 def test_real_garden_is_y_down(tmp_path):
     rep = prep.prepare(str(REAL / "garden.3dgs.ply"), str(tmp_path / "g.ply"), level=True,

@@ -26,10 +26,31 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["CaptureError", "GroundEstimate", "AXES", "axis_vector", "fit_plane", "estimate_ground",
-           "frame_rotation", "map_transform", "scale_from_points", "apply_transform"]
+           "frame_rotation", "map_transform", "scale_from_points", "apply_transform", "join_up_argument"]
 
 #: Up-axis names accepted by ``--up``.
 AXES: tuple[str, ...] = ("+x", "-x", "+y", "-y", "+z", "-z")
+
+
+def join_up_argument(argv: list[str]) -> list[str]:
+    """Return ``argv`` with ``--up -y`` (any axis of :data:`AXES`) joined to ``--up=-y``.
+
+    argparse takes a value that starts with ``-`` for an option, so ``--up -y`` (the form the
+    docs and ``foci inspect`` print) would fail with "expected one argument". Other arguments are
+    unchanged; an ``--up`` without an axis after it is left for argparse to report.
+    """
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        if argv[i] == "--up" and i + 1 < len(argv) and argv[i + 1] in AXES:
+            out.append(f"--up={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
+
+
 #: Gaussians at least this opaque define the geometry (planes, extents).
 OPAQUE: float = 0.3
 #: A capture with fewer opaque Gaussians than this fraction is refused.

@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .capture import AXES, CaptureError, apply_transform, estimate_ground, map_transform, scale_from_points
+from .capture import (AXES, CaptureError, apply_transform, estimate_ground, join_up_argument, map_transform,
+                      scale_from_points)
 
 __all__ = ["inspect", "free_poses", "plot_slab", "main"]
 
@@ -219,7 +220,7 @@ def inspect(path: str, cfg, *, up: str = "auto", scale: float | None = None,
     log(f"  suggested     scene.scale: {s:.6g}" + ("" if scale or scale_from else
                                                    "  (file units taken as metres: pass --scale or --scale-from)"))
     log(f"                scene.transform: {[round(float(v), 6) for v in t.reshape(-1)]}")
-    args = f"--up {est.up_axis}" + (" --level" if est.tilt_deg > 0.5 else "")
+    args = f"--up={est.up_axis}" + (" --level" if est.tilt_deg > 0.5 else "")  # '=': argparse and '-y' 
     s_arg = f"--scale {s:.6g}" if scale or scale_from else "--scale S (metres per unit)"
     log(f"  prepare with  foci prepare {path} OUT.ply {args} {s_arg}")
     mapped = apply_transform(sc, t, s)
@@ -269,7 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """``foci inspect``: 0 usable map, 1 not a usable map, 2 bad input (one line on stderr)."""
-    args = build_parser().parse_args(argv)
+    args = build_parser().parse_args(join_up_argument(sys.argv[1:] if argv is None else list(argv)))
     from ..config import ConfigError, default_config_path, load_config
     from ..splat import SplatError
     try:

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .capture import (AXES, CaptureError, apply_transform, estimate_ground, map_transform,
+from .capture import (AXES, CaptureError, apply_transform, estimate_ground, join_up_argument, map_transform,
                       scale_from_points)
 
 __all__ = ["prepare", "main", "parameter_yaml"]
@@ -198,7 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """``foci prepare``: 0 written, 2 refused or bad input (one line on stderr)."""
-    args = build_parser().parse_args(argv)
+    args = build_parser().parse_args(join_up_argument(sys.argv[1:] if argv is None else list(argv)))
     from ..splat import SplatError
     try:
         if args.neighbours < 1:
