@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["mark_extents", "mark_extents_warp"]
+__all__ = ["column_reaches_band", "mark_extents", "mark_extents_warp"]
 
 
 def _cell_pairs(c_lo: np.ndarray, c_hi: np.ndarray, ndim: int, max_pairs: int):
@@ -47,6 +47,34 @@ def _cell_pairs(c_lo: np.ndarray, c_hi: np.ndarray, ndim: int, max_pairs: int):
                 rest = rest // s_a
             yield owner, cells
         start = stop
+
+
+def column_reaches_band(means: np.ndarray, covariances: np.ndarray, z_band: tuple[float, float],
+                        sigma_extent: float) -> np.ndarray:
+    """Whether each k-sigma ellipsoid meets the z band in the vertical line through its own mean.
+
+    On that line the Mahalanobis square is ``(z - mu_z)^2 / var_z|p`` (the variance of z given
+    x, y = the mean's), so the test is exact there: ``clip(mu_z, band) - mu_z`` within
+    ``k sqrt(var_z|p)``. Catches Gaussians thinner than a cell whose mean lies outside the band.
+
+    Args:
+        means: (G, 3) metres; covariances: (G, 3, 3) m^2, map frame.
+        z_band: (zmin, zmax) metres. sigma_extent: k.
+
+    Returns:
+        (G,) bool.
+    """
+    if len(means) == 0:
+        return np.zeros(0, dtype=bool)
+    c = np.asarray(covariances, dtype=np.float64)
+    eps = 1e-12
+    spp = c[:, :2, :2] + eps * np.eye(2)
+    spz = c[:, :2, 2]
+    w = np.linalg.solve(spp, spz[:, :, None])[:, :, 0]
+    var = np.maximum(c[:, 2, 2] - np.einsum("ga,ga->g", spz, w), 1e-18)
+    mz = np.asarray(means, dtype=np.float64)[:, 2]
+    dz = np.clip(mz, z_band[0], z_band[1]) - mz
+    return dz * dz <= sigma_extent * sigma_extent * var
 
 
 def mark_extents(occupied: np.ndarray, lo: np.ndarray, voxel: float, means: np.ndarray,

@@ -32,7 +32,7 @@ from scipy import ndimage
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
-from .extents import mark_extents, mark_extents_warp
+from .extents import column_reaches_band, mark_extents, mark_extents_warp
 
 __all__ = [
     "GuessError", "GridTooLargeError", "OccupancyGrid", "build_occupancy", "plan_path",
@@ -234,6 +234,14 @@ def build_occupancy(means: np.ndarray, opacities: np.ndarray, *, voxel_size: flo
         if planar:   # one Warp launch; the numpy mark_extents is its reference
             mark_extents_warp(occupied, lo, float(voxel_size), means, cov, float(sigma_extent),
                               z_band, use)
+            # a sliver thinner than a cell (a rail, a bar) reaches no cell centre: mark the cell
+            # of its mean when the ellipsoid meets the band in the mean's own column, even if the
+            # mean itself lies above or below the band
+            idx = np.flatnonzero(use)
+            reach = means[idx][column_reaches_band(means[idx], cov[idx], z_band, float(sigma_extent))]
+            if len(reach):
+                cells = np.clip(np.floor((reach[:, :2] - lo) / voxel_size).astype(np.int64), 0, shape - 1)
+                occupied[tuple(cells.T)] = True
         else:
             idx = np.flatnonzero(use)
             mark_extents(occupied, lo, float(voxel_size), means[idx], cov[idx], float(sigma_extent), None)

@@ -335,6 +335,23 @@ def test_extent_occupancy_marks_a_voxel_only_a_large_gaussian_covers():
     assert_never_blocked(by_extent, path, skip_start=0.3)
 
 
+def test_extent_occupancy_marks_a_rail_thinner_than_a_cell_above_the_band():
+    # a bar 0.8 m up (sigma_xy 1 cm, sigma_z 4 cm; band top 0.75): its mean is above the band and
+    # its ellipsoid reaches no cell centre, but 2 sigma_z reaches into the band over its mean
+    rail = np.array([[1.03, 0.47, 0.80], [1.23, 0.47, 0.80], [1.43, 0.47, 0.80]])
+    cov = np.repeat((np.diag([0.01, 0.01, 0.04]) ** 2)[None], 3, axis=0)
+    high = rail + [0.0, 0.0, 0.2]                     # 2 sigma_z no longer reaches the band
+    means = np.vstack([floor(0, 3, -1, 1), rail, high + [0.0, -0.4, 0.0]])
+    covs = np.vstack([np.repeat((np.eye(3) * 0.02 ** 2)[None], len(means) - 6, axis=0), cov, cov])
+    by_means = grid2d(means)
+    by_extent = grid2d(means, covariances=covs, sigma_extent=2.0)
+    assert not by_means.occupied.any()
+    for p in rail:
+        assert by_extent.occupied[by_extent.cell_of(p)], p
+    for p in high + [0.0, -0.4, 0.0]:
+        assert not by_extent.occupied[by_extent.cell_of(p)], p
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_extent_occupancy_matches_brute_force_random(seed):
     rng = np.random.default_rng(seed)
