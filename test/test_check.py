@@ -101,6 +101,7 @@ def compare(scene, poses, **kw):
 
 
 @pytest.mark.parametrize("seed", range(4))
+@pytest.mark.slow
 def test_matches_brute_force_random(seed):
     rng = np.random.default_rng(seed)
     scene = random_scene(rng, 5000, n_large=30)       # KD-tree bucket plus brute-force large ones

@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from foci_ros.tools.cli import main
 from foci_ros.splat import load_ply
@@ -15,6 +16,7 @@ REQUIRED = ("scene n_gaussians robot_gaussians device initial_guess_time_s solve
             "path_length_m duration_s max_speed_mps max_accel_mps2 max_yaw_rate_rps start goal poses").split()
 
 
+@pytest.mark.slow
 def test_plan_writes_json_and_plot(tmp_path):
     out, png = tmp_path / "r.json", tmp_path / "r.png"
     assert main(["plan", "corridor", "--json", str(out), "--plot", str(png), "--device", "cpu"]) == 0
@@ -42,6 +44,7 @@ def run_cli(*args):
                           cwd=ROOT, timeout=300)
 
 
+@pytest.mark.slow
 def test_errors_exit_nonzero_with_one_clear_line(tmp_path):
     bad = tmp_path / "bad.ply"
     bad.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 10\nproperty float x\nend_header\n")

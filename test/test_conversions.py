@@ -279,6 +279,7 @@ def random_clouds(draw):
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(random_clouds())
+@pytest.mark.slow
 def test_random_clouds_only_raise_conversion_error(msg_and_valid):
     msg, valid = msg_and_valid
     try:

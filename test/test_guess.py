@@ -364,6 +364,7 @@ def test_extent_occupancy_matches_brute_force_random(seed):
     np.testing.assert_array_equal(grid.occupied, ref)
 
 
+@pytest.mark.slow
 def test_extent_occupancy_3d_matches_voxel_centres():
     rng = np.random.default_rng(5)
     mean = np.array([0.1, -0.2, 0.3])

@@ -24,6 +24,7 @@ def corridor_ply(tmp_path_factory, builtin_scene):
     return p
 
 
+@pytest.mark.slow
 def test_inspect_a_map_frame_scene(corridor_ply, tmp_path, builtin_scene):
     png, js = tmp_path / "c.png", tmp_path / "c.json"
     assert ins.main([str(corridor_ply), "--plot", str(png), "--json", str(js)]) == 0
@@ -75,6 +76,7 @@ def test_missing_file(tmp_path, capsys):
 
 
 @pytest.mark.skipif(not (REAL / "garden.3dgs.ply").is_file(), reason="real data missing")
+@pytest.mark.slow
 def test_real_garden(tmp_path):
     rep, usable = ins.inspect(str(REAL / "garden.3dgs.ply"), FociConfig(), scale=0.41,
                               log=lambda s: None)
@@ -85,6 +87,7 @@ def test_real_garden(tmp_path):
     assert rep["free_poses"]["n_free_some_yaw"] == 0
 
 
+@pytest.mark.slow
 def test_printed_prepare_line_runs(tmp_path, capsys, builtin_scene):
     """The "prepare with" line of a y-down capture parses and runs as printed (``--up=-y``)."""
     import shlex

@@ -196,6 +196,7 @@ def drive(start, n=20, step=0.2, dyaw_deg=2.0):
 
 
 @pytest.mark.parametrize("use_odometry", [True, False])
+@pytest.mark.slow
 def test_drive_tracks_within_5cm(pillars, use_odometry):
     b, sim = pillars
     poses = drive(b.start)
@@ -266,6 +267,7 @@ def test_scan_of_another_scene_is_rejected_and_pose_kept(corridor, pillars):
         assert pose_error(r.pose, xyzyaw_to_matrix(p))[0] < 0.05
 
 
+@pytest.mark.slow
 def test_recovers_after_garbage_scans(corridor, pillars):
     """Four foreign scans while the robot keeps moving: rejected, then tracking resumes (the
     coarse ICP stages run again after ``relocalize_after`` consecutive rejections)."""
@@ -286,6 +288,7 @@ def test_recovers_after_garbage_scans(corridor, pillars):
     assert loc.n_odometry_resets == 1
 
 
+@pytest.mark.slow
 def test_hall_converges(builtin_scene):
     """The largest built-in map (243k Gaussians): seeded 0.5 m / 10 deg off, then a short drive."""
     b = builtin_scene("hall")
@@ -595,6 +598,7 @@ def kiss_odometry(kitti):
     return kiss_reference(scans)
 
 
+@pytest.mark.slow
 def test_kitti_scans_accepted_and_match_kiss_icp_odometry(kitti, kiss_odometry):
     """Real Velodyne scans 1-3 against a map made of scan 0, each from identity: accepted by the
     gate, and their forward motion within 5 cm of KISS-ICP's own frame-to-frame odometry."""
@@ -730,6 +734,7 @@ def test_prediction_disagreement_rejected(pillars):
     np.testing.assert_array_equal(loc.map_to_odom, m2o)
 
 
+@pytest.mark.slow
 def test_bench_kitti_stage(kitti):
     """The benchmark's real-scan stage runs every prediction mode, accepts every scan, and stays
     within 5 cm of KISS-ICP's odometry (its times are reported, not asserted)."""
@@ -743,6 +748,7 @@ def test_bench_kitti_stage(kitti):
         assert r["median_ms"] > 0 and r["cpu_median_ms"] > 0
 
 
+@pytest.mark.slow
 def test_cli_kitti_pair_from_identity(kitti, kiss_odometry, tmp_path, capsys):
     """The issue's trial: `foci localize MAP SCAN --init 0 0 0 0` with real Velodyne scans (the
     map a point file, Gaussians from its points) is accepted, at KISS-ICP's forward motion."""

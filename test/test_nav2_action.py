@@ -145,6 +145,7 @@ def test_action_invalid_goals_are_aborted_with_a_reason(h, case):
     assert all(not p.poses for p in h.wait_paths(1, 5.0))  # an empty plan replaced the latched one
 
 
+@pytest.mark.slow
 def test_action_cancel(h):
     from action_msgs.msg import GoalStatus
     set_params(h, SLOW)
@@ -164,6 +165,7 @@ def test_action_cancel(h):
         set_params(h, FAST)
 
 
+@pytest.mark.slow
 def test_newer_action_goal_preempts_older(h):
     from action_msgs.msg import GoalStatus
     set_params(h, SLOW)
@@ -182,6 +184,7 @@ def test_newer_action_goal_preempts_older(h):
         set_params(h, FAST)
 
 
+@pytest.mark.slow
 def test_topic_goal_preempts_action_goal(h):
     from action_msgs.msg import GoalStatus
     set_params(h, SLOW)
@@ -244,6 +247,7 @@ def test_map_cloud_is_latched_with_opacity(h):
 
 # ---------------------------------------------------------------------------- lifecycle
 
+@pytest.mark.slow
 def test_lifecycle_transitions():
     from lifecycle_msgs.msg import State, Transition
     from lifecycle_msgs.srv import ChangeState, GetState

@@ -52,6 +52,7 @@ def test_goal_in_path_out(harness):
     assert checker.check(densify(arr, 0.02)).collision_free
 
 
+@pytest.mark.slow
 def test_newer_goal_preempts_older(harness):
     harness.paths.clear()
     harness.send(2.5, 1.5, 0.0)      # first goal

@@ -93,6 +93,7 @@ def loc_harness():
 TRUTH = np.array([-1.2, 0.4, 0.55, 1.3])
 
 
+@pytest.mark.slow
 def test_scan_localizes_and_the_next_plan_starts_there(loc_harness):
     h = loc_harness()
     assert h.node.localizer is not None
@@ -126,6 +127,7 @@ def odom_walker(h, stop, t0, origin_odom, v=0.5, rate=50.0):
         time.sleep(1.0 / rate)
 
 
+@pytest.mark.slow
 def test_odom_moves_the_robot_during_the_plan(loc_harness):
     """The robot walks at 0.5 m/s on 'odom' (its odom frame 3 m / 90 degrees from the map); an
     initialpose fixes map->odom; the Path's first pose is where odometry, extrapolated with its
@@ -165,6 +167,7 @@ def test_odom_moves_the_robot_during_the_plan(loc_harness):
     assert (second[1] - first[1]) / dt == pytest.approx(0.5, abs=0.1)
 
 
+@pytest.mark.slow
 def test_stale_estimate_and_scene_switch_are_refused(loc_harness):
     """No odometry and no localization: the goal fails saying so (no silent start_pose); a
     localization older than max_age is refused with its age; a scene change invalidates it."""
@@ -189,6 +192,7 @@ def test_stale_estimate_and_scene_switch_are_refused(loc_harness):
     assert ans["goal_code"] == "TF_ERROR" and "scene changed to 'pillars'" in ans["goal_message"], ans
 
 
+@pytest.mark.slow
 def test_scan_in_the_wrong_frame_is_rejected(loc_harness):
     h = loc_harness()
     h.initialpose(TRUTH)
@@ -202,6 +206,7 @@ def test_scan_in_the_wrong_frame_is_rejected(loc_harness):
     h.localize(TRUTH)              # the same scan in the LiDAR frame is accepted
 
 
+@pytest.mark.slow
 def test_runtime_localization_parameter_takes_effect(loc_harness):
     """localization.max_rmse set at runtime rebuilds the localizer: a strict gate rejects the scan
     that the default accepts, and relaxing it again accepts."""
@@ -220,6 +225,7 @@ def test_runtime_localization_parameter_takes_effect(loc_harness):
     h.localize(TRUTH)
 
 
+@pytest.mark.slow
 def test_map_to_odom_is_the_correction_with_robot_odometry(loc_harness):
     """With robot odometry the scans are localized with it as the prediction and map->odom is
     published as the correction between the localized pose and that odometry."""
@@ -278,6 +284,7 @@ class FakeTF:
         self.module = mod
 
 
+@pytest.mark.slow
 def test_tf_transforms_scans_and_broadcasts_map_to_odom(loc_harness, monkeypatch):
     """Where tf2_ros imports: a scan in another frame (a 'velodyne' frame rotated 90 degrees and
     shifted from the LiDAR frame) is transformed by TF and localizes; map->odom goes on /tf.

@@ -96,6 +96,7 @@ def walk():
     h.close()
 
 
+@pytest.mark.slow
 def test_replans_follow_the_walk_and_stay_continuous(walk):
     node = walk.node
     built = node.builtin
@@ -117,6 +118,7 @@ def test_replans_follow_the_walk_and_stay_continuous(walk):
     assert walk.wait_until(lambda: walk.diags and int(walk.diags[-1]["replans_published"]) >= 6, 5.0)
 
 
+@pytest.mark.slow
 def test_replan_failing_the_check_is_not_published(walk):
     node = walk.node
     built = node.builtin
@@ -133,6 +135,7 @@ def test_replan_failing_the_check_is_not_published(walk):
     assert any("clearance" in d["replan_last"] for d in walk.diags)  # rejected by the check
 
 
+@pytest.mark.slow
 def test_newer_goal_preempts_the_replanning(walk):
     built = walk.node.builtin
     time.sleep(0.5)

@@ -16,6 +16,7 @@ def corridor(builtin_scene):
     return built, Planner(built.scene, FociConfig())
 
 
+@pytest.mark.slow
 def test_sx_and_mx_graphs_give_the_same_nlp(corridor):
     built, planner = corridor
     r = planner.plan(built.start, built.goal)
@@ -33,6 +34,7 @@ def test_sx_and_mx_graphs_give_the_same_nlp(corridor):
     np.testing.assert_allclose(a.control, b.control, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_start_progress_inside_the_first_segments(corridor):
     built, planner = corridor
     r = planner.plan(built.start, built.goal)

@@ -70,6 +70,7 @@ def test_corridor_with_yaw_frozen_is_not_collision_free(corridor):
     assert np.ptp(r.poses[:, 4]) < 1e-6  # yaw really frozen
 
 
+@pytest.mark.slow
 def test_pillars_default_and_extra_queries(pillars):
     built, planner = pillars
     queries = [(built.start, built.goal)] + list(scenes.extra_queries("pillars"))
@@ -259,6 +260,7 @@ def test_footprint_clearing_frees_a_start_inside_a_faint_gaussian():
     assert r.code == "START_OCCUPIED" and "footprint_max_opacity" in r.message
 
 
+@pytest.mark.slow
 def test_occupied_goal_plans_to_the_nearest_free_pose():
     scene = _wall_scene(faint_at_start=False)
     planner = Planner(scene, FociConfig())
@@ -278,6 +280,7 @@ def test_occupied_goal_plans_to_the_nearest_free_pose():
     assert "box clearance -" in r.message and "search_radius" in r.message
 
 
+@pytest.mark.slow
 def test_unsolvable_query_is_answered_within_the_budget():
     # a doorway narrower than the body: A* (inflated by the half width only) passes it, the
     # optimiser cannot; the budget, not the attempt count, ends the query

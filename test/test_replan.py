@@ -86,6 +86,7 @@ def test_replan_is_continuous_and_checked(replanner):
     assert checker.check(densify(rp.current.poses(50.0)[:, 1:5], 0.02)).collision_free
 
 
+@pytest.mark.slow
 def test_warm_start_needs_fewer_iterations_than_cold(corridor):
     built, planner = corridor
     iters = {}
@@ -117,6 +118,7 @@ def test_exact_shift_keeps_the_trajectory(replanner):
     np.testing.assert_allclose(spline.evaluate(q, s), spline.evaluate(cur.control, s + drop), atol=1e-12)
 
 
+@pytest.mark.slow
 def test_replan_failing_the_check_is_not_publishable(corridor):
     # the map changes: a wall of Gaussians appears across the remaining path. Without a
     # collision cost the optimiser keeps the old path through it, the independent check (on
@@ -171,6 +173,7 @@ def test_drift_beyond_the_limit_resets_from_the_measured_pose(replanner):
         np.testing.assert_allclose(rp.current.state(t)[0][:2], measured[:2], atol=1e-3)
 
 
+@pytest.mark.slow
 def test_bench_replan_quick_records(tmp_path):
     import json
 
