@@ -16,8 +16,7 @@ from typing import Callable, Sequence
 
 from ..config import FociConfig, parameter_specs
 from ..planner import Planner
-from .eval_report import method_order
-from .evaluation import SceneSetup, _git_commit, run_astar, run_foci, sample_queries
+from .evaluation import SceneSetup, run_astar, run_foci, run_meta, sample_queries
 
 __all__ = ["evaluate_scenes", "measures_available", "offender", "offender_table"]
 
@@ -149,11 +148,6 @@ def evaluate_scenes(paths: Sequence[str], cfg: FociConfig, n: int, *, seed: int 
             log(f"  q{q.index}: " + " | ".join(
                 f"{r['method']} {'ok' if r['success'] else r['code']} {r['solve_time_s']:.2f}s"
                 for r in out))
-    meta = {"wall_time_s": time.perf_counter() - t_all, "ompl": None, "ompl_error": "not run (--scene)",
-            "seed": seed, "measures": measures, "queries": n,
-            "setup_time_s": {k: v.setup_time_s for k, v in setups.items()},
-            "method_time_s": {m: float(sum(r["solve_time_s"] for r in rows if r["method"] == m))
-                              for m in method_order(rows)},
-            "load_average": {"start": list(load_start), "end": list(os.getloadavg())},
-            "cpu_count": os.cpu_count(), "git": _git_commit()}
+    meta = run_meta(rows, setups, t_all, load_start, ompl=None, ompl_error="not run (--scene)",
+                    seed=seed, measures=measures, queries=n)
     return rows, setups, meta

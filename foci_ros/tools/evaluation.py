@@ -531,14 +531,21 @@ def evaluate(scenes: Sequence[tuple[str, Any, int]], cfg: FociConfig, *, seed: i
             log(f"[{done}/{n_total}] {name} q{q.index}: " + " | ".join(
                 f"{r['method']} {'ok' if r['success'] else r['code']} {r['solve_time_s']:.2f}s"
                 for r in out))
-    meta = {"wall_time_s": time.perf_counter() - t_all, "ompl": ompl, "ompl_error": ompl_error,
-            "seed": seed, "budgets": list(budgets), "long_per_scene": long_per_scene,
+    meta = run_meta(rows, setups, t_all, load_start, ompl=ompl, ompl_error=ompl_error, seed=seed,
+                    budgets=list(budgets), long_per_scene=long_per_scene)
+    return rows, setups, meta
+
+
+def run_meta(rows: Sequence[dict], setups: dict, t_all: float, load_start: Sequence[float],
+             **extra: Any) -> dict[str, Any]:
+    """The metadata of one evaluation run: wall time since ``t_all`` (perf_counter seconds), the
+    given fields, setup and per-method times, load average, CPU count and the git commit."""
+    return {"wall_time_s": time.perf_counter() - t_all, **extra,
             "setup_time_s": {k: v.setup_time_s for k, v in setups.items()},
             "method_time_s": {m: float(sum(r["solve_time_s"] for r in rows if r["method"] == m))
                               for m in method_order(rows)},
             "load_average": {"start": list(load_start), "end": list(os.getloadavg())},
             "cpu_count": os.cpu_count(), "git": _git_commit()}
-    return rows, setups, meta
 
 
 def _git_commit() -> str | None:
@@ -618,16 +625,7 @@ def eval_cli(argv: Sequence[str] | None = None) -> int:
             print(f"foci eval: error: {exc}", file=sys.stderr)
             return 2
         from .eval_scene import offender_table
-        _print_tables(rows)
-        print()
-        print(offender_table(rows))
-        _print_meta(meta)
-        if args.json:
-            Path(args.json).write_text(json.dumps(_json_ready(rows)))
-        if args.report:
-            for p in write_plots(args.report, rows, setups):
-                log(f"wrote {p}")
-        return 0
+        return _report(args, rows, setups, meta, log, extra=offender_table(rows))
     try:
         cfg = load_config(args.config or default_config_path())
         budgets = parse_budgets(args.rrt_budgets or (["same", "2"] if args.quick else ["same", "60"]))
@@ -654,7 +652,16 @@ def eval_cli(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError, RuntimeError) as exc:
         print(f"foci eval: error: {exc}", file=sys.stderr)
         return 2
+    return _report(args, rows, setups, meta, log)
+
+
+def _report(args: argparse.Namespace, rows: Sequence[dict], setups: dict, meta: dict,
+            log: Callable[[str], None], extra: str | None = None) -> int:
+    """Print the tables (and ``extra``), the run's metadata; write --json and --report."""
     _print_tables(rows)
+    if extra:
+        print()
+        print(extra)
     _print_meta(meta)
     if args.json:
         Path(args.json).write_text(json.dumps(_json_ready(rows)))
