@@ -232,8 +232,13 @@ def build_occupancy(means: np.ndarray, opacities: np.ndarray, *, voxel_size: flo
         if len(cov) != len(means):
             raise ValueError(f"{len(means)} means but {len(cov)} covariances")
         if planar:   # one Warp launch; the numpy mark_extents is its reference
-            mark_extents_warp(occupied, lo, float(voxel_size), means, cov, float(sigma_extent),
-                              z_band, use)
+            try:
+                mark_extents_warp(occupied, lo, float(voxel_size), means, cov, float(sigma_extent),
+                                  z_band, use)
+            except Exception:  # noqa: BLE001 - Warp cannot compile CPU kernels here (no warp-clang)
+                idx = np.flatnonzero(use)
+                mark_extents(occupied, lo, float(voxel_size), means[idx], cov[idx], float(sigma_extent),
+                             z_band)
             # a sliver thinner than a cell (a rail, a bar) reaches no cell centre: mark the cell
             # of its mean when the ellipsoid meets the band in the mean's own column, even if the
             # mean itself lies above or below the band

@@ -428,3 +428,20 @@ def test_extent_warp_kernel_matches_numpy(seed):
     mark_extents(b, lo, 0.2, means[use], covs[use], 2.0, Z_BAND)
     assert 100 < b.sum() < b.size - 100
     np.testing.assert_array_equal(a, b)
+
+
+def test_extent_occupancy_falls_back_to_numpy_without_warp_cpu(monkeypatch):
+    # where Warp cannot compile CPU kernels (a GPU host without warp-clang) the numpy marking runs
+    import foci_ros.guess as guess_mod
+    rng = np.random.default_rng(5)
+    means = np.vstack([floor(-1, 3, -2, 2), rng.uniform([0, -1, 0.3], [2, 1, 0.8], (40, 3))])
+    covs = np.array([np.diag(rng.uniform(0.01, 0.3, 3)) ** 2 for _ in range(len(means))])
+    ref = grid2d(means, covariances=covs, sigma_extent=2.0)
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("no CPU compiler")
+
+    monkeypatch.setattr(guess_mod, "mark_extents_warp", broken)
+    got = grid2d(means, covariances=covs, sigma_extent=2.0)
+    assert ref.occupied.sum() > 0
+    np.testing.assert_array_equal(got.occupied, ref.occupied)
