@@ -529,7 +529,6 @@ class Planner:
         goal_u[3] = start[3] + float(wrap_angle(goal[3] - start[3]))
         if cfg.collision.freeze_yaw:
             goal_u[3] = start[3]
-        n_control = 8
         # three repeated control points at each end: position, velocity and acceleration are
         # exactly the start / goal state and zero; the middle two interpolate.
         w = np.array([0, 0, 0, 1 / 3, 2 / 3, 1, 1, 1], dtype=np.float64)[:, None]
