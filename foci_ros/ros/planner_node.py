@@ -42,6 +42,7 @@ localization :class:`foci_ros.localization.MapLocalizer`, message building
 from __future__ import annotations
 
 import dataclasses
+import os
 import signal
 import sys
 import threading
@@ -82,8 +83,14 @@ class PlannerNode(LifecycleNode):
     #: None while unconfigured
     robot_state = None
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, *, on_finalized: Callable[[], None] | None = None, **kwargs) -> None:
+        """``on_finalized``: called after the lifecycle *shutdown* transition (``main`` ends the
+        process then); other ``kwargs`` go to rclpy's node."""
         super().__init__("planner", **kwargs)
+        self._on_finalized = on_finalized
+        # an invalid transition (configure while active) is answered success = false instead of
+        # raising RCLError out of the service callback (which ends rclpy's executor)
+        self._service_change_state.callback = self._on_change_state_request
         self._specs = parameter_specs()
         values = declare_all(self, self._specs)
         try:
@@ -183,10 +190,27 @@ class PlannerNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Cancel any goal (logged as canceled by shutdown) and release everything."""
+        """Cancel any goal (logged as canceled by shutdown) and release everything; then the
+        process ends (``on_finalized``): a finalized node serves nothing."""
         self._active = False
         self._release("canceled by shutdown")
+        if self._on_finalized is not None:
+            self.get_logger().info("finalized: the process ends")
+            self._on_finalized()
         return TransitionCallbackReturn.SUCCESS
+
+    def _on_change_state_request(self, req, resp):
+        """The ``change_state`` service: rclpy's handler, with transitions that are invalid in
+        the current state answered ``success = false`` (and logged) instead of crashing."""
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+        try:
+            return self._LifecycleNodeMixin__on_change_state(req, resp)
+        except _rclpy.RCLError as exc:
+            state = self._state_machine.current_state[1]
+            self.get_logger().warn(f"lifecycle transition {req.transition.id} "
+                                   f"'{req.transition.label}' refused in state '{state}': {exc}")
+            resp.success = False
+            return resp
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Release everything; the node goes back to unconfigured."""
@@ -222,15 +246,16 @@ class PlannerNode(LifecycleNode):
             self.robot_state.close()
         self.robot_state = None
 
-    def stop_worker(self, reason: str = "canceled by shutdown") -> None:
-        """Cancel the queued and running goals with ``reason`` and join the worker thread."""
+    def stop_worker(self, reason: str = "canceled by shutdown", timeout: float = 30.0) -> None:
+        """Cancel the queued and running goals with ``reason`` and join the worker thread
+        (at most ``timeout`` seconds; the thread is a daemon and cannot keep the process)."""
         self.goals.stop()
         self._cancel_all(reason)
         worker, self._worker = self._worker, None
         if worker is not None and worker is not threading.current_thread():
-            worker.join(timeout=30.0)
+            worker.join(timeout=timeout)
             if worker.is_alive():
-                self.get_logger().error("the planner thread did not stop within 30 s")
+                self.get_logger().error(f"the planner thread did not stop within {timeout} s")
 
     @property
     def serving(self) -> bool:
@@ -587,33 +612,67 @@ class PlannerNode(LifecycleNode):
         super().destroy_node()
 
 
-class _Terminate(KeyboardInterrupt):
-    """SIGTERM, handled like Ctrl-C."""
+#: the longest a shutdown may take (signal, lifecycle shutdown) before the process exits anyway
+SHUTDOWN_TIMEOUT_S = 2.5
 
 
-def _on_sigterm(signum, frame) -> None:
-    raise _Terminate()
+def _spin(executor, stop: threading.Event) -> None:
+    """Spin ``executor`` until it is shut down; any end of spinning asks the process to stop."""
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception as exc:  # noqa: BLE001 - a callback raised: stop cleanly and say why
+        print(f"planner: executor stopped: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+    finally:
+        stop.set()
+
+
+def _force_exit(code: int) -> None:
+    print(f"planner: shutdown did not finish within {SHUTDOWN_TIMEOUT_S} s; exiting",
+          file=sys.stderr, flush=True)
+    os._exit(code)
 
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run foci_ros planner``; exits 0 on SIGINT / SIGTERM.
 
-    rclpy's own signal handlers are off: on Ctrl-C the context stays valid until the running
-    goal has been answered "canceled by shutdown" (no publish on a dead context, no traceback).
+    Shutdown is bounded by design: the executor spins on a daemon thread while the main thread
+    only waits for a stop request (SIGINT, SIGTERM, the lifecycle *shutdown* transition, or the
+    executor ending). The handlers are installed whatever the inherited disposition is (a node
+    started from a script's background job inherits SIGINT *ignored*; rclpy's own handlers
+    override that too). rclpy's handlers themselves stay off, so the context stays valid until
+    the running goal has been answered "canceled by shutdown". The clean-up (cancel the solve,
+    join the worker, shut the executor down, destroy the node) runs under a watchdog that ends the
+    process after :data:`SHUTDOWN_TIMEOUT_S` whatever blocks (a callback, DDS, a solve).
+    Nothing waits on ROS time, so ``use_sim_time`` without ``/clock`` changes nothing.
     """
     from rclpy.signals import SignalHandlerOptions
 
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGTERM, _on_sigterm)
+    stop = threading.Event()
+
+    def interrupt(signum, frame) -> None:  # while the node is being built: abort the build
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, interrupt)
+    signal.signal(signal.SIGTERM, interrupt)
     node = None
     executor = None
+    spinner = None
     code = 0
     try:
-        node = PlannerNode()
+        node = PlannerNode(on_finalized=stop.set)
+        # from here on a signal only sets the stop request; the main thread does the rest
+        signal.signal(signal.SIGINT, lambda signum, frame: stop.set())
+        signal.signal(signal.SIGTERM, lambda signum, frame: stop.set())
         executor = MultiThreadedExecutor(num_threads=4)
         executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
+        spinner = threading.Thread(target=_spin, args=(executor, stop), name="foci-executor", daemon=True)
+        spinner.start()
+        while not stop.wait(0.2):  # short waits: a signal handler runs at once
+            pass
+    except KeyboardInterrupt:
         pass
     except Exception as exc:  # noqa: BLE001 - start-up failure: one clear line, non-zero exit
         print(f"planner: {type(exc).__name__}: {exc}", file=sys.stderr)
@@ -621,13 +680,19 @@ def main(args: list[str] | None = None) -> int:
     finally:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not interrupt cleanup
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        watchdog = threading.Timer(SHUTDOWN_TIMEOUT_S, _force_exit, args=(code,))
+        watchdog.daemon = True
+        watchdog.start()
         if node is not None:
-            node.stop_worker("canceled by shutdown")
+            node.stop_worker("canceled by shutdown", timeout=SHUTDOWN_TIMEOUT_S)
         if executor is not None:
-            executor.shutdown(timeout_sec=5.0)
+            executor.shutdown(timeout_sec=1.0)
+        if spinner is not None:
+            spinner.join(timeout=1.0)  # a thread still in rcl_wait at exit can abort the process
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        watchdog.cancel()
     return code
 
 

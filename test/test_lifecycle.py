@@ -1,0 +1,204 @@
+"""Lifecycle transitions from every state, and a bounded process shutdown.
+
+In-process: every transition id from every primary state through the ``change_state`` service
+(valid ones succeed, invalid ones are answered ``success = false`` and the node keeps serving).
+Through the installed executable (what ``ros2 run`` starts): SIGINT / SIGTERM with
+``use_sim_time`` and no ``/clock``, started the way a script's background job starts it (SIGINT
+inherited *ignored*), idle and during a solve; the lifecycle *shutdown* transition ends the
+process; an invalid transition on the running process does not crash it.
+"""
+import math
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import NodeHarness, ros_domain_id
+
+ROOT = Path(__file__).resolve().parents[1]
+EXE = ROOT / "install" / "lib" / "foci_ros" / "planner"
+#: parameters that make one corridor solve take seconds (a solve to interrupt)
+SLOW = {"trajectory.samples": 2000, "trajectory.control_points": 100}
+
+
+def _wait(fut, timeout=60.0):
+    deadline = time.time() + timeout
+    while not fut.done() and time.time() < deadline:
+        time.sleep(0.02)
+    assert fut.done(), f"no answer within {timeout} s"
+    return fut.result()
+
+
+class _Lifecycle:
+    """change_state / get_state clients of ``<ns>/planner`` on a client node."""
+
+    def __init__(self, node, ns: str):
+        from lifecycle_msgs.srv import ChangeState, GetState
+        self._cs, self._gs = ChangeState, GetState
+        self.change = node.create_client(ChangeState, f"{ns}/planner/change_state")
+        self.get = node.create_client(GetState, f"{ns}/planner/get_state")
+        assert self.change.wait_for_service(timeout_sec=60.0) and self.get.wait_for_service(timeout_sec=60.0)
+
+    def state(self) -> int:
+        return _wait(self.get.call_async(self._gs.Request()), 30.0).current_state.id
+
+    def transition(self, tid: int) -> bool:
+        from lifecycle_msgs.msg import Transition
+        return _wait(self.change.call_async(self._cs.Request(transition=Transition(id=tid))), 120.0).success
+
+
+def _transitions():
+    from lifecycle_msgs.msg import State, Transition as T
+    valid = {State.PRIMARY_STATE_UNCONFIGURED: {T.TRANSITION_CONFIGURE: State.PRIMARY_STATE_INACTIVE,
+                                                T.TRANSITION_UNCONFIGURED_SHUTDOWN: None},
+             State.PRIMARY_STATE_INACTIVE: {T.TRANSITION_CLEANUP: State.PRIMARY_STATE_UNCONFIGURED,
+                                            T.TRANSITION_ACTIVATE: State.PRIMARY_STATE_ACTIVE,
+                                            T.TRANSITION_INACTIVE_SHUTDOWN: None},
+             State.PRIMARY_STATE_ACTIVE: {T.TRANSITION_DEACTIVATE: State.PRIMARY_STATE_INACTIVE,
+                                          T.TRANSITION_ACTIVE_SHUTDOWN: None}}
+    # the seven a client may request, plus ids of the internal ones (on_configure_success, ...)
+    ids = [T.TRANSITION_CONFIGURE, T.TRANSITION_CLEANUP, T.TRANSITION_ACTIVATE, T.TRANSITION_DEACTIVATE,
+           T.TRANSITION_UNCONFIGURED_SHUTDOWN, T.TRANSITION_INACTIVE_SHUTDOWN, T.TRANSITION_ACTIVE_SHUTDOWN,
+           T.TRANSITION_ON_CONFIGURE_SUCCESS, T.TRANSITION_ON_ERROR_FAILURE, 99]
+    return valid, ids
+
+
+@pytest.mark.slow
+def test_every_transition_from_every_state():
+    """Invalid transitions are answered false and change nothing; valid ones do what they say."""
+    from lifecycle_msgs.msg import State, Transition as T
+    valid, ids = _transitions()
+    lc = NodeHarness({"node.autostart": False}, wait_for_goal_sub=False, namespace="/lc_matrix")
+    try:
+        svc = _Lifecycle(lc.client, "/lc_matrix")
+        to = {State.PRIMARY_STATE_UNCONFIGURED: [],
+              State.PRIMARY_STATE_INACTIVE: [T.TRANSITION_CONFIGURE],
+              State.PRIMARY_STATE_ACTIVE: [T.TRANSITION_CONFIGURE, T.TRANSITION_ACTIVATE]}
+        back = {State.PRIMARY_STATE_INACTIVE: {State.PRIMARY_STATE_UNCONFIGURED: [T.TRANSITION_CONFIGURE],
+                                               State.PRIMARY_STATE_ACTIVE: [T.TRANSITION_DEACTIVATE]},
+                State.PRIMARY_STATE_UNCONFIGURED: {State.PRIMARY_STATE_INACTIVE: [T.TRANSITION_CLEANUP]},
+                State.PRIMARY_STATE_ACTIVE: {State.PRIMARY_STATE_INACTIVE: [T.TRANSITION_ACTIVATE]}}
+        for state, path in to.items():
+            for tid in path:
+                assert svc.transition(tid)
+            assert svc.state() == state
+            for tid in ids:
+                target = valid[state].get(tid, "invalid")
+                if target is None:      # a shutdown: tested on nodes of their own below
+                    continue
+                ok = svc.transition(tid)
+                if target == "invalid":
+                    assert not ok, (state, tid)
+                    assert svc.state() == state, (state, tid)
+                else:
+                    assert ok, (state, tid)
+                    assert svc.state() == target, (state, tid)
+                    for back_tid in back[state][target]:
+                        assert svc.transition(back_tid)
+                    assert svc.state() == state
+            while svc.state() != State.PRIMARY_STATE_UNCONFIGURED:  # back to the start
+                assert svc.transition({State.PRIMARY_STATE_ACTIVE: T.TRANSITION_DEACTIVATE,
+                                       State.PRIMARY_STATE_INACTIVE: T.TRANSITION_CLEANUP}[svc.state()])
+        # still serving after all of it
+        assert svc.transition(T.TRANSITION_CONFIGURE) and svc.transition(T.TRANSITION_ACTIVATE)
+        assert lc.wait_until(lambda: lc.goal_pub.get_subscription_count() > 0)
+        key = lc.send(1.5, 0.0, math.pi / 2)
+        assert lc.wait_answer(key, 120.0)["goal_code"] == "NONE"
+    finally:
+        lc.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("state", ["unconfigured", "inactive", "active"])
+def test_shutdown_transition_from_each_state(state):
+    from lifecycle_msgs.msg import State, Transition as T
+    ns = f"/lc_shutdown_{state}"
+    finalized = []
+    lc = NodeHarness({"node.autostart": False}, wait_for_goal_sub=False, namespace=ns)
+    lc.node._on_finalized = lambda: finalized.append(True)
+    try:
+        svc = _Lifecycle(lc.client, ns)
+        steps = {"unconfigured": [], "inactive": [T.TRANSITION_CONFIGURE],
+                 "active": [T.TRANSITION_CONFIGURE, T.TRANSITION_ACTIVATE]}[state]
+        for tid in steps:
+            assert svc.transition(tid)
+        shutdown = {"unconfigured": T.TRANSITION_UNCONFIGURED_SHUTDOWN, "inactive": T.TRANSITION_INACTIVE_SHUTDOWN,
+                    "active": T.TRANSITION_ACTIVE_SHUTDOWN}[state]
+        assert svc.transition(shutdown)
+        assert svc.state() == State.PRIMARY_STATE_FINALIZED
+        assert finalized == [True] and lc.node.planner is None
+        assert not svc.transition(T.TRANSITION_CONFIGURE)  # finalized: nothing more, no crash
+    finally:
+        lc.close()
+
+
+# ---------------------------------------------------------------------------- the process
+
+def _start(tmp_path, ns: str, extra: dict | None = None) -> tuple[subprocess.Popen, Path]:
+    """The installed planner in ``ns`` with sim time and no /clock, SIGINT inherited ignored."""
+    assert EXE.exists(), "make test builds install/ first"
+    params = {"localization.enabled": "false", "use_sim_time": "true", **(extra or {})}
+    args = [str(EXE), "--ros-args", "-r", f"__ns:={ns}"]
+    args += [a for k, v in params.items() for a in ("-p", f"{k}:={v}")]
+    log = tmp_path / "planner.log"
+
+    def ignore_sigint():  # what a non-interactive shell does to a background job
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    with open(log, "w") as out:
+        proc = subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT, preexec_fn=ignore_sigint)
+    return proc, log
+
+
+def _end(proc: subprocess.Popen, log: Path, timeout: float = 30.0) -> int:
+    """Wait for the process to end; it is killed (and the test fails) if it does not."""
+    try:
+        return proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        pytest.fail(f"planner still running {timeout} s after the stop request:\n{log.read_text()}")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how", ["SIGINT idle", "SIGTERM idle", "SIGINT solving", "SIGTERM solving",
+                                 "lifecycle shutdown"])
+def test_process_stops_on_request_with_sim_time_and_no_clock(tmp_path, how):
+    """Exit 0 and no traceback; during a solve the goal is answered canceled by shutdown."""
+    from foci_ros.ros.demo import PlanClient
+    from lifecycle_msgs.msg import Transition as T
+    ns = "/stop_" + how.replace(" ", "_").lower()
+    proc, log = _start(tmp_path, ns, SLOW if "solving" in how else None)
+    client = PlanClient(ros_domain_id(), namespace=ns)
+    try:
+        assert client.wait_for_planner(120.0), log.read_text()
+        if "solving" in how:
+            client.send_goal(np.array([1.5, 0.0, 0.55, math.pi / 2]))
+            deadline = time.time() + 60
+            while "goal #1 from goal_pose" not in log.read_text() and time.time() < deadline:
+                time.sleep(0.05)
+            assert "goal #1 from goal_pose" in log.read_text(), log.read_text()
+        if how.startswith("SIG"):
+            proc.send_signal(signal.SIGINT if how.startswith("SIGINT") else signal.SIGTERM)
+        else:
+            svc = _Lifecycle(client.node, ns)
+            assert not svc.transition(T.TRANSITION_CONFIGURE)  # invalid while active: refused, alive
+            assert proc.poll() is None
+            assert svc.transition(T.TRANSITION_ACTIVE_SHUTDOWN)
+        rc = _end(proc, log)
+    finally:
+        client.close()
+        if proc.poll() is None:
+            proc.kill()
+    text = log.read_text()
+    assert rc == 0, text
+    assert "Traceback" not in text and "terminate called" not in text, text
+    assert "did not finish" not in text, text  # the orderly path, not the watchdog
+    if "solving" in how:
+        assert "canceled by shutdown" in text, text
+    if how == "lifecycle shutdown":
+        assert "refused in state 'active'" in text and "finalized" in text, text
+
