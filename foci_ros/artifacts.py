@@ -16,7 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .scenes import BuiltinScene
-from .splat import GaussianScene, quat_multiply, rotmat_to_quat
+from .geometry import quat_multiply, rotmat_to_quat
+from .splat import GaussianScene
 
 __all__ = ["ArtifactScene", "add_artifacts", "Y_DOWN", "FLOATER_DENSITY", "BIG_DENSITY"]
 

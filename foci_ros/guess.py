@@ -33,6 +33,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 from .extents import column_reaches_band, mark_extents, mark_extents_warp
+from .geometry import wrap_angle as wrap
 
 __all__ = [
     "GuessError", "GridTooLargeError", "OccupancyGrid", "build_occupancy", "plan_path",
@@ -605,9 +606,6 @@ def path_yaw(path: np.ndarray, start_yaw: float, goal_yaw: float, blend: float =
         nearest = idx[np.clip(np.searchsorted(idx, np.arange(n)), 0, len(idx) - 1)]
         heading = heading[nearest]
     heading = np.unwrap(heading)
-
-    def wrap(a: float) -> float:
-        return (a + math.pi) % (2 * math.pi) - math.pi
 
     if allow_reverse:
         cost_fwd = abs(wrap(start_yaw - heading[0])) + abs(wrap(goal_yaw - heading[-1]))

@@ -78,15 +78,13 @@ import numpy as np
 
 from .config import LocalizationConfig
 from .registration import MapTarget, voxel_subsample
-from .state import matrix_to_xyzyaw, xyzyaw_to_matrix
+from .geometry import matrix_to_xyzyaw, rigid_inverse, xyzyaw_to_matrix
 
 __all__ = [
     "LocalizationConfig",
     "LocalizationResult",
     "MapLocalizer",
     "localize_once",
-    "xyzyaw_to_matrix",
-    "matrix_to_xyzyaw",
     "voxel_subsample",
 ]
 
@@ -160,14 +158,6 @@ def _as_pose(pose: np.ndarray | Sequence[float]) -> np.ndarray:
     return out
 
 
-def _inv(T: np.ndarray) -> np.ndarray:
-    """Inverse of a rigid (4, 4) transform."""
-    out = np.eye(4)
-    out[:3, :3] = T[:3, :3].T
-    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return out
-
-
 # ----------------------------------------------------------------------------- localizer
 class MapLocalizer:
     """Localizes LiDAR scans against a Gaussian splat.
@@ -190,7 +180,7 @@ class MapLocalizer:
         self.config = config if config is not None else LocalizationConfig()
         self.config.validate()
         self._T_base_lidar = self.config.T_base_lidar()
-        self._T_lidar_base = _inv(self._T_base_lidar)
+        self._T_lidar_base = rigid_inverse(self._T_base_lidar)
 
         self._map = MapTarget(scene, self.config)     # points, normals, NN index: built once
         self.n_map_points = self._map.n_points
@@ -262,9 +252,9 @@ class MapLocalizer:
             ext = _as_pose(odom_pose)
             self._odom_source = "external"
             self._T_odom_base = ext
-            self._T_map_odom = T @ _inv(ext)
+            self._T_map_odom = T @ rigid_inverse(ext)
         elif self._odom_source == "external" or (self._odom_source != "none" and self._kiss is not None):
-            self._T_map_odom = T @ _inv(self._T_odom_base)
+            self._T_map_odom = T @ rigid_inverse(self._T_odom_base)
         else:
             self._T_odom_base = T
         self._velocity = np.eye(4)
@@ -404,7 +394,7 @@ class MapLocalizer:
         self._uncertain = False
         self._n_rejected = 0
         if self._odom_source in ("kiss_icp", "external"):
-            dev = _inv(pred) @ T
+            dev = rigid_inverse(pred) @ T
             ang = math.degrees(math.acos(float(np.clip((np.trace(dev[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))
             if self._kiss is not None and ext is None and relocalizing and (
                     np.linalg.norm(dev[:3, 3]) > c.odom_reset_translation or ang > c.odom_reset_rotation):
@@ -413,10 +403,10 @@ class MapLocalizer:
                 self._kiss.register_frame(np.ascontiguousarray(pts), np.zeros(0))
                 self._T_odom_base = np.asarray(self._kiss.last_pose, dtype=np.float64) @ self._T_lidar_base
                 self.n_odometry_resets += 1
-            self._T_map_odom = T @ _inv(self._T_odom_base)
+            self._T_map_odom = T @ rigid_inverse(self._T_odom_base)
         else:
             # The first accepted scan after set_pose also absorbs the seed's error: not a motion.
-            self._velocity = _inv(self._T_odom_base) @ T if self._velocity_valid else np.eye(4)
+            self._velocity = rigid_inverse(self._T_odom_base) @ T if self._velocity_valid else np.eye(4)
             self._velocity_valid = True
             self._T_odom_base = T
         out = LocalizationResult(True, T, matrix_to_xyzyaw(T), fitness, rmse, "ok", cov,
@@ -432,18 +422,18 @@ class MapLocalizer:
             self._odom_source = source
             if source == "external":
                 # seeded: the odometry pose now is the seed; never seeded: odom starts as map
-                self._T_map_odom = self._seed_pose @ _inv(ext) if self._seed_pose is not None else np.eye(4)
+                self._T_map_odom = self._seed_pose @ rigid_inverse(ext) if self._seed_pose is not None else np.eye(4)
                 self._T_odom_base = ext
             return
         current = self._last_good.pose if self._last_good is not None else self.predict()
         self._odom_source = source
         if source == "external":
-            self._T_map_odom = current @ _inv(ext)
+            self._T_map_odom = current @ rigid_inverse(ext)
             self._T_odom_base = ext
         elif source == "kiss_icp":
             self._kiss = self._make_kiss()
             self._T_odom_base = self._T_lidar_base.copy()
-            self._T_map_odom = current @ _inv(self._T_odom_base)
+            self._T_map_odom = current @ rigid_inverse(self._T_odom_base)
         else:
             self._T_map_odom = np.eye(4)
             self._T_odom_base = current
@@ -485,7 +475,7 @@ class MapLocalizer:
         if n_corr >= 6 and not ev["conditioning"] >= c.min_conditioning:
             problems.append(f"degenerate: Hessian conditioning {ev['conditioning']:.2e} < min_conditioning "
                             f"{c.min_conditioning} (the scan does not constrain every direction)")
-        dev = _inv(seed) @ T
+        dev = rigid_inverse(seed) @ T
         dt = float(np.linalg.norm(dev[:3, 3]))
         ang = math.degrees(math.acos(float(np.clip((np.trace(dev[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))
         if uncertain:

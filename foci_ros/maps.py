@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from . import scenes
-from .splat import GaussianScene, SplatError, load_ply, read_ply_header, rotmat_to_quat
+from .geometry import rotmat_to_quat
+from .splat import GaussianScene, SplatError, load_ply, read_ply_header
 
 __all__ = ["load_configured", "load_point_map", "knn_gaussians", "is_point_map", "POINT_EXTENSIONS"]
 

@@ -23,6 +23,7 @@ from . import spline
 from .check import ClearanceChecker, densify
 from .collision import OverlapField
 from .config import FociConfig
+from .geometry import wrap_angle
 from .guess import GuessError, build_occupancy, path_length, path_yaw, plan_path
 from .optimizer import SolveResult, TrajectoryOptimizer
 from .robot import RobotModel, load_robot
@@ -98,11 +99,6 @@ class PlanResult:
                 out[k] = v
         out["code_value"] = self.code_value
         return out
-
-
-def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
-    """Wrap to (-pi, pi]."""
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
 class Planner:

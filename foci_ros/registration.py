@@ -13,24 +13,19 @@ Open3D is imported lazily (in :class:`MapTarget`).
 """
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 
 from .config import LocalizationConfig
+from .geometry import so3_exp
 
 __all__ = ["MapTarget", "voxel_subsample"]
 
 
 def _se3_exp(omega: np.ndarray, v: np.ndarray, centre: np.ndarray) -> np.ndarray:
     """(4, 4) rigid motion: rotation ``exp([omega]x)`` about ``centre`` followed by translation ``v``."""
-    th = float(np.linalg.norm(omega))
-    K = np.array([[0.0, -omega[2], omega[1]], [omega[2], 0.0, -omega[0]], [-omega[1], omega[0], 0.0]])
-    if th < 1e-12:
-        R = np.eye(3) + K
-    else:
-        R = np.eye(3) + math.sin(th) / th * K + (1.0 - math.cos(th)) / th ** 2 * (K @ K)
+    R = so3_exp(omega)
     out = np.eye(4)
     out[:3, :3] = R
     out[:3, 3] = centre - R @ centre + v

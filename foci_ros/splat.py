@@ -1,6 +1,7 @@
 """3D Gaussian Splat scenes: data model, PLY reading/writing and validation.
 
-This module is ROS-free and depends only on numpy and plyfile.
+This module is ROS-free and depends only on numpy and plyfile. Quaternion and rotation math is
+:mod:`foci_ros.geometry`.
 
 Conventions (used throughout ``foci_ros``):
 
@@ -27,6 +28,8 @@ from typing import Callable, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .geometry import ZERO_QUAT_NORM, quat_multiply, quat_to_rotmat, rotmat_to_quat
+
 __all__ = [
     "SplatError",
     "GaussianScene",
@@ -34,9 +37,6 @@ __all__ = [
     "read_ply_header",
     "load_ply",
     "save_ply",
-    "quat_to_rotmat",
-    "rotmat_to_quat",
-    "quat_multiply",
     "covariances_from",
     "flat_surface_rotation",
     "MAX_ABS_COORD",
@@ -48,9 +48,6 @@ MAX_ABS_COORD: float = 1e5
 
 #: The header must end within this many bytes of the start of the file.
 MAX_HEADER_BYTES: int = 1 << 20
-
-#: Quaternions with a norm below this are "zero" (cannot be normalised).
-_ZERO_QUAT_NORM: float = 1e-12
 
 #: Quaternions whose norm is within this of 1 are kept bit-for-bit, so that
 #: float32 unit quaternions survive a save/load round trip unchanged.
@@ -84,111 +81,8 @@ class SplatError(ValueError):
 
 
 # ---------------------------------------------------------------------------
-# Rotation helpers
+# Covariances and rotations of Gaussians
 # ---------------------------------------------------------------------------
-
-
-def _normalise_quats(q: np.ndarray) -> np.ndarray:
-    """Return float64 unit quaternions; raises ValueError on zero norm."""
-    q = np.asarray(q, dtype=np.float64)
-    n = np.linalg.norm(q, axis=-1, keepdims=True)
-    if np.any(~(n > _ZERO_QUAT_NORM)):
-        raise ValueError("zero-norm quaternion")
-    return q / n
-
-
-def quat_to_rotmat(q: ArrayLike) -> NDArray[np.float64]:
-    """Rotation matrices of quaternions.
-
-    Args:
-        q: ``(..., 4)`` quaternions ``(w, x, y, z)``; normalised internally
-            (in float64), so they need not be unit length.
-
-    Returns:
-        ``(..., 3, 3)`` float64 rotation matrices ``R`` with ``v_map = R v_local``.
-
-    Raises:
-        ValueError: if a quaternion has (near) zero norm or the last axis is not 4.
-    """
-    q = np.asarray(q, dtype=np.float64)
-    if q.shape[-1:] != (4,):
-        raise ValueError(f"quaternions must have shape (..., 4), got {q.shape}")
-    q = _normalise_quats(q)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    r = np.empty(q.shape[:-1] + (3, 3), dtype=np.float64)
-    r[..., 0, 0] = 1.0 - 2.0 * (y * y + z * z)
-    r[..., 0, 1] = 2.0 * (x * y - w * z)
-    r[..., 0, 2] = 2.0 * (x * z + w * y)
-    r[..., 1, 0] = 2.0 * (x * y + w * z)
-    r[..., 1, 1] = 1.0 - 2.0 * (x * x + z * z)
-    r[..., 1, 2] = 2.0 * (y * z - w * x)
-    r[..., 2, 0] = 2.0 * (x * z - w * y)
-    r[..., 2, 1] = 2.0 * (y * z + w * x)
-    r[..., 2, 2] = 1.0 - 2.0 * (x * x + y * y)
-    return r
-
-
-def rotmat_to_quat(r: ArrayLike) -> NDArray[np.float64]:
-    """Quaternions of rotation matrices (Shepperd's method, vectorised).
-
-    Args:
-        r: ``(..., 3, 3)`` proper rotation matrices.
-
-    Returns:
-        ``(..., 4)`` float64 unit quaternions ``(w, x, y, z)`` with ``w >= 0``.
-    """
-    r = np.asarray(r, dtype=np.float64)
-    if r.shape[-2:] != (3, 3):
-        raise ValueError(f"rotation matrices must have shape (..., 3, 3), got {r.shape}")
-    r00, r01, r02 = r[..., 0, 0], r[..., 0, 1], r[..., 0, 2]
-    r10, r11, r12 = r[..., 1, 0], r[..., 1, 1], r[..., 1, 2]
-    r20, r21, r22 = r[..., 2, 0], r[..., 2, 1], r[..., 2, 2]
-    tr = r00 + r11 + r22
-    # Four candidate solutions; pick the numerically best-conditioned one.
-    cand = np.stack([tr, r00, r11, r22], axis=-1)
-    k = np.argmax(cand, axis=-1)
-    out = np.empty(r.shape[:-2] + (4,), dtype=np.float64)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        # k == 0: w largest
-        t = 0.5 * np.sqrt(np.maximum(1.0 + tr, 1e-300))
-        qw = np.stack([t, (r21 - r12) / (4 * t), (r02 - r20) / (4 * t), (r10 - r01) / (4 * t)], -1)
-        t = 0.5 * np.sqrt(np.maximum(1.0 + r00 - r11 - r22, 1e-300))
-        qx = np.stack([(r21 - r12) / (4 * t), t, (r01 + r10) / (4 * t), (r02 + r20) / (4 * t)], -1)
-        t = 0.5 * np.sqrt(np.maximum(1.0 - r00 + r11 - r22, 1e-300))
-        qy = np.stack([(r02 - r20) / (4 * t), (r01 + r10) / (4 * t), t, (r12 + r21) / (4 * t)], -1)
-        t = 0.5 * np.sqrt(np.maximum(1.0 - r00 - r11 + r22, 1e-300))
-        qz = np.stack([(r10 - r01) / (4 * t), (r02 + r20) / (4 * t), (r12 + r21) / (4 * t), t], -1)
-    for idx, qc in enumerate((qw, qx, qy, qz)):
-        sel = k == idx
-        out[sel] = qc[sel]
-    out /= np.linalg.norm(out, axis=-1, keepdims=True)
-    out *= np.where(out[..., :1] < 0.0, -1.0, 1.0)
-    return out
-
-
-def quat_multiply(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
-    """Hamilton product ``a * b`` (rotation ``b`` first, then ``a``).
-
-    Args:
-        a: ``(..., 4)`` quaternions ``(w, x, y, z)``.
-        b: ``(..., 4)`` quaternions, broadcastable against ``a``.
-
-    Returns:
-        ``(..., 4)`` float64 quaternions.
-    """
-    a = np.asarray(a, dtype=np.float64)
-    b = np.asarray(b, dtype=np.float64)
-    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
 
 
 def covariances_from(scales: ArrayLike, rotations: ArrayLike) -> NDArray[np.float64]:
@@ -270,7 +164,7 @@ def _unitise_rotations(q: np.ndarray) -> np.ndarray:
     """
     q64 = np.asarray(q, dtype=np.float64)
     n = np.linalg.norm(q64, axis=1)
-    if np.any(~(n > _ZERO_QUAT_NORM)):
+    if np.any(~(n > ZERO_QUAT_NORM)):
         raise ValueError("zero-norm quaternion")
     out = np.array(q, dtype=np.float32, copy=True)
     fix = np.abs(n - 1.0) > _UNIT_QUAT_TOL
@@ -344,9 +238,9 @@ class GaussianScene:
         try:
             rot32 = _unitise_rotations(rotations) if n else rotations.astype(np.float32)
         except ValueError:
-            cnt = int(np.count_nonzero(~(np.linalg.norm(rotations, axis=1) > _ZERO_QUAT_NORM)))
+            cnt = int(np.count_nonzero(~(np.linalg.norm(rotations, axis=1) > ZERO_QUAT_NORM)))
             raise SplatError(
-                f"rotations: {cnt} zero quaternions (norm < {_ZERO_QUAT_NORM:g})") from None
+                f"rotations: {cnt} zero quaternions (norm < {ZERO_QUAT_NORM:g})") from None
         self.means = means
         self.scales = scales
         self.rotations = np.ascontiguousarray(rot32, dtype=np.float32)
@@ -789,10 +683,10 @@ def load_ply(
         opac = _sigmoid(cols["opacity"])
         q = np.stack([cols[f] for f in _ROT_FIELDS], axis=1)
         qn = np.linalg.norm(q, axis=1)
-        zero = int(np.count_nonzero(~(qn > _ZERO_QUAT_NORM)))
+        zero = int(np.count_nonzero(~(qn > ZERO_QUAT_NORM)))
         if zero:
             raise SplatError(f"{path}: {zero} zero quaternions (rot_0..3 with norm < "
-                             f"{_ZERO_QUAT_NORM:g}) of {n} Gaussians")
+                             f"{ZERO_QUAT_NORM:g}) of {n} Gaussians")
         rot = _unitise_rotations(q)
     else:
         scales = np.full((n, 3), float(default_sigma))

@@ -34,8 +34,10 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["NoStateError", "OdometrySample", "RobotState", "START_SOURCES", "integrate_twist",
-           "interpolate_pose", "matrix_to_xyzyaw", "xyzyaw_to_matrix", "twist_to_map_velocity", "inverse"]
+from .geometry import (integrate_twist, interpolate_pose, matrix_to_xyzyaw, rigid_inverse,
+                       twist_to_map_velocity, xyzyaw_to_matrix)
+
+__all__ = ["NoStateError", "OdometrySample", "RobotState", "START_SOURCES"]
 
 #: accepted values of ``start_source``
 START_SOURCES = ("auto", "odometry", "fixed")
@@ -46,104 +48,7 @@ class NoStateError(RuntimeError):
     invalidated by a scene change, ...)."""
 
 
-# ----------------------------------------------------------------------------- SE(3) helpers
-def xyzyaw_to_matrix(xyzyaw: Sequence[float] | np.ndarray) -> np.ndarray:
-    """``[x, y, z, yaw]`` (metres, radians; roll = pitch = 0) -> (4, 4) float64 transform."""
-    x, y, z, yaw = (float(v) for v in np.asarray(xyzyaw, dtype=np.float64).reshape(4))
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0, x], [s, c, 0.0, y], [0.0, 0.0, 1.0, z], [0.0, 0.0, 0.0, 1.0]])
-
-
-def matrix_to_xyzyaw(T: np.ndarray) -> np.ndarray:
-    """(4, 4) transform -> (4,) ``[x, y, z, yaw]``; yaw = heading of the x axis in the xy plane."""
-    T = np.asarray(T, dtype=np.float64)
-    return np.array([T[0, 3], T[1, 3], T[2, 3], math.atan2(T[1, 0], T[0, 0])])
-
-
-def inverse(T: np.ndarray) -> np.ndarray:
-    """Inverse of a rigid (4, 4) transform."""
-    T = np.asarray(T, dtype=np.float64)
-    out = np.eye(4)
-    out[:3, :3] = T[:3, :3].T
-    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return out
-
-
-def _hat(w: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-
-
-def _so3_exp(w: np.ndarray) -> np.ndarray:
-    th = float(np.linalg.norm(w))
-    K = _hat(w)
-    if th < 1e-12:
-        return np.eye(3) + K
-    return np.eye(3) + math.sin(th) / th * K + (1.0 - math.cos(th)) / th ** 2 * (K @ K)
-
-
-def _so3_log(R: np.ndarray) -> np.ndarray:
-    c = float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))
-    th = math.acos(c)
-    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if th < 1e-9:
-        return 0.5 * v
-    if math.pi - th < 1e-6:  # near pi: axis from the symmetric part
-        A = (R + np.eye(3)) / 2.0
-        axis = A[:, int(np.argmax(np.diag(A)))]
-        return th * axis / np.linalg.norm(axis)
-    return th / (2.0 * math.sin(th)) * v
-
-
-def integrate_twist(T: np.ndarray, twist: Sequence[float] | np.ndarray, dt: float) -> np.ndarray:
-    """Pose after moving with a constant body-frame twist for ``dt`` seconds.
-
-    Args:
-        T: (4, 4) start pose ``T_frame_base``.
-        twist: (6,) ``[vx, vy, vz, wx, wy, wz]`` in the base frame (m/s, rad/s).
-        dt: seconds (may be negative: back in time).
-
-    Returns:
-        (4, 4) ``T @ exp(dt * twist^)`` -- the exact SE(3) exponential, so a constant forward
-        speed with a yaw rate moves along a circular arc.
-    """
-    xi = np.asarray(twist, dtype=np.float64).reshape(6) * float(dt)
-    v, w = xi[:3], xi[3:]
-    th = float(np.linalg.norm(w))
-    K = _hat(w)
-    if th < 1e-9:
-        V = np.eye(3) + 0.5 * K
-    else:
-        V = (np.eye(3) + (1.0 - math.cos(th)) / th ** 2 * K
-             + (th - math.sin(th)) / th ** 3 * (K @ K))
-    E = np.eye(4)
-    E[:3, :3] = _so3_exp(w)
-    E[:3, 3] = V @ v
-    return np.asarray(T, dtype=np.float64) @ E
-
-
-def interpolate_pose(T0: np.ndarray, T1: np.ndarray, s: float) -> np.ndarray:
-    """Pose a fraction ``s`` in [0, 1] of the way from ``T0`` to ``T1`` (rotation by slerp, i.e.
-    along the geodesic; translation linearly)."""
-    R0, R1 = T0[:3, :3], T1[:3, :3]
-    out = np.eye(4)
-    out[:3, :3] = R0 @ _so3_exp(s * _so3_log(R0.T @ R1))
-    out[:3, 3] = (1.0 - s) * T0[:3, 3] + s * T1[:3, 3]
-    return out
-
-
-def twist_to_map_velocity(T_map_base: np.ndarray, twist: Sequence[float] | np.ndarray) -> np.ndarray:
-    """Body twist -> the planner's (4,) ``[vx, vy, vz, yaw_rate]`` in the map frame (m/s, rad/s).
-
-    The linear velocity is rotated into the map frame; the yaw rate is the map-z component of the
-    angular velocity.
-    """
-    tw = np.asarray(twist, dtype=np.float64).reshape(6)
-    R = np.asarray(T_map_base, dtype=np.float64)[:3, :3]
-    v = R @ tw[:3]
-    w = R @ tw[3:]
-    return np.array([v[0], v[1], v[2], w[2]])
-
-
+# ----------------------------------------------------------------------------- pose checks
 def _check_pose(T: np.ndarray, what: str) -> np.ndarray:
     a = np.asarray(T, dtype=np.float64)
     if a.shape == (4,):
@@ -287,7 +192,7 @@ class RobotState:
             self._correction = None
         else:
             self._manual = None
-            self._correction = _Stamped(float(stamp), T @ inverse(odom), "initialpose")
+            self._correction = _Stamped(float(stamp), T @ rigid_inverse(odom), "initialpose")
         self._invalid_reason = ""
 
     def invalidate(self, reason: str) -> None:

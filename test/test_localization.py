@@ -17,8 +17,8 @@ import pytest
 
 from foci_ros import localization as loc_mod
 from foci_ros.config import ConfigError, FociConfig, LocalizationConfig
-from foci_ros.localization import (LocalizationResult, MapLocalizer, localize_once, matrix_to_xyzyaw,
-                                   voxel_subsample, xyzyaw_to_matrix)
+from foci_ros.geometry import matrix_to_xyzyaw, xyzyaw_to_matrix
+from foci_ros.localization import LocalizationResult, MapLocalizer, localize_once, voxel_subsample
 from foci_ros.scans import load_scan
 from foci_ros.tools.localize import main as localize_cli
 
@@ -107,13 +107,6 @@ def test_lidar_sim_scene_scan(corridor):
 
 
 # ----------------------------------------------------------------------------- helpers
-def test_pose_helpers_round_trip():
-    p = np.array([1.0, -2.0, 0.55, 2.5])
-    T = xyzyaw_to_matrix(p)
-    np.testing.assert_allclose(matrix_to_xyzyaw(T), p, atol=1e-12)
-    np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-12)
-
-
 def test_voxel_subsample_keeps_real_points():
     rng = np.random.default_rng(0)
     pts = rng.uniform(0, 1, (5000, 3))

@@ -8,7 +8,8 @@ import pytest
 
 from foci_ros.config import load_config
 from foci_ros.maps import is_point_map, knn_gaussians, load_configured
-from foci_ros.splat import SplatError, quat_to_rotmat
+from foci_ros.geometry import quat_to_rotmat
+from foci_ros.splat import SplatError
 
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
 

@@ -238,7 +238,7 @@ def ellipsoid_points(b: BuiltinScene, idx: np.ndarray, k: float = 2.0) -> np.nda
     th = np.pi * (1 + 5 ** 0.5) * i
     dirs = np.concatenate([np.stack([np.cos(th) * np.sin(phi), np.sin(th) * np.sin(phi),
                                      np.cos(phi)], 1), np.eye(3), -np.eye(3)])
-    from foci_ros.splat import quat_to_rotmat
+    from foci_ros.geometry import quat_to_rotmat
 
     r = quat_to_rotmat(b.scene.rotations[idx])
     s = b.scene.scales[idx].astype(np.float64)

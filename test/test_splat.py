@@ -15,18 +15,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from foci_ros.splat import (
-    GaussianScene,
-    SplatError,
-    covariances_from,
-    flat_surface_rotation,
-    load_ply,
-    quat_multiply,
-    quat_to_rotmat,
-    read_ply_header,
-    rotmat_to_quat,
-    save_ply,
-)
+from foci_ros.geometry import quat_to_rotmat
+from foci_ros.splat import (GaussianScene, SplatError, covariances_from, flat_surface_rotation, load_ply,
+                            read_ply_header, save_ply)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -374,26 +365,13 @@ def test_covariance_against_scipy() -> None:
     np.testing.assert_allclose(covariances_from(scene.scales, q), expect, rtol=1e-12, atol=1e-18)
 
 
-def test_quaternion_helpers() -> None:
+def test_flat_surface_rotation() -> None:
     rng = np.random.default_rng(0)
-    q = rng.normal(size=(500, 4))
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    back = rotmat_to_quat(quat_to_rotmat(q))
-    np.testing.assert_allclose(np.abs(np.sum(back * q, axis=1)), 1.0, atol=1e-12)
-    # near-180-degree rotations (the ill-conditioned branch)
-    q180 = np.array([[0.0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1], [1e-9, 0.6, 0.8, 0]])
-    back = rotmat_to_quat(quat_to_rotmat(q180))
-    np.testing.assert_allclose(quat_to_rotmat(back), quat_to_rotmat(q180), atol=1e-12)
-    a, b = q[:10], q[10:20]
-    np.testing.assert_allclose(quat_to_rotmat(quat_multiply(a, b)),
-                               quat_to_rotmat(a) @ quat_to_rotmat(b), atol=1e-12)
     n = rng.normal(size=(100, 3))
     ang = rng.uniform(0, np.pi, 100)
     rq = quat_to_rotmat(flat_surface_rotation(n, ang))
     np.testing.assert_allclose(rq[:, :, 2], n / np.linalg.norm(n, axis=1, keepdims=True),
                                atol=1e-12)
-    with pytest.raises(ValueError):
-        quat_to_rotmat(np.zeros((1, 4)))
 
 
 def test_normals_unit_and_smallest_axis() -> None:

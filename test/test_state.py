@@ -6,57 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from foci_ros.state import (NoStateError, RobotState, integrate_twist, interpolate_pose, inverse,
-                            matrix_to_xyzyaw, twist_to_map_velocity, xyzyaw_to_matrix)
-
-
-def euler_integrate(T, twist, dt, n=20000):
-    """Reference: many small body-frame steps (first order)."""
-    T = T.copy()
-    h = dt / n
-    tw = np.asarray(twist, float)
-    for _ in range(n):
-        w = tw[3:] * h
-        K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
-        step = np.eye(4)
-        step[:3, :3] = np.eye(3) + K + 0.5 * K @ K
-        u, _, vt = np.linalg.svd(step[:3, :3])
-        step[:3, :3] = u @ vt
-        step[:3, 3] = tw[:3] * h
-        T = T @ step
-    return T
-
-
-def test_integrate_twist_straight_and_arc():
-    T0 = xyzyaw_to_matrix([1.0, 2.0, 0.5, math.pi / 2])
-    # straight: 0.5 m/s along the body x (= map +y at yaw 90 deg) for 0.74 s
-    T = integrate_twist(T0, [0.5, 0, 0, 0, 0, 0], 0.74)
-    np.testing.assert_allclose(matrix_to_xyzyaw(T), [1.0, 2.37, 0.5, math.pi / 2], atol=1e-12)
-    # arc: v = 0.5 m/s, yaw rate 0.5 rad/s for 2 s -> radius 1 m, 1 rad of arc
-    T = integrate_twist(np.eye(4), [0.5, 0, 0, 0, 0, 0.5], 2.0)
-    np.testing.assert_allclose(matrix_to_xyzyaw(T), [math.sin(1.0), 1 - math.cos(1.0), 0, 1.0], atol=1e-12)
-    # a general 3D twist against fine Euler steps; and back in time undoes it
-    tw = [0.3, -0.2, 0.1, 0.2, -0.1, 0.4]
-    T = integrate_twist(T0, tw, 1.5)
-    np.testing.assert_allclose(T, euler_integrate(T0, tw, 1.5), atol=1e-4)
-    np.testing.assert_allclose(integrate_twist(T, tw, -1.5), T0, atol=1e-12)
-
-
-def test_interpolate_and_inverse():
-    A = xyzyaw_to_matrix([0, 0, 0, 3.0])
-    B = xyzyaw_to_matrix([2, 4, 0, -3.0])          # across the +-pi seam: the short way round
-    np.testing.assert_allclose(interpolate_pose(A, B, 0.0), A, atol=1e-12)
-    np.testing.assert_allclose(interpolate_pose(A, B, 1.0), B, atol=1e-9)
-    mid = matrix_to_xyzyaw(interpolate_pose(A, B, 0.5))
-    np.testing.assert_allclose(mid[:3], [1, 2, 0], atol=1e-12)
-    assert abs(abs(mid[3]) - math.pi) < 1e-9
-    np.testing.assert_allclose(inverse(B) @ B, np.eye(4), atol=1e-12)
-
-
-def test_twist_to_map_velocity():
-    T = xyzyaw_to_matrix([0, 0, 0, math.pi / 2])
-    np.testing.assert_allclose(twist_to_map_velocity(T, [1.0, 0.5, 0, 0, 0, 0.3]), [-0.5, 1.0, 0, 0.3],
-                               atol=1e-12)
+from foci_ros.geometry import matrix_to_xyzyaw, xyzyaw_to_matrix
+from foci_ros.state import NoStateError, RobotState
 
 
 def walking(rs: RobotState, t0: float, t1: float, v: float = 0.5, rate: float = 50.0, yaw: float = 0.0):

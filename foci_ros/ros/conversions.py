@@ -47,6 +47,8 @@ from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
+from ..geometry import nearest_rotation, quat_to_rotmat, rotmat_to_quat
+
 __all__ = [
     'ConversionError',
     'time_to_ns',
@@ -186,32 +188,15 @@ def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
 def quaternion_to_rotation_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
     """(3, 3) rotation matrix of a quaternion (normalised first; same errors as above)."""
     x, y, z, w = _unit_quaternion(x, y, z, w)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
-
-
-def _nearest_rotation(matrices: np.ndarray) -> np.ndarray:
-    """Project (..., 3, 3) matrices onto SO(3) (SVD); a reflection gets its last axis flipped.
-
-    For an ellipsoid the flip changes nothing (it is symmetric about each axis), which is why
-    eigenvector matrices with determinant -1 are accepted.
-    """
-    m = np.array(matrices, dtype=np.float64)  # copy
-    m[..., :, 2] *= np.where(np.linalg.det(m) < 0.0, -1.0, 1.0)[..., None]
-    u, _, vt = np.linalg.svd(m)  # polar decomposition: u @ vt is the closest orthogonal matrix
-    u[..., :, 2] *= np.where(np.linalg.det(u @ vt) < 0.0, -1.0, 1.0)[..., None]
-    return u @ vt
+    return quat_to_rotmat(np.array([w, x, y, z]))
 
 
 def rotation_matrix_to_quaternion(matrices: np.ndarray) -> np.ndarray:
     """Quaternions ``(..., 4)`` as ``(x, y, z, w)`` with ``w >= 0`` of ``(..., 3, 3)`` rotations.
 
-    Input is projected onto SO(3) first (see :func:`_nearest_rotation`), so slightly
-    non-orthonormal matrices and reflections are accepted. Shepperd's method: each quaternion is
-    computed from its largest component, which keeps 180-degree rotations exact.
+    Input is projected onto SO(3) first (:func:`foci_ros.geometry.nearest_rotation`), so slightly
+    non-orthonormal matrices and reflections are accepted; the quaternion is
+    :func:`foci_ros.geometry.rotmat_to_quat`'s, reordered for ROS messages.
     """
     m = np.asarray(matrices, dtype=np.float64)
     if m.shape[-2:] != (3, 3):
@@ -220,22 +205,7 @@ def rotation_matrix_to_quaternion(matrices: np.ndarray) -> np.ndarray:
         raise ConversionError('rotation matrices contain non-finite values')
     if m.size == 0:
         return np.zeros(m.shape[:-2] + (4,))
-    m = _nearest_rotation(m)
-    m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
-    m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
-    m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
-    trace = m00 + m11 + m22
-    # Row k holds 4 * q_k * (x, y, z, w) for k = w, x, y, z.
-    candidates = np.stack([
-        np.stack([m21 - m12, m02 - m20, m10 - m01, 1.0 + trace], axis=-1),
-        np.stack([1.0 + m00 - m11 - m22, m01 + m10, m02 + m20, m21 - m12], axis=-1),
-        np.stack([m01 + m10, 1.0 - m00 + m11 - m22, m12 + m21, m02 - m20], axis=-1),
-        np.stack([m02 + m20, m12 + m21, 1.0 - m00 - m11 + m22, m10 - m01], axis=-1),
-    ], axis=-2)
-    choice = np.argmax(np.stack([trace, m00, m11, m22], axis=-1), axis=-1)
-    q = np.take_along_axis(candidates, choice[..., None, None], axis=-2)[..., 0, :]
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return q * np.where(q[..., 3:4] < 0.0, -1.0, 1.0)
+    return rotmat_to_quat(nearest_rotation(m))[..., [1, 2, 3, 0]]
 
 
 def _quaternion_msg(x: float, y: float, z: float, w: float) -> Quaternion:

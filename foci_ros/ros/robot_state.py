@@ -37,7 +37,8 @@ from nav_msgs.msg import Odometry
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from ..config import FociConfig
-from ..state import NoStateError, RobotState, inverse, matrix_to_xyzyaw, xyzyaw_to_matrix
+from ..geometry import matrix_to_xyzyaw, rigid_inverse, xyzyaw_to_matrix
+from ..state import NoStateError, RobotState
 from . import conversions as conv
 
 __all__ = ["RobotStateBridge", "NoStateError"]
@@ -211,7 +212,7 @@ class RobotStateBridge:
             twist = np.zeros(6)
             try:
                 T0, _ = self.state.odometry_at(stamp - 0.05)
-                d = inverse(T0) @ T
+                d = rigid_inverse(T0) @ T
                 twist[:3] = d[:3, 3] / 0.05
                 twist[5] = np.arctan2(d[1, 0], d[0, 0]) / 0.05
             except NoStateError:

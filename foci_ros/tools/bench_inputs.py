@@ -64,7 +64,7 @@ def _tile_gaussians(i: int, j: int, seed: int) -> tuple[np.ndarray, ...]:
 
     A pure function of (i, j, seed), so a tile looks the same in every field that contains it.
     """
-    from ..splat import rotmat_to_quat
+    from ..geometry import rotmat_to_quat
     rng = np.random.default_rng([seed, i + 100_000, j + 100_000])
     s = _SPACING
     x0, y0 = i * _TILE, j * _TILE - _TILE / 2

@@ -52,7 +52,8 @@ import numpy as np
 
 from .. import scenes
 from ..config import LocalizationConfig
-from ..localization import MapLocalizer, xyzyaw_to_matrix
+from ..geometry import xyzyaw_to_matrix
+from ..localization import MapLocalizer
 from .bench_machine import cpu_model
 from .lidar_sim import LidarSimulator
 

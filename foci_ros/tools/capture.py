@@ -319,7 +319,8 @@ def apply_transform(scene, transform: np.ndarray, scale: float):
     Returns:
         a new GaussianScene (map frame).
     """
-    from ..splat import GaussianScene, quat_multiply, rotmat_to_quat
+    from ..geometry import quat_multiply, rotmat_to_quat
+    from ..splat import GaussianScene
 
     rot = np.asarray(transform, dtype=np.float64)[:3, :3]
     t = np.asarray(transform, dtype=np.float64)[:3, 3]

@@ -55,7 +55,8 @@ from scipy import ndimage
 from ..check import ClearanceChecker, densify
 from ..config import FociConfig, load_config, default_config_path
 from ..guess import GuessError, build_occupancy, path_yaw, plan_path
-from ..planner import Planner, wrap_angle
+from ..geometry import wrap_angle
+from ..planner import Planner
 from ..robot import bounding_gaussian
 from .eval_report import (_fmt, failures, markdown_paired, markdown_table, method_order, paired, summarize,
                           write_plots)
