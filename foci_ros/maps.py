@@ -12,7 +12,8 @@ import numpy as np
 
 from . import scenes
 from .geometry import rotmat_to_quat
-from .splat import GaussianScene, SplatError, load_ply, read_ply_header
+from .ply import load_ply, read_ply_header
+from .splat import GaussianScene, SplatError
 
 __all__ = ["load_configured", "load_point_map", "knn_gaussians", "is_point_map", "POINT_EXTENSIONS"]
 
@@ -113,7 +114,7 @@ def load_point_map(path: str | os.PathLike[str], scene_config) -> GaussianScene:
         SplatError: unreadable file, too many points, or nothing left.
     """
     from .scans import load_scan
-    from .splat import _check_transform
+    from .ply import _check_transform
 
     sc = scene_config
     try:

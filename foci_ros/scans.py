@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .splat import SplatError, read_ply_header, read_vertex_columns
+from .ply import read_ply_header, read_vertex_columns
+from .splat import SplatError
 
 __all__ = ["load_scan", "BIN_LAYOUTS"]
 

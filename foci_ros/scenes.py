@@ -31,7 +31,8 @@ from typing import Iterable
 
 import numpy as np
 
-from .splat import GaussianScene, flat_surface_rotation, save_ply
+from .ply import save_ply
+from .splat import GaussianScene, flat_surface_rotation
 
 __all__ = [
     "BuiltinScene",

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from foci_ros.tools.cli import main
-from foci_ros.splat import load_ply
+from foci_ros.ply import load_ply
 
 ROOT = Path(__file__).resolve().parent.parent
 REQUIRED = ("scene n_gaussians robot_gaussians device initial_guess_time_s solve_time_s total_time_s "

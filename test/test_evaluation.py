@@ -121,7 +121,7 @@ def test_yaw_rate_at_nominal_speed_and_budget_parsing():
 @pytest.fixture(scope="module")
 def prepared_corridor(tmp_path_factory, builtin_scene):
     from foci_ros.artifacts import add_artifacts
-    from foci_ros.splat import save_ply
+    from foci_ros.ply import save_ply
     from foci_ros.tools.prepare import prepare
 
     d = tmp_path_factory.mktemp("evs")

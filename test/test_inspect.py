@@ -10,7 +10,8 @@ import pytest
 from foci_ros.check import ClearanceChecker
 from foci_ros.config import FociConfig
 from foci_ros.robot import anymal
-from foci_ros.splat import GaussianScene, save_ply
+from foci_ros.ply import save_ply
+from foci_ros.splat import GaussianScene
 from foci_ros.tools import inspect as ins
 from foci_ros.tools.capture import apply_transform
 

@@ -85,7 +85,7 @@ def test_knn_zero_keeps_the_isotropic_point_ply(tmp_path):
 
 
 def test_splat_ply_is_not_a_point_map(tmp_path, builtin_scene):
-    from foci_ros.splat import save_ply
+    from foci_ros.ply import save_ply
     p = tmp_path / "s.ply"
     save_ply(builtin_scene("corridor").scene.subset(np.arange(100)), p)
     assert not is_point_map(p)

@@ -10,7 +10,8 @@ import pytest
 from foci_ros.artifacts import add_artifacts
 from foci_ros.config import load_config
 from foci_ros.maps import load_configured
-from foci_ros.splat import GaussianScene, load_ply, save_ply
+from foci_ros.ply import load_ply, save_ply
+from foci_ros.splat import GaussianScene
 from foci_ros.tools import prepare as prep
 from foci_ros.tools.capture import CaptureError
 

@@ -22,7 +22,7 @@ from foci_ros.scenes import (
     build,
     extra_queries,
 )
-from foci_ros.splat import load_ply
+from foci_ros.ply import load_ply
 
 MIN_OPACITY = 0.1  # the planner's default floater filter
 ROBOT_HALF = (0.5, 0.25)  # ANYmal body box half length / half width, metres
@@ -376,7 +376,7 @@ def test_big_flat_artifacts_below_the_ground_reach_the_body() -> None:
 
 def test_scene_cli_artifacts(tmp_path: Path) -> None:
     from foci_ros.artifacts import add_artifacts
-    from foci_ros.splat import load_ply
+    from foci_ros.ply import load_ply
     from foci_ros.tools.commands import scene_main
 
     out = tmp_path / "c.ply"

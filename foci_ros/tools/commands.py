@@ -76,7 +76,7 @@ def cmd_scene(args: argparse.Namespace) -> int:
     if args.name not in scenes.NAMES:
         raise ValueError(f"unknown scene '{args.name}' (built-in: {', '.join(scenes.NAMES)})")
     built = scenes.build(args.name, seed=args.seed)
-    from ..splat import save_ply
+    from ..ply import save_ply
     if args.artifacts:
         from ..artifacts import add_artifacts
         art = add_artifacts(built, seed=args.seed)

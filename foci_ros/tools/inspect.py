@@ -174,7 +174,7 @@ def inspect(path: str, cfg, *, up: str = "auto", scale: float | None = None,
         (report, usable): the JSON-ready report and whether a ground plane was found.
     """
     from ..maps import is_point_map, load_point_map
-    from ..splat import load_ply
+    from ..ply import load_ply
 
     if is_point_map(path):  # a point map: kNN Gaussians (scene.knn, scene.point_layout), file frame
         file_cfg = cfg.updated({"scene.scale": 1.0, "scene.transform": np.eye(4).reshape(-1).tolist()})

@@ -77,7 +77,7 @@ def prepare(src: str, dst: str, *, up: str = "auto", level: bool = False, scale:
         CaptureError: not a usable map (nothing is written).
         ValueError / SplatError: bad arguments or file.
     """
-    from ..splat import load_ply, save_ply
+    from ..ply import load_ply, save_ply
 
     if up != "auto" and up not in AXES:
         raise ValueError(f"--up must be auto or one of {', '.join(AXES)}, got {up!r}")
