@@ -24,6 +24,13 @@ os.environ.setdefault('ROS_PYTHON_CHECK_FIELDS', '1')
 import pytest  # noqa: E402
 
 
+def wire_round_trip(msg):
+    """Serialise and deserialise a message: proves every field holds a publishable value."""
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    return deserialize_message(serialize_message(msg), type(msg))
+
+
 def ros_domain_id() -> int:
     """The private DDS domain of this test run (ROS_DOMAIN_ID, default 77)."""
     return int(os.environ['ROS_DOMAIN_ID'])

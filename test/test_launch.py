@@ -105,7 +105,7 @@ def test_rviz_config_shows_map_plan_markers_and_has_the_goal_tool():
 
 
 def test_map_cloud_fields_match_the_rviz_channel():
-    from foci_ros.ros.conversions import make_map_cloud
+    from foci_ros.ros.pointcloud import make_map_cloud
     import numpy as np
     msg = make_map_cloud(np.zeros((3, 3)), np.ones(3), "map", 0.0)
     channel = yaml.safe_load(RVIZ.read_text())["Visualization Manager"]["Displays"][1]["Channel Name"]

@@ -224,7 +224,7 @@ def test_late_subscriber_after_failure_gets_an_empty_path(h):
 def test_map_cloud_is_latched_with_opacity(h):
     import rclpy
     from sensor_msgs.msg import PointCloud2
-    from foci_ros.ros.conversions import decimate_indices
+    from foci_ros.ros.pointcloud import decimate_indices
     late = rclpy.create_node("map_viewer", context=h.ctx)
     got = []
     late.create_subscription(PointCloud2, "map_cloud", got.append, h.latched)

@@ -16,7 +16,8 @@ from sensor_msgs.msg import PointCloud2
 from conftest import NodeHarness
 from foci_ros.geometry import matrix_to_xyzyaw, xyzyaw_to_matrix
 from foci_ros.ros.conversions import (make_odometry, make_pose_with_cov, pose_with_cov_to_array,
-                                      time_to_seconds, transform_to_matrix, xyz_to_pointcloud2)
+                                      time_to_seconds, transform_to_matrix)
+from foci_ros.ros.pointcloud import xyz_to_pointcloud2
 from foci_ros.tools.lidar_sim import LidarSimulator
 from test_node import path_array
 

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from foci_ros.ros import conversions as conv
+from foci_ros.ros import pointcloud as pc
 
 
 def test_stamp_key_pads_nanoseconds():
@@ -39,7 +40,7 @@ def test_empty_path_is_stamped_in_the_frame():
 
 @pytest.mark.parametrize("n,m", [(0, 5), (10, 0), (10, 10), (10, 20), (1000, 7), (24134, 5000)])
 def test_decimate_indices(n, m):
-    idx = conv.decimate_indices(n, m)
+    idx = pc.decimate_indices(n, m)
     want = n if m <= 0 or m >= n else m
     assert len(idx) == want and len(np.unique(idx)) == want
     assert np.all(np.diff(idx) > 0) and (n == 0 or (idx[0] == 0 and idx[-1] < n))
@@ -50,18 +51,18 @@ def test_map_cloud_round_trip_and_errors():
     means = rng.normal(size=(50, 3))
     means[7] = np.nan  # dropped
     op = rng.uniform(size=50)
-    msg = conv.make_map_cloud(means, op, "map", 1.0, max_points=20)
+    msg = pc.make_map_cloud(means, op, "map", 1.0, max_points=20)
     assert msg.width == 20 and msg.height == 1 and msg.row_step == 16 * 20 and msg.is_dense
     keep = np.isfinite(means).all(axis=1)
-    idx = conv.decimate_indices(int(keep.sum()), 20)
-    xyz = conv.pointcloud2_to_xyz(msg)  # the node's own reader decodes it
+    idx = pc.decimate_indices(int(keep.sum()), 20)
+    xyz = pc.pointcloud2_to_xyz(msg)  # the node's own reader decodes it
     np.testing.assert_allclose(xyz, means[keep][idx], atol=1e-6)
     data = np.frombuffer(bytes(msg.data), dtype="<f4").reshape(-1, 4)
     np.testing.assert_allclose(data[:, 3], op[keep][idx], atol=1e-7)
     with pytest.raises(conv.ConversionError):
-        conv.make_map_cloud(means[:, :2], op, "map", 0.0)
+        pc.make_map_cloud(means[:, :2], op, "map", 0.0)
     with pytest.raises(conv.ConversionError):
-        conv.make_map_cloud(means, op[:3], "map", 0.0)
+        pc.make_map_cloud(means, op[:3], "map", 0.0)
 
 
 def test_seconds_to_duration():

@@ -64,7 +64,9 @@ from visualization_msgs.msg import MarkerArray
 
 from ..config import ConfigError, FociConfig, parameter_specs
 from . import conversions as conv
+from .diagnostics import make_diagnostic_array
 from .markers import plan_markers
+from .pointcloud import make_map_cloud
 from .parameters import declare_all
 from .goal_queue import GoalQueue, GoalRequest, Outcome
 
@@ -302,8 +304,8 @@ class PlannerNode(LifecycleNode):
         if n <= 0 or planner is None or not self._active:
             return
         scene = planner.scene
-        msg = conv.make_map_cloud(scene.means, scene.opacities, self.config.node.global_frame,
-                                  self.get_clock().now().to_msg(), max_points=n)
+        msg = make_map_cloud(scene.means, scene.opacities, self.config.node.global_frame,
+                             self.get_clock().now().to_msg(), max_points=n)
         self._publish(self.map_pub, msg)
 
     def _on_set_parameters(self, params) -> SetParametersResult:
@@ -599,7 +601,7 @@ class PlannerNode(LifecycleNode):
               **(self.robot_state.diagnostics() if self.robot_state is not None else {}), **(extra or {})}
         if self._configure_error:
             kv["configure_error"] = self._configure_error
-        self._publish(self.diag_pub, conv.make_diagnostic_array(
+        self._publish(self.diag_pub, make_diagnostic_array(
             "foci_ros: planner", level, self._last_result_msg, kv, self.get_clock().now().to_msg()))
 
     def destroy_node(self) -> None:

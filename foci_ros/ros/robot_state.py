@@ -40,6 +40,7 @@ from ..config import FociConfig
 from ..geometry import matrix_to_xyzyaw, rigid_inverse, xyzyaw_to_matrix
 from ..state import NoStateError, RobotState
 from . import conversions as conv
+from .pointcloud import pointcloud2_to_xyz
 
 __all__ = ["RobotStateBridge", "NoStateError"]
 
@@ -239,7 +240,7 @@ class RobotStateBridge:
         """(N, 3) points in ``localization.lidar_frame``; ValueError with the reason otherwise."""
         want = self.config.localization.lidar_frame
         frame = msg.header.frame_id
-        pts = conv.pointcloud2_to_xyz(msg)
+        pts = pointcloud2_to_xyz(msg)
         if frame == want:
             return pts
         if not frame:

@@ -165,7 +165,7 @@ def _pc2_time(points: np.ndarray, repeats: int = 5) -> float | None:
     """Median seconds of the node's PointCloud2 -> (N, 3) conversion of one scan (None without
     the ROS message packages)."""
     try:
-        from ..ros.conversions import pointcloud2_to_xyz, xyz_to_pointcloud2
+        from ..ros.pointcloud import pointcloud2_to_xyz, xyz_to_pointcloud2
     except ImportError:
         return None
     msg = xyz_to_pointcloud2(points.astype(np.float32), "velodyne", 0.0)
