@@ -3,7 +3,7 @@
 #   make setup   Debian libs for open3d, .venv from requirements.txt, colcon build into install/
 #   make test    pytest on test/ (ROS on localhost only, private domain)
 #   make test-fast  the same without the tests marked slow (each >= ~0.6 s: node runs, subprocesses, bench, eval, soak, colcon)
-#   make demo    python -m foci_ros.ros.demo (installed planner + config/planner.yaml + an action goal)
+#   make demo    python -m foci_ros.tools.demo (installed planner + config/planner.yaml + an action goal)
 #   make interfaces  test-only nav2_msgs (ComputePathToPose) into test_ws/ (never into install/)
 #   make bench   foci bench (the installed CLI); pass options with BENCH_ARGS="..."
 #   make clean   remove build/, install/, log/ and caches (keeps .venv; `make distclean` too)
@@ -92,7 +92,7 @@ test-fast: setup $(IFACE_STAMP)
 	$(PY) -m pytest -q -m "not slow" test/
 
 demo: setup $(IFACE_STAMP)
-	$(ROS_ENV) source $(IFACE_WS)/install/setup.bash; $(PY) -m foci_ros.ros.demo
+	$(ROS_ENV) source $(IFACE_WS)/install/setup.bash; $(PY) -m foci_ros.tools.demo
 
 bench: setup
 	$(ROS_ENV) install/lib/foci_ros/foci bench $(BENCH_ARGS)

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from conftest import ros_domain_id
-from foci_ros.ros.demo import PlanClient, path_to_array, start_planner, stop_planner
+from foci_ros.ros.client import PlanClient, start_planner, stop_planner
+from foci_ros.ros.conversions import path_to_array
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGE_FILES = ["package.xml", "setup.py", "setup.cfg", "resource", "foci_ros", "config"]

@@ -168,7 +168,7 @@ def _end(proc: subprocess.Popen, log: Path, timeout: float = 30.0) -> int:
                                  "lifecycle shutdown"])
 def test_process_stops_on_request_with_sim_time_and_no_clock(tmp_path, how):
     """Exit 0 and no traceback; during a solve the goal is answered canceled by shutdown."""
-    from foci_ros.ros.demo import PlanClient
+    from foci_ros.ros.client import PlanClient
     from lifecycle_msgs.msg import Transition as T
     ns = "/stop_" + how.replace(" ", "_").lower()
     proc, log = _start(tmp_path, ns, SLOW if "solving" in how else None)

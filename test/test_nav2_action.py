@@ -338,7 +338,7 @@ def test_namespaced_node_reads_the_shipped_yaml(tmp_path):
 def client_answers(client):
     """The per-goal /diagnostics answers a PlanClient's node has collected."""
     time.sleep(0.3)
-    return list(client.answers)
+    return list(client.answers.values())
 
 
 @pytest.mark.slow
@@ -346,7 +346,7 @@ def client_answers(client):
 def test_ctrl_c_during_a_solve_is_clean(tmp_path, sig):
     """SIGINT / SIGTERM while a goal is being planned: exit 0, no traceback, the goal canceled by
     shutdown (and answered so on /diagnostics before the node goes)."""
-    from foci_ros.ros.demo import PlanClient
+    from foci_ros.ros.client import PlanClient
     log = tmp_path / "planner.log"
     env = dict(os.environ, PYTHONPATH=f"{ROOT}:{os.environ.get('PYTHONPATH', '')}")
     args = [sys.executable, "-m", "foci_ros.ros.planner_node", "--ros-args", "-r", "__ns:=/ctrl_c",
@@ -355,10 +355,6 @@ def test_ctrl_c_during_a_solve_is_clean(tmp_path, sig):
     with open(log, "w") as out:
         proc = subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
     client = PlanClient(ros_domain_id(), namespace="/ctrl_c")  # not the module's in-process planner
-    from diagnostic_msgs.msg import DiagnosticArray
-    client.answers = []
-    client.node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: client.answers.extend(
-        {v.key: v.value for v in s.values} for s in m.status), 50)
     try:
         assert client.wait_for_planner(90.0), log.read_text()
         client.send_goal(np.array([1.5, 0.0, 0.55, math.pi / 2]))

@@ -16,7 +16,6 @@ import argparse
 import json
 import os
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -39,15 +38,14 @@ def run_soak(n_goals: int, scene: str = "pillars", seed: int = 0, start_node: bo
              preempt_prob: float = 0.3, answer_timeout: float = 60.0, log_dir: Path | None = None) -> dict:
     """Send ``n_goals`` goals and return the report dict (see the module doc for the checks)."""
     import psutil
-    from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.qos import QoSProfile
 
     from ..check import densify
     from ..config import default_config_path, load_config
     from ..maps import load_configured
-    from ..ros.demo import (PlanClient, installed_executable, installed_setup_script, path_to_array,
-                       require_localhost_env, start_planner, stop_planner)
     from ..planner import Planner
+    from ..ros.client import (PlanClient, installed_executable, installed_setup_script, require_localhost_env,
+                              start_planner, stop_planner)
+    from ..ros.conversions import path_to_array
 
     require_localhost_env()
     rng = np.random.default_rng(seed)
@@ -62,18 +60,7 @@ def run_soak(n_goals: int, scene: str = "pillars", seed: int = 0, start_node: bo
                              ["-p", f"scene.splat_path:={scene}", "-p", "localization.enabled:=false"],
                              log_path=log, setup_script=installed_setup_script())
     client = PlanClient()
-    answers: dict[str, dict] = {}
-    cv = threading.Condition()
-
-    def on_diag(msg: DiagnosticArray) -> None:
-        for st in msg.status:
-            kv = {v.key: v.value for v in st.values}
-            if "goal_stamp" in kv:
-                with cv:
-                    answers[kv["goal_stamp"]] = kv
-                    cv.notify_all()
-
-    client.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, QoSProfile(depth=100))
+    answers = client.answers  # goal stamp -> the planner's /diagnostics answer
     report: dict = {"goals": n_goals, "scene": scene}
     try:
         if not client.wait_for_planner(120.0):
@@ -83,20 +70,15 @@ def run_soak(n_goals: int, scene: str = "pillars", seed: int = 0, start_node: bo
         rss = []
         t0 = time.time()
         for i, goal in enumerate(goals):
-            stamp_msg = client.node.get_clock().now().to_msg()
-            key = f"{stamp_msg.sec}.{stamp_msg.nanosec:09d}"
-            from ..ros.conversions import make_pose_stamped
-            client.goal_pub.publish(make_pose_stamped(*[float(v) for v in goal], "map", stamp_msg))
+            key = client.send_goal(goal, "map")
             sent.append((key, goal))
             if rng.random() < preempt_prob and i + 1 < n_goals:
                 time.sleep(float(rng.uniform(0.0, 0.3)))  # preempt: the next goal comes mid-solve
             else:
-                with cv:
-                    cv.wait_for(lambda: key in answers, answer_timeout)
+                client.wait_answers([key], answer_timeout)
             if proc is not None and (i == min(9, n_goals - 1) or (i + 1) % 50 == 0 or i == n_goals - 1):
                 rss.append((i + 1, psutil.Process(proc.pid).memory_info().rss / 2**20))
-        with cv:
-            cv.wait_for(lambda: all(k in answers for k, _ in sent), answer_timeout)
+        client.wait_answers([k for k, _ in sent], answer_timeout)
         time.sleep(1.0)
         wall = time.time() - t0
         unanswered = [k for k, _ in sent if k not in answers]

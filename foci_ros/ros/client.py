@@ -1,32 +1,34 @@
-"""``make demo``: run the installed planner exactly as ``ros2 run`` does, and ask it for a path.
+"""A client of the planner node: start the installed executable, send goals, collect answers.
 
-1. starts ``<prefix>/lib/foci_ros/planner --ros-args --params-file config/planner.yaml`` as a
-   subprocess (the default scene: the corridor);
-2. from a second node (this process) sends the scene's default goal as Nav2's bt_navigator
-   would: a ``compute_path_to_pose`` action goal (nav2_msgs/action/ComputePathToPose), and prints
-   the result code; where nav2_msgs does not import it publishes the goal on ``goal_pose``
-   instead, as RViz would (and says so);
-3. waits for the result and ``plan`` (and ``plan_markers``), prints a one-screen summary, writes
-   a top-down plot;
-4. stops the planner with SIGINT and checks it exits with code 0.
+Used by the demo and the soak test (:mod:`foci_ros.tools.demo`, :mod:`foci_ros.tools.soak`) and
+by the tests, so that none of them touches rclpy or a message type itself:
 
-The process must run with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a private
-``ROS_DOMAIN_ID`` (the Makefile sets both); it refuses to start otherwise.
+* :func:`start_planner` / :func:`stop_planner` run ``<prefix>/lib/foci_ros/planner`` as a
+  subprocess, exactly as ``ros2 run`` does, and stop it with SIGINT;
+* :class:`PlanClient` is a small rclpy node in its own context that sends goals (``goal_pose``
+  topic or the ``compute_path_to_pose`` action) and collects what the planner publishes: the
+  ``plan`` paths, the ``plan_markers`` and its per-goal ``/diagnostics`` answers.
+
+Every process using this must run with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a private
+``ROS_DOMAIN_ID`` (:func:`require_localhost_env` refuses otherwise).
 """
 from __future__ import annotations
 
-import argparse
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
+from typing import Iterable
 
 import numpy as np
 
+__all__ = ["require_localhost_env", "installed_executable", "installed_config", "installed_setup_script",
+           "start_planner", "stop_planner", "PlanClient", "goal_status_name"]
 
+
+# ----------------------------------------------------------------------------- the node process
 def require_localhost_env() -> None:
     """Refuse to touch DDS unless discovery is confined to this machine."""
     if os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "LOCALHOST" or "ROS_DOMAIN_ID" not in os.environ:
@@ -38,6 +40,12 @@ def installed_executable(name: str = "planner") -> Path:
     """``<prefix>/lib/foci_ros/<name>`` of the sourced colcon install (what ``ros2 run`` runs)."""
     from ament_index_python.packages import get_package_prefix
     return Path(get_package_prefix("foci_ros")) / "lib" / "foci_ros" / name
+
+
+def installed_config(name: str = "planner.yaml") -> Path:
+    """``<prefix>/share/foci_ros/config/<name>`` of the sourced colcon install."""
+    from ament_index_python.packages import get_package_share_directory
+    return Path(get_package_share_directory("foci_ros")) / "config" / name
 
 
 def installed_setup_script() -> Path | None:
@@ -79,12 +87,30 @@ def stop_planner(proc: subprocess.Popen, timeout: float = 20.0) -> int:
     return proc.returncode
 
 
+def goal_status_name(status: int | None) -> str:
+    """``action_msgs/GoalStatus`` code -> ``SUCCEEDED`` / ``ABORTED`` / ``CANCELED`` (else the number)."""
+    from action_msgs.msg import GoalStatus
+    names = {GoalStatus.STATUS_SUCCEEDED: "SUCCEEDED", GoalStatus.STATUS_ABORTED: "ABORTED",
+             GoalStatus.STATUS_CANCELED: "CANCELED"}
+    return names.get(status, str(status))
+
+
+# ----------------------------------------------------------------------------- the client node
 class PlanClient:
-    """A tiny rclpy node that sends goals and collects ``plan`` / ``plan_markers`` messages."""
+    """A tiny rclpy node that sends goals and collects ``plan``, ``plan_markers`` and answers.
+
+    Attributes:
+        node: the rclpy node (its own context, spun on a daemon thread).
+        paths: every ``nav_msgs/Path`` received on ``plan``, in order.
+        markers: every ``MarkerArray`` received on ``plan_markers``.
+        answers: the planner's per-goal ``/diagnostics`` answers, ``goal_stamp`` -> its key/values
+            (``goal_code``, ``goal_message``, ...), the latest per stamp.
+    """
 
     def __init__(self, domain_id: int | None = None, namespace: str = "") -> None:
         """A client node on ``domain_id`` (default ROS_DOMAIN_ID) in ``namespace`` (the planner's)."""
         import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped
         from nav_msgs.msg import Path as PathMsg
         from rclpy.executors import SingleThreadedExecutor
@@ -99,9 +125,12 @@ class PlanClient:
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.paths: list = []
         self.markers: list = []
+        self.answers: dict[str, dict[str, str]] = {}
         self._cv = threading.Condition()
         self.node.create_subscription(PathMsg, "plan", self._on_path, latched)
         self.node.create_subscription(MarkerArray, "plan_markers", self._on_markers, latched)
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics,
+                                      QoSProfile(depth=100))
         self.goal_pub = self.node.create_publisher(
             PoseStamped, "goal_pose", QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))
         self.executor = SingleThreadedExecutor(context=self.ctx)
@@ -159,6 +188,14 @@ class PlanClient:
     def _on_markers(self, msg) -> None:
         self.markers.append(msg)
 
+    def _on_diagnostics(self, msg) -> None:
+        for st in msg.status:
+            kv = {v.key: v.value for v in st.values}
+            if "goal_stamp" in kv:
+                with self._cv:
+                    self.answers[kv["goal_stamp"]] = kv
+                    self._cv.notify_all()
+
     def wait_for_planner(self, timeout: float, action: bool = False) -> bool:
         """Wait until the planner subscribes to ``goal_pose`` (it is up and matched); with
         ``action`` also until its ``compute_path_to_pose`` server is discovered."""
@@ -172,11 +209,17 @@ class PlanClient:
             return client is not None and client.wait_for_server(timeout_sec=max(0.1, deadline - time.time()))
         return True
 
-    def send_goal(self, goal: np.ndarray, frame: str = "map") -> None:
-        """Publish a goal [x, y, z, yaw] (map frame)."""
-        from .conversions import make_pose_stamped
+    def send_goal(self, goal: np.ndarray, frame: str = "map") -> str:
+        """Publish a goal [x, y, z, yaw] (metres, rad, ``frame``) on ``goal_pose``, stamped now.
+
+        Returns its stamp as the planner's answers key it (``"sec.nanosec"``, see
+        :meth:`wait_answers`).
+        """
+        from .conversions import make_pose_stamped, stamp_key
+        stamp = self.node.get_clock().now().to_msg()
         self.goal_pub.publish(make_pose_stamped(float(goal[0]), float(goal[1]), float(goal[2]),
-                                                float(goal[3]), frame, self.node.get_clock().now().to_msg()))
+                                                float(goal[3]), frame, stamp))
+        return stamp_key(stamp)
 
     def wait_path(self, n: int = 1, timeout: float = 120.0):
         """The n-th received Path, or None after ``timeout`` seconds."""
@@ -184,129 +227,14 @@ class PlanClient:
             self._cv.wait_for(lambda: len(self.paths) >= n, timeout)
             return self.paths[n - 1] if len(self.paths) >= n else None
 
+    def wait_answers(self, keys: Iterable[str], timeout: float) -> bool:
+        """Wait until the planner has answered every goal stamp in ``keys``; False on timeout."""
+        keys = list(keys)
+        with self._cv:
+            return self._cv.wait_for(lambda: all(k in self.answers for k in keys), timeout)
+
     def close(self) -> None:
         self.executor.shutdown()
         self._thread.join(timeout=5)
         self.node.destroy_node()
         self.ctx.try_shutdown()
-
-
-def path_to_array(msg) -> np.ndarray:
-    """(P, 5) [t, x, y, z, yaw] from a nav_msgs/Path (t from the pose stamps)."""
-    from .conversions import quaternion_to_yaw
-    rows = []
-    t0 = None
-    for p in msg.poses:
-        t = p.header.stamp.sec + 1e-9 * p.header.stamp.nanosec
-        t0 = t if t0 is None else t0
-        o = p.pose.orientation
-        rows.append([t - t0, p.pose.position.x, p.pose.position.y, p.pose.position.z,
-                     quaternion_to_yaw(o.x, o.y, o.z, o.w)])
-    return np.array(rows)
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--params", default=None, help="params file (default: the installed config/planner.yaml)")
-    ap.add_argument("--plot", default="out/demo.png")
-    ap.add_argument("--timeout", type=float, default=120.0)
-    args = ap.parse_args(argv)
-    require_localhost_env()
-    from ament_index_python.packages import get_package_share_directory
-
-    from ..check import ClearanceChecker, densify
-    from ..maps import load_configured
-    from ..config import load_config
-    from ..tools.plot import plot_plan
-    from ..robot import load_robot
-
-    params = Path(args.params or Path(get_package_share_directory("foci_ros")) / "config" / "planner.yaml")
-    exe = installed_executable()
-    cfg = load_config(params)
-    scene, built = load_configured(cfg.scene)
-    goal = built.goal if built is not None else None
-    if goal is None:
-        print("demo: the configured scene is a PLY without a default goal; use a built-in scene")
-        return 2
-    log = Path(os.environ.get("ROS_LOG_DIR", "/tmp")) / "planner_demo.log"
-    print(f"demo: starting {exe} --ros-args --params-file {params}  (log: {log})")
-    t0 = time.time()
-    proc = start_planner(exe, params, log_path=log, setup_script=installed_setup_script())
-    client = PlanClient()
-    use_action = client.action_client() is not None
-    code = 1
-    try:
-        if not client.wait_for_planner(60.0, action=use_action):
-            print("demo: the planner did not come up within 60 s; see the log")
-            return 1
-        t_goal = time.time()
-        if use_action:
-            from .nav2_action import ACTION_NAME
-            print(f"demo: planner up after {time.time() - t0:.1f} s; sending goal {np.round(goal, 3).tolist()} "
-                  f"as a {ACTION_NAME} action goal (nav2_msgs/action/ComputePathToPose)")
-            status, result = client.compute_path(goal, args.timeout)
-            if result is None:
-                print(f"demo: no action result within {args.timeout} s; see {log}")
-                return 1
-            from ..planner import RESULT_CODES
-            from action_msgs.msg import GoalStatus
-            names = {v: k for k, v in RESULT_CODES.items()}
-            states = {GoalStatus.STATUS_SUCCEEDED: "SUCCEEDED", GoalStatus.STATUS_ABORTED: "ABORTED",
-                      GoalStatus.STATUS_CANCELED: "CANCELED"}
-            print(f"demo: action result: error_code {result.error_code} "
-                  f"({names.get(result.error_code, '?')}), status {states.get(status, status)}, planning_time "
-                  f"{result.planning_time.sec + 1e-9 * result.planning_time.nanosec:.2f} s: {result.error_msg}")
-            if result.error_code != 0 or not result.path.poses:
-                return 1
-            msg = result.path
-        else:
-            print(f"demo: nav2_msgs not importable, so no compute_path_to_pose action here; sending goal "
-                  f"{np.round(goal, 3).tolist()} on goal_pose")
-            client.send_goal(goal)
-            msg = client.wait_path(1, args.timeout)
-            if msg is None:
-                print(f"demo: no path within {args.timeout} s; see {log}")
-                return 1
-        latency = time.time() - t_goal
-        client.wait_path(1, 5.0)  # the same path on the latched plan topic (and plan_markers)
-        poses = path_to_array(msg)
-        time.sleep(0.3)
-        guess = None
-        for arr in client.markers[-1:]:
-            for m in arr.markers:
-                if m.ns == "astar_guess":
-                    guess = np.array([[p.x, p.y, p.z] for p in m.points])
-        robot = load_robot(cfg.robot.model_file)
-        keep = scene.opacities >= cfg.scene.min_opacity
-        rep = ClearanceChecker(scene.subset(keep), robot).check(densify(poses[:, 1:5], 0.02))
-        yaw = np.unwrap(poses[:, 4])
-        speed = np.linalg.norm(np.diff(poses[:, 1:3], axis=0), axis=1) / np.maximum(np.diff(poses[:, 0]), 1e-9)
-        Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
-        plot_plan(args.plot, scene.subset(keep), robot, poses, guess, height=cfg.robot.planning_height,
-                  title=f"foci_ros demo: {cfg.scene.splat_path}, goal -> Path in {latency:.2f} s")
-        print("-" * 72)
-        print(f" scene           {cfg.scene.splat_path}: {len(scene)} Gaussians (min opacity {cfg.scene.min_opacity})")
-        print(f" path            {len(msg.poses)} poses in frame '{msg.header.frame_id}', "
-              f"{poses[-1, 0]:.2f} s long, {float(np.sum(np.linalg.norm(np.diff(poses[:, 1:4], axis=0), axis=1))):.2f} m")
-        print(f" start -> end    {np.round(poses[0, 1:5], 3).tolist()} -> {np.round(poses[-1, 1:5], 3).tolist()}")
-        print(f" goal error      {np.linalg.norm(poses[-1, 1:3] - goal[:2]):.3f} m")
-        print(f" yaw             from {np.degrees(yaw[0]):.0f} to {np.degrees(yaw[-1]):.0f} deg, range "
-              f"{np.degrees(np.ptp(yaw)):.0f} deg (turns to pass the doorway)")
-        print(f" max speed       {speed.max():.2f} m/s")
-        print(f" clearance       {rep.min_clearance_m:.3f} m (independent box vs 2-sigma check): "
-              f"{'collision-free' if rep.collision_free else 'COLLISION'}")
-        print(f" goal -> path    {latency:.2f} s (planner start-up {t_goal - t0:.1f} s)")
-        print(f" plot            {args.plot}")
-        print("-" * 72)
-        code = 0 if rep.collision_free else 1
-    finally:
-        client.close()
-        rc = stop_planner(proc)
-        print(f"demo: planner stopped with SIGINT, exit code {rc}")
-        if rc != 0:
-            code = 1
-    return code
-
-
-if __name__ == "__main__":
-    sys.exit(main())
