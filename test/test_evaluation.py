@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from foci_ros.tools import evaluation as ev
-from foci_ros import scenes
+from foci_ros.tools.eval_common import GOAL_TOLERANCE_M, setup_scene
+from foci_ros.tools.eval_methods import yaw_rate_at_speed
+from foci_ros.tools.eval_queries import MIN_QUERY_DISTANCE_M, POSE_MARGIN_M, sample_queries
 from foci_ros.check import ClearanceChecker, densify
 from foci_ros.config import FociConfig
 from foci_ros.robot import anymal
@@ -76,7 +78,7 @@ def test_successes_pass_an_independent_recheck(quick_run, builtin_scene):
         poses = np.asarray(r["poses"], dtype=np.float64)
         assert poses.ndim == 2 and poses.shape[1] == 4 and len(poses) >= 2
         np.testing.assert_allclose(poses[0, :2], r["start"][:2], atol=1e-3)
-        assert np.hypot(*(poses[-1, :2] - np.asarray(r["goal"][:2]))) <= ev.GOAL_TOLERANCE_M
+        assert np.hypot(*(poses[-1, :2] - np.asarray(r["goal"][:2]))) <= GOAL_TOLERANCE_M
         assert np.allclose(poses[:, 2], cfg.robot.planning_height)
         rep = checkers[r["scene"]].check(densify(poses, 0.05, math.radians(3)))
         assert rep.collision_free, (r["scene"], r["query"], r["method"], rep.min_clearance_m)
@@ -87,19 +89,19 @@ def test_successes_pass_an_independent_recheck(quick_run, builtin_scene):
 
 def test_queries_are_free_far_apart_and_through_the_door(builtin_scene):
     cfg = FociConfig()
-    setup = ev.setup_scene("corridor", builtin_scene("corridor").scene, cfg)
-    qs = ev.sample_queries(setup, 4, seed=3)
+    setup = setup_scene("corridor", builtin_scene("corridor").scene, cfg)
+    qs = sample_queries(setup, 4, seed=3)
     assert len(qs) == 4
-    again = ev.sample_queries(setup, 4, seed=3)
+    again = sample_queries(setup, 4, seed=3)
     for a, b in zip(qs, again):
         np.testing.assert_array_equal(a.start, b.start)
         np.testing.assert_array_equal(a.goal, b.goal)
     for q in qs:
-        assert np.hypot(*(q.goal[:2] - q.start[:2])) >= ev.MIN_QUERY_DISTANCE_M
+        assert np.hypot(*(q.goal[:2] - q.start[:2])) >= MIN_QUERY_DISTANCE_M
         assert q.start[0] * q.goal[0] < 0  # opposite sides of the cross wall at x = 0
         for p in (q.start, q.goal):
             assert p[2] == cfg.robot.planning_height
-            assert setup.checker.check(p[None]).min_clearance_m >= ev.POSE_MARGIN_M
+            assert setup.checker.check(p[None]).min_clearance_m >= POSE_MARGIN_M
     # the fixed-orientation planner is judged with the same (real) body box
     np.testing.assert_allclose(setup.fixed.checker.box_half, [0.5, 0.25, 0.15])
     assert setup.fixed.robot.n_gaussians == 1
@@ -108,8 +110,8 @@ def test_queries_are_free_far_apart_and_through_the_door(builtin_scene):
 def test_yaw_rate_at_nominal_speed_and_budget_parsing():
     # 1 m straight while turning 0.5 rad at 0.7 m/s -> 0.35 rad/s
     poses = np.array([[0, 0, 0.55, 0.0], [1, 0, 0.55, 0.5], [2, 0, 0.55, 0.5]])
-    assert ev.yaw_rate_at_speed(poses, 0.7) == pytest.approx(0.35)
-    assert ev.yaw_rate_at_speed(np.array([[0, 0, 0.55, 0], [0, 0, 0.55, 1.0]]), 0.7) == math.inf
+    assert yaw_rate_at_speed(poses, 0.7) == pytest.approx(0.35)
+    assert yaw_rate_at_speed(np.array([[0, 0, 0.55, 0], [0, 0, 0.55, 1.0]]), 0.7) == math.inf
     assert ev.parse_budgets(["same", "60"]) == ["same", 60.0]
     assert ev.rrt_method_name("same") == "rrtstar_same"
     assert ev.rrt_method_name(60.0) == "rrtstar_60s"
@@ -148,7 +150,7 @@ def test_scene_mode_samples_far_pairs_and_judges_every_measure(prepared_corridor
     for r in rows:
         assert math.hypot(r["goal"][0] - r["start"][0], r["goal"][1] - r["start"][1]) >= diag / 3
         if r["success"]:
-            assert r["collision_free"] and r["goal_error_m"] <= ev.GOAL_TOLERANCE_M
+            assert r["collision_free"] and r["goal_error_m"] <= GOAL_TOLERANCE_M
     assert len({(r["query"], tuple(r["start"])) for r in rows}) == 2  # same queries for every method
     for r in rows:
         if r["method"].startswith("foci"):

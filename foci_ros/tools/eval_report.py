@@ -9,23 +9,16 @@ from typing import TYPE_CHECKING, Any, Iterable, Sequence
 import numpy as np
 
 from ..check import densify
+from .eval_common import CHECK_SPACING_M, CHECK_SPACING_RAD, method_order
 
 if TYPE_CHECKING:
-    from .evaluation import SceneSetup
+    from .eval_common import SceneSetup
 
 
 # ------------------------------------------------------------------------------------ tables
 def _median(values: Iterable[float]) -> float:
     v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=np.float64)
     return float(np.median(v)) if len(v) else math.nan
-
-
-def method_order(rows: Sequence[dict]) -> list[str]:
-    """Methods in table order: FOCI, fixed orientation, A*, then RRT* by budget."""
-    from .evaluation import METHODS
-    seen = list(dict.fromkeys(r["method"] for r in rows))
-    fixed = [m for m in METHODS if m in seen]
-    return fixed + [m for m in seen if m not in fixed]
 
 
 def summarize(rows: Sequence[dict]) -> list[dict[str, Any]]:
@@ -257,7 +250,6 @@ def write_plots(report_dir: str | Path, rows: Sequence[dict], setups: dict[str, 
     """``eval_<scene>.png`` in ``report_dir``, plus ``eval_<scene>_foci_fail.png`` (FOCI's first
     failure) and ``eval_<scene>_fixed_fail.png`` (a close-up of the worst fixed-orientation
     collision on a query FOCI solved) where there are such queries."""
-    from .evaluation import CHECK_SPACING_M, CHECK_SPACING_RAD
     d = Path(report_dir)
     d.mkdir(parents=True, exist_ok=True)
     written = []

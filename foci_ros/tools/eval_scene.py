@@ -1,7 +1,7 @@
 """``foci eval --scene FILE [--scene FILE ...] [--config YAML] [--queries N] [--measures M ...]``:
 FOCI on the maps users bring (a prepared capture, a point-cloud map), judged like ``foci eval``.
 
-Per scene: N start/goal pairs sampled free (:func:`foci_ros.tools.evaluation.sample_queries`: box
+Per scene: N start/goal pairs sampled free (:func:`foci_ros.tools.eval_queries.sample_queries`: box
 clearance >= 0.15 m in the largest free region) at least a third of the scene's bounding-box
 diagonal apart; each planned by FOCI once per collision measure (``collision.measure``; the
 configured one is the method ``foci``, every other one ``foci_<measure>``) and by the A* guess
@@ -16,7 +16,9 @@ from typing import Callable, Sequence
 
 from ..config import FociConfig, parameter_specs
 from ..planner import Planner
-from .evaluation import SceneSetup, run_astar, run_foci, run_meta, sample_queries
+from .eval_common import SceneSetup, run_meta
+from .eval_methods import run_astar, run_foci
+from .eval_queries import sample_queries
 
 __all__ = ["evaluate_scenes", "measures_available", "offender", "offender_table"]
 
@@ -55,7 +57,7 @@ def offender(setup: SceneSetup, poses) -> dict | None:
     import numpy as np
 
     from ..check import densify
-    from .evaluation import CHECK_SPACING_M, CHECK_SPACING_RAD
+    from .eval_common import CHECK_SPACING_M, CHECK_SPACING_RAD
 
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4)
     if len(poses) == 0:
