@@ -81,11 +81,6 @@ def time_evaluations_stats(overlap, points: np.ndarray, n_calls: int = 20,
     return float(np.median(times)), float(np.min(times))
 
 
-def time_evaluations(overlap, points: np.ndarray, n_calls: int = 20, gradient: bool = True) -> float:
-    """Median wall time (s) of one cost (+ gradient) evaluation (see :func:`time_evaluations_stats`)."""
-    return time_evaluations_stats(overlap, points, n_calls, gradient)[0]
-
-
 def relative_error(culled, brute, points: np.ndarray) -> dict[str, float]:
     """Culled vs brute-force overlap at ``points``: value and gradient relative errors.
 
