@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from foci_ros.tools import bench, bench_inputs, bench_machine, bench_report
+from foci_ros.tools import bench, bench_inputs, bench_machine, bench_profile, bench_report
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -158,7 +158,7 @@ def test_parse_ipopt_timing():
     text = ("Timing Statistics:\n\nOverallAlgorithm....................:      0.194 (sys:      0.000 wall:      0.248)\n"
             " PDSystemSolverTotal.................:      0.051 (sys:      0.001 wall:      0.060)\n"
             " Objective function gradient........:      0.004 (sys:      0.000 wall:      0.004)\n")
-    t = bench.parse_ipopt_timing(text)
+    t = bench_profile.parse_ipopt_timing(text)
     assert t["OverallAlgorithm"] == {"cpu": 0.194, "sys": 0.0, "wall": 0.248}
     assert t["PDSystemSolverTotal"]["wall"] == 0.060
     assert t["Objective function gradient"]["cpu"] == 0.004

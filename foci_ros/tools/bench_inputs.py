@@ -140,6 +140,3 @@ def pillar_field(n_target: int, seed: int = 0) -> FieldScene:
     desc = (f"pillar field {nx} x {ny} tiles of {_TILE:g} m ({nx * _TILE:g} x {ny * _TILE:g} m), "
             f"{len(scene)} Gaussians, surface spacing {_SPACING} m")
     return FieldScene(scene, start, goal, (nx, ny), desc)
-
-
-# ----------------------------------------------------------------------------- planning runs

@@ -111,6 +111,3 @@ class PeakMemory:
         import resource
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         return float(rss) / (2**20 if sys.platform == "darwin" else 1024.0)
-
-
-# ----------------------------------------------------------------------------- small helpers

@@ -160,7 +160,7 @@ def bench_replan(names: Sequence[str], device: str, machine: str, *, config_path
     """Every named built-in scene: full-plan time, then one walk per start mode."""
     from .. import scenes
     from ..planner import Planner
-    from .bench import default_config
+    from .bench_common import default_config
     out = []
     for name in names:
         built = scenes.build(name, seed=0)
@@ -182,7 +182,7 @@ def solver_study(names: Sequence[str], device: str, machine: str, *, config_path
     and the first ``max_replans`` warm replans of the walk (same noise seed)."""
     from .. import scenes
     from ..planner import Planner
-    from .bench import default_config
+    from .bench_common import default_config
     out = []
     for name in names:
         built = scenes.build(name, seed=0)
