@@ -35,7 +35,7 @@ from typing import Sequence
 import numpy as np
 
 from .geometry import (integrate_twist, interpolate_pose, matrix_to_xyzyaw, rigid_inverse,
-                       twist_to_map_velocity, xyzyaw_to_matrix)
+                       twist_to_map_velocity, wrap_angle, xyzyaw_to_matrix)
 
 __all__ = ["NoStateError", "OdometrySample", "RobotState", "START_SOURCES"]
 
@@ -269,9 +269,9 @@ class RobotState:
                     if 0 < dt <= self.max_age:
                         p0 = matrix_to_xyzyaw(prev.pose)
                         vel = (pose - p0) / dt
-                        vel[3] = math.remainder(pose[3] - p0[3], 2 * math.pi) / dt
+                        vel[3] = wrap_angle(pose[3] - p0[3]) / dt
                 pose = pose + vel * age
-                pose[3] = math.remainder(pose[3], 2 * math.pi)
+                pose[3] = wrap_angle(pose[3])
                 return pose, vel, "localization"
             expired = expired or (f"the localization estimate is {now - last.stamp:.1f} s old "
                                   f"(> localization.max_age {self.max_age} s)")
