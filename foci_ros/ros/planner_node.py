@@ -9,24 +9,8 @@ cloud; *deactivate* cancels the running solve and stops serving; *cleanup* relea
 With ``node.autostart`` (default true) the node configures and activates itself at start-up,
 so ``ros2 run`` works without a lifecycle manager.
 
-Interface (Nav2 conventions; frames from parameters):
-
-===========================  ==================================  =====================================
-name                         type                                QoS
-===========================  ==================================  =====================================
-``goal_pose`` (in)           geometry_msgs/PoseStamped           reliable, volatile, depth 5 (RViz)
-``compute_path_to_pose``     nav2_msgs/action/ComputePathToPose  action (where nav2_msgs imports)
-``initialpose`` (in)         geometry_msgs/PoseWithCovStamped    reliable, volatile, depth 5 (RViz)
-``points`` (in)              sensor_msgs/PointCloud2             sensor data (best effort, depth 5)
-``odom`` (in)                nav_msgs/Odometry                   reliable, depth 50 (robot odometry)
-``plan`` (out)               nav_msgs/Path                       reliable, transient local, depth 1
-``plan_markers`` (out)       visualization_msgs/MarkerArray      reliable, transient local, depth 1
-``map_cloud`` (out)          sensor_msgs/PointCloud2             reliable, transient local, depth 1
-``localized_pose``           geometry_msgs/PoseWithCovStamped    reliable, volatile, depth 10
-``odometry``                 nav_msgs/Odometry                   reliable, volatile, depth 10
-``map_to_odom``              geometry_msgs/TransformStamped      reliable, volatile, depth 10 (+ /tf)
-``/diagnostics``             diagnostic_msgs/DiagnosticArray     reliable, volatile, depth 10
-===========================  ==================================  =====================================
+Interface (Nav2 conventions; frames from parameters): the topics, the action, their types and
+QoS are listed once, in the README's "ROS interface" table.
 
 Every goal (topic or action) gets exactly one answer: a /diagnostics message with its stamp,
 sequence number, result code and message, and one log line, as soon as it is decided; rejected
@@ -37,7 +21,8 @@ CANCELED (209) and whose result is never published.
 
 The node only translates messages and parameters; planning is :class:`foci_ros.planner.Planner`,
 localization :class:`foci_ros.localization.MapLocalizer`, message building
-:mod:`foci_ros.ros.conversions` and the action server :mod:`foci_ros.ros.nav2_action`.
+:mod:`foci_ros.ros.conversions`, :mod:`~foci_ros.ros.pointcloud`, :mod:`~foci_ros.ros.markers` and
+:mod:`~foci_ros.ros.diagnostics`, and the action server :mod:`foci_ros.ros.nav2_action`.
 """
 from __future__ import annotations
 

@@ -3,18 +3,11 @@
 Translates messages for :class:`foci_ros.state.RobotState` (the logic: odometry history,
 extrapolation, staleness, composing transforms) and :class:`foci_ros.localization.MapLocalizer`.
 
-=========================  =====================================  ========================================
-topic                      type                                   notes
-=========================  =====================================  ========================================
-``odom`` (in)              nav_msgs/Odometry                      the robot's state estimator: pose of
-                                                                  ``node.base_frame`` in ``node.odom_frame``,
-                                                                  body twist; reliable, depth 50
-``localized_pose`` (out)   geometry_msgs/PoseWithCovStamped       map pose of each accepted scan
-``odometry`` (out)         nav_msgs/Odometry                      same pose, ``map`` -> base, with the
-                                                                  twist (body frame) at the scan time
-``map_to_odom`` (out)      geometry_msgs/TransformStamped         the correction map -> odom (also on
-                                                                  /tf where tf2_ros imports)
-=========================  =====================================  ========================================
+Topics: ``odom`` in (the robot's state estimator: the pose of ``node.base_frame`` in
+``node.odom_frame`` with the body twist); ``localized_pose`` (the map pose of each accepted scan),
+``odometry`` (the same pose with the body twist at the scan time) and ``map_to_odom`` (the
+correction, also on /tf where tf2_ros imports) out; types and QoS in the README's "ROS interface"
+table.
 
 With robot odometry, each scan is localized with the odometry at the scan's stamp as the
 prediction (no KISS-ICP) and ``map -> odom`` is the correction between the localized pose and
