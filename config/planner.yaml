@@ -118,7 +118,7 @@
       mu_strategy: adaptive
       # IPOPT mu_oracle for the adaptive strategy (loqo: cheaper and fewer iterations here than quality-function). {loqo, probing, quality-function}
       mu_oracle: loqo
-      # IPOPT L-BFGS history length (5: a few more iterations than 50 but each cheaper; 15 random queries per built-in scene: median solve 0.22/0.15/0.22 -> 0.21/0.13/0.14 s on the CPU). [1, 500]
+      # IPOPT L-BFGS history length (shorter: a few more iterations, each cheaper; docs/benchmarks.md has the measurement). [1, 500]
       limited_memory_max_history: 5
       # IPOPT print_level. [0, 12]
       print_level: 0
@@ -135,7 +135,7 @@
     check:
       # Environment Gaussians are ellipsoids of this many sigmas. [0.5, 5.0]
       sigma_extent: 2.0
-      # Gaussians fainter than this (or than scene.min_opacity) are no obstacles: not in the check, the A* grid or the collision cost (faint floaters of real captures; 0.3 as the issue-10 evaluation protocol). [0.0, 1.0]
+      # Gaussians fainter than this (or than scene.min_opacity) are no obstacles: not in the check, the A* grid or the collision cost (the faint floaters of real captures; docs/evaluation.md says why 0.3). [0.0, 1.0]
       min_opacity: 0.3
       # Required clearance between the box and the ellipsoids, metres. [-1.0, 10.0]
       min_clearance: 0.0
@@ -183,9 +183,9 @@
       gate_distance: 2.0
       # Gate: inlier fraction of the scan (at the gate distance) must be >= this. [0.0, 1.0]
       min_fitness: 0.5
-      # Gate: inlier RMSE divided by the gate distance must be <= this (unitless; measured: correct alignments of real KITTI scans 0.28-0.34, simulated 0.1; foreign scans and wrong places 0.47-0.53). [0.0, 1.0]
+      # Gate: inlier RMSE divided by the gate distance must be <= this (unitless; docs/benchmarks.md has the values of right and wrong alignments). [0.0, 1.0]
       max_rmse: 0.42
-      # Gate: smallest / largest eigenvalue of the point-to-plane ICP Hessian (rotation columns scaled by the RMS lever arm) must be >= this; below it the scan does not constrain every direction (measured: one wall 0, the floor alone 0.003, the corridor 0.015-0.03, KITTI 0.13). [0.0, 1.0]
+      # Gate: smallest / largest eigenvalue of the point-to-plane ICP Hessian (rotation columns scaled by the RMS lever arm) must be >= this; below it the scan does not constrain every direction (docs/benchmarks.md has measured values). [0.0, 1.0]
       min_conditioning: 0.005
       # Gate while tracking: reject an alignment farther than this from the odometry / constant-velocity prediction, metres. [0.0, 1000.0]
       max_prediction_translation: 1.0

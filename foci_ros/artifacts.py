@@ -1,7 +1,7 @@
 """Real-capture artifacts for the built-in scenes (opt-in; ``foci scene NAME --artifacts``).
 
 A trained splat of a real place differs from :mod:`foci_ros.scenes`' clean scenes in ways that
-break planners (issue 10): faint floaters at body height, big flat Gaussians (sigma up to 1 m,
+break planners tuned on clean scenes: faint floaters at body height, big flat Gaussians (sigma up to 1 m,
 many below the ground, tilted so that their 2-sigma ellipsoids reach up into the body's height
 band), a slightly tilted ground and a non-metric, y-down reconstruction frame. This module adds
 exactly those, deterministically from a seed, to a built-in scene. The clean scenes are not

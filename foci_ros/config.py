@@ -160,9 +160,8 @@ class IpoptConfig:
     mu_oracle: str = param("loqo", "IPOPT mu_oracle for the adaptive strategy (loqo: cheaper and fewer "
                            "iterations here than quality-function).",
                            choices=("loqo", "probing", "quality-function"))
-    limited_memory_max_history: int = param(5, "IPOPT L-BFGS history length (5: a few more iterations than "
-                                            "50 but each cheaper; 15 random queries per built-in scene: median "
-                                            "solve 0.22/0.15/0.22 -> 0.21/0.13/0.14 s on the CPU).", lo=1, hi=500)
+    limited_memory_max_history: int = param(5, "IPOPT L-BFGS history length (shorter: a few more iterations, "
+                                            "each cheaper; docs/benchmarks.md has the measurement).", lo=1, hi=500)
     print_level: int = param(0, "IPOPT print_level.", lo=0, hi=12)
     nlp_scaling_method: str = param("gradient-based", "IPOPT nlp_scaling_method (equilibration-based needs "
                                     "HSL's MC19, not available here).", choices=("gradient-based", "none"))
@@ -183,8 +182,8 @@ class CheckConfig:
     """Independent clearance check of every published path."""
     sigma_extent: float = param(2.0, "Environment Gaussians are ellipsoids of this many sigmas.", lo=0.5, hi=5.0)
     min_opacity: float = param(0.3, "Gaussians fainter than this (or than scene.min_opacity) are no obstacles: "
-                               "not in the check, the A* grid or the collision cost (faint floaters of real "
-                               "captures; 0.3 as the issue-10 evaluation protocol).", lo=0.0, hi=1.0)
+                               "not in the check, the A* grid or the collision cost (the faint floaters of "
+                               "real captures; docs/evaluation.md says why 0.3).", lo=0.0, hi=1.0)
     min_clearance: float = param(0.0, "Required clearance between the box and the ellipsoids, metres.",
                                  lo=-1.0, hi=10.0)
     sample_spacing: float = param(0.05, "Check the box every this many metres (and 3 degrees) along the path.",
@@ -253,12 +252,11 @@ class LocalizationConfig:
     min_fitness: float = param(0.5, "Gate: inlier fraction of the scan (at the gate distance) must be >= this.",
                                lo=0.0, hi=1.0)
     max_rmse: float = param(0.42, "Gate: inlier RMSE divided by the gate distance must be <= this (unitless; "
-                            "measured: correct alignments of real KITTI scans 0.28-0.34, simulated 0.1; "
-                            "foreign scans and wrong places 0.47-0.53).", lo=0.0, hi=1.0)
+                            "docs/benchmarks.md has the values of right and wrong alignments).", lo=0.0, hi=1.0)
     min_conditioning: float = param(0.005, "Gate: smallest / largest eigenvalue of the point-to-plane ICP "
                                     "Hessian (rotation columns scaled by the RMS lever arm) must be >= this; "
-                                    "below it the scan does not constrain every direction (measured: one "
-                                    "wall 0, the floor alone 0.003, the corridor 0.015-0.03, KITTI 0.13).",
+                                    "below it the scan does not constrain every direction (docs/benchmarks.md "
+                                    "has measured values).",
                                     lo=0.0, hi=1.0)
     max_prediction_translation: float = param(1.0, "Gate while tracking: reject an alignment farther than "
                                               "this from the odometry / constant-velocity prediction, "

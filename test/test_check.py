@@ -233,7 +233,7 @@ def test_check_time_many_poses():
     assert dt < 3.0
 
 
-# ------------------------------------------------------------------ exact-sign clearance (issue 10)
+# ------------------------------------------------------------------ exact-sign clearance (flat Gaussians)
 def _pairs(rng, k, flat=True):
     """Random Gaussian/box pairs near the box: (mu, cov (k,3,3), cov6, sigma_min, centre, yaw)."""
     mu = rng.uniform([-1.5, -1.2, -0.8], [1.5, 1.2, 0.8], (k, 3))

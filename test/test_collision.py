@@ -148,7 +148,7 @@ def test_cull_grid_cut_is_sound():
             assert np.all(np.exp(-0.5 * q[skipped]) < tol)
 
 
-# ------------------------------------------------------------------ measures (issue 10)
+# ------------------------------------------------------------------ measures (integral, peak, peak_opacity)
 @pytest.mark.parametrize("measure", ["integral", "peak", "peak_opacity"])
 @pytest.mark.parametrize("brute", [True, False])
 def test_each_measure_matches_numpy_reference(measure, brute):

@@ -119,7 +119,7 @@ def test_yaw_rate_at_nominal_speed_and_budget_parsing():
         ev.parse_budgets(["-1"])
 
 
-# ------------------------------------------------------------ --scene mode (issue 10 "done when")
+# ------------------------------------------------------------ --scene mode (prepared captures, point maps)
 @pytest.fixture(scope="module")
 def prepared_corridor(tmp_path_factory, builtin_scene):
     from foci_ros.artifacts import add_artifacts

@@ -276,7 +276,7 @@ def test_query_time_large_grid():
     assert path_length(path) < 1.1 * np.linalg.norm(goal - start)
 
 
-# ------------------------------------------------------------------ extent occupancy (issue 10)
+# ------------------------------------------------------------------ extent occupancy (2-sigma reach, not only means)
 def flat_gaussian_cov(sigmas, yaw: float = 0.0, tilt: float = 0.0) -> np.ndarray:
     """Covariance (3, 3) of a Gaussian with std devs ``sigmas`` (x, y, z of its own frame),
     rotated by ``tilt`` about x, then ``yaw`` about z."""

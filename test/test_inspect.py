@@ -1,4 +1,4 @@
-"""foci inspect: statistics, ground, suggested transform and free poses (issue 10 item 1)."""
+"""foci inspect: statistics, ground, suggested transform and free poses of a raw capture."""
 from __future__ import annotations
 
 import json

@@ -743,7 +743,7 @@ def test_bench_kitti_stage(kitti):
 
 @pytest.mark.slow
 def test_cli_kitti_pair_from_identity(kitti, kiss_odometry, tmp_path, capsys):
-    """The issue's trial: `foci localize MAP SCAN --init 0 0 0 0` with real Velodyne scans (the
+    """The reference trial: `foci localize MAP SCAN --init 0 0 0 0` with real Velodyne scans (the
     map a point file, Gaussians from its points) is accepted, at KISS-ICP's forward motion."""
     out = tmp_path / "r.json"
     rc = localize_cli([str(KITTI / "000000.bin"), str(KITTI / "000002.bin"), "--init", "0", "0", "0", "0",

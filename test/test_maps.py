@@ -1,4 +1,5 @@
-"""Point-cloud maps with kNN covariances (issue 10 item 6) and the config-driven loader."""
+"""Point-cloud maps (LiDAR / RGB-D points as Gaussians with kNN covariances) and the
+config-driven loader."""
 from __future__ import annotations
 
 from pathlib import Path

@@ -231,8 +231,8 @@ def test_markers_and_initialpose_start(harness):
 
 
 def test_published_path_starts_and_ends_at_rest(harness):
-    """Issue 12 item 3 at the node: a standing start and an end at rest, on the spline sampled
-    at 200 Hz (first and last 5 ms segments) and on the published Path."""
+    """What a controller needs at the node: a standing start and an end at rest, on the spline
+    sampled at 200 Hz (first and last 5 ms segments) and on the published Path."""
     harness.paths.clear()
     harness.send(2.0, 1.0, 0.0)
     paths = harness.wait_paths(1, nonempty=True)

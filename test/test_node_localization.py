@@ -1,4 +1,4 @@
-"""The node's robot state (issue 11): scans localized, ``odom`` followed, map->odom published,
+"""The node's robot state (REP 105): scans localized, ``odom`` followed, map->odom published,
 the plan's start where the robot will be when the plan is published, stale and invalidated
 estimates refused with the reason, scans in the wrong frame rejected, runtime parameters applied."""
 import math

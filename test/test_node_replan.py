@@ -1,4 +1,4 @@
-"""Replanning in the node (issue 14): odometry moves the robot along the published plan; the node
+"""Replanning in the node (receding horizon): odometry moves the robot along the published plan; the node
 replans at planning.replan_rate, every published replan is collision-free and continuous with the
 trajectory it replaces, and a replan that fails the check is not published."""
 import math

@@ -156,7 +156,8 @@ def test_goal_within_tolerance_turns_in_place_exactly(corridor):
 
 
 def test_trajectory_starts_and_ends_at_rest(corridor):
-    # issue 12 item 3: 0.31 m/s on the first and last segments before; now zero on the spline
+    # a controller needs a standing start and an end at rest: velocity zero at both ends of the
+    # spline itself, not only at its control points (0.31 m/s on the end segments otherwise)
     built, planner = corridor
     r = planner.plan(built.start, built.goal)
     assert r.success, r.message
@@ -207,7 +208,7 @@ def test_zero_collision_weight_is_never_reported_as_success(corridor):
         assert r.code in ("NO_VALID_PATH", "TIMEOUT") and "clearance" in r.message
 
 
-# ------------------------------------------------------------------ real-capture behaviour (issue 10)
+# ------------------------------------------------------------------ real-capture behaviour (faint Gaussians, footprint)
 def _wall_scene(faint_at_start: bool = True, wall_y_max: float = 0.6):
     """Floor z = 0 over [-2, 5] x [-3, 3]; a wall at x = 1.0 (1 m ahead of a start at the origin)
     from y = -3 to ``wall_y_max``; optionally a faint (opacity 0.4: above check.min_opacity, below

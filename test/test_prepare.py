@@ -1,4 +1,4 @@
-"""foci prepare: a raw capture -> map-frame PLY + parameter YAMLs (issue 10 item 2)."""
+"""foci prepare: a raw capture -> map-frame PLY + parameter YAMLs."""
 from __future__ import annotations
 
 import math

@@ -1,4 +1,4 @@
-"""Receding-horizon replanning (issue 14): exact shift, warm start, the publish gate, goal done."""
+"""Receding-horizon replanning: exact shift, warm start, the publish gate, goal done."""
 import math
 
 import numpy as np

@@ -333,7 +333,7 @@ def test_write_round_trips(tmp_path: Path) -> None:
     assert len(s) == np.count_nonzero(b.scene.opacities >= MIN_OPACITY)
 
 
-# ----------------------------------------------------------------- capture artifacts (issue 10)
+# ----------------------------------------------------------------- capture artifacts (real-capture defects)
 def test_artifacts_are_opt_in_and_leave_the_clean_scene_alone(built: dict[str, BuiltinScene]) -> None:
     from foci_ros.artifacts import add_artifacts
 

@@ -18,7 +18,7 @@ def walking(rs: RobotState, t0: float, t1: float, v: float = 0.5, rate: float = 
 
 
 def test_odometry_extrapolated_over_the_planning_time():
-    """The issue's case: at 0.5 m/s the start 0.74 s later is 0.37 m ahead, moving at 0.5 m/s."""
+    """The reference case: at 0.5 m/s the start 0.74 s later is 0.37 m ahead, moving at 0.5 m/s."""
     rs = RobotState(max_age=5.0, odom_timeout=1.0)
     walking(rs, 10.0, 12.0)
     T_map_odom = xyzyaw_to_matrix([3.0, -1.0, 0.0, math.pi / 2])

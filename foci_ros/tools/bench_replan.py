@@ -1,5 +1,5 @@
-"""``foci bench --replan``: receding-horizon replanning on a simulated walk (issue 14 item 3),
-and the solver-option study (issue 14 item 2).
+"""``foci bench --replan``: receding-horizon replanning on a simulated walk, and the
+solver-option study (which IPOPT options pay off for full plans and warm replans).
 
 Walk: the robot starts standing at a built-in scene's default start, a full plan is made, and
 the robot follows the executing trajectory exactly (a perfect tracking controller) while the
