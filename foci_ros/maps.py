@@ -12,7 +12,8 @@ import numpy as np
 
 from . import scenes
 from .geometry import rotmat_to_quat
-from .ply import load_ply, read_ply_header
+from .ply import load_ply
+from .ply_header import read_ply_header
 from .splat import GaussianScene, SplatError
 
 __all__ = ["load_configured", "load_point_map", "knn_gaussians", "is_point_map", "POINT_EXTENSIONS"]

@@ -1,6 +1,7 @@
-"""PLY files of Gaussian splats: the header parser, :func:`load_ply` and :func:`save_ply`.
+"""PLY files of Gaussian splats: :func:`load_ply` and :func:`save_ply`.
 
-ROS-free; numpy, and plyfile for the data section (imported where it is read or written).
+ROS-free; numpy, and plyfile for the data section (imported where it is read or written). The
+header is parsed by :mod:`foci_ros.ply_header` before any data is read.
 
 The layout is the one written by the INRIA 3D Gaussian Splatting code:
 one ``vertex`` element with properties ``x y z``, ``nx ny nz``,
@@ -15,18 +16,16 @@ transform).
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from .geometry import ZERO_QUAT_NORM, quat_multiply, rotmat_to_quat
+from .ply_header import PlyHeader, parse_header
 from .splat import GaussianScene, SplatError, unitise_rotations
 
 __all__ = [
-    "PlyHeader",
-    "read_ply_header",
     "read_vertex_columns",
     "load_ply",
     "save_ply",
@@ -37,9 +36,6 @@ __all__ = [
 #: the load-time transform). Anything larger is treated as corrupt input.
 MAX_ABS_COORD: float = 1e5
 
-#: The header must end within this many bytes of the start of the file.
-MAX_HEADER_BYTES: int = 1 << 20
-
 #: Opacities are clipped to this range before taking the logit on save.
 _OPACITY_CLIP: tuple[float, float] = (1e-6, 1.0 - 1e-6)
 
@@ -47,196 +43,6 @@ _POSITION_FIELDS: tuple[str, ...] = ("x", "y", "z")
 _SCALE_FIELDS: tuple[str, ...] = ("scale_0", "scale_1", "scale_2")
 _ROT_FIELDS: tuple[str, ...] = ("rot_0", "rot_1", "rot_2", "rot_3")
 _GAUSSIAN_FIELDS: tuple[str, ...] = ("opacity",) + _SCALE_FIELDS + _ROT_FIELDS
-
-# PLY scalar type names (as accepted by plyfile) -> numpy dtype codes.
-_PLY_TYPES: dict[str, str] = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
-    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
-    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
-    "i1": "i1", "u1": "u1", "b1": "u1", "i2": "i2", "u2": "u2",
-    "i4": "i4", "u4": "u4", "f4": "f4", "f8": "f8",
-}
-_FORMATS: tuple[str, ...] = ("ascii", "binary_little_endian", "binary_big_endian")
-
-
-# ---------------------------------------------------------------------------
-# PLY header
-# ---------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class _PlyProperty:
-    name: str
-    dtype: str  # numpy code of the value type, e.g. "f4"
-    len_dtype: str | None = None  # numpy code of the list length; None for scalars
-
-    @property
-    def is_list(self) -> bool:
-        return self.len_dtype is not None
-
-
-@dataclass(frozen=True)
-class _PlyElement:
-    name: str
-    count: int
-    properties: tuple[_PlyProperty, ...]
-
-    def min_row_bytes(self, fmt: str) -> int:
-        """Lower bound on the bytes one row occupies in the data section."""
-        if fmt == "ascii":
-            # every value is >= 1 character plus >= 1 separator / newline
-            return max(1, 2 * len(self.properties))
-        return sum(np.dtype(p.len_dtype if p.is_list else p.dtype).itemsize
-                   for p in self.properties)
-
-
-@dataclass(frozen=True)
-class PlyHeader:
-    """Parsed PLY header.
-
-    Attributes:
-        format: ``"ascii"``, ``"binary_little_endian"`` or ``"binary_big_endian"``.
-        elements: elements in file order.
-        header_bytes: length of the header including the ``end_header`` line.
-        file_bytes: total file size.
-    """
-
-    format: str
-    elements: tuple[_PlyElement, ...]
-    header_bytes: int
-    file_bytes: int
-
-    def element(self, name: str) -> _PlyElement | None:
-        """The element called ``name`` or None."""
-        for e in self.elements:
-            if e.name == name:
-                return e
-        return None
-
-
-def _parse_header(path: str | os.PathLike[str]) -> PlyHeader:
-    """Parse the header of a PLY file, reading at most MAX_HEADER_BYTES."""
-    try:
-        with open(path, "rb") as f:
-            size = os.fstat(f.fileno()).st_size
-            buf = f.read(8192)
-            if buf[:3] != b"ply":
-                raise SplatError(f"{path}: not a PLY file (missing 'ply' magic)")
-            if buf[3:5] == b"\r\n":
-                nl = b"\r\n"
-            elif buf[3:4] in (b"\n", b"\r"):
-                nl = buf[3:4]
-            else:
-                raise SplatError(f"{path}: malformed header: unexpected characters after 'ply'")
-            marker = nl + b"end_header" + nl
-            end = buf.find(marker, 3)
-            while end < 0 and len(buf) < MAX_HEADER_BYTES:  # read only as far as needed
-                chunk = f.read(min(65536, MAX_HEADER_BYTES - len(buf)))
-                if not chunk:
-                    break
-                buf += chunk
-                end = buf.find(marker, max(3, len(buf) - len(chunk) - len(marker)))
-    except FileNotFoundError:
-        raise SplatError(f"{path}: file not found") from None
-    except OSError as e:
-        raise SplatError(f"{path}: cannot read file: {e}") from None
-    if end < 0:
-        raise SplatError(
-            f"{path}: truncated or malformed header: no 'end_header' line within "
-            f"the first {len(buf)} bytes")
-    header_bytes = end + len(marker)
-    try:
-        text = buf[3 + len(nl):end].decode("ascii")
-    except UnicodeDecodeError:
-        raise SplatError(f"{path}: malformed header: non-ASCII bytes") from None
-
-    fmt: str | None = None
-    elements: list[tuple[str, int, list[_PlyProperty]]] = []
-    for lineno, raw in enumerate(text.split(nl.decode("ascii")), start=2):
-        line = raw.strip()
-        if not line:
-            continue
-        tok = line.split()
-        key = tok[0]
-
-        def bad(msg: str) -> SplatError:
-            return SplatError(f"{path}: malformed header line {lineno} ({line!r}): {msg}")
-
-        if key in ("comment", "obj_info"):
-            continue
-        if fmt is None:
-            if key != "format":
-                raise bad("expected 'format' first")
-            if len(tok) != 3 or tok[1] not in _FORMATS or tok[2] != "1.0":
-                raise bad("expected 'format ascii|binary_little_endian|binary_big_endian 1.0'")
-            fmt = tok[1]
-        elif key == "element":
-            if len(tok) != 3:
-                raise bad("expected 'element <name> <count>'")
-            try:
-                count = int(tok[2])
-            except ValueError:
-                raise bad("element count is not an integer") from None
-            if count < 0:
-                raise bad("negative element count")
-            if any(e[0] == tok[1] for e in elements):
-                raise bad(f"duplicate element {tok[1]!r}")
-            elements.append((tok[1], count, []))
-        elif key == "property":
-            if not elements:
-                raise bad("property before any element")
-            props = elements[-1][2]
-            if len(tok) >= 2 and tok[1] == "list":
-                if len(tok) != 5 or tok[2] not in _PLY_TYPES or tok[3] not in _PLY_TYPES:
-                    raise bad("expected 'property list <len_type> <value_type> <name>'")
-                if _PLY_TYPES[tok[2]][0] not in "iu":
-                    raise bad("list length type must be an integer type")
-                prop = _PlyProperty(tok[4], _PLY_TYPES[tok[3]], _PLY_TYPES[tok[2]])
-            else:
-                if len(tok) != 3 or tok[1] not in _PLY_TYPES:
-                    raise bad("expected 'property <type> <name>' with a known type")
-                prop = _PlyProperty(tok[2], _PLY_TYPES[tok[1]])
-            if any(p.name == prop.name for p in props):
-                raise bad(f"duplicate property {prop.name!r}")
-            props.append(prop)
-        elif key == "format":
-            raise bad("duplicate 'format' line")
-        else:
-            raise bad(f"unknown keyword {key!r}")
-    if fmt is None:
-        raise SplatError(f"{path}: malformed header: no 'format' line")
-    for name, count, props in elements:
-        if count > 0 and not props:
-            raise SplatError(f"{path}: element {name!r} has {count} rows but no properties")
-    return PlyHeader(
-        format=fmt,
-        elements=tuple(_PlyElement(n, c, tuple(p)) for n, c, p in elements),
-        header_bytes=header_bytes,
-        file_bytes=size,
-    )
-
-
-def read_ply_header(path: str | os.PathLike[str]) -> tuple[int, list[str], str]:
-    """Read only the header of a PLY file (cheap; no vertex data is touched).
-
-    Args:
-        path: PLY file.
-
-    Returns:
-        ``(n_vertices, property_names, format)``: the ``vertex`` element's
-        row count, its property names in file order and the format string
-        (``"ascii"``, ``"binary_little_endian"`` or ``"binary_big_endian"``).
-
-    Raises:
-        SplatError: if the file is missing, the header is malformed or there
-            is no ``vertex`` element.
-    """
-    hdr = _parse_header(path)
-    v = hdr.element("vertex")
-    if v is None:
-        raise SplatError(f"{path}: no 'vertex' element in the PLY header")
-    return v.count, [p.name for p in v.properties], hdr.format
 
 
 # ---------------------------------------------------------------------------
@@ -348,7 +154,32 @@ def load_ply(
             vertices, nothing left after filtering).
         ValueError: for invalid arguments (e.g. a transform with shear).
     """
-    # -- arguments ---------------------------------------------------------
+    # 1. arguments, before the file is touched
+    cmin, cmax = _check_load_arguments(scale, default_sigma, min_opacity, max_scale, crop_min, crop_max)
+    sim = _check_transform(transform)
+    if name is None:
+        name = os.path.splitext(os.path.basename(os.fspath(path)))[0]
+    # 2. what the header promises (no data read yet): vertex count, fields, file size
+    hdr = parse_header(path)
+    n, is_splat, used = _vertex_fields(path, hdr, max_gaussians)
+    # 3. the data (plyfile), validated into float64 means/scales, opacities and unit quaternions
+    cols = read_vertex_columns(path, used, n, text=hdr.format == "ascii")
+    means, scales, opac, rot = _gaussians_from_columns(path, cols, used, n, is_splat, default_sigma)
+    # 4. the similarity transform into the map frame
+    with np.errstate(over="ignore", invalid="ignore"):
+        means, scales, rot = _apply_similarity(means, scales, rot, sim, float(scale))
+    means32, scales32, opac32 = _check_map_frame_values(path, means, scales, opac, n)
+    # 5. the filters (opacity, size, crop box)
+    keep = _filter_mask(path, means32, scales32, opac32, n, min_opacity, max_scale, cmin, cmax)
+    if not keep.all():
+        means32, scales32, rot, opac32 = means32[keep], scales32[keep], rot[keep], opac32[keep]
+    return GaussianScene(means32, scales32, rot, opac32, name=name)
+
+
+def _check_load_arguments(scale: float, default_sigma: float, min_opacity: float, max_scale: float,
+                          crop_min: ArrayLike | None, crop_max: ArrayLike | None
+                          ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Validate :func:`load_ply`'s numeric arguments; the crop corners as (3,) float64 (or None)."""
     if not np.isfinite(scale) or scale <= 0:
         raise ValueError(f"scale must be finite and > 0, got {scale}")
     if not np.isfinite(default_sigma) or default_sigma <= 0:
@@ -360,12 +191,16 @@ def load_ply(
     for label, c in (("crop_min", cmin), ("crop_max", cmax)):
         if c is not None and (c.shape != (3,) or np.any(np.isnan(c))):
             raise ValueError(f"{label} must be a (3,) array without NaN, got {c}")
-    sim = _check_transform(transform)
-    if name is None:
-        name = os.path.splitext(os.path.basename(os.fspath(path)))[0]
+    return cmin, cmax
 
-    # -- header checks (no data read yet) ----------------------------------
-    hdr = _parse_header(path)
+
+def _vertex_fields(path: str | os.PathLike[str], hdr: PlyHeader,
+                   max_gaussians: int) -> tuple[int, bool, tuple[str, ...]]:
+    """Checks from the header alone: ``(n vertices, is a splat, the fields to read)``.
+
+    Raises SplatError for no/empty/too large a vertex element, missing positions, partial
+    Gaussian fields, list-typed fields, or fewer data bytes than the header declares.
+    """
     vert = hdr.element("vertex")
     if vert is None:
         raise SplatError(f"{path}: no 'vertex' element in the PLY header")
@@ -396,44 +231,52 @@ def load_ply(
     if available < needed:
         raise SplatError(f"{path}: truncated file: the header declares {n} vertices "
                          f"(at least {needed} data bytes) but only {available} bytes follow it")
+    return n, is_splat, used
 
-    # -- data (plyfile) ----------------------------------------------------
-    cols = read_vertex_columns(path, used, n, text=hdr.format == "ascii")
 
-    # -- validation --------------------------------------------------------
+def _gaussians_from_columns(path: str | os.PathLike[str], cols: dict[str, np.ndarray],
+                            used: Sequence[str], n: int, is_splat: bool, default_sigma: float
+                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The file's columns -> ``(means (n, 3), scales (n, 3) float64 file units, opacities (n,)
+    in [0, 1], float32 unit quaternions (n, 4))``; a point-only file gets ``default_sigma``,
+    opacity 1 and the identity rotation.
+
+    Raises SplatError for non-finite values, log scales out of float32 range and zero quaternions.
+    """
     bad = {f: int(np.count_nonzero(~np.isfinite(cols[f]))) for f in used}
     bad = {f: c for f, c in bad.items() if c}
     if bad:
         desc = ", ".join(f"{f}: {c}" for f, c in bad.items())
         raise SplatError(f"{path}: non-finite values (NaN/inf) in fields ({desc}) of {n} vertices")
     means = np.stack([cols[f] for f in _POSITION_FIELDS], axis=1)
-    if is_splat:
-        logs = np.stack([cols[f] for f in _SCALE_FIELDS], axis=1)
-        with np.errstate(over="ignore", under="ignore"):
-            scales = np.exp(logs)
-            s32 = scales.astype(np.float32)
-        bad_s = ~np.isfinite(s32) | ~(s32 > 0)
-        if np.any(bad_s):
-            desc = ", ".join(f"{f}: {int(np.count_nonzero(bad_s[:, i]))}"
-                             for i, f in enumerate(_SCALE_FIELDS) if np.any(bad_s[:, i]))
-            raise SplatError(f"{path}: log scales out of float32 range (exp overflows or gives 0) "
-                             f"in {int(np.count_nonzero(bad_s.any(axis=1)))} Gaussians ({desc})")
-        opac = _sigmoid(cols["opacity"])
-        q = np.stack([cols[f] for f in _ROT_FIELDS], axis=1)
-        qn = np.linalg.norm(q, axis=1)
-        zero = int(np.count_nonzero(~(qn > ZERO_QUAT_NORM)))
-        if zero:
-            raise SplatError(f"{path}: {zero} zero quaternions (rot_0..3 with norm < "
-                             f"{ZERO_QUAT_NORM:g}) of {n} Gaussians")
-        rot = unitise_rotations(q)
-    else:
+    if not is_splat:
         scales = np.full((n, 3), float(default_sigma))
         opac = np.ones(n)
         rot = np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (n, 1))
+        return means, scales, opac, rot
+    logs = np.stack([cols[f] for f in _SCALE_FIELDS], axis=1)
+    with np.errstate(over="ignore", under="ignore"):
+        scales = np.exp(logs)
+        s32 = scales.astype(np.float32)
+    bad_s = ~np.isfinite(s32) | ~(s32 > 0)
+    if np.any(bad_s):
+        desc = ", ".join(f"{f}: {int(np.count_nonzero(bad_s[:, i]))}"
+                         for i, f in enumerate(_SCALE_FIELDS) if np.any(bad_s[:, i]))
+        raise SplatError(f"{path}: log scales out of float32 range (exp overflows or gives 0) "
+                         f"in {int(np.count_nonzero(bad_s.any(axis=1)))} Gaussians ({desc})")
+    opac = _sigmoid(cols["opacity"])
+    q = np.stack([cols[f] for f in _ROT_FIELDS], axis=1)
+    qn = np.linalg.norm(q, axis=1)
+    zero = int(np.count_nonzero(~(qn > ZERO_QUAT_NORM)))
+    if zero:
+        raise SplatError(f"{path}: {zero} zero quaternions (rot_0..3 with norm < "
+                         f"{ZERO_QUAT_NORM:g}) of {n} Gaussians")
+    return means, scales, opac, unitise_rotations(q)
 
-    # -- transform ---------------------------------------------------------
-    with np.errstate(over="ignore", invalid="ignore"):
-        means, scales, rot = _apply_similarity(means, scales, rot, sim, float(scale))
+
+def _check_map_frame_values(path: str | os.PathLike[str], means: np.ndarray, scales: np.ndarray,
+                            opac: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Refuse absurd coordinates / scales after the transform; float32 means, scales, opacities."""
     far = ~(np.abs(means) <= MAX_ABS_COORD).all(axis=1)
     if np.any(far):
         raise SplatError(f"{path}: {int(np.count_nonzero(far))} of {n} Gaussians have absurd "
@@ -448,8 +291,14 @@ def load_ply(
     if np.any(~(scales32 > 0)):
         raise SplatError(f"{path}: {int(np.count_nonzero(~(scales32 > 0).all(axis=1)))} Gaussians "
                          "have non-positive scales")
+    return means32, scales32, opac32
 
-    # -- filters -----------------------------------------------------------
+
+def _filter_mask(path: str | os.PathLike[str], means32: np.ndarray, scales32: np.ndarray,
+                 opac32: np.ndarray, n: int, min_opacity: float, max_scale: float,
+                 cmin: np.ndarray | None, cmax: np.ndarray | None) -> np.ndarray:
+    """(n,) bool: the Gaussians :func:`load_ply`'s filters keep; SplatError if none is left (the
+    message counts what each filter removed)."""
     keep = np.ones(n, dtype=bool)
     report: list[str] = []
 
@@ -473,9 +322,7 @@ def load_ply(
     if not np.any(keep):
         raise SplatError(f"{path}: no Gaussians left after filtering (of {n} Gaussians: "
                          f"{', '.join(report)})")
-    if not keep.all():
-        means32, scales32, rot, opac32 = means32[keep], scales32[keep], rot[keep], opac32[keep]
-    return GaussianScene(means32, scales32, rot, opac32, name=name)
+    return keep
 
 
 def read_vertex_columns(path: str | os.PathLike[str], fields: Sequence[str],

@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .ply import read_ply_header, read_vertex_columns
+from .ply import read_vertex_columns
+from .ply_header import read_ply_header
 from .splat import SplatError
 
 __all__ = ["load_scan", "BIN_LAYOUTS"]

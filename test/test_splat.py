@@ -17,7 +17,8 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from foci_ros.geometry import quat_to_rotmat
-from foci_ros.ply import load_ply, read_ply_header, save_ply
+from foci_ros.ply import load_ply, save_ply
+from foci_ros.ply_header import read_ply_header
 from foci_ros.splat import GaussianScene, SplatError, covariances_from, flat_surface_rotation
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -467,7 +468,7 @@ def test_scene_model() -> None:
 
 
 def test_core_imports_without_ros_or_open3d() -> None:
-    code = ("import sys; import foci_ros.splat, foci_ros.ply, foci_ros.scenes; "
+    code = ("import sys; import foci_ros.splat, foci_ros.ply, foci_ros.ply_header, foci_ros.scenes; "
             "bad = [m for m in ('rclpy', 'open3d') if m in sys.modules]; "
             "assert not bad, bad")
     env = dict(os.environ, PYTHONPATH=str(ROOT))
