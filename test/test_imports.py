@@ -245,10 +245,16 @@ def test_the_package_root_imports_nothing():
 GEOMETRY = "foci_ros.geometry"
 
 
+@functools.lru_cache(maxsize=None)
+def nodes_of(module: str) -> tuple[ast.AST, ...]:
+    """Every node of a module's tree (walked once)."""
+    return tuple(ast.walk(TREES[module]))
+
+
 @functools.lru_cache(maxsize=1)
 def function_defs() -> list[tuple[str, ast.FunctionDef]]:
     """Every function and method (nested ones too) of every module: (module, node)."""
-    return [(m, node) for m, tree in TREES.items() for node in ast.walk(tree)
+    return [(m, node) for m in TREES for node in nodes_of(m)
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))]
 
 
@@ -334,10 +340,10 @@ def _is_two_pi(node: ast.AST) -> bool:
             and ((is_two(node.left) and is_pi(node.right)) or (is_pi(node.left) and is_two(node.right))))
 
 
-def _angle_wraps(tree: ast.AST) -> list[int]:
+def _angle_wraps(nodes: tuple[ast.AST, ...]) -> list[int]:
     """``x % (2 pi)`` and ``math.remainder(x, 2 pi)``."""
     out = []
-    for node in ast.walk(tree):
+    for node in nodes:
         if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Mod) and _is_two_pi(node.right):
             out.append(node.lineno)
         if isinstance(node, ast.Call) and getattr(node.func, "attr", None) in ("remainder", "fmod") \
@@ -346,10 +352,10 @@ def _angle_wraps(tree: ast.AST) -> list[int]:
     return out
 
 
-def _rodrigues(tree: ast.AST) -> list[int]:
+def _rodrigues(nodes: tuple[ast.AST, ...]) -> list[int]:
     """``sin(th) / th`` (the Rodrigues coefficient)."""
     out = []
-    for node in ast.walk(tree):
+    for node in nodes:
         if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Div) and isinstance(node.left, ast.Call) \
                 and getattr(node.left.func, "attr", None) == "sin" and len(node.left.args) == 1 \
                 and ast.dump(node.left.args[0]) == ast.dump(node.right):
@@ -357,14 +363,14 @@ def _rodrigues(tree: ast.AST) -> list[int]:
     return out
 
 
-def _rigid_inverses(tree: ast.AST) -> list[int]:
+def _rigid_inverses(nodes: tuple[ast.AST, ...]) -> list[int]:
     """``-R.T @ t``: the translation of a rigid inverse."""
     def neg_transpose(n: ast.AST) -> bool:
         return (isinstance(n, ast.UnaryOp) and isinstance(n.op, ast.USub)
                 and getattr(n.operand, "attr", None) == "T")
 
     out = []
-    for node in ast.walk(tree):
+    for node in nodes:
         if isinstance(node, ast.BinOp) and isinstance(node.op, ast.MatMult) and neg_transpose(node.left):
             out.append(node.lineno)        # (-R.T) @ t, as Python parses -R.T @ t
         if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub) and isinstance(node.operand, ast.BinOp) \
@@ -380,11 +386,11 @@ def _signed_terms(node: ast.AST) -> list[ast.AST]:
     return [node]
 
 
-def _quaternion_matrices(tree: ast.AST) -> list[int]:
+def _quaternion_matrices(nodes: tuple[ast.AST, ...]) -> list[int]:
     """Shepperd's candidates ``1 + r00 - r11 - r22`` (matrix -> quaternion) and
     ``1 - 2 (y y + z z)`` (quaternion -> matrix)."""
     out = []
-    for node in ast.walk(tree):
+    for node in nodes:
         if not (isinstance(node, ast.BinOp) and isinstance(node.op, ast.Sub)):
             continue
         terms = _signed_terms(node)
@@ -402,10 +408,9 @@ def _quaternion_matrices(tree: ast.AST) -> list[int]:
 @pytest.mark.parametrize("detector", [_angle_wraps, _rodrigues, _rigid_inverses, _quaternion_matrices],
                          ids=["angle wrapping", "Rodrigues", "rigid inverse", "matrix<->quaternion"])
 def test_geometry_formulas_stand_only_in_geometry(detector):
-    trees = TREES
-    assert detector(trees[GEOMETRY]), "the detector no longer finds the formula in geometry.py itself"
-    bad = [f"{MODULES[m].relative_to(PKG.parent)}:{line}" for m, t in trees.items() if m != GEOMETRY
-           for line in detector(t)]
+    assert detector(nodes_of(GEOMETRY)), "the detector no longer finds the formula in geometry.py itself"
+    bad = [f"{MODULES[m].relative_to(PKG.parent)}:{line}" for m in MODULES if m != GEOMETRY
+           for line in detector(nodes_of(m))]
     assert not bad, bad
 
 
