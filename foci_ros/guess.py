@@ -35,7 +35,8 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 from .extents import column_reaches_band, mark_extents, mark_extents_warp
 
 __all__ = [
-    "GuessError", "GridTooLargeError", "OccupancyGrid", "build_occupancy", "plan_path",
+    "GuessError", "GridTooLargeError", "OccupancyGrid", "build_occupancy", "mark_occupancy",
+    "overlay_occupancy", "plan_path",
     "path_yaw", "path_length", "resample_polyline",
 ]
 
@@ -215,41 +216,15 @@ def build_occupancy(means: np.ndarray, opacities: np.ndarray, *, voxel_size: flo
         raise GridTooLargeError(f"grid of {'x'.join(map(str, shape))} = {n_cells} cells at voxel "
                                 f"{voxel_size} m exceeds max_cells = {max_cells}")
 
-    used = means[use]
-    if planar:
-        obstacle = used[(used[:, 2] >= z_band[0]) & (used[:, 2] <= z_band[1])][:, :2]
-        origin = np.array([lo[0], lo[1], z_band[0]])
-    else:
-        obstacle = used
-        origin = lo.copy()
-    occupied = np.zeros(tuple(shape), dtype=bool)
-    if len(obstacle):
-        idx = np.floor((obstacle - lo) / voxel_size).astype(np.int64)
-        idx = np.clip(idx, 0, shape - 1)
-        occupied[tuple(idx.T)] = True
+    origin = np.array([lo[0], lo[1], z_band[0]]) if planar else lo.copy()
+    cov = None
     if covariances is not None:
         cov = np.asarray(covariances).reshape(-1, 3, 3)
         if len(cov) != len(means):
             raise ValueError(f"{len(means)} means but {len(cov)} covariances")
-        if planar:   # one Warp launch; the numpy mark_extents is its reference
-            try:
-                mark_extents_warp(occupied, lo, float(voxel_size), means, cov, float(sigma_extent),
-                                  z_band, use)
-            except Exception:  # noqa: BLE001 - Warp cannot compile CPU kernels here (no warp-clang)
-                idx = np.flatnonzero(use)
-                mark_extents(occupied, lo, float(voxel_size), means[idx], cov[idx], float(sigma_extent),
-                             z_band)
-            # a sliver thinner than a cell (a rail, a bar) reaches no cell centre: mark the cell
-            # of its mean when the ellipsoid meets the band in the mean's own column, even if the
-            # mean itself lies above or below the band
-            idx = np.flatnonzero(use)
-            reach = means[idx][column_reaches_band(means[idx], cov[idx], z_band, float(sigma_extent))]
-            if len(reach):
-                cells = np.clip(np.floor((reach[:, :2] - lo) / voxel_size).astype(np.int64), 0, shape - 1)
-                occupied[tuple(cells.T)] = True
-        else:
-            idx = np.flatnonzero(use)
-            mark_extents(occupied, lo, float(voxel_size), means[idx], cov[idx], float(sigma_extent), None)
+    occupied = np.zeros(tuple(shape), dtype=bool)
+    mark_occupancy(occupied, lo, float(voxel_size), means, use, z_band=z_band if planar else None,
+                   covariances=cov, sigma_extent=float(sigma_extent))
 
     if occupied.any():
         dist = ndimage.distance_transform_edt(~occupied, sampling=voxel_size)
@@ -263,6 +238,110 @@ def build_occupancy(means: np.ndarray, opacities: np.ndarray, *, voxel_size: flo
                          z_band=z_band if planar else None)
     _build_graph(grid)
     return grid
+
+
+def mark_occupancy(occupied: np.ndarray, lo: np.ndarray, voxel_size: float, means: np.ndarray,
+                   use: np.ndarray, *, z_band: tuple[float, float] | None,
+                   covariances: np.ndarray | None = None, sigma_extent: float = 2.0,
+                   clip: bool = True) -> None:
+    """Mark (in place) the cells the Gaussians ``use`` occupy (see the module doc).
+
+    Args:
+        occupied: bool (nx, ny) with ``z_band`` (2D) or (nx, ny, nz) without (3D).
+        lo: (ndim,) float64 grid minimum corner, metres, map frame. voxel_size: metres.
+        means: (N, 3) float64 metres, map frame. use: (N,) bool, the Gaussians that count.
+        z_band: (zmin, zmax) metres in 2D (only means inside mark their cell), None in 3D.
+        covariances: (N, 3, 3) m^2 for extent occupancy, None for mean cells only.
+        sigma_extent: k of the extent test.
+        clip: a mean outside the grid marks the border cell (the grid was sized to hold every
+            mean); False: it marks nothing (Gaussians added to a grid sized for others).
+    """
+    shape = np.asarray(occupied.shape)
+    planar = z_band is not None
+
+    def mark_cells(pts: np.ndarray) -> None:
+        idx = np.floor((pts - lo) / voxel_size).astype(np.int64)
+        if clip:
+            idx = np.clip(idx, 0, shape - 1)
+        else:
+            idx = idx[np.all((idx >= 0) & (idx < shape), axis=1)]
+        if len(idx):
+            occupied[tuple(idx.T)] = True
+
+    used = means[use]
+    obstacle = used[(used[:, 2] >= z_band[0]) & (used[:, 2] <= z_band[1])][:, :2] if planar else used
+    mark_cells(obstacle)
+    if covariances is None:
+        return
+    cov = covariances
+    idx = np.flatnonzero(use)
+    if planar:   # one Warp launch; the numpy mark_extents is its reference
+        try:
+            mark_extents_warp(occupied, lo, float(voxel_size), means, cov, float(sigma_extent), z_band, use)
+        except Exception:  # noqa: BLE001 - Warp cannot compile CPU kernels here (no warp-clang)
+            mark_extents(occupied, lo, float(voxel_size), means[idx], cov[idx], float(sigma_extent), z_band)
+        # a sliver thinner than a cell (a rail, a bar) reaches no cell centre: mark the cell
+        # of its mean when the ellipsoid meets the band in the mean's own column, even if the
+        # mean itself lies above or below the band
+        reach = means[idx][column_reaches_band(means[idx], cov[idx], z_band, float(sigma_extent))]
+        mark_cells(reach[:, :2])
+    else:
+        mark_extents(occupied, lo, float(voxel_size), means[idx], cov[idx], float(sigma_extent), None)
+
+
+def overlay_occupancy(grid: OccupancyGrid, means: np.ndarray, opacities: np.ndarray, *,
+                      min_opacity: float = 0.0, covariances: np.ndarray | None = None,
+                      sigma_extent: float = 2.0, exclude: np.ndarray | None = None) -> OccupancyGrid:
+    """``grid`` with more Gaussians as obstacles, updated only around the cells they occupy.
+
+    The result equals :func:`build_occupancy` of both sets of Gaussians on ``grid``'s extent:
+    the new Gaussians are marked (as in :func:`build_occupancy`; those outside the grid mark
+    nothing), the inflation is computed in a window around their cells only (a cell is blocked
+    when it is within ``inflation_radius`` of an occupied cell of either set, so the blocked
+    mask is the union of the two sets' masks), and the free-cell graph is rebuilt from the new
+    blocked mask (vectorised over the cells; no Gaussian is touched again). ``grid`` itself is
+    not changed.
+
+    Args:
+        grid: from :func:`build_occupancy` (or an earlier overlay).
+        means: (L, 3) metres, map frame. opacities: (L,) in [0, 1]; below ``min_opacity`` ignored.
+        covariances: (L, 3, 3) m^2 when ``grid`` uses extent occupancy, else None.
+        sigma_extent: k of the extent test. exclude: (L,) bool or int indices left out.
+    Returns:
+        A new grid (``grid`` itself when no cell changes).
+    """
+    means = np.asarray(means, dtype=np.float64).reshape(-1, 3)
+    opac = np.asarray(opacities, dtype=np.float64).reshape(-1)
+    if len(opac) != len(means):
+        raise ValueError(f"{len(means)} means but {len(opac)} opacities")
+    use = (opac >= min_opacity) & np.all(np.isfinite(means), axis=1)
+    if exclude is not None:
+        ex = np.asarray(exclude)
+        if ex.dtype == bool:
+            use &= ~ex.reshape(-1)
+        else:
+            use[ex.astype(np.int64)] = False
+    cov = None if covariances is None else np.asarray(covariances).reshape(-1, 3, 3)
+    extra = np.zeros(grid.shape, dtype=bool)
+    if use.any():
+        mark_occupancy(extra, grid.origin[: grid.ndim], grid.voxel_size, means, use, z_band=grid.z_band,
+                       covariances=cov, sigma_extent=sigma_extent, clip=False)
+    if not (extra & ~grid.occupied).any():
+        return grid
+    v = grid.voxel_size
+    reach = int(math.ceil(grid.inflation_radius / v)) + 1
+    cells = np.argwhere(extra)
+    lo = np.maximum(cells.min(axis=0) - reach, 0)
+    hi = np.minimum(cells.max(axis=0) + reach + 1, grid.shape)
+    win = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi))
+    dist = ndimage.distance_transform_edt(~extra[win], sampling=v)
+    blocked = grid.blocked.copy()
+    blocked[win] |= dist <= grid.inflation_radius + 1e-9 * v
+    out = OccupancyGrid(origin=grid.origin.copy(), voxel_size=v, occupied=grid.occupied | extra,
+                        blocked=blocked, inflation_radius=grid.inflation_radius,
+                        planar_height=grid.planar_height, z_band=grid.z_band)
+    _build_graph(out)
+    return out
 
 
 def _neighbour_offsets(ndim: int) -> list[tuple[int, ...]]:
