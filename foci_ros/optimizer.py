@@ -31,6 +31,7 @@ from __future__ import annotations
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -134,6 +135,17 @@ def shift_multipliers(lam_g: np.ndarray, lam_x: np.ndarray, old: ConstraintLayou
     return np.concatenate([head, segs]), np.asarray(lam_x)[drop:].copy()
 
 
+def _never() -> bool:
+    """The stop predicate of a solve that runs to IPOPT's own end."""
+    return False
+
+
+def position_dims(legged: bool) -> list[int]:
+    """State indices of the position a robot moves in: x, y for a legged robot (z is fixed at
+    the planning height), x, y, z otherwise."""
+    return [0, 1] if legged else [0, 1, 2]
+
+
 def _start_rows(s0, derivative: int, n_segments: int = 1):
     """Weights of q_0 .. q_{B+2} for the n-th progress derivative at progress ``s0`` in
     ``[0, B)`` (B = ``n_segments``: the start may lie in any of the first B segments).
@@ -171,8 +183,8 @@ class TrajectoryOptimizer:
         self.config = config
         #: built solvers by shape key, least recently used first (bounded: each holds IPOPT + CasADi)
         self._solvers: "OrderedDict[tuple, tuple]" = OrderedDict()
-        #: polled after every IPOPT iteration; return True to stop the solve (User_Requested_Stop)
-        self.should_stop = lambda: False
+        #: the running solve's stop predicate (see :meth:`solve`); polled after every IPOPT iteration
+        self._should_stop: Callable[[], bool] = _never
         #: seconds spent building solvers (reported by the replanning benchmark)
         self.build_time_s = 0.0
 
@@ -215,7 +227,7 @@ class TrajectoryOptimizer:
             lbg.extend([lo] * n)
             ubg.extend([hi] * n)
 
-        pos_dims = [0, 1] if shape.legged else [0, 1, 2]
+        pos_dims = position_dims(shape.legged)
         free = pos_dims + ([] if shape.freeze_yaw else [3])
         nb = shape.start_segments
         qb = q[0:nb + 3, :]
@@ -297,7 +309,7 @@ class TrajectoryOptimizer:
                          "ipopt.warm_start_mult_bound_push": ip.warm_start_push,
                          "ipopt.mu_init": ip.warm_start_mu_init,
                          "ipopt.acceptable_iter": ip.warm_start_acceptable_iter})
-        stop = StopCallback("stop", 4 * h, g_all.numel(), p.numel(), lambda: self.should_stop())
+        stop = StopCallback("stop", 4 * h, g_all.numel(), p.numel(), lambda: self._should_stop())
         opts["iteration_callback"] = stop
         nlp = {"x": ca.vec(q), "p": p, "f": objective, "g": g_all}
         solver = ca.nlpsol("foci", "ipopt", nlp, opts)
@@ -308,6 +320,12 @@ class TrajectoryOptimizer:
     def clear_cache(self) -> None:
         """Forget every built solver (after a change of limits, tolerances or IPOPT options)."""
         self._solvers.clear()
+
+    def set_config(self, config: FociConfig) -> None:
+        """Use ``config`` from the next solve on; the cached solvers are dropped (limits, goal
+        tolerances and IPOPT options are part of a built NLP)."""
+        self.config = config
+        self.clear_cache()
 
     def solver_for(self, shape: ProblemShape):
         """The cached solver tuple for a shape (built on first use)."""
@@ -331,7 +349,8 @@ class TrajectoryOptimizer:
               time_scale: float | None = None, start_progress: float = 0.0, start_segments: int = 1,
               lam_g0: np.ndarray | None = None, lam_x0: np.ndarray | None = None,
               fixed_from: int | None = None, collision_weight: float | None = None, legged: bool | None = None,
-              freeze_yaw: bool | None = None, height: float | None = None) -> SolveResult:
+              freeze_yaw: bool | None = None, height: float | None = None,
+              should_stop: Callable[[], bool] | None = None) -> SolveResult:
         """Optimise the control points from an initial guess (or a warm start).
 
         Args:
@@ -357,6 +376,9 @@ class TrajectoryOptimizer:
                 receding-horizon window: the tail stays exactly as it was).
             collision_weight: overrides ``weights.collision`` (the retry escalates it).
             legged / freeze_yaw / height: override the config.
+            should_stop: polled after every IPOPT iteration of this solve (from the solving
+                thread); once it returns True the solve ends with IPOPT's
+                ``User_Requested_Stop`` and the iterate reached so far. None: never stops early.
         """
         cfg = self.config
         legged = cfg.robot.legged if legged is None else legged
@@ -403,7 +425,11 @@ class TrajectoryOptimizer:
                 kw["lam_x0"] = vec(np.asarray(lam_x0, dtype=np.float64))
         before_evals, before_time = self.overlap.stats.evaluations, self.overlap.stats.time_s
         t0 = time.perf_counter()
-        sol = solver(x0=vec(initial), p=p, lbx=vec(lbx), ubx=vec(ubx), lbg=lbg, ubg=ubg, **kw)
+        self._should_stop = should_stop or _never
+        try:
+            sol = solver(x0=vec(initial), p=p, lbx=vec(lbx), ubx=vec(ubx), lbg=lbg, ubg=ubg, **kw)
+        finally:
+            self._should_stop = _never
         elapsed = time.perf_counter() - t0
         stats = solver.stats()
         control = np.asarray(sol["x"]).reshape((n_control, 4), order="F")

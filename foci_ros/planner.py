@@ -2,20 +2,23 @@
 
 One code path for the CLI, the ROS node, the benchmark and the evaluation::
 
-    PLY -> GaussianScene -> (once per scene) overlap field, occupancy grid, clearance checker
+    PLY -> GaussianScene -> World (once per scene: overlap field, occupancy grid, clearance
+                           checker; live layers on top)
     plan(start, goal): A* guess -> spline fit -> IPOPT -> dense sampling -> clearance check
                        -> retry with a heavier collision weight and more control points if the
                           check fails, bounded in attempts and time -> PlanResult
+
+The guess builder (:meth:`Planner.guess_path`, :meth:`Planner.fit_guess`) and the verdict
+(:meth:`Planner.judge`) are the ones the replanner (:mod:`foci_ros.replan`) uses too.
 
 Result codes follow Nav2's ComputePathToPose: a failed plan is never returned as a success.
 """
 from __future__ import annotations
 
 import math
-import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -23,10 +26,11 @@ from . import spline
 from .check import ClearanceChecker, densify
 from .collision import OverlapField
 from .config import FociConfig
-from .guess import GuessError, build_occupancy, path_length, path_yaw, plan_path
-from .optimizer import SolveResult, TrajectoryOptimizer
+from .guess import GuessError, OccupancyGrid, path_length, path_yaw, plan_path
+from .optimizer import SolveResult, TrajectoryOptimizer, position_dims
 from .robot import RobotModel, load_robot
 from .splat import GaussianScene
+from .world import World
 
 #: Nav2 ComputePathToPose result codes.
 RESULT_CODES = {"NONE": 0, "UNKNOWN": 200, "INVALID_PLANNER": 201, "TF_ERROR": 202,
@@ -105,80 +109,115 @@ def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
-class Planner:
-    """FOCI planning on one scene. Build once per scene; call :meth:`plan` per goal.
+@dataclass
+class Clearance:
+    """The independent check's verdict on a trajectory's samples (input of :meth:`Planner.judge`).
 
-    Thread-safety: one :meth:`plan` at a time; :meth:`cancel` may be called from any thread.
+    ``worst_time_s``: when the smallest clearance occurs, seconds on the caller's clock.
+    """
+    collision_free: bool
+    min_clearance_m: float
+    worst_time_s: float
+
+
+def _never() -> bool:
+    return False
+
+
+class Planner:
+    """FOCI planning in one :class:`~foci_ros.world.World`. Build once per scene; call
+    :meth:`plan` per goal.
+
+    Thread-safety: one :meth:`plan` at a time (it holds the world's lock); a plan is stopped
+    through the ``cancel`` check it was given.
     """
 
-    def __init__(self, scene: GaussianScene, config: FociConfig | None = None,
+    def __init__(self, scene: GaussianScene | World, config: FociConfig | None = None,
                  robot: RobotModel | None = None) -> None:
-        self.config = config or FociConfig()
-        cfg = self.config
-        self._cancel = threading.Event()
+        """
+        Args:
+            scene: the static splat (a :class:`World` is built from it) or a world to plan in.
+            config: the parameters (default: :class:`FociConfig` defaults, or the world's).
+            robot: the robot model (default: ``robot.model_file``; a world brings its own).
+        Raises:
+            ValueError: no Gaussian above ``scene.min_opacity``; a world built from other
+                scene / robot / collision / guess / check parameters, or with another robot.
+        """
+        if isinstance(scene, World):
+            world = scene
+            self.config = config or world.config
+            if robot is not None and robot is not world.robot:
+                raise ValueError("a world brings its own robot model: pass robot=None")
+            if not world.compatible(self.config):
+                raise ValueError("the world was built from other scene / robot / collision / guess / "
+                                 "check parameters than the planner's config")
+        else:
+            self.config = config or FociConfig()
+            world = World(scene, robot or load_robot(self.config.robot.model_file), self.config)
+        #: the world this planner plans in (static scene + layers): cost, A* grid and check
+        self.world = world
         #: per attempt of the last plan: (H, K, collision weight, IPOPT status, iterations, verdict)
         self.attempt_log: list[tuple] = []
         #: the last attempt's solve of the last plan (multipliers for warm-started replans)
         self.last_solve: SolveResult | None = None
-        self.robot = robot or load_robot(cfg.robot.model_file)
-        t0 = time.perf_counter()
-        keep = scene.opacities >= cfg.scene.min_opacity
-        self.scene = scene.subset(keep) if not np.all(keep) else scene
-        if len(self.scene) == 0:
-            raise ValueError("no Gaussians above scene.min_opacity")
-        covs = self.scene.covariances
-        field_mask = np.ones(len(self.scene), dtype=bool)
-        if cfg.robot.legged and cfg.collision.step_height >= 0:
-            top = self.scene.means[:, 2] + 3.0 * np.sqrt(np.maximum(covs[:, 2, 2], 0.0))
-            field_mask = top >= cfg.collision.step_height
-        #: Gaussians fainter than this are no obstacles for the cost, the A* grid or the check
-        self.obstacle_opacity = max(cfg.scene.min_opacity, cfg.check.min_opacity)
-        field_mask &= self.scene.opacities >= self.obstacle_opacity
-        #: the Gaussians in the overlap cost (all but the terrain under a legged robot)
-        self.field_mask = field_mask
-        self.overlap = OverlapField(self.scene.means[field_mask], covs[field_mask], self.robot,
-                                    tolerance=cfg.collision.tolerance, device=cfg.collision.device,
-                                    measure=cfg.collision.measure,
-                                    opacities=self.scene.opacities[field_mask])
-        self.optimizer = TrajectoryOptimizer(self.overlap, cfg)
-        #: perf_counter() deadline of the running plan (inf outside plan()); stops IPOPT
-        self._deadline = math.inf
-        self.optimizer.should_stop = lambda: self._cancel.is_set() or time.perf_counter() > self._deadline
-        h = cfg.robot.planning_height
-        z_lo = h + self.robot.box_offset[2] - self.robot.box_size[2] / 2
-        z_hi = h + self.robot.box_offset[2] + self.robot.box_size[2] / 2
-        self._grid_kw = dict(
-            voxel_size=cfg.guess.voxel_size,
-            inflation_radius=self.robot.half_width + cfg.guess.inflation,
-            min_opacity=self.obstacle_opacity,
-            planar_height=h if cfg.robot.legged else None,
-            z_band=(z_lo - 0.05, z_hi + 0.05) if cfg.robot.legged else None,
-            max_cells=cfg.guess.max_cells, sigma_extent=cfg.check.sigma_extent,
-            covariances=covs if cfg.guess.occupancy == "extent" else None)
-        self.grid = build_occupancy(self.scene.means, self.scene.opacities, **self._grid_kw)
-        #: footprint clearing of the current plan: scene indices ignored near the start
-        self._cleared = np.zeros(0, dtype=np.int64)
-        self._cleared_grid: tuple = ((), self.grid)   # (cleared indices, grid without them)
-        self.checker = ClearanceChecker(self.scene, self.robot, sigma_extent=cfg.check.sigma_extent,
-                                        min_opacity=self.obstacle_opacity,
-                                        min_clearance=cfg.check.min_clearance)
-        self.setup_time_s = time.perf_counter() - t0
-        lo, hi = self.scene.bounds()
-        self.bounds = (np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64))
+        self.optimizer = TrajectoryOptimizer(world.cost, self.config)
+
+    # ------------------------------------------------------------------ the world's structures
+    @property
+    def robot(self) -> RobotModel:
+        return self.world.robot
+
+    @property
+    def scene(self) -> GaussianScene:
+        """The static scene's kept Gaussians."""
+        return self.world.scene
+
+    @property
+    def overlap(self) -> OverlapField:
+        """The static scene's overlap field (the optimiser evaluates :attr:`World.cost`)."""
+        return self.world.overlap
+
+    @property
+    def grid(self) -> OccupancyGrid:
+        """The A* occupancy grid (static scene and layers)."""
+        return self.world.grid
+
+    @property
+    def checker(self) -> ClearanceChecker:
+        """The static scene's clearance checker (plans are judged by :meth:`World.check`)."""
+        return self.world.checker
+
+    @property
+    def field_mask(self) -> np.ndarray:
+        return self.world.field_mask
+
+    @property
+    def obstacle_opacity(self) -> float:
+        return self.world.obstacle_opacity
+
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.world.bounds
+
+    @property
+    def setup_time_s(self) -> float:
+        """Seconds to build the world's structures."""
+        return self.world.setup_time_s
 
     # ------------------------------------------------------------------ helpers
     def update_config(self, config: FociConfig) -> None:
-        """Apply parameters that need no new scene structures (limits, weights, IPOPT, goal...).
+        """Apply parameters that need no new world (limits, weights, IPOPT, goal, planning...).
 
         Cached solvers are dropped: limits and IPOPT options are part of a built NLP.
-        """
-        self.config = config
-        self.optimizer.config = config
-        self.optimizer.clear_cache()
 
-    def cancel(self) -> None:
-        """Ask a running :meth:`plan` to stop at its next cost evaluation."""
-        self._cancel.set()
+        Raises:
+            ValueError: ``config`` changes a parameter the world is built from (scene, robot,
+                collision, guess, check): that needs a new Planner.
+        """
+        if not self.world.compatible(config):
+            raise ValueError("scene / robot / collision / guess / check parameters changed: build a new Planner")
+        self.config = config
+        self.optimizer.set_config(config)
 
     def _shape(self, length: float, yaw_change: float) -> tuple[int, int]:
         """(H, K) for a guess of ``length`` metres turning ``yaw_change`` rad in total."""
@@ -216,22 +255,23 @@ class Planner:
                 "acc": spline.evaluate(control, s, 2) * m ** 2}
 
     # ------------------------------------------------------------------ start / goal occupancy
-    def _footprint(self, start: np.ndarray) -> tuple[np.ndarray | None, str]:
+    def start_footprint(self, start: np.ndarray) -> tuple[np.ndarray | None, str]:
         """Footprint clearing at the start pose (4,).
 
-        Returns (scene indices of the cleared Gaussians, possibly empty; "") when the start is
+        Returns (world indices of the cleared Gaussians, possibly empty; "") when the start is
         free or every Gaussian in its box is fainter than ``check.footprint_max_opacity``, else
         (None, the START_OCCUPIED message with the box clearance).
         """
         cc = self.config.check
-        rep = self.checker.check(start[None])
+        world = self.world
+        rep = world.check(start[None])
         if rep.collision_free:
             return np.zeros(0, dtype=np.int64), ""
         msg = f"start pose collides (box clearance {rep.min_clearance_m:.3f} m)"
-        idx, _ = self.checker.footprint(start)
+        idx, _ = world.footprint(start)
         if cc.footprint_distance <= 0 or len(idx) == 0:
             return None, msg
-        opaque = int(np.count_nonzero(self.scene.opacities[idx] >= cc.footprint_max_opacity))
+        opaque = int(np.count_nonzero(world.opacities[idx] >= cc.footprint_max_opacity))
         if opaque:
             return None, (f"{msg}: {opaque} of the {len(idx)} Gaussians in the footprint have "
                           f"opacity >= check.footprint_max_opacity = {cc.footprint_max_opacity}")
@@ -244,13 +284,14 @@ class Planner:
         (None, 0, GOAL_OCCUPIED message with the clearance) when there is none. A goal near the
         start is judged with the start's footprint clearing (the check of start -> goal)."""
         cfg = self.config
+        world = self.world
         if len(cleared):
-            rep = self.checker.check(np.vstack([start, goal]), ignore=cleared,
-                                     ignore_distance=cfg.check.footprint_distance)
+            rep = world.check(np.vstack([start, goal]), ignore=cleared,
+                              ignore_distance=cfg.check.footprint_distance)
             clr = float(rep.clearances[1])
         else:
-            clr = self.checker.check(goal[None]).min_clearance_m
-        if clr > self.checker.min_clearance:
+            clr = world.check(goal[None]).min_clearance_m
+        if clr > world.checker.min_clearance:
             return goal, 0.0, ""
         msg = f"goal pose collides (box clearance {clr:.3f} m)"
         radius = cfg.goal.search_radius
@@ -268,44 +309,55 @@ class Planner:
             return None, 0.0, msg
         cands, dist = np.vstack(cands), np.concatenate(dist)
         inside = np.array([self.in_bounds(c) for c in cands])
-        clr = self.checker.check(cands).clearances if inside.any() else np.full(len(cands), -np.inf)
-        ok = inside & (clr > self.checker.min_clearance)
+        clr = world.check(cands).clearances if inside.any() else np.full(len(cands), -np.inf)
+        ok = inside & (clr > world.checker.min_clearance)
         if not ok.any():
             return None, 0.0, f"{msg}; no free pose within goal.search_radius = {radius} m"
         best = np.flatnonzero(ok & (dist == dist[ok].min()))
         best = int(best[np.argmax(clr[best])])
         return cands[best], float(dist[best]), ""
 
-    def _guess_grid(self, cleared: np.ndarray):
-        """The occupancy grid, without the cleared Gaussians when there are any (cached)."""
-        if len(cleared) == 0:
-            return self.grid
-        key = tuple(int(i) for i in cleared)
-        if self._cleared_grid[0] != key:
-            self._cleared_grid = (key, build_occupancy(self.scene.means, self.scene.opacities,
-                                                       exclude=cleared, **self._grid_kw))
-        return self._cleared_grid[1]
-
-    def _footprint_cost(self, n_samples: int, length: float) -> None:
-        """Leave the cleared Gaussians out of the overlap cost for the leading collision samples
-        within ``check.footprint_distance`` of the start (by the guess's arc length)."""
-        if len(self._cleared) == 0:
-            self.overlap.set_cleared(None)
-            return
-        pos = np.cumsum(self.field_mask) - 1           # scene index -> field index
-        in_field = self._cleared[self.field_mask[self._cleared]]
+    def near_samples(self, n_samples: int, length: float, start_fraction: float = 0.0) -> int:
+        """Leading collision samples (of ``n_samples`` over the whole spline) that ignore the
+        footprint-cleared Gaussians: the ``start_fraction`` of the progress before the start (a
+        replan's passed segments) and the first ``check.footprint_distance`` metres of the
+        ``length`` metres after it."""
         frac = min(1.0, self.config.check.footprint_distance / max(length, 1e-9))
-        self.overlap.set_cleared(pos[in_field], int(math.ceil(frac * n_samples)))
+        return int(math.ceil((start_fraction + (1.0 - start_fraction) * frac) * n_samples))
 
     def in_bounds(self, xyz: np.ndarray, margin: float = 0.0) -> bool:
         """Whether a map-frame point lies inside the scene's bounding box (xy for legged robots)."""
         lo, hi = self.bounds
-        dims = 2 if self.config.robot.legged else 3
-        return bool(np.all(xyz[:dims] >= lo[:dims] - margin) and np.all(xyz[:dims] <= hi[:dims] + margin))
+        d = position_dims(self.config.robot.legged)
+        return bool(np.all(xyz[d] >= lo[d] - margin) and np.all(xyz[d] <= hi[d] + margin))
+
+    # ------------------------------------------------------------------ the initial guess
+    def guess_path(self, start: np.ndarray, goal: np.ndarray,
+                   cleared: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The A* guess from ``start`` to ``goal`` ((4,) map frame) on the world's grid without
+        the footprint-cleared Gaussians ``cleared`` (world indices): (path (P, 3) metres, yaw
+        (P,) rad, unwrapped, ending on the branch of the goal yaw nearest the final heading).
+
+        Raises:
+            GuessError: START_/GOAL_OUTSIDE_MAP, START_/GOAL_OCCUPIED, NO_VALID_PATH.
+        """
+        path = plan_path(self.world.guess_grid(cleared), start[:3], goal[:3],
+                         occupied_radius=self.robot.circumradius_xy)
+        if len(path) < 2:  # moving start next to the goal: a straight guess, stopping and coming back
+            path = np.vstack([start[:3], goal[:3]])
+        return path, path_yaw(path, start[3], goal[3])
+
+    @staticmethod
+    def fit_guess(path: np.ndarray, yaw: np.ndarray, n_control: int, start: np.ndarray,
+                  end: np.ndarray, start_derivative: np.ndarray) -> np.ndarray:
+        """(H, 4) control points of the guess (path (P, 3), yaw (P,)): starting at ``start`` (4,)
+        with d/ds = ``start_derivative`` (4,) (velocity / time scale), ending at rest at ``end``."""
+        return spline.fit_control_points(np.c_[path, yaw], n_control, start=start, end=end,
+                                         start_derivative=start_derivative, end_rest=True)
 
     # ------------------------------------------------------------------ main entry
-    def plan(self, start: np.ndarray, goal: np.ndarray, *,
-             start_velocity: np.ndarray | None = None) -> PlanResult:
+    def plan(self, start: np.ndarray, goal: np.ndarray, *, start_velocity: np.ndarray | None = None,
+             cancel: Callable[[], bool] | None = None) -> PlanResult:
         """Plan a trajectory from ``start`` to ``goal``, both (4,) [x, y, z, yaw] in the map frame.
 
         The trajectory starts at ``start_velocity`` ((4,) [vx, vy, vz, yaw rate], map frame, m/s
@@ -314,8 +366,15 @@ class Planner:
         in-place trajectory (turning if the yaw differs). For legged robots both z are replaced
         by the planning height (and vz by 0). Never returns ``success=True`` for a path that fails
         the independent clearance check.
+
+        ``cancel`` is polled after every IPOPT iteration (on this thread); once it returns True
+        the plan ends CANCELED. ``planning.time_budget`` bounds the call as well.
         """
-        self._cancel.clear()
+        with self.world.lock:
+            return self._plan(start, goal, start_velocity, cancel or _never)
+
+    def _plan(self, start: np.ndarray, goal: np.ndarray, start_velocity: np.ndarray | None,
+              canceled: Callable[[], bool]) -> PlanResult:
         self.attempt_log = []
         self.last_solve = None
         t_total = time.perf_counter()
@@ -324,7 +383,6 @@ class Planner:
         goal = np.asarray(goal, dtype=np.float64).reshape(-1)
 
         def fail(code: str, message: str, **kw) -> PlanResult:
-            self._deadline = math.inf
             r = PlanResult(False, code, message, start, goal, **kw)
             r.total_time_s = time.perf_counter() - t_total
             return r
@@ -345,42 +403,31 @@ class Planner:
         if not self.in_bounds(goal):
             return fail("GOAL_OUTSIDE_MAP", f"goal {goal[:3].round(3).tolist()} is outside the map")
         # -- start footprint clearing and the nearest free goal (Nav2-like)
-        self._cleared = np.zeros(0, dtype=np.int64)
-        self.overlap.set_cleared(None)
-        cleared, why = self._footprint(start)
+        self.world.set_cost_clearing(None)
+        cleared, why = self.start_footprint(start)
         if cleared is None:
             return fail("START_OCCUPIED", why)
         free_goal, goal_shift, why = self._free_goal(goal, start, cleared)
         if free_goal is None:
             return fail("GOAL_OCCUPIED", why)
         goal = free_goal
-        self._cleared = cleared
-        dims = [0, 1] if cfg.robot.legged else [0, 1, 2]
+        dims = position_dims(cfg.robot.legged)
         if (np.linalg.norm(goal[dims] - start[dims]) < cfg.goal.position_tolerance
                 and not np.any(np.abs(v0) > 1e-3)):
-            return self._in_place(start, goal, t_total)
+            return self._in_place(start, goal, t_total, cleared)
         # -- initial guess
         t0 = time.perf_counter()
         try:
-            path = plan_path(self._guess_grid(cleared), start[:3], goal[:3],
-                             occupied_radius=self.robot.circumradius_xy)
+            path, yaw = self.guess_path(start, goal, cleared)
         except GuessError as exc:
             return fail(exc.code, str(exc), initial_guess_time_s=time.perf_counter() - t0)
-        yaw = path_yaw(path, start[3], goal[3])
         goal_u = goal.copy()
         goal_u[3] = yaw[-1]
-        if len(path) < 2:  # moving start next to the goal: a straight guess, stopping and coming back
-            path = np.vstack([start[:3], goal[:3]])
-            yaw = path_yaw(path, start[3], goal[3])
-            goal_u[3] = yaw[-1]
         length = path_length(path)
         yaw_change = float(np.sum(np.abs(np.diff(yaw))))
         n_control, n_samples = self._shape(length, yaw_change)
         duration = self._duration(length, yaw_change)
-        guess_pts = np.c_[path, yaw]
-        guess_control = spline.fit_control_points(guess_pts, n_control, start=start, end=goal_u,
-                                                  start_derivative=v0 * duration / (n_control - 3),
-                                                  end_rest=True)
+        guess_control = self.fit_guess(path, yaw, n_control, start, goal_u, v0 * duration / (n_control - 3))
         guess_time = time.perf_counter() - t0
 
         # -- optimise, check, retry
@@ -389,36 +436,36 @@ class Planner:
         total_iters = total_evals = 0
         solve_time = eval_time = 0.0
         deadline = t_total + cfg.planning.time_budget
-        self._deadline = deadline   # the budget bounds every IPOPT solve too (stop callback)
+        # the budget bounds every IPOPT solve too
+        should_stop = lambda: canceled() or time.perf_counter() > deadline  # noqa: E731
         attempt = 0
         for attempt in range(1, cfg.planning.max_attempts + 1):
             if attempt > 1:
                 n_control = min(int(n_control * 1.5), 120)
                 n_samples = max(n_samples, 4 * (n_control - 3))
-                guess_control = spline.fit_control_points(
-                    guess_pts, n_control, start=start, end=goal_u,
-                    start_derivative=v0 * duration / (n_control - 3), end_rest=True)
-            self._footprint_cost(n_samples, length)
+                guess_control = self.fit_guess(path, yaw, n_control, start, goal_u,
+                                               v0 * duration / (n_control - 3))
+            self.world.set_cost_clearing(cleared, self.near_samples(n_samples, length))
             try:
                 sol = self.optimizer.solve(guess_control, start, goal_u, duration, n_samples=n_samples,
-                                           start_velocity=v0, collision_weight=weight)
+                                           start_velocity=v0, collision_weight=weight,
+                                           should_stop=should_stop)
             except RuntimeError as exc:  # CasADi wraps any error raised inside a callback
                 return fail("UNKNOWN", f"solver error: {exc}")
-            if self._cancel.is_set():
-                return fail("CANCELED", "canceled by a newer request")
+            if canceled():
+                return fail("CANCELED", "canceled by the caller")
             total_iters += sol.iterations
             total_evals += sol.cost_evaluations
             solve_time += sol.solve_time_s
             eval_time += sol.eval_time_s
             self.last_solve = sol
-            result = self._evaluate(sol, start, goal, duration, v0)
+            result = self._evaluate(sol, start, goal, duration, v0, cleared)
             self.attempt_log.append((n_control, n_samples, weight, sol.status, sol.iterations, result.message))
             if result.success or time.perf_counter() > deadline:
                 break
             weight *= cfg.planning.weight_escalation
         assert result is not None
         result.attempts = attempt
-        result.footprint_cleared = int(len(cleared))
         result.goal_shift_m = goal_shift
         if goal_shift > 0:
             result.message += f"; goal occupied, planned to the nearest free pose {goal_shift:.3f} m away"
@@ -433,23 +480,49 @@ class Planner:
         if not result.success and time.perf_counter() > deadline and result.code == "NO_VALID_PATH":
             result.code = "TIMEOUT"
             result.message = f"time budget {cfg.planning.time_budget} s spent: " + result.message
-        self._deadline = math.inf
         return result
 
+    # ------------------------------------------------------------------ the verdict
     def _evaluate(self, sol: SolveResult, start: np.ndarray, goal: np.ndarray, duration: float,
-                  start_velocity: np.ndarray | None = None) -> PlanResult:
-        """Dense sampling, metrics, limits, start/end state and the independent clearance check
-        of one solve (``duration`` from ``sol.start_progress`` to the end, seconds)."""
+                  start_velocity: np.ndarray, cleared: np.ndarray) -> PlanResult:
+        """The verdict on one full-plan solve (``duration`` from ``sol.start_progress`` to the
+        end, seconds): samples at 20 Hz, checked densified with the start's footprint clearing."""
         cfg = self.config
-        s0 = sol.start_progress
-        dense = self.sample(sol.control, duration, start_progress=s0)
-        pose, vel, acc = dense["pose"], dense["vel"], dense["acc"]
-        dims = [0, 1] if cfg.robot.legged else [0, 1, 2]
+        dense = self.sample(sol.control, duration, start_progress=sol.start_progress)
+        check_poses = densify(dense["pose"], cfg.check.sample_spacing)
+        rep = self.world.check(check_poses, ignore=cleared, ignore_distance=cfg.check.footprint_distance)
+        verdict = Clearance(rep.collision_free, rep.min_clearance_m,
+                            rep.worst_sample / max(len(check_poses) - 1, 1) * duration)
+        return self.judge(sol, dense, verdict, start=start, start_velocity=start_velocity, goal=goal,
+                          duration=duration, cleared=cleared)
+
+    def judge(self, sol: SolveResult, samples: dict[str, np.ndarray], clearance: "Clearance", *,
+              start: np.ndarray, start_velocity: np.ndarray, goal: np.ndarray, duration: float,
+              cleared: np.ndarray) -> PlanResult:
+        """The one verdict on a trajectory, for full plans and replans alike.
+
+        A trajectory is valid (``success``) when it is collision free by the independent check
+        (``clearance``, computed by the caller on its samples), within the dynamic limits (2 %
+        slack: IPOPT's ``constr_viol_tol`` on squared norms), at the goal (position and yaw within
+        1.05 x the tolerances; any yaw with ``collision.freeze_yaw``), starts at ``start`` (1 mm)
+        with ``start_velocity`` (1e-2) and ends at rest (1e-3). IPOPT's convergence flag is
+        reported, not judged: an iterate that passes every check is a valid plan even when IPOPT
+        stopped at max_iter.
+
+        Args:
+            sol: the solve (its control points, IPOPT status, objective terms).
+            samples: ``t`` (S,) seconds from the trajectory's start and ``pose`` / ``vel`` /
+                ``acc`` (S, 4) on the spline, map frame (the published poses are these).
+            clearance: the check's verdict on the trajectory.
+            start / start_velocity / goal: (4,) each, map frame.
+            duration: seconds from the start to the end.
+            cleared: world indices ignored near the start (footprint clearing).
+        """
+        cfg = self.config
+        pose, vel, acc = samples["pose"], samples["vel"], samples["acc"]
+        dims = position_dims(cfg.robot.legged)
         speed = np.linalg.norm(vel[:, dims], axis=1)
         accel = np.linalg.norm(acc[:, dims], axis=1)
-        check_poses = densify(pose, cfg.check.sample_spacing)
-        rep = self.checker.check(check_poses, ignore=self._cleared,
-                                 ignore_distance=cfg.check.footprint_distance)
         lim = cfg.limits
         slack = 1.02  # IPOPT's constr_viol_tol on squared norms
         limits_ok = bool(speed.max() <= lim.max_velocity * slack
@@ -459,16 +532,12 @@ class Planner:
         goal_err = float(np.linalg.norm(pose[-1, dims] - goal[dims]))
         yaw_err = float(abs(wrap_angle(pose[-1, 3] - goal[3])))
         start_err = float(np.linalg.norm(pose[0] - start))
-        v0 = np.zeros(4) if start_velocity is None else np.asarray(start_velocity, dtype=np.float64)
-        start_vel_err = float(np.abs(vel[0] - v0).max())
+        start_vel_err = float(np.abs(vel[0] - np.asarray(start_velocity, dtype=np.float64)).max())
         end_vel = float(np.abs(vel[-1]).max())
         reached = (goal_err <= cfg.goal.position_tolerance * 1.05
                    and yaw_err <= cfg.goal.yaw_tolerance * 1.05 + (math.pi if cfg.collision.freeze_yaw else 0))
-        # What is published is decided by the independent checks, not by IPOPT's convergence flag:
-        # an iterate that is collision-free, within the limits and at the goal is a valid plan
-        # even when IPOPT stopped at max_iter (its status is reported as it is).
         state_ok = start_vel_err < 1e-2 and end_vel < 1e-3
-        ok = rep.collision_free and limits_ok and reached and start_err < 1e-3 and state_ok
+        ok = clearance.collision_free and limits_ok and reached and start_err < 1e-3 and state_ok
         if ok:
             code, msg = "NONE", "collision-free trajectory"
         else:
@@ -479,9 +548,8 @@ class Planner:
                 why.append(f"start missed by {start_err:.4f}")
             if not state_ok:
                 why.append(f"start velocity off by {start_vel_err:.4f}, end velocity {end_vel:.4f}")
-            if not rep.collision_free:
-                why.append(f"clearance {rep.min_clearance_m:.3f} m at t = "
-                           f"{rep.worst_sample / max(len(check_poses) - 1, 1) * duration:.2f} s")
+            if not clearance.collision_free:
+                why.append(f"clearance {clearance.min_clearance_m:.3f} m at t = {clearance.worst_time_s:.2f} s")
             if not limits_ok:
                 why.append("dynamic limits violated")
             if not reached:
@@ -489,15 +557,15 @@ class Planner:
             code, msg = "NO_VALID_PATH", "; ".join(why)
         seg = np.linalg.norm(np.diff(pose[:, :3], axis=0), axis=1)
         return PlanResult(
-            ok, code, msg, start, goal, poses=np.c_[dense["t"], pose], control=sol.control,
-            duration_s=duration, ipopt_status=sol.status, collision_free=rep.collision_free,
-            min_clearance_m=rep.min_clearance_m, path_length_m=float(seg.sum()),
-            max_speed_mps=float(speed.max()), max_accel_mps2=float(accel.max()),
-            max_yaw_rate_rps=float(np.abs(vel[:, 3]).max()),
+            ok, code, msg, start, goal, poses=np.c_[samples["t"], pose], control=sol.control,
+            duration_s=duration, ipopt_iterations=sol.iterations, ipopt_status=sol.status,
+            collision_free=clearance.collision_free, min_clearance_m=clearance.min_clearance_m,
+            path_length_m=float(seg.sum()), max_speed_mps=float(speed.max()),
+            max_accel_mps2=float(accel.max()), max_yaw_rate_rps=float(np.abs(vel[:, 3]).max()),
             max_yaw_accel_rps2=float(np.abs(acc[:, 3]).max()),
             goal_error_m=goal_err, goal_yaw_error_rad=yaw_err, limits_ok=limits_ok,
-            objective=sol.objective, start_progress=s0, start_speed_mps=float(speed[0]),
-            end_speed_mps=float(speed[-1]))
+            objective=sol.objective, footprint_cleared=int(len(cleared)), start_progress=sol.start_progress,
+            start_speed_mps=float(speed[0]), end_speed_mps=float(speed[-1]))
 
     def _start_velocity(self, start_velocity: np.ndarray | None) -> np.ndarray:
         """(4,) start velocity clipped to the limits (vz = 0 for legged robots); raises ValueError
@@ -509,7 +577,7 @@ class Planner:
             raise ValueError("start_velocity must be 4 finite numbers [vx, vy, vz, yaw_rate]")
         v = v.copy()
         lim = self.config.limits
-        dims = [0, 1] if self.config.robot.legged else [0, 1, 2]
+        dims = position_dims(self.config.robot.legged)
         if self.config.robot.legged:
             v[2] = 0.0
         speed = float(np.linalg.norm(v[dims]))
@@ -521,7 +589,8 @@ class Planner:
             v[3] = 0.0
         return v
 
-    def _in_place(self, start: np.ndarray, goal: np.ndarray, t_total: float) -> PlanResult:
+    def _in_place(self, start: np.ndarray, goal: np.ndarray, t_total: float,
+                  cleared: np.ndarray) -> PlanResult:
         """Goal within the position tolerance of a standing start: a rest-to-rest spline to the
         goal pose (a turn in place when the yaw differs), checked like any plan."""
         cfg = self.config
@@ -535,10 +604,10 @@ class Planner:
         control = start[None, :] * (1 - w) + goal_u[None, :] * w
         dist = float(np.linalg.norm(goal_u[:3] - start[:3]))
         duration = self._duration(dist, abs(goal_u[3] - start[3]))
+        lim = cfg.limits
+        dims = position_dims(cfg.robot.legged)
         for _ in range(20):  # lengthen until the limits hold on the samples
             dense = self.sample(control, duration, rate_hz=200.0)
-            lim = cfg.limits
-            dims = [0, 1] if cfg.robot.legged else [0, 1, 2]
             ratio = max(np.linalg.norm(dense["vel"][:, dims], axis=1).max() / lim.max_velocity,
                         np.abs(dense["vel"][:, 3]).max() / lim.max_yaw_rate,
                         math.sqrt(np.linalg.norm(dense["acc"][:, dims], axis=1).max() / lim.max_acceleration),
@@ -548,7 +617,7 @@ class Planner:
             duration *= ratio * 1.01
         sol = SolveResult(control=control, success=True, status="not solved (in place)", iterations=0,
                           solve_time_s=0.0, cost_evaluations=0, eval_time_s=0.0)
-        r = self._evaluate(sol, start, goal, duration, np.zeros(4))
+        r = self._evaluate(sol, start, goal, duration, np.zeros(4), cleared)
         if r.success:
             r.message = ("goal within tolerance of the start: in-place trajectory"
                          + (f" turning {math.degrees(goal_u[3] - start[3]):.1f} deg"

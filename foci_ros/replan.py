@@ -17,10 +17,15 @@ with a fixed time scale ``m = ds/dt`` (1/s) that starts at progress ``s0`` at ti
    acceleration: C2 at the switch);
    Only the control points of the next ``planning.replan_horizon`` seconds are free (a receding
    window); the later ones stay exactly as they were;
-4. judges it (:meth:`Replanner._judge`): the independent clearance check (samples whose pose is
-   unchanged keep their clearance from the previous check), the dynamic limits, the goal, the
-   end at rest, and continuity with the executing trajectory at ``t_s`` (position, velocity,
-   yaw). Only then is it *publishable* and adopted.
+4. judges it with the planner's verdict (:meth:`foci_ros.planner.Planner.judge`): the independent
+   clearance check (samples whose pose is unchanged keep their clearance from the previous check
+   of the same world), the dynamic limits, the goal, the end at rest; then continuity with the
+   executing trajectory at ``t_s`` (position, velocity, yaw). Only then is it *publishable* and
+   adopted.
+
+A plan whose start footprint was cleared (a faint Gaussian around the robot) hands the cleared
+Gaussians on to its replans: they are ignored near each replan's start while the robot leaves
+them (the check's footprint rule), in the cost and in the cold A* guess, as in the full plan.
 
 The measured pose decides between continuing and resetting: within
 ``planning.replan_max_drift`` of the reference, the replan starts from the reference state (a
@@ -34,12 +39,14 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
 from . import spline
-from .optimizer import SolveResult, shift_multipliers
-from .planner import PlanResult, Planner, wrap_angle
+from .guess import GuessError, path_length
+from .optimizer import ProblemShape, SolveResult, position_dims, shift_multipliers
+from .planner import Clearance, PlanResult, Planner, wrap_angle
 
 
 @dataclass
@@ -54,6 +61,7 @@ class Trajectory:
         goal: (4,) goal pose, yaw unwrapped to the trajectory's branch.
         n_samples: K collision samples of its NLP (kept proportional to the segments on replans).
         solve: the solve it came from (multipliers and constraint layout for warm starts).
+        cleared: world indices of the Gaussians cleared from its plan's start footprint.
     """
     control: np.ndarray
     time_scale: float
@@ -67,6 +75,10 @@ class Trajectory:
     check_k: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     check_pose: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
     check_clear: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: the world version that check saw (clearances carry over only within one version), and
+    #: the Gaussians cleared from the start footprint of the plan it descends from
+    check_version: int = -1
+    cleared: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     @property
     def n_control(self) -> int:
@@ -146,7 +158,7 @@ class ReplanResult:
 
 
 class Replanner:
-    """Receding-horizon replanning of one goal on a :class:`Planner`.
+    """Receding-horizon replanning of one goal on a :class:`Planner` (and its world).
 
     Use: :meth:`plan` (or :meth:`adopt` an existing plan), then :meth:`replan` at the replanning
     rate with the current time and measured state; :attr:`current` is what the robot executes.
@@ -160,9 +172,11 @@ class Replanner:
 
     # ------------------------------------------------------------------ goals
     def plan(self, start: np.ndarray, goal: np.ndarray, t0: float, *,
-             start_velocity: np.ndarray | None = None) -> PlanResult:
-        """Full plan for a new goal (adopted as :attr:`current` when it succeeds)."""
-        r = self.planner.plan(start, goal, start_velocity=start_velocity)
+             start_velocity: np.ndarray | None = None,
+             cancel: Callable[[], bool] | None = None) -> PlanResult:
+        """Full plan for a new goal (adopted as :attr:`current` when it succeeds); ``cancel`` as
+        in :meth:`Planner.plan`."""
+        r = self.planner.plan(start, goal, start_velocity=start_velocity, cancel=cancel)
         if r.success:
             self.adopt(r, t0)
         return r
@@ -178,6 +192,10 @@ class Replanner:
         k = log[-1][1] if log else 4 * (result.control.shape[0] - 3)
         self._samples_per_segment = k / max(result.control.shape[0] - 3, 1)
         self.current = Trajectory.from_plan(result, t0, k, sol)
+        if result.footprint_cleared:  # the plan's clearing, recomputed at its start (deterministic)
+            cleared, _ = self.planner.start_footprint(result.start)
+            if cleared is not None:
+                self.current.cleared = cleared
         return self.current
 
     def goal_reached(self, t: float, pose: np.ndarray) -> bool:
@@ -187,7 +205,7 @@ class Replanner:
         if cur is None:
             return False
         cfg = self.planner.config
-        dims = [0, 1] if cfg.robot.legged else [0, 1, 2]
+        dims = position_dims(cfg.robot.legged)
         pose = np.asarray(pose, dtype=np.float64)
         near = (np.linalg.norm(pose[dims] - cur.goal[dims]) <= cfg.goal.position_tolerance
                 and abs(float(wrap_angle(pose[3] - cur.goal[3]))) <= cfg.goal.yaw_tolerance)
@@ -195,7 +213,8 @@ class Replanner:
 
     # ------------------------------------------------------------------ replan
     def replan(self, t: float, pose: np.ndarray, velocity: np.ndarray | None = None, *,
-               warm: bool = True, multipliers: bool = True) -> ReplanResult:
+               warm: bool = True, multipliers: bool = True,
+               cancel: Callable[[], bool] | None = None) -> ReplanResult:
         """Replan the remaining horizon from switch time ``t``.
 
         Args:
@@ -205,14 +224,21 @@ class Replanner:
             warm: start from the shifted executing trajectory (False: from a fresh A* guess, the
                 cold start the benchmark compares against).
             multipliers: with ``warm``, also warm-start the multipliers (IPOPT warm_start_init_point).
+            cancel: polled after every IPOPT iteration; True stops the solve (not publishable).
         Returns:
             :class:`ReplanResult`; when publishable, :attr:`current` is the new trajectory.
         """
+        with self.planner.world.lock:
+            return self._replan(t, pose, velocity, warm, multipliers, cancel or (lambda: False))
+
+    def _replan(self, t: float, pose: np.ndarray, velocity: np.ndarray | None, warm: bool,
+                multipliers: bool, canceled: Callable[[], bool]) -> ReplanResult:
         t_call = time.perf_counter()
         cur = self.current
         if cur is None:
             raise RuntimeError("no executing trajectory: plan() or adopt() first")
-        cfg = self.planner.config
+        planner = self.planner
+        cfg = planner.config
         pose = np.asarray(pose, dtype=np.float64).reshape(-1)
 
         def done(res: ReplanResult) -> ReplanResult:
@@ -225,10 +251,10 @@ class Replanner:
         if self.goal_reached(t, pose):
             return done(ReplanResult(False, "goal reached", goal_reached=True))
         ref_pose, ref_vel, ref_acc = cur.state(t)
-        dims = [0, 1] if cfg.robot.legged else [0, 1, 2]
+        dims = position_dims(cfg.robot.legged)
         drift = float(np.linalg.norm(pose[dims] - ref_pose[dims]))
         if drift > cfg.planning.replan_max_drift:
-            return done(self._reset(t, pose, velocity, drift))
+            return done(self._reset(t, pose, velocity, drift, canceled))
         s_abs = cur.progress(t)
         if cur.n_control - 3 - s_abs < 2.0:
             return done(ReplanResult(False, "last segments: the executing trajectory runs out"))
@@ -242,38 +268,43 @@ class Replanner:
             nb = 1
         s0 = min(s_abs - drop, nb - 1e-9)
         k_new = max(int(math.ceil(self._samples_per_segment * (n_new - 3))), 16)
-        opt = self.planner.optimizer
+        opt = planner.optimizer
         lam_g = lam_x = None
         fixed_from = None
         if warm and cfg.planning.replan_horizon > 0:  # receding window: the tail stays as it is
             fixed_from = int(math.floor(s0)) + int(math.ceil(cfg.planning.replan_horizon * cur.time_scale)) + 3
+        cleared = cur.cleared
         if warm:
             initial = cur.control[drop:]
             if multipliers and cur.solve is not None and cur.solve.layout is not None:
-                from .optimizer import ProblemShape
                 shape = ProblemShape(n_new, k_new, cfg.robot.legged, cfg.collision.freeze_yaw,
                                      start_accel=True, warm=True, start_segments=nb)
                 shifted = shift_multipliers(cur.solve.lam_g, cur.solve.lam_x, cur.solve.layout,
                                             opt.layout_for(shape), drop)
                 if shifted is not None:
                     lam_g, lam_x = shifted
-        else:
-            initial = self._cold_guess(ref_pose, cur.goal, n_new, s0, cur.time_scale, ref_vel)
-            if initial is None:
+        else:  # the planner's guess builder, from the reference state
+            try:
+                path, yaw = planner.guess_path(ref_pose, cur.goal, cleared)
+            except GuessError:
                 return done(ReplanResult(False, "no A* guess from the reference state"))
+            # it meets the start state at s = 0, not s0: IPOPT restores feasibility
+            initial = planner.fit_guess(path, yaw, n_new, ref_pose, cur.goal, ref_vel / cur.time_scale)
+        if len(cleared):
+            s = np.linspace(s0, n_new - 3, 64)
+            remaining = path_length(spline.evaluate(initial, s, 0)[:, :3])
+            planner.world.set_cost_clearing(cleared, planner.near_samples(k_new, remaining, s0 / (n_new - 3)))
+        else:
+            planner.world.set_cost_clearing(None)
         budget_end = time.perf_counter() + cfg.planning.replan_time_budget
-        cancel = self.planner._cancel
-        saved = opt.should_stop
-        opt.should_stop = lambda: cancel.is_set() or time.perf_counter() > budget_end
         try:
             sol = opt.solve(initial, ref_pose, cur.goal, n_samples=k_new, start_velocity=ref_vel,
                             start_acceleration=ref_acc, time_scale=cur.time_scale, start_progress=s0,
-                            start_segments=nb, lam_g0=lam_g, lam_x0=lam_x, fixed_from=fixed_from)
+                            start_segments=nb, lam_g0=lam_g, lam_x0=lam_x, fixed_from=fixed_from,
+                            should_stop=lambda: canceled() or time.perf_counter() > budget_end)
         except RuntimeError as exc:
             return done(ReplanResult(False, f"solver error: {exc}"))
-        finally:
-            opt.should_stop = saved
-        cand = Trajectory(sol.control, cur.time_scale, s0, t, cur.goal.copy(), k_new, sol)
+        cand = Trajectory(sol.control, cur.time_scale, s0, t, cur.goal.copy(), k_new, sol, cleared=cleared)
         ev = self._judge(cand, ref_pose, ref_vel, sol)
         new_pose, new_vel, _ = cand.state(t)
         cont = float(np.linalg.norm(new_pose[:3] - ref_pose[:3]))
@@ -282,7 +313,7 @@ class Replanner:
         tol = cfg.planning.replan_continuity_tolerance
         continuous = cont <= tol and cont_v <= 10 * tol and cont_y <= tol
         why = []
-        if cancel.is_set():
+        if canceled():
             why.append("canceled")
         if time.perf_counter() > budget_end:
             why.append(f"over the replan budget ({cfg.planning.replan_time_budget} s)")
@@ -309,7 +340,6 @@ class Replanner:
         cur = self.current
         if cur is None:
             return 0.0
-        from .optimizer import ProblemShape
         cfg = self.planner.config
         bucket = max(1, cfg.trajectory.replan_shift_segments)
         opt = self.planner.optimizer
@@ -339,15 +369,19 @@ class Replanner:
 
     def _judge(self, cand: Trajectory, start: np.ndarray, start_velocity: np.ndarray,
                sol: SolveResult) -> PlanResult:
-        """The planner's verdict on a candidate (from its start time to its end): clearance
-        check, dynamic limits, start state, goal and rest at the end.
+        """The planner's verdict (:meth:`Planner.judge`) on a candidate, from its start time to
+        its end, with the clearance check on the absolute time grid of :meth:`check_dt` (plus
+        both ends).
 
-        The check runs on the absolute time grid of :meth:`check_dt` (plus both ends). A grid
-        sample whose pose equals, to 1e-9, the executing trajectory's pose at the same time
-        (the part beyond the receding window is unchanged) keeps that trajectory's clearance
-        from its own check; every other sample goes through :class:`ClearanceChecker`.
+        A grid sample whose pose equals, to 1e-9, the executing trajectory's pose at the same
+        time (the part beyond the receding window is unchanged) keeps that trajectory's
+        clearance from its own check when the world has not changed since; every other sample
+        goes through :meth:`World.check`. The kept clearances ignore nothing; the candidate's
+        footprint clearing is applied on top, on the leading samples within
+        ``check.footprint_distance`` of its start (the only ones it can affect).
         """
         cfg = self.planner.config
+        world = self.planner.world
         cur = self.current
         dt = self.check_dt()
         t0, t1 = cand.t0, cand.end_time
@@ -359,77 +393,34 @@ class Replanner:
         vel = spline.evaluate(cand.control, s, 1) * m
         acc = spline.evaluate(cand.control, s, 2) * m ** 2
         clear = np.full(len(times), np.nan)
-        if cur is not None and len(cur.check_k):
+        if cur is not None and len(cur.check_k) and cur.check_version == world.version:
             idx = np.searchsorted(cur.check_k, ks)
             idx_c = np.clip(idx, 0, len(cur.check_k) - 1)
             same = (cur.check_k[idx_c] == ks) & (np.abs(cur.check_pose[idx_c] - pose[1:-1]).max(axis=1) < 1e-9)
             clear[1:-1][same] = cur.check_clear[idx_c[same]]
         todo = np.flatnonzero(np.isnan(clear))
-        checker = self.planner.checker
-        rep = checker.check(pose[todo])
-        clear[todo] = rep.clearances
+        clear[todo] = world.check(pose[todo]).clearances
         cand.check_k, cand.check_pose, cand.check_clear = ks, pose[1:-1].copy(), clear[1:-1].copy()
-        min_c = float(clear.min())
-        collision_free = min_c > checker.min_clearance
-        dims = [0, 1] if cfg.robot.legged else [0, 1, 2]
-        speed = np.linalg.norm(vel[:, dims], axis=1)
-        accel = np.linalg.norm(acc[:, dims], axis=1)
-        lim = cfg.limits
-        slack = 1.02
-        limits_ok = bool(speed.max() <= lim.max_velocity * slack
-                         and accel.max() <= lim.max_acceleration * slack
-                         and np.abs(vel[:, 3]).max() <= lim.max_yaw_rate * slack
-                         and np.abs(acc[:, 3]).max() <= lim.max_yaw_acceleration * slack)
-        goal = cand.goal
-        goal_err = float(np.linalg.norm(pose[-1, dims] - goal[dims]))
-        yaw_err = float(abs(wrap_angle(pose[-1, 3] - goal[3])))
-        reached = (goal_err <= cfg.goal.position_tolerance * 1.05
-                   and yaw_err <= cfg.goal.yaw_tolerance * 1.05 + (math.pi if cfg.collision.freeze_yaw else 0))
-        start_err = float(np.linalg.norm(pose[0] - start))
-        start_vel_err = float(np.abs(vel[0] - start_velocity).max())
-        end_vel = float(np.abs(vel[-1]).max())
-        why = []
-        if not collision_free:
-            worst = int(np.argmin(clear))
-            why.append(f"clearance {min_c:.3f} m at t = {times[worst]:.2f} s")
-        if not limits_ok:
-            why.append("dynamic limits violated")
-        if not reached:
-            why.append(f"goal missed by {goal_err:.3f} m / {yaw_err:.3f} rad")
-        if start_err >= 1e-3 or start_vel_err >= 1e-2 or end_vel >= 1e-3:
-            why.append(f"start missed by {start_err:.4f} m / {start_vel_err:.4f} m/s, end velocity {end_vel:.4f}")
-        ok = not why
-        seg = np.linalg.norm(np.diff(pose[:, :3], axis=0), axis=1)
-        return PlanResult(
-            ok, "NONE" if ok else "NO_VALID_PATH", "collision-free trajectory" if ok else "; ".join(why),
-            start, goal, poses=np.c_[times - t0, pose], control=cand.control, duration_s=cand.duration,
-            ipopt_iterations=sol.iterations, ipopt_status=sol.status, collision_free=collision_free,
-            min_clearance_m=min_c, path_length_m=float(seg.sum()), max_speed_mps=float(speed.max()),
-            max_accel_mps2=float(accel.max()), max_yaw_rate_rps=float(np.abs(vel[:, 3]).max()),
-            max_yaw_accel_rps2=float(np.abs(acc[:, 3]).max()), goal_error_m=goal_err,
-            goal_yaw_error_rad=yaw_err, limits_ok=limits_ok, objective=sol.objective,
-            start_progress=cand.start_progress, start_speed_mps=float(speed[0]),
-            end_speed_mps=float(speed[-1]))
+        cand.check_version = world.version
+        d = cfg.check.footprint_distance
+        if len(cand.cleared) and d > 0:
+            centres = world.checker.box_centres(pose)
+            near = np.linalg.norm(centres[:, :2] - centres[0, :2], axis=1) <= d
+            lead = len(near) if near.all() else int(np.argmin(near))
+            if lead:
+                clear = clear.copy()
+                clear[:lead] = world.check(pose[:lead], ignore=cand.cleared, ignore_distance=d).clearances
+        worst = int(np.argmin(clear))
+        verdict = Clearance(bool(clear[worst] > world.checker.min_clearance), float(clear[worst]),
+                            float(times[worst]))
+        return self.planner.judge(sol, {"t": times - t0, "pose": pose, "vel": vel, "acc": acc}, verdict,
+                                  start=start, start_velocity=start_velocity, goal=cand.goal,
+                                  duration=cand.duration, cleared=cand.cleared)
 
-    def _cold_guess(self, start: np.ndarray, goal: np.ndarray, n_control: int, s0: float, m: float,
-                    velocity: np.ndarray) -> np.ndarray | None:
-        """A fresh A* guess from ``start`` fitted to ``n_control`` points (cold-start reference;
-        it meets the start state at s = 0, not s0: IPOPT restores feasibility)."""
-        from .guess import GuessError, path_yaw, plan_path
-        try:
-            path = plan_path(self.planner.grid, start[:3], goal[:3])
-        except GuessError:
-            return None
-        if len(path) < 2:
-            path = np.vstack([start[:3], goal[:3]])
-        yaw = path_yaw(path, start[3], goal[3])
-        pts = np.c_[path, yaw]
-        return spline.fit_control_points(pts, n_control, start=start, end=goal,
-                                         start_derivative=velocity / m, end_rest=True)
-
-    def _reset(self, t: float, pose: np.ndarray, velocity: np.ndarray | None, drift: float) -> ReplanResult:
+    def _reset(self, t: float, pose: np.ndarray, velocity: np.ndarray | None, drift: float,
+               canceled: Callable[[], bool]) -> ReplanResult:
         """Drift beyond planning.replan_max_drift: a full plan from the measured state."""
-        r = self.planner.plan(pose, self.current.goal, start_velocity=velocity)
+        r = self.planner.plan(pose, self.current.goal, start_velocity=velocity, cancel=canceled)
         res = ReplanResult(r.success, f"reset after {drift:.3f} m drift: {r.message}", reset=True,
                            iterations=r.ipopt_iterations, solve_time_s=r.solve_time_s, plan=r)
         if r.success:

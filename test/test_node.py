@@ -192,6 +192,7 @@ def test_markers_and_initialpose_start(harness):
     from visualization_msgs.msg import MarkerArray
 
     from foci_ros.ros.conversions import make_pose_with_cov
+    from foci_ros.state import NoStateError
 
     markers = []
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -205,9 +206,15 @@ def test_markers_and_initialpose_start(harness):
         start = [-2.0, -1.0, 0.0, 0.3]  # without localization, initialpose is the start
         init_pub.publish(make_pose_with_cov(*start, np.eye(6) * 0.01, "map",
                                             harness.client.get_clock().now().to_msg()))
+        def start_source():
+            try:
+                return harness.node.current_start()[1]
+            except NoStateError as exc:
+                return str(exc)
         deadline = time.time() + 10
-        while harness.node._initialpose is None and time.time() < deadline:
+        while start_source() != "initialpose" and time.time() < deadline:  # the robot state has it
             time.sleep(0.05)
+        assert start_source() == "initialpose"
         harness.paths.clear()
         markers.clear()
         harness.send(2.0, 1.0, 0.0)
@@ -227,7 +234,8 @@ def test_markers_and_initialpose_start(harness):
         assert len(by_ns["robot"]) % harness.node.planner.robot.n_gaussians == 0
         assert all(m.header.frame_id == "map" for m in markers[-1].markers)
     finally:  # entities are destroyed with the harness (not while the executor spins)
-        harness.node._initialpose = None  # later tests start from the scene default again
+        harness.node.robot_state.invalidate("test done")  # later tests start from the scene default again
+        assert harness.node.current_start()[1].startswith("the built-in scene's start")
 
 
 def test_published_path_starts_and_ends_at_rest(harness):

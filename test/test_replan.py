@@ -188,3 +188,42 @@ def test_bench_replan_quick_records(tmp_path):
     assert 0 < r["replan_time_s"] <= r["replan_time_p95_s"] <= r["replan_time_max_s"]
     assert r["published_collision_free"] and r["continuity_error_m"] <= 0.01
     assert r["full_plan_success"] and r["full_plan_s"] > 0
+
+
+def test_replans_from_a_faint_start_footprint_succeed_like_the_plan():
+    # the robot starts inside a faint Gaussian (cleared from its footprint by the full plan):
+    # a warm replan, a cold one (A* from the reference state) and a reset from the measured pose
+    # are judged with the same clearing and succeed while it is still inside
+    from test_planner import _wall_scene
+    scene = _wall_scene()
+    faint = len(scene) - 1
+    planner = Planner(scene, FociConfig())
+    start, goal = np.array([0.0, 0.0, 0.55, 0.0]), np.array([2.5, -1.0, 0.55, 0.0])
+    rp = Replanner(planner)
+    r = rp.plan(start, goal, 0.0)
+    assert r.success and r.footprint_cleared == 1, r.message
+    first = rp.current
+    np.testing.assert_array_equal(first.cleared, [faint])
+    t = 0.3
+    pose, _, _ = first.state(t)
+    assert faint in planner.world.footprint(pose)[0]            # still inside the faint Gaussian
+    rest = ClearanceChecker(scene.subset(np.arange(len(scene)) != faint), planner.robot)
+    full = ClearanceChecker(scene, planner.robot)
+
+    def assert_leaves_it(res):
+        assert res.publishable, res.reason
+        assert res.plan.footprint_cleared == 1
+        dense = densify(rp.current.poses(50.0)[:, 1:5], 0.02)
+        assert rest.check(dense).collision_free               # everything else is avoided
+        clr = full.check(dense).clearances                    # the faint one only while leaving it
+        out = int(np.argmax(clr > 0.0))
+        assert out > 0 and np.all(clr[out:] > 0.0)
+
+    assert_leaves_it(rp.replan(t, pose))                        # warm
+    rp.adopt(r, 0.0)
+    assert_leaves_it(rp.replan(t, pose, warm=False))            # cold: A* on the cleared grid
+    rp.adopt(r, 0.0)
+    t = 1.0                                                     # the robot stayed at the start:
+    res = rp.replan(t, start.copy(), np.zeros(4))               # drift -> a full plan from there
+    assert res.reset
+    assert_leaves_it(res)

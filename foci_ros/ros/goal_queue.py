@@ -126,6 +126,12 @@ class GoalQueue:
         with self._lock:
             return req.cancel_reason
 
+    def cancel_check(self, req: GoalRequest) -> Callable[[], bool]:
+        """The cancel check of ``req``'s solves: true once it is preempted or canceled (push,
+        :meth:`cancel`, :meth:`cancel_all`) or the queue is stopped. Each request has its own,
+        so a cancel meant for one goal never stops the solve of the next."""
+        return lambda: bool(self.cancel_reason(req)) or self.stopped
+
     def claim_answer(self, req: GoalRequest) -> bool:
         """True exactly once per request: the caller then sends its one answer."""
         with self._lock:

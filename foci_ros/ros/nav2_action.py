@@ -14,8 +14,8 @@ planner_server.
   behaviour trees send); anything else is aborted with INVALID_PLANNER 201.
 * ``use_start`` true plans from ``start``; false from the robot's current start (localization,
   initialpose or the fallback parameter).
-* Cancel: the running solve stops at its next cost evaluation; the goal ends CANCELED with
-  error_code 209. Preemption: a newer action goal or a ``goal_pose`` message aborts the older
+* Cancel: the running solve stops at its next IPOPT iteration (each goal's solve polls its own
+  cancel check); the goal ends CANCELED with error_code 209. Preemption: a newer action goal or a ``goal_pose`` message aborts the older
   action goal with error_code 209 ("preempted ..."), as Nav2's planner server aborts the goal
   it replaces.
 * Every action goal is also answered on /diagnostics and in the log, like topic goals.

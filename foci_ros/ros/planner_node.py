@@ -102,8 +102,6 @@ class PlannerNode(LifecycleNode):
         self.goals = GoalQueue()
         self._active = False
         self._worker: threading.Thread | None = None
-        self._initialpose: np.ndarray | None = None
-        self._localized: np.ndarray | None = None
         self._last_result = None
         self._last_result_msg = "no goal yet"
         self._last_code = "NONE"
@@ -241,7 +239,6 @@ class PlannerNode(LifecycleNode):
         self._entities.clear()
         with self._lock:
             self.planner = self.builtin = self.localizer = None
-        self._localized = None
         if self.robot_state is not None:
             self.robot_state.close()
         self.robot_state = None
@@ -338,7 +335,6 @@ class PlannerNode(LifecycleNode):
             with self._lock:
                 self.config = new_cfg
                 self.localizer = localizer
-                self._localized = None
                 self.planner.update_config(new_cfg)
             self._loc_status = "localizer rebuilt for new parameters; no scan yet"
         else:
@@ -373,14 +369,13 @@ class PlannerNode(LifecycleNode):
             goal[2] = self.config.robot.planning_height
             if start is not None:
                 start[2] = self.config.robot.planning_height
-        req, dropped, running = self.goals.push(goal, received, stamp, source, start=start, done=done)
-        planner = self.planner
+        # the running goal is marked preempted: its cancel check stops its solve, and the worker
+        # then takes this one
+        req, dropped, _ = self.goals.push(goal, received, stamp, source, start=start, done=done)
         self.get_logger().info(f"goal #{req.seq} from {source}: {np.round(goal, 3).tolist()}")
         if dropped is not None:  # queued but never started: answer it too
             self._finish(dropped, _CANCELED, f"preempted by a newer goal on {source} (#{req.seq}) "
                                              f"before planning started")
-        if running is not None and planner is not None:
-            planner.cancel()  # preempt the running solve; the worker then takes the newest goal
         return req.seq
 
     def reject(self, stamp: str, source: str, code: str, reason: str,
@@ -390,19 +385,15 @@ class PlannerNode(LifecycleNode):
 
     def cancel_goal(self, seq: int, reason: str) -> bool:
         """Cancel request ``seq`` if it is queued or running; False when it is already decided."""
-        where, req = self.goals.cancel(seq, reason)
+        where, req = self.goals.cancel(seq, reason)  # a running one is marked: its solve stops
         if where == "queued":
             self._finish(req, _CANCELED, reason)
-        elif where == "running" and self.planner is not None:
-            self.planner.cancel()
         return bool(where)
 
     def _cancel_all(self, reason: str) -> None:
-        queued, running = self.goals.cancel_all(reason)
+        queued, _ = self.goals.cancel_all(reason)  # the running one is marked: its solve stops
         if queued is not None:
             self._finish(queued, _CANCELED, reason)
-        if running is not None and self.planner is not None:
-            self.planner.cancel()
 
     def _on_goal(self, msg: PoseStamped) -> None:
         stamp = conv.stamp_key(msg.header.stamp)
@@ -420,7 +411,6 @@ class PlannerNode(LifecycleNode):
         except conv.ConversionError as exc:
             self.get_logger().error(f"rejected {exc}")
             return
-        self._initialpose = pose
         if self.robot_state is not None:  # the map->odom correction (with odometry) or the start; the seed
             self.robot_state.on_initialpose(msg.header.stamp, pose, self.localizer)
         self.get_logger().info(f"initial pose {np.round(pose, 3).tolist()}")
@@ -494,11 +484,8 @@ class PlannerNode(LifecycleNode):
                 self._finish(req, "TF_ERROR", f"goal #{req.seq}: {exc}")
                 return
         try:
-            for _ in range(3):  # a cancel meant for the previous goal may land in this solve: redo it
-                result = planner.plan(start, req.goal, start_velocity=velocity)
-                if (result.code != _CANCELED or self.goals.cancel_reason(req) or self.goals.queued is not None
-                        or self.goals.stopped):
-                    break
+            result = planner.plan(start, req.goal, start_velocity=velocity,
+                                  cancel=self.goals.cancel_check(req))
         except Exception as exc:  # noqa: BLE001 - the node must survive any planner bug
             self._finish(req, "UNKNOWN", f"goal #{req.seq}: planner error {type(exc).__name__}: {exc}")
             return
@@ -514,12 +501,28 @@ class PlannerNode(LifecycleNode):
             msg = (f"goal #{req.seq}: path of {result.path_length_m:.2f} m, clearance "
                    f"{result.min_clearance_m:.3f} m, {result.total_time_s:.2f} s (start from {source})")
             self._finish(req, result.code, msg, result=result, path=path)
-            if self.config.planning.replan_rate > 0 and req.done is None:  # topic goals (issue 14)
-                from .replanning import replan_loop
-                replan_loop(self, req, planner, result, t_start)
+            if self.config.planning.replan_rate > 0 and req.done is None:  # topic goals only
+                self._replan(req, planner, result, t_start)
         else:
             self._finish(req, result.code, f"goal #{req.seq} FAILED {result.code} ({result.code_value}): "
                                            f"{result.message}", result=result)
+
+    def _replan(self, req: GoalRequest, planner, result, t_start: float | None) -> None:
+        """Stay with topic goal ``req`` and replan it (:func:`foci_ros.ros.replanning.replan_loop`)
+        until it is reached, preempted, canceled or the node stops."""
+        from .replanning import ReplanPorts, replan_loop
+        goals = self.goals
+
+        def should_exit() -> bool:
+            return bool(goals.cancel_reason(req) or goals.queued is not None or goals.stopped
+                        or self.config.planning.replan_rate <= 0)
+
+        ports = ReplanPorts(
+            publish_plan=lambda plan, t_s: self._publish_plan(plan, planner, t_s),
+            publish_diagnostics=lambda extra: self._publish_diagnostics(extra=extra),
+            robot_state=lambda: self.robot_state, replan_rate=lambda: self.config.planning.replan_rate,
+            should_exit=should_exit, logger=self.get_logger())
+        replan_loop(ports, req.seq, planner, result, t_start)
 
     def _finish(self, req: GoalRequest, code: str, message: str, *, result=None, path: Path | None = None) -> None:
         """Answer ``req`` exactly once: log line, /diagnostics, empty Path on failure, ``done``."""
