@@ -227,3 +227,85 @@ def test_replans_from_a_faint_start_footprint_succeed_like_the_plan():
     res = rp.replan(t, start.copy(), np.zeros(4))               # drift -> a full plan from there
     assert res.reset
     assert_leaves_it(res)
+
+
+@pytest.mark.slow
+def test_a_layer_across_the_kept_tail_is_seen_by_the_next_replan():
+    # clearances of the unchanged tail carry over from the last check only while the world is the
+    # same: a layer that appears across the tail (fixed beyond a short receding window) must make
+    # the next replan fail the check instead of inheriting the old clearances
+    from test_planner import _wall_scene
+    cfg = FociConfig()
+    cfg.planning.replan_horizon = 0.5
+    planner = Planner(_wall_scene(faint_at_start=False, wall_y_max=-3.0), cfg)   # an open floor
+    rp = Replanner(planner)
+    assert rp.plan(np.array([-1.5, 0.0, 0.55, 0.0]), np.array([4.5, 0.0, 0.55, 0.0]), 0.0).success
+    t = 0.6
+    res = rp.replan(t, rp.current.state(t)[0])
+    assert res.publishable, res.reason
+    cur = rp.current
+    t2 = t + 0.1
+    p_block, _, _ = cur.state(cur.t0 + 0.6 * cur.duration)
+    n = 10
+    means = p_block[:3] + np.random.default_rng(1).uniform(-0.05, 0.05, (n, 3))
+    planner.world.set_layer("wall", means, np.tile(np.eye(3) * 0.03 ** 2, (n, 1, 1)), np.ones(n))
+    # it touches only samples beyond the window of the next replan (those whose clearance could be
+    # carried over), not its end
+    poses = cur.poses(50.0)
+    hit = poses[planner.world.check(poses[:, 1:5]).clearances <= 0.0, 0]
+    fixed_from = t2 + (int(cur.progress(t2)) + math.ceil(0.5 * cur.time_scale) + 3 - cur.progress(t2)) / cur.time_scale
+    assert len(hit) and fixed_from < hit.min() and hit.max() < cur.end_time - 0.1
+    res = rp.replan(t2, rp.current.state(t2)[0])
+    assert res.trajectory is not None and not res.publishable
+    assert "clearance" in res.reason and not res.plan.collision_free
+    assert rp.current is cur
+    planner.world.remove_layer("wall")                      # gone again: the replan is fine
+    res = rp.replan(t2, rp.current.state(t2)[0])
+    assert res.publishable, res.reason
+
+
+@pytest.mark.slow
+def test_replan_loop_runs_on_its_ports_alone(corridor):
+    # the node's replanning loop driven by plain callables: a robot that follows every published
+    # plan exactly, a clock, diagnostics and an exit after three published replans
+    import time
+
+    from foci_ros.ros.replanning import ReplanPorts, replan_loop
+    built, planner = corridor
+    r = planner.plan(built.start, built.goal)
+    assert r.success
+    t_base = time.monotonic()
+    plans = [(0.0, r)]
+    diags, logs = [], []
+
+    def at(entry, t):
+        """Pose (4,) of a published plan (switch time, PlanResult) at time t, interpolated."""
+        t_s, plan = entry
+        poses = plan.poses
+        i = int(np.clip(np.searchsorted(poses[:, 0], t - t_s), 1, len(poses) - 1))
+        a = np.clip((t - t_s - poses[i - 1, 0]) / (poses[i, 0] - poses[i - 1, 0]), 0.0, 1.0)
+        return poses[i - 1, 1:] + a * (poses[i, 1:] - poses[i - 1, 1:])
+
+    class Robot:
+        def now(self):
+            return time.monotonic() - t_base
+
+        def state_at(self, t):
+            return at(plans[-1], t), None, "test"
+
+    class Log:
+        def info(self, msg):
+            logs.append(msg)
+
+        warn = info
+
+    robot = Robot()
+    ports = ReplanPorts(publish_plan=lambda plan, t_s: plans.append((t_s, plan)),
+                        publish_diagnostics=diags.append, robot_state=lambda: robot,
+                        replan_rate=lambda: 10.0, should_exit=lambda: len(plans) > 3, logger=Log())
+    stats = replan_loop(ports, 7, planner, r, 0.0)
+    assert stats["replans_published"] == 3 == len(plans) - 1, (stats, logs)
+    assert diags and diags[-1]["goal_seq"] == 7 and diags[-1]["replans_published"] == 3
+    for old, (t_new, new) in zip(plans, plans[1:]):
+        assert t_new > old[0]   # each takes over later, where the one it replaces is then
+        assert np.linalg.norm(new.poses[0, 1:3] - at(old, t_new)[:2]) < 0.01 + 2e-3
