@@ -192,13 +192,7 @@ def build_occupancy(means: np.ndarray, opacities: np.ndarray, *, voxel_size: flo
         raise ValueError("no Gaussian passes the opacity filter: cannot size the occupancy grid")
     if not sigma_extent > 0:
         raise ValueError(f"sigma_extent must be positive, got {sigma_extent}")
-    use = keep.copy()
-    if exclude is not None:
-        ex = np.asarray(exclude)
-        if ex.dtype == bool:
-            use &= ~ex.reshape(-1)
-        else:
-            use[ex.astype(np.int64)] = False
+    use = _without(keep, exclude)
 
     planar = planar_height is not None
     ndim = 2 if planar else 3
@@ -238,6 +232,18 @@ def build_occupancy(means: np.ndarray, opacities: np.ndarray, *, voxel_size: flo
                          z_band=z_band if planar else None)
     _build_graph(grid)
     return grid
+
+
+def _without(use: np.ndarray, exclude: np.ndarray | None) -> np.ndarray:
+    """A copy of the (N,) bool mask ``use`` without ``exclude`` ((N,) bool or int indices)."""
+    use = use.copy()
+    if exclude is not None:
+        ex = np.asarray(exclude)
+        if ex.dtype == bool:
+            use &= ~ex.reshape(-1)
+        else:
+            use[ex.astype(np.int64)] = False
+    return use
 
 
 def mark_occupancy(occupied: np.ndarray, lo: np.ndarray, voxel_size: float, means: np.ndarray,
@@ -314,13 +320,7 @@ def overlay_occupancy(grid: OccupancyGrid, means: np.ndarray, opacities: np.ndar
     opac = np.asarray(opacities, dtype=np.float64).reshape(-1)
     if len(opac) != len(means):
         raise ValueError(f"{len(means)} means but {len(opac)} opacities")
-    use = (opac >= min_opacity) & np.all(np.isfinite(means), axis=1)
-    if exclude is not None:
-        ex = np.asarray(exclude)
-        if ex.dtype == bool:
-            use &= ~ex.reshape(-1)
-        else:
-            use[ex.astype(np.int64)] = False
+    use = _without((opac >= min_opacity) & np.all(np.isfinite(means), axis=1), exclude)
     cov = None if covariances is None else np.asarray(covariances).reshape(-1, 3, 3)
     extra = np.zeros(grid.shape, dtype=bool)
     if use.any():

@@ -192,10 +192,6 @@ class Planner:
         return self.world.field_mask
 
     @property
-    def obstacle_opacity(self) -> float:
-        return self.world.obstacle_opacity
-
-    @property
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return self.world.bounds
 
