@@ -24,8 +24,9 @@ with a fixed time scale ``m = ds/dt`` (1/s) that starts at progress ``s0`` at ti
    adopted.
 
 A plan whose start footprint was cleared (a faint Gaussian around the robot) hands the cleared
-Gaussians on to its replans: they are ignored near each replan's start while the robot leaves
-them (the check's footprint rule), in the cost and in the cold A* guess, as in the full plan.
+Gaussians on to its replans, as long as the robot's box at the switch still overlaps them: they
+are ignored near each replan's start while the robot leaves them (the check's footprint rule),
+in the cost and in the cold A* guess, as in the full plan.
 
 The measured pose decides between continuing and resetting: within
 ``planning.replan_max_drift`` of the reference, the replan starts from the reference state (a
@@ -274,6 +275,8 @@ class Replanner:
         if warm and cfg.planning.replan_horizon > 0:  # receding window: the tail stays as it is
             fixed_from = int(math.floor(s0)) + int(math.ceil(cfg.planning.replan_horizon * cur.time_scale)) + 3
         cleared = cur.cleared
+        if len(cleared):  # those the robot is still in at the switch (it only leaves them)
+            cleared = np.intersect1d(cleared, planner.world.footprint(ref_pose)[0])
         if warm:
             initial = cur.control[drop:]
             if multipliers and cur.solve is not None and cur.solve.layout is not None:

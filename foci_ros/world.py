@@ -166,7 +166,7 @@ class World:
         self._layer = _Gaussians(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0))
         self._layer_mask = np.zeros(0, dtype=bool)       # layer Gaussians in the layer field
         self._layer_checker: ClearanceChecker | None = None
-        self._opacities = np.asarray(self.scene.opacities, dtype=np.float64)
+        self._opacities = self.scene.opacities
         self._static_cleared: tuple = ((), self.static_grid)  # (static indices, grid without them)
         self._cleared_grid: tuple = (None, self.static_grid)  # ((version, indices), grid)
         #: seconds the constructor took; seconds the last layer change took
@@ -206,7 +206,7 @@ class World:
 
     @property
     def opacities(self) -> np.ndarray:
-        """(n_gaussians,) float64 opacities by world index."""
+        """(n_gaussians,) float32 opacities by world index (the precision a scene stores)."""
         return self._opacities
 
     @property
@@ -380,7 +380,7 @@ class World:
                                        min_opacity=self.obstacle_opacity,
                                        min_clearance=self.checker.min_clearance)
         self._layer_checker = checker if checker is not None and checker.n_gaussians else None
-        self._opacities = np.r_[np.asarray(self.scene.opacities, dtype=np.float64), lay.opacities]
+        self._opacities = np.r_[self.scene.opacities, lay.opacities.astype(np.float32)]
         self._grid = self._overlay(self.static_grid)
         self.version += 1
 

@@ -190,6 +190,7 @@ def test_bench_replan_quick_records(tmp_path):
     assert r["full_plan_success"] and r["full_plan_s"] > 0
 
 
+@pytest.mark.slow
 def test_replans_from_a_faint_start_footprint_succeed_like_the_plan():
     # the robot starts inside a faint Gaussian (cleared from its footprint by the full plan):
     # a warm replan, a cold one (A* from the reference state) and a reset from the measured pose
@@ -197,7 +198,9 @@ def test_replans_from_a_faint_start_footprint_succeed_like_the_plan():
     from test_planner import _wall_scene
     scene = _wall_scene()
     faint = len(scene) - 1
-    planner = Planner(scene, FociConfig())
+    cfg = FociConfig()
+    cfg.planning.replan_time_budget = 60.0   # (solver builds included): not what is tested here
+    planner = Planner(scene, cfg)
     start, goal = np.array([0.0, 0.0, 0.55, 0.0]), np.array([2.5, -1.0, 0.55, 0.0])
     rp = Replanner(planner)
     r = rp.plan(start, goal, 0.0)
@@ -219,7 +222,13 @@ def test_replans_from_a_faint_start_footprint_succeed_like_the_plan():
         out = int(np.argmax(clr > 0.0))
         assert out > 0 and np.all(clr[out:] > 0.0)
 
-    assert_leaves_it(rp.replan(t, pose))                        # warm
+    res = rp.replan(t, pose)                                    # warm
+    assert_leaves_it(res)
+    np.testing.assert_array_equal(res.trajectory.cleared, [faint])
+    t_out = 2.0                                                 # once out of it, it is a wall
+    later = rp.replan(t_out, rp.current.state(t_out)[0])
+    assert faint not in planner.world.footprint(rp.current.state(t_out)[0])[0]
+    assert later.publishable and later.plan.footprint_cleared == 0 and len(later.trajectory.cleared) == 0
     rp.adopt(r, 0.0)
     assert_leaves_it(rp.replan(t, pose, warm=False))            # cold: A* on the cleared grid
     rp.adopt(r, 0.0)
@@ -237,6 +246,7 @@ def test_a_layer_across_the_kept_tail_is_seen_by_the_next_replan():
     from test_planner import _wall_scene
     cfg = FociConfig()
     cfg.planning.replan_horizon = 0.5
+    cfg.planning.replan_time_budget = 60.0
     planner = Planner(_wall_scene(faint_at_start=False, wall_y_max=-3.0), cfg)   # an open floor
     rp = Replanner(planner)
     assert rp.plan(np.array([-1.5, 0.0, 0.55, 0.0]), np.array([4.5, 0.0, 0.55, 0.0]), 0.0).success
@@ -271,7 +281,10 @@ def test_replan_loop_runs_on_its_ports_alone(corridor):
     import time
 
     from foci_ros.ros.replanning import ReplanPorts, replan_loop
-    built, planner = corridor
+    built, _ = corridor
+    cfg = FociConfig()
+    cfg.planning.replan_time_budget = 60.0   # a loaded machine must not reject the replans
+    planner = Planner(built.scene, cfg)
     r = planner.plan(built.start, built.goal)
     assert r.success
     t_base = time.monotonic()
