@@ -65,3 +65,23 @@ def test_take_blocks_until_a_request_or_stop():
     q.restart()
     _push(q, 2.0)
     assert q.take().seq == 2
+
+
+def test_each_request_has_its_own_cancel_check():
+    # a solve polls its own request's check: preempting / canceling one never stops the next
+    q = GoalQueue()
+    a, _, _ = _push(q, 1.0)
+    q.take()
+    check_a = q.cancel_check(a)
+    assert not check_a()
+    b, _, _ = _push(q, 2.0)                 # preempts a
+    check_b = q.cancel_check(b)
+    assert check_a() and not check_b()
+    q.finished(a)
+    q.take()
+    assert not check_b()                    # a's cancel does not leak into b's solve
+    assert q.cancel(b.seq, "client") == ("running", b) and check_b()
+    c, _, _ = _push(q, 3.0)
+    check_c = q.cancel_check(c)
+    q.stop()                                # shutting down stops every solve
+    assert check_c()
