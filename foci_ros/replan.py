@@ -275,8 +275,11 @@ class Replanner:
         if warm and cfg.planning.replan_horizon > 0:  # receding window: the tail stays as it is
             fixed_from = int(math.floor(s0)) + int(math.ceil(cfg.planning.replan_horizon * cur.time_scale)) + 3
         cleared = cur.cleared
-        if len(cleared):  # those the robot is still in at the switch (it only leaves them)
-            cleared = np.intersect1d(cleared, planner.world.footprint(ref_pose)[0])
+        if len(cleared):  # those the robot is still in at the switch (it only leaves them), and
+            # faint (a layer change may have given an index to another Gaussian)
+            world = planner.world
+            cleared = np.intersect1d(cleared, world.footprint(ref_pose)[0])
+            cleared = cleared[world.opacities[cleared] < cfg.check.footprint_max_opacity]
         if warm:
             initial = cur.control[drop:]
             if multipliers and cur.solve is not None and cur.solve.layout is not None:
