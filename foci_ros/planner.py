@@ -252,66 +252,8 @@ class Planner:
 
     # ------------------------------------------------------------------ start / goal occupancy
     def start_footprint(self, start: np.ndarray) -> tuple[np.ndarray | None, str]:
-        """Footprint clearing at the start pose (4,).
-
-        Returns (world indices of the cleared Gaussians, possibly empty; "") when the start is
-        free or every Gaussian in its box is fainter than ``check.footprint_max_opacity``, else
-        (None, the START_OCCUPIED message with the box clearance).
-        """
-        cc = self.config.check
-        world = self.world
-        rep = world.check(start[None])
-        if rep.collision_free:
-            return np.zeros(0, dtype=np.int64), ""
-        msg = f"start pose collides (box clearance {rep.min_clearance_m:.3f} m)"
-        idx, _ = world.footprint(start)
-        if cc.footprint_distance <= 0 or len(idx) == 0:
-            return None, msg
-        opaque = int(np.count_nonzero(world.opacities[idx] >= cc.footprint_max_opacity))
-        if opaque:
-            return None, (f"{msg}: {opaque} of the {len(idx)} Gaussians in the footprint have "
-                          f"opacity >= check.footprint_max_opacity = {cc.footprint_max_opacity}")
-        return np.sort(idx), ""
-
-    def _free_goal(self, goal: np.ndarray, start: np.ndarray,
-                   cleared: np.ndarray) -> tuple[np.ndarray | None, float, str]:
-        """The goal (4,) if its box is free, else the nearest free pose with the same yaw within
-        ``goal.search_radius`` (rings ``check.sample_spacing`` apart): (pose, shift metres, "");
-        (None, 0, GOAL_OCCUPIED message with the clearance) when there is none. A goal near the
-        start is judged with the start's footprint clearing (the check of start -> goal)."""
-        cfg = self.config
-        world = self.world
-        if len(cleared):
-            rep = world.check(np.vstack([start, goal]), ignore=cleared,
-                              ignore_distance=cfg.check.footprint_distance)
-            clr = float(rep.clearances[1])
-        else:
-            clr = world.check(goal[None]).min_clearance_m
-        if clr > world.checker.min_clearance:
-            return goal, 0.0, ""
-        msg = f"goal pose collides (box clearance {clr:.3f} m)"
-        radius = cfg.goal.search_radius
-        step = min(cfg.check.sample_spacing, max(radius, 1e-9))
-        cands, dist = [], []
-        for r in np.arange(step, radius + 1e-9, step):
-            n = max(8, int(math.ceil(2 * math.pi * r / step)))
-            a = np.arange(n) * (2 * math.pi / n)
-            ring = np.repeat(goal[None], n, axis=0)
-            ring[:, 0] += r * np.cos(a)
-            ring[:, 1] += r * np.sin(a)
-            cands.append(ring)
-            dist.append(np.full(n, r))
-        if not cands:
-            return None, 0.0, msg
-        cands, dist = np.vstack(cands), np.concatenate(dist)
-        inside = np.array([self.in_bounds(c) for c in cands])
-        clr = world.check(cands).clearances if inside.any() else np.full(len(cands), -np.inf)
-        ok = inside & (clr > world.checker.min_clearance)
-        if not ok.any():
-            return None, 0.0, f"{msg}; no free pose within goal.search_radius = {radius} m"
-        best = np.flatnonzero(ok & (dist == dist[ok].min()))
-        best = int(best[np.argmax(clr[best])])
-        return cands[best], float(dist[best]), ""
+        """Footprint clearing at the start pose (4,): :meth:`World.start_footprint`."""
+        return self.world.start_footprint(start)
 
     def near_samples(self, n_samples: int, length: float, start_fraction: float = 0.0) -> int:
         """Leading collision samples (of ``n_samples`` over the whole spline) that ignore the
@@ -323,9 +265,7 @@ class Planner:
 
     def in_bounds(self, xyz: np.ndarray, margin: float = 0.0) -> bool:
         """Whether a map-frame point lies inside the scene's bounding box (xy for legged robots)."""
-        lo, hi = self.bounds
-        d = position_dims(self.config.robot.legged)
-        return bool(np.all(xyz[d] >= lo[d] - margin) and np.all(xyz[d] <= hi[d] + margin))
+        return self.world.in_bounds(xyz, margin)
 
     # ------------------------------------------------------------------ the initial guess
     def guess_path(self, start: np.ndarray, goal: np.ndarray,
@@ -403,7 +343,7 @@ class Planner:
         cleared, why = self.start_footprint(start)
         if cleared is None:
             return fail("START_OCCUPIED", why)
-        free_goal, goal_shift, why = self._free_goal(goal, start, cleared)
+        free_goal, goal_shift, why = self.world.free_goal(goal, start, cleared, cfg.goal.search_radius)
         if free_goal is None:
             return fail("GOAL_OCCUPIED", why)
         goal = free_goal

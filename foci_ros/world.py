@@ -35,6 +35,7 @@ planner and replanner for a whole query, so a change waits for the running query
 """
 from __future__ import annotations
 
+import math
 import threading
 import time
 from dataclasses import dataclass
@@ -45,6 +46,7 @@ from .check import ClearanceChecker, ClearanceReport
 from .collision import EvalStats, OverlapField
 from .config import FociConfig
 from .guess import OccupancyGrid, build_occupancy, overlay_occupancy
+from .optimizer import position_dims
 from .robot import RobotModel
 from .splat import GaussianScene
 
@@ -305,6 +307,74 @@ class World:
                 continue
             pos = np.cumsum(mask) - 1              # index -> field index
             field.set_cleared(pos[idx[mask[idx]]], n_near)
+
+    # ------------------------------------------------------------------ free poses
+    def start_footprint(self, start: np.ndarray) -> tuple[np.ndarray | None, str]:
+        """Footprint clearing at the start pose (4,), map frame.
+
+        Returns (world indices of the cleared Gaussians, possibly empty; "") when the start is
+        free or every Gaussian in its box is fainter than ``check.footprint_max_opacity``, else
+        (None, the START_OCCUPIED message with the box clearance).
+        """
+        cc = self.config.check
+        rep = self.check(start[None])
+        if rep.collision_free:
+            return np.zeros(0, dtype=np.int64), ""
+        msg = f"start pose collides (box clearance {rep.min_clearance_m:.3f} m)"
+        idx, _ = self.footprint(start)
+        if cc.footprint_distance <= 0 or len(idx) == 0:
+            return None, msg
+        opaque = int(np.count_nonzero(self.opacities[idx] >= cc.footprint_max_opacity))
+        if opaque:
+            return None, (f"{msg}: {opaque} of the {len(idx)} Gaussians in the footprint have "
+                          f"opacity >= check.footprint_max_opacity = {cc.footprint_max_opacity}")
+        return np.sort(idx), ""
+
+    def free_goal(self, goal: np.ndarray, start: np.ndarray, cleared: np.ndarray,
+                  radius: float) -> tuple[np.ndarray | None, float, str]:
+        """The goal (4,) if its box is free, else the nearest free pose with the same yaw within
+        ``radius`` metres (``goal.search_radius``; rings ``check.sample_spacing`` apart), inside
+        the map: (pose, shift metres, ""); (None, 0, GOAL_OCCUPIED message with the clearance)
+        when there is none. A goal near the start is judged with the start's footprint clearing
+        ``cleared`` (world indices; the check of start -> goal)."""
+        cfg = self.config
+        if len(cleared):
+            rep = self.check(np.vstack([start, goal]), ignore=cleared,
+                             ignore_distance=cfg.check.footprint_distance)
+            clr = float(rep.clearances[1])
+        else:
+            clr = self.check(goal[None]).min_clearance_m
+        if clr > self.checker.min_clearance:
+            return goal, 0.0, ""
+        msg = f"goal pose collides (box clearance {clr:.3f} m)"
+        step = min(cfg.check.sample_spacing, max(radius, 1e-9))
+        cands, dist = [], []
+        for r in np.arange(step, radius + 1e-9, step):
+            n = max(8, int(math.ceil(2 * math.pi * r / step)))
+            a = np.arange(n) * (2 * math.pi / n)
+            ring = np.repeat(goal[None], n, axis=0)
+            ring[:, 0] += r * np.cos(a)
+            ring[:, 1] += r * np.sin(a)
+            cands.append(ring)
+            dist.append(np.full(n, r))
+        if not cands:
+            return None, 0.0, msg
+        cands, dist = np.vstack(cands), np.concatenate(dist)
+        inside = np.array([self.in_bounds(c) for c in cands])
+        clr = self.check(cands).clearances if inside.any() else np.full(len(cands), -np.inf)
+        ok = inside & (clr > self.checker.min_clearance)
+        if not ok.any():
+            return None, 0.0, f"{msg}; no free pose within goal.search_radius = {radius} m"
+        best = np.flatnonzero(ok & (dist == dist[ok].min()))
+        best = int(best[np.argmax(clr[best])])
+        return cands[best], float(dist[best]), ""
+
+    def in_bounds(self, xyz: np.ndarray, margin: float = 0.0) -> bool:
+        """Whether a map-frame point (3,) lies inside the static scene's bounding box (x, y for
+        legged robots) grown by ``margin`` metres."""
+        lo, hi = self.bounds
+        d = position_dims(self.config.robot.legged)
+        return bool(np.all(xyz[d] >= lo[d] - margin) and np.all(xyz[d] <= hi[d] + margin))
 
     # ------------------------------------------------------------------ layers
     def set_layer(self, name: str, means: np.ndarray, covariances: np.ndarray,
