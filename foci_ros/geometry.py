@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "position_dims",
     "wrap_angle",
     "xyzyaw_to_matrix",
     "matrix_to_xyzyaw",
@@ -44,6 +45,12 @@ ZERO_QUAT_NORM: float = 1e-12
 
 
 # ----------------------------------------------------------------------------- angles
+def position_dims(legged: bool) -> list[int]:
+    """State indices of the position a robot moves in: x, y for a legged robot (z is fixed at
+    the planning height), x, y, z otherwise (a pose is [x, y, z, yaw])."""
+    return [0, 1] if legged else [0, 1, 2]
+
+
 def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
     """Angle(s) wrapped to ``[-pi, pi)``, radians.
 

@@ -39,6 +39,7 @@ from . import spline
 from .callbacks import CollisionCallback, StopCallback
 from .collision import OverlapField
 from .config import FociConfig
+from .geometry import position_dims
 
 #: NLP parameter vector layout: name -> (offset, length)
 PARAM_LAYOUT = {"start": (0, 4), "start_vel": (4, 4), "start_acc": (8, 4), "goal": (12, 4),
@@ -138,12 +139,6 @@ def shift_multipliers(lam_g: np.ndarray, lam_x: np.ndarray, old: ConstraintLayou
 def _never() -> bool:
     """The stop predicate of a solve that runs to IPOPT's own end."""
     return False
-
-
-def position_dims(legged: bool) -> list[int]:
-    """State indices of the position a robot moves in: x, y for a legged robot (z is fixed at
-    the planning height), x, y, z otherwise."""
-    return [0, 1] if legged else [0, 1, 2]
 
 
 def _start_rows(s0, derivative: int, n_segments: int = 1):
