@@ -323,6 +323,61 @@ class LocalizationConfig:
 
 
 @dataclass
+class LiveConfig:
+    """Live obstacle layer: scan points the static map does not explain, kept as voxel Gaussians.
+
+    The one live-layer config: the node declares these as ``live.*`` parameters and
+    :class:`foci_ros.live.LiveLayer` takes it as it is.
+    """
+    enabled: bool = param(True, "Build the live obstacle layer from every accepted LiDAR scan.")
+    voxel_size: float = param(0.1, "Edge of the layer's voxels (one Gaussian per obstacle voxel), metres.",
+                              lo=0.02, hi=2.0)
+    min_hits: int = param(3, "A voxel becomes an obstacle once its evidence (scan points in it, summed over "
+                          "scans, minus the beams that passed through it) reaches this.", lo=1, hi=10000)
+    max_hits: int = param(10, "Evidence cap: an obstacle voxel is cleared after this many beams passed "
+                          "through it in scans that did not hit it (>= min_hits).", lo=1, hi=100000)
+    decay_time: float = param(5.0, "Voxels not hit for this long are dropped (out of view, occluded), "
+                              "seconds.", lo=0.05, hi=1e5)
+    static_distance: float = param(0.1, "Points within this distance of a kept static Gaussian's "
+                                   "check.sigma_extent ellipsoid are explained by the map (no evidence), "
+                                   "metres.", lo=0.0, hi=5.0)
+    ground_height: float = param(0.2, "Points lower than this above the ground are terrain for the legs "
+                                 "(no evidence); the ground under a point is the lower of the map's z = 0 "
+                                 "and the lowest kept static Gaussian in its ground_cell column, metres.",
+                                 lo=0.0, hi=100.0)
+    ground_cell: float = param(0.5, "Column size of the ground height map taken from the static map, "
+                               "metres.", lo=0.05, hi=100.0)
+    max_height: float = param(2.0, "Points higher than this above the ground are ignored (ceilings the splat "
+                              "misses), metres (> ground_height).", lo=0.01, hi=1000.0)
+    min_range: float = param(0.5, "Points closer than this to the sensor are ignored (the robot's own body), "
+                             "metres.", lo=0.0, hi=100.0)
+    max_range: float = param(10.0, "Points farther than this from the sensor add no evidence (their beams "
+                             "still clear the voxels they pass), metres.", lo=0.1, hi=1000.0)
+    shape: str = param("cell", "Gaussian of an obstacle voxel: 'cell' = isotropic at the voxel centre, its "
+                       "check.sigma_extent sphere circumscribing the voxel (never changes while the voxel "
+                       "is an obstacle); 'points' = mean and covariance of the voxel's points, every std "
+                       "dev at least min_sigma.", choices=("cell", "points"))
+    min_sigma: float = param(0.03, "shape = points: floor on every std dev of a voxel's Gaussian, metres.",
+                             lo=1e-3, hi=10.0)
+    max_cells: int = param(100_000, "Most voxels the layer holds (evidence and obstacles); new voxels beyond "
+                           "it are ignored, nearest to the sensor kept first.", lo=1, hi=100_000_000)
+    max_unexplained_fraction: float = param(0.5, "A scan whose points in range are more than this fraction "
+                                            "unexplained is not inserted (a localization error, not "
+                                            "obstacles); 1 = never refuse.", lo=0.0, hi=1.0)
+
+    def validate(self) -> None:
+        """Check every field and the cross-field rules; raises ConfigError naming the field."""
+        _validate_group("live", self)
+        if self.max_hits < self.min_hits:
+            raise ConfigError(f"live.max_hits ({self.max_hits}) must be >= min_hits ({self.min_hits})")
+        if self.min_range >= self.max_range:
+            raise ConfigError(f"live.min_range ({self.min_range}) must be < max_range ({self.max_range})")
+        if self.max_height <= self.ground_height:
+            raise ConfigError(f"live.max_height ({self.max_height}) must be > ground_height "
+                              f"({self.ground_height})")
+
+
+@dataclass
 class NodeParams:
     """ROS-facing settings of the planner node (frames and start pose)."""
     global_frame: str = param("map", "Frame of goals, paths and the splat.", read_only=True)
@@ -368,6 +423,7 @@ class FociConfig:
     check: CheckConfig = field(default_factory=CheckConfig)
     planning: PlanningConfig = field(default_factory=PlanningConfig)
     localization: LocalizationConfig = field(default_factory=LocalizationConfig)
+    live: LiveConfig = field(default_factory=LiveConfig)
     node: NodeParams = field(default_factory=NodeParams)
 
     # ------------------------------------------------------------------ flat views

@@ -96,7 +96,7 @@ class LidarSimulator:
     def scan(self, T_map_lidar: np.ndarray, *, n_beams: int = 32,
              vertical_fov: tuple[float, float] = (-15.0, 15.0), horizontal_res_deg: float = 0.4,
              max_range: float = 30.0, min_range: float = 0.0, range_noise_std: float = 0.01,
-             seed: int | None = 0) -> np.ndarray:
+             seed: int | None = 0, return_rays: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         """Simulate one sweep from ``T_map_lidar``.
 
         Args:
@@ -107,9 +107,11 @@ class LidarSimulator:
                 (the range test uses the true distance, before noise).
             range_noise_std: std dev of Gaussian range noise, metres (0 = noise free).
             seed: RNG seed of the noise (None = fresh entropy).
+            return_rays: also return the index of each point's ray in :func:`beam_directions`.
 
         Returns:
-            (N, 3) float64 points, metres, lidar frame (N <= number of rays).
+            (N, 3) float64 points, metres, lidar frame (N <= number of rays); with
+            ``return_rays``, also (N,) int64 ray indices.
         """
         dirs = beam_directions(n_beams, vertical_fov, horizontal_res_deg)
         t = self.cast(T_map_lidar, dirs)
@@ -117,6 +119,8 @@ class LidarSimulator:
         r = t[keep]
         if range_noise_std > 0.0:
             r = r + np.random.default_rng(seed).normal(0.0, range_noise_std, size=r.shape)
+        if return_rays:
+            return dirs[keep] * r[:, None], np.flatnonzero(keep)
         return dirs[keep] * r[:, None]
 
 

@@ -1,0 +1,894 @@
+"""Live obstacle layer: what the LiDAR sees and the static map does not, as voxel Gaussians.
+
+Each accepted scan (points in the map frame, the sensor origin, the scan time) updates a sparse
+voxel layer of edge ``voxel_size``:
+
+* **Evidence.** A point is obstacle evidence when it is within ``max_range`` of the sensor (and
+  beyond ``min_range``), higher than ``ground_height`` above the ground under it and lower than
+  ``max_height``, and the static map does not explain it: it is farther than ``static_distance``
+  from every kept static Gaussian's ``sigma_extent`` ellipsoid (:class:`StaticExplainer`).
+  Ground: the lower of the planning floor (map z = ``floor_z``, where a legged robot's planning
+  height is measured from) and the lowest kept static Gaussian mean in the point's
+  ``ground_cell`` column (the nearest mapped column where a column is empty). On mapped uneven
+  terrain (a ramp or a pit below the floor, a KITTI-like map whose road is at z = -1.7) the band
+  follows the terrain; unmapped terrain above the floor counts as an obstacle (conservative: the
+  legs may not manage it).
+* **Hits.** Every evidence point adds 1 to its voxel's evidence (capped at ``max_hits``); a voxel
+  is an obstacle from ``min_hits`` on, and stays one until its evidence falls to 0.
+* **Free-space clearing.** A beam (sensor origin -> return, every return of the scan) passes
+  through a voxel when it enters and leaves it at least one voxel before its return (the voxel of
+  the return and its grazing neighbours are excluded). A voxel that no return of the scan hits
+  loses one evidence per beam that passed through it; at 0 it is dropped. A voxel hit in the scan
+  is not cleared by it (as OctoMap: occupied wins), so beams grazing past an obstacle's edge do
+  not erode it. Exact ray/voxel slab tests of the beams whose direction can reach each voxel
+  (:func:`beam_misses`): the cost grows with the layer, not with the scan's ranges.
+* **Decay.** Voxels not hit for ``decay_time`` seconds are dropped.
+* **Export.** Obstacle voxels become Gaussians of opacity 1 (``shape = "cell"``: isotropic at
+  the voxel centre with its ``sigma_extent`` sphere circumscribing the voxel; ``"points"``: mean
+  and covariance of the voxel's points, std devs floored at ``min_sigma``).
+  :meth:`LiveLayer.update` returns a :class:`LiveChanges` that lists the voxel ids that stopped
+  being obstacles (``removed_ids``) and those that became one (``added_*``); a voxel whose
+  Gaussian was refreshed (``"points"`` only) is in both: apply ``removed`` first.
+
+Frames and units: map frame, metres, seconds. Voxel ids are int64 packings of the voxel's integer
+coordinates ``floor(x / voxel_size)`` (21 bits per axis), stable for the layer's lifetime.
+
+numpy + scipy only (no ROS, no Open3D).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .config import LiveConfig
+
+__all__ = ["LiveLayer", "LiveChanges", "LiveGaussians", "StaticExplainer", "beam_misses",
+           "beam_misses_reference", "beam_misses_sampled", "pack_keys", "unpack_keys"]
+
+_BITS = 21
+#: per-point work runs in chunks of this many points: arrays of (8192, 3) float64 stay off fresh
+#: mmap pages (a full 30k-point temporary costs ~1 ms of page faults per operation on this machine)
+_CHUNK = 8192
+_HALF = 1 << (_BITS - 1)
+_MASK = (1 << _BITS) - 1
+
+
+def pack_keys(ijk: np.ndarray) -> np.ndarray:
+    """(N, 3) integer voxel coordinates (each in [-2^20, 2^20)) -> (N,) int64 keys, order-preserving
+    in (i, j, k) lexicographic order."""
+    ijk = np.asarray(ijk, dtype=np.int64).reshape(-1, 3) + _HALF
+    return (ijk[:, 0] << (2 * _BITS)) | (ijk[:, 1] << _BITS) | ijk[:, 2]
+
+
+def unpack_keys(keys: np.ndarray) -> np.ndarray:
+    """(N,) int64 keys -> (N, 3) int64 voxel coordinates (inverse of :func:`pack_keys`)."""
+    k = np.asarray(keys, dtype=np.int64).reshape(-1)
+    return np.stack([(k >> (2 * _BITS)) & _MASK, (k >> _BITS) & _MASK, k & _MASK], axis=1) - _HALF
+
+
+def _sym_inv6(cov: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) symmetric positive definite -> (N, 6) inverse [xx, yy, zz, xy, xz, yz]."""
+    inv = np.linalg.inv(cov)
+    return np.stack([inv[:, 0, 0], inv[:, 1, 1], inv[:, 2, 2], inv[:, 0, 1], inv[:, 0, 2],
+                     inv[:, 1, 2]], axis=1)
+
+
+def _ranges(starts: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Concatenated ``arange(s, s + c)`` for every (s, c): (values, owner index) int64."""
+    counts = np.maximum(np.asarray(counts, dtype=np.int64), 0)
+    total = int(counts.sum())
+    owner = np.repeat(np.arange(len(counts)), counts)
+    if total == 0:
+        return np.zeros(0, np.int64), owner
+    first = np.cumsum(counts) - counts
+    return np.asarray(starts, dtype=np.int64)[owner] + (np.arange(total) - first[owner]), owner
+
+
+# ----------------------------------------------------------------------------- static map
+class StaticExplainer:
+    """Which map-frame points the static map explains, and the ground height under a point.
+
+    A point is explained when it lies within ``distance`` of the ``sigma_extent`` ellipsoid of a
+    kept static Gaussian (opacity >= ``min_opacity``), resolved on a grid of edge
+    ``resolution`` (default ``distance / 2``, clipped to [0.02, 0.1] m): a grid voxel is marked
+    when its centre lies in a Gaussian's ellipsoid (covariance widened by ``(resolution / 2)^2``
+    so thin surface Gaussians are not missed) or holds its mean, and a point is explained when a
+    marked voxel centre is within ``distance`` of its voxel's centre. The grid is built lazily in
+    tiles of 32^3 voxels as scan points reach them (a few ms per tile, then ~1 ms per 30k-point
+    query), so start-up costs nothing and memory follows where the robot has been.
+
+    Args:
+        means: (N, 3) float, metres, map frame.
+        covariances: (N, 3, 3) float, m^2, map frame.
+        opacities: (N,) float in [0, 1].
+        distance: metres, >= 0.
+        sigma_extent: ellipsoid size in std devs (the clearance check's ``check.sigma_extent``).
+        min_opacity: Gaussians fainter than this are not part of the map here.
+        ground_cell: column edge of the ground height map, metres (raised so that the map holds
+            at most 4M columns).
+        floor_z: the planning floor, map z, metres: the ground is never above it.
+        resolution: grid edge, metres (None: from ``distance``).
+    """
+
+    TILE = 32
+
+    def __init__(self, means: np.ndarray, covariances: np.ndarray, opacities: np.ndarray, *,
+                 distance: float, sigma_extent: float = 2.0, min_opacity: float = 0.3,
+                 ground_cell: float = 0.5, floor_z: float = 0.0, resolution: float | None = None) -> None:
+        means = np.asarray(means, dtype=np.float64).reshape(-1, 3)
+        cov = np.asarray(covariances, dtype=np.float64).reshape(-1, 3, 3)
+        opac = np.asarray(opacities, dtype=np.float64).reshape(-1)
+        if not (len(means) == len(cov) == len(opac)):
+            raise ValueError(f"static map: {len(means)} means, {len(cov)} covariances, {len(opac)} opacities")
+        if distance < 0 or sigma_extent <= 0 or ground_cell <= 0:
+            raise ValueError("distance must be >= 0, sigma_extent and ground_cell > 0")
+        keep = (opac >= min_opacity) & np.all(np.isfinite(means), axis=1) & np.all(np.isfinite(cov), axis=(1, 2))
+        self.means = means[keep]
+        cov = 0.5 * (cov[keep] + cov[keep].transpose(0, 2, 1))
+        self.distance = float(distance)
+        self.sigma_extent = float(sigma_extent)
+        self.floor_z = float(floor_z)
+        h = float(resolution) if resolution is not None else float(np.clip(distance / 2.0, 0.02, 0.1))
+        self.resolution = h
+        self._reach = self.distance / h                      # dilation radius, voxels
+        pad = int(math.ceil(self._reach))
+        self._pad = pad
+        o = np.arange(-pad, pad + 1)
+        off = np.stack(np.meshgrid(o, o, o, indexing="ij"), axis=-1).reshape(-1, 3)
+        self._offsets = off[np.einsum("ij,ij->i", off, off) <= self._reach ** 2 + 1e-9]
+        g4 = np.arange(4)
+        self._stencil = np.stack(np.meshgrid(g4, g4, g4, indexing="ij"), axis=-1).reshape(-1, 3)
+        sh = self._stencil * h
+        self._stencil_h = sh                                  # (64, 3) offsets, metres
+        self._stencil_q = np.stack([sh[:, 0] ** 2, sh[:, 1] ** 2, sh[:, 2] ** 2, 2 * sh[:, 0] * sh[:, 1],
+                                    2 * sh[:, 0] * sh[:, 2], 2 * sh[:, 1] * sh[:, 2]], axis=1)
+        covr = cov + np.eye(3) * (0.5 * h) ** 2
+        self._ext = self.sigma_extent * np.sqrt(np.einsum("nii->ni", covr))     # AABB half extents
+        self._inv6 = _sym_inv6(covr) if len(covr) else np.zeros((0, 6))
+        self._index_tiles()
+        T = self.TILE
+        self._masks = np.zeros((8, T, T, T), dtype=bool)     # slot 0 stays all False
+        self._n_slots = 1
+        self.n_tiles_built = 0
+        self.tile_time_s = 0.0
+        self._build_ground(float(ground_cell))
+
+    # -- ground
+    def _build_ground(self, cell: float) -> None:
+        from scipy import ndimage
+
+        if len(self.means) == 0:
+            self.ground_cell = cell
+            self._g_lo = np.zeros(2)
+            self._ground = np.full((1, 1), self.floor_z)
+            return
+        lo, hi = self.means[:, :2].min(axis=0), self.means[:, :2].max(axis=0)
+        while np.prod(np.floor((hi - lo) / cell) + 1) > 4_000_000:
+            cell *= 2.0
+        self.ground_cell = cell
+        ij = np.floor((self.means[:, :2] - lo) / cell).astype(np.int64)
+        shape = tuple(ij.max(axis=0) + 1)
+        g = np.full(shape, np.inf)
+        np.minimum.at(g, (ij[:, 0], ij[:, 1]), self.means[:, 2])
+        empty = ~np.isfinite(g)
+        if empty.any():
+            idx = ndimage.distance_transform_edt(empty, return_distances=False, return_indices=True)
+            g = g[idx[0], idx[1]]
+        self._g_lo = lo
+        self._ground = np.minimum(g, self.floor_z)
+
+    def ground(self, xy: np.ndarray) -> np.ndarray:
+        """Ground height under map-frame points: (P, >=2) -> (P,) float64 z, metres."""
+        xy = np.asarray(xy, dtype=np.float64)
+        ny = self._ground.shape[1]
+        i = np.clip(np.floor((xy[:, 0] - self._g_lo[0]) / self.ground_cell), 0, self._ground.shape[0] - 1)
+        j = np.clip(np.floor((xy[:, 1] - self._g_lo[1]) / self.ground_cell), 0, ny - 1)
+        return self._ground.reshape(-1)[(i * ny + j).astype(np.int64)]
+
+    # -- explained grid
+    def _index_tiles(self) -> None:
+        """Sorted (tile key, Gaussian) pairs: every tile a Gaussian's reach (ellipsoid AABB +
+        distance + one voxel) overlaps."""
+        h, T = self.resolution, self.TILE
+        if len(self.means) == 0:
+            self._pair_tile = np.zeros(0, np.int64)
+            self._pair_g = np.zeros(0, np.int64)
+            self._dir_lo = np.zeros(3, np.int64)
+            self._dir_shape = (1, 1, 1)
+            self._dir = np.zeros(self._dir_shape, dtype=np.int32)
+            return
+        reach = self._ext + self.distance + h
+        t0 = np.floor((self.means - reach) / (h * T)).astype(np.int64)
+        t1 = np.floor((self.means + reach) / (h * T)).astype(np.int64)
+        n = t1 - t0 + 1
+        cnt = n[:, 0] * n[:, 1] * n[:, 2]
+        flat, g = _ranges(np.zeros(len(cnt), np.int64), cnt)
+        nyz = (n[:, 1] * n[:, 2])[g]
+        tx = t0[g, 0] + flat // nyz
+        rem = flat % nyz
+        ty = t0[g, 1] + rem // n[g, 2]
+        tz = t0[g, 2] + rem % n[g, 2]
+        keys = pack_keys(np.stack([tx, ty, tz], axis=1))
+        order = np.argsort(keys, kind="stable")
+        self._pair_tile = keys[order]
+        self._pair_g = g[order]
+        # dense directory over the tiles the map reaches: -1 not built yet, 0 nothing, else a slot
+        self._dir_lo = t0.min(axis=0)
+        self._dir_shape = tuple(int(v) for v in t1.max(axis=0) - self._dir_lo + 1)
+        if np.prod(self._dir_shape, dtype=np.float64) > 64e6:
+            raise ValueError(f"static map spans {self._dir_shape} tiles of {h * T:g} m: too large for the "
+                             "explained grid (raise live.static_distance)")
+        self._dir = np.zeros(self._dir_shape, dtype=np.int32)
+        t = unpack_keys(np.unique(keys)) - self._dir_lo
+        self._dir[t[:, 0], t[:, 1], t[:, 2]] = -1
+
+    def _build_tile(self, tkey: int) -> np.ndarray | None:
+        """The (T, T, T) explained mask of one tile, or None when nothing reaches it."""
+        a = np.searchsorted(self._pair_tile, tkey, side="left")
+        b = np.searchsorted(self._pair_tile, tkey, side="right")
+        if a == b:
+            return None
+        gs = self._pair_g[a:b]
+        h, T, pad = self.resolution, self.TILE, self._pad
+        lo = unpack_keys(np.array([tkey]))[0] * T - pad           # voxel index of the padded box
+        S = T + 2 * pad
+        mu = self.means[gs]
+        v0 = np.maximum(np.floor((mu - self._ext[gs]) / h).astype(np.int64), lo) - lo
+        v1 = np.minimum(np.floor((mu + self._ext[gs]) / h).astype(np.int64), lo + S - 1) - lo
+        n = v1 - v0 + 1
+        grid = np.zeros(S * S * S, dtype=bool)
+        live = np.all(n > 0, axis=1)
+        small = live & np.all(n <= 4, axis=1)
+        k2 = self.sigma_extent ** 2
+        mu_l = mu - (lo + 0.5) * h                                 # means relative to voxel (0,0,0)'s centre
+        A = self._inv6[gs]
+        if small.any():                                            # most: a fixed 4^3 stencil each
+            # q(s) = (b + s)^T A (b + s) = b^T A b + 2 (A b) . s + s^T A s: two small matrix products
+            ss = np.flatnonzero(small)
+            As = A[ss]
+            bs = v0[ss] * h - mu_l[ss]
+            Ab = np.stack([As[:, 0] * bs[:, 0] + As[:, 3] * bs[:, 1] + As[:, 4] * bs[:, 2],
+                           As[:, 3] * bs[:, 0] + As[:, 1] * bs[:, 1] + As[:, 5] * bs[:, 2],
+                           As[:, 4] * bs[:, 0] + As[:, 5] * bs[:, 1] + As[:, 2] * bs[:, 2]], axis=1)
+            q = np.einsum("ga,ga->g", bs, Ab)[:, None] + 2.0 * (Ab @ self._stencil_h.T) + As @ self._stencil_q.T
+            q[~np.all(self._stencil[None] < n[ss][:, None, :], axis=2)] = np.inf
+            gi, si = np.nonzero(q <= k2)
+            sel = v0[ss[gi]] + self._stencil[si]
+            grid[(sel[:, 0] * S + sel[:, 1]) * S + sel[:, 2]] = True
+        big = np.flatnonzero(live & ~small)
+        if len(big):                                               # the rest: their own box each
+            cnt = n[big, 0] * n[big, 1] * n[big, 2]
+            flat, gi = _ranges(np.zeros(len(big), np.int64), cnt)
+            g = big[gi]
+            nyz = n[g, 1] * n[g, 2]
+            vox = np.stack([v0[g, 0] + flat // nyz, v0[g, 1] + (flat % nyz) // n[g, 2],
+                            v0[g, 2] + flat % n[g, 2]], axis=1)
+            d = vox * h - mu_l[g]
+            Ag = A[g]
+            q = (Ag[:, 0] * d[:, 0] ** 2 + Ag[:, 1] * d[:, 1] ** 2 + Ag[:, 2] * d[:, 2] ** 2
+                 + 2.0 * (Ag[:, 3] * d[:, 0] * d[:, 1] + Ag[:, 4] * d[:, 0] * d[:, 2] + Ag[:, 5] * d[:, 1] * d[:, 2]))
+            sel = vox[q <= k2]
+            grid[(sel[:, 0] * S + sel[:, 1]) * S + sel[:, 2]] = True
+        mv = np.floor(mu / h).astype(np.int64) - lo                # every mean's own voxel
+        mv = mv[np.all((mv >= 0) & (mv < S), axis=1)]
+        grid[(mv[:, 0] * S + mv[:, 1]) * S + mv[:, 2]] = True
+        grid = grid.reshape(S, S, S)
+        # dilate by the distance: OR of the grid shifted by every offset of the ball
+        mask = np.zeros((T, T, T), dtype=bool)
+        for ox, oy, oz in self._offsets:
+            mask |= grid[pad + ox:pad + ox + T, pad + oy:pad + oy + T, pad + oz:pad + oz + T]
+        return mask if mask.any() else None
+
+    def _build_tiles(self, flat: np.ndarray) -> None:
+        """Build the directory's tiles ``flat`` (indices into the raveled directory, all -1)."""
+        t0 = time.perf_counter()
+        T = self.TILE
+        coords = np.stack(np.unravel_index(flat, self._dir_shape), axis=1) + self._dir_lo
+        for f, key in zip(flat, pack_keys(coords)):
+            m = self._build_tile(int(key))
+            slot = 0
+            if m is not None:
+                if self._n_slots == len(self._masks):
+                    self._masks = np.concatenate([self._masks, np.zeros((len(self._masks), T, T, T), bool)])
+                self._masks[self._n_slots] = m
+                slot = self._n_slots
+                self._n_slots += 1
+            self._dir.reshape(-1)[f] = slot
+        self.n_tiles_built += len(flat)
+        self.tile_time_s += time.perf_counter() - t0
+
+    def prepare(self, lo: np.ndarray | None = None, hi: np.ndarray | None = None) -> int:
+        """Build every tile the map reaches inside the box [lo, hi] (map frame, metres; default:
+        all), so later scans there cost no tile building. Returns the tiles built."""
+        span = (self.resolution * self.TILE)
+        a = np.zeros(3, np.int64) if lo is None else np.clip(
+            np.floor(np.asarray(lo, float) / span).astype(np.int64) - self._dir_lo, 0, None)
+        b = np.array(self._dir_shape) if hi is None else np.minimum(
+            np.floor(np.asarray(hi, float) / span).astype(np.int64) - self._dir_lo + 1, self._dir_shape)
+        sub = np.zeros(self._dir_shape, dtype=bool)
+        sub[a[0]:b[0], a[1]:b[1], a[2]:b[2]] = True
+        todo = np.flatnonzero((self._dir == -1) & sub)
+        self._build_tiles(todo)
+        return len(todo)
+
+    def explained(self, points: np.ndarray) -> np.ndarray:
+        """(P, 3) map-frame points -> (P,) bool: the static map explains the point."""
+        out = np.zeros(len(points), dtype=bool)
+        if len(self.means) == 0:
+            return out
+        for a in range(0, len(points), _CHUNK):
+            out[a:a + _CHUNK] = self._explained(np.asarray(points[a:a + _CHUNK], dtype=np.float64))
+        return out
+
+    def _explained(self, p: np.ndarray) -> np.ndarray:
+        vi = np.floor(p / self.resolution).astype(np.int64)   # voxel
+        t = (vi >> 5) - self._dir_lo                           # tile, in the directory (TILE = 32)
+        shape = self._dir_shape
+        inside = np.all((t >= 0) & (t < shape), axis=1)
+        di = (t[:, 0] * shape[1] + t[:, 1]) * shape[2] + t[:, 2]
+        di[~inside] = 0
+        dflat = self._dir.reshape(-1)
+        slot = dflat[di]
+        slot[~inside] = 0
+        if (slot < 0).any():
+            self._build_tiles(np.unique(di[slot < 0]))
+            slot = dflat[di]
+            slot[~inside] = 0
+        lv = vi & 31
+        li = (lv[:, 0] << 10) | (lv[:, 1] << 5) | lv[:, 2]
+        return self._masks.reshape(-1)[(slot.astype(np.int64) << 15) | li]
+
+    def reference_explained(self, points: np.ndarray) -> np.ndarray:
+        """Plain per-Gaussian evaluation of the same rule as :meth:`explained` (the test oracle:
+        slow, O(points x Gaussians))."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        h = self.resolution
+        pc = (np.floor(p / h) + 0.5) * h                          # the point's voxel centre
+        out = np.zeros(len(p), dtype=bool)
+        r = self._reach * h + 1e-9 * h
+        for g in range(len(self.means)):
+            mu, ext, A = self.means[g], self._ext[g], self._inv6[g]
+            near = np.all(np.abs(pc - mu) <= ext + r + h, axis=1) & ~out
+            if not near.any():
+                continue
+            v0 = np.floor((mu - ext) / h).astype(np.int64)
+            v1 = np.floor((mu + ext) / h).astype(np.int64)
+            grids = np.stack(np.meshgrid(*[np.arange(v0[a], v1[a] + 1) for a in range(3)], indexing="ij"),
+                             axis=-1).reshape(-1, 3)
+            d = (grids + 0.5) * h - mu
+            M = np.array([[A[0], A[3], A[4]], [A[3], A[1], A[5]], [A[4], A[5], A[2]]])
+            inside = grids[np.einsum("ni,ij,nj->n", d, M, d) <= self.sigma_extent ** 2]
+            marked = np.vstack([inside, np.floor(mu / h).astype(np.int64)[None]])
+            centres = (marked + 0.5) * h
+            idx = np.flatnonzero(near)
+            dist = np.linalg.norm(pc[idx, None, :] - centres[None], axis=2).min(axis=1)
+            out[idx[dist <= r]] = True
+        return out
+
+
+# ----------------------------------------------------------------------------- free-space clearing
+#: beam direction bins: uniform in sin(elevation) (180 rows) x azimuth (360 columns, 1 degree)
+_N_EL, _N_AZ = 180, 360
+
+
+def _cell_bin_ranges(origin: np.ndarray, centres: np.ndarray, radius: float
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Direction bins that a beam from ``origin`` meeting the sphere of ``radius`` about each
+    centre can fall in: (cell index, first bin, last bin) of runs of consecutive bin ids (one or
+    two per elevation row: azimuth wraps around)."""
+    dc = centres - origin
+    dist = np.sqrt(np.einsum("ij,ij->i", dc, dc))
+    near = dist <= radius * 1.0001
+    safe = np.where(near, 1.0, dist)
+    alpha = np.where(near, math.pi, np.arcsin(np.minimum(1.0, radius / safe)))
+    el = np.arcsin(np.clip(dc[:, 2] / safe, -1.0, 1.0))
+    az = np.arctan2(dc[:, 1], dc[:, 0])
+    pad = 1e-9
+    zlo = np.sin(np.maximum(el - alpha, -math.pi / 2)) - pad
+    zhi = np.sin(np.minimum(el + alpha, math.pi / 2)) + pad
+    e0 = np.clip(np.floor((zlo + 1.0) * (_N_EL / 2)), 0, _N_EL - 1).astype(np.int64)
+    e1 = np.clip(np.floor((zhi + 1.0) * (_N_EL / 2)), 0, _N_EL - 1).astype(np.int64)
+    sa = np.sin(np.minimum(alpha, math.pi / 2))
+    cmax = np.cos(np.minimum(math.pi / 2, np.abs(el) + alpha))
+    full = near | (cmax <= sa + 1e-12)
+    w = np.where(full, math.pi, np.arcsin(np.clip(sa / np.maximum(cmax, 1e-12), 0.0, 1.0)))
+    scale = _N_AZ / (2 * math.pi)
+    a0 = np.where(full, 0, np.floor((az - w - pad + math.pi) * scale)).astype(np.int64)
+    a1 = np.where(full, _N_AZ - 1, np.floor((az + w + pad + math.pi) * scale)).astype(np.int64)
+    rows, cell = _ranges(e0, e1 - e0 + 1)
+    r0, r1 = a0[cell], a1[cell]
+    lo_wrap, hi_wrap = r0 < 0, r1 >= _N_AZ
+    cells = np.concatenate([cell, cell[lo_wrap], cell[hi_wrap]])
+    base = np.concatenate([rows, rows[lo_wrap], rows[hi_wrap]]) * _N_AZ
+    first = np.concatenate([np.clip(r0, 0, _N_AZ - 1), r0[lo_wrap] + _N_AZ, np.zeros(int(hi_wrap.sum()), np.int64)])
+    last = np.concatenate([np.clip(r1, 0, _N_AZ - 1), np.full(int(lo_wrap.sum()), _N_AZ - 1, np.int64),
+                           r1[hi_wrap] - _N_AZ])
+    return cells, base + first, base + last
+
+
+def _beam_bins(d: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Direction bin id of beams ``d`` (n, 3) of length ``r`` (n,)."""
+    e = np.clip(np.floor((d[:, 2] / r + 1.0) * (_N_EL / 2)), 0, _N_EL - 1)
+    a = np.clip(np.floor((np.arctan2(d[:, 1], d[:, 0]) + math.pi) * (_N_AZ / (2 * math.pi))), 0, _N_AZ - 1)
+    return (e * _N_AZ + a).astype(np.int64)
+
+
+def _pass_through(o: np.ndarray, u: np.ndarray, length: np.ndarray, lo: np.ndarray,
+                  hi: np.ndarray) -> np.ndarray:
+    """Slab test, vectorised over pairs: the beam ``o + t u, 0 <= t <= length`` enters the box
+    [lo, hi] and leaves it before ``length``: (K,) bool."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / np.where(u == 0.0, 1e-300, u)
+        t1 = (lo - o) * inv
+        t2 = (hi - o) * inv
+    tmin = np.minimum(t1, t2).max(axis=1)
+    tmax = np.maximum(t1, t2).min(axis=1)
+    return (tmax >= np.maximum(tmin, 0.0)) & (tmax <= length) & (tmax > 0.0)
+
+
+def beam_misses(origin: np.ndarray, points: np.ndarray, cells: np.ndarray, voxel: float,
+                margin: float | None = None, min_range: float = 0.0) -> np.ndarray:
+    """How many beams of a scan pass through each voxel (see the module doc).
+
+    The beams are binned by direction, only those in bins that can reach a voxel's circumscribed
+    sphere are kept, and each (voxel, candidate beam) pair gets an exact slab test.
+
+    Args:
+        origin: (3,) sensor origin, metres, map frame.
+        points: (P, 3) returns, metres, map frame.
+        cells: (C, 3) int64 voxel coordinates (``floor(x / voxel)``).
+        voxel: voxel edge, metres.
+        margin: a beam passes a voxel only when it leaves it at least this far before its return
+            (default: one voxel edge).
+        min_range: returns closer than this to the origin are no beams (the robot's body);
+            non-finite rows neither.
+
+    Returns:
+        (C,) int64 counts.
+    """
+    margin = voxel if margin is None else float(margin)
+    cells = np.asarray(cells, dtype=np.int64).reshape(-1, 3)
+    out = np.zeros(len(cells), np.int64)
+    if len(cells) == 0 or len(points) == 0:
+        return out
+    o = np.asarray(origin, dtype=np.float64).reshape(3)
+    lo = cells * voxel
+    radius = 0.5 * math.sqrt(3.0) * voxel
+    rc, rfirst, rlast = _cell_bin_ranges(o, lo + 0.5 * voxel, radius)
+    bins, _ = _ranges(rfirst, rlast - rfirst + 1)
+    wanted = np.zeros(_N_EL * _N_AZ, dtype=bool)
+    wanted[bins] = True
+    us, ls, bs = [], [], []
+    for a in range(0, len(points), _CHUNK):          # bounded temporaries
+        d = np.asarray(points[a:a + _CHUNK, :3], dtype=np.float64) - o
+        r = np.sqrt(np.einsum("ij,ij->i", d, d))
+        ok = np.flatnonzero((r > max(margin, min_range)) & (r < 1e30))
+        d, r = d[ok], r[ok]
+        bid = _beam_bins(d, r)
+        keep = wanted[bid]
+        us.append(d[keep] / r[keep, None])
+        ls.append(r[keep] - margin)
+        bs.append(bid[keep])
+    bid = np.concatenate(bs)
+    if len(bid) == 0:
+        return out
+    order = np.argsort(bid, kind="stable")
+    bid, u, length = bid[order], np.concatenate(us)[order], np.concatenate(ls)[order]
+    start = np.searchsorted(bid, rfirst, side="left")
+    stop = np.searchsorted(bid, rlast, side="right")
+    beams, seg = _ranges(start, stop - start)
+    ci = rc[seg]
+    for a in range(0, len(ci), 4 * _CHUNK):           # bounded temporaries
+        c_, b_ = ci[a:a + 4 * _CHUNK], beams[a:a + 4 * _CHUNK]
+        ok = _pass_through(o, u[b_], length[b_], lo[c_], lo[c_] + voxel)
+        out += np.bincount(c_[ok], minlength=len(cells))
+    return out
+
+
+def beam_misses_reference(origin: np.ndarray, points: np.ndarray, cells: np.ndarray, voxel: float,
+                          margin: float | None = None) -> np.ndarray:
+    """:func:`beam_misses` by brute force: every beam against every voxel (the test oracle)."""
+    margin = voxel if margin is None else float(margin)
+    o = np.asarray(origin, dtype=np.float64).reshape(3)
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    cells = np.asarray(cells, dtype=np.int64).reshape(-1, 3)
+    d = p - o
+    r = np.linalg.norm(d, axis=1)
+    ok = r > margin
+    u, length = d[ok] / r[ok, None], r[ok] - margin
+    out = np.zeros(len(cells), np.int64)
+    for c in range(len(cells)):
+        lo = cells[c] * voxel
+        out[c] = int(_pass_through(o, u, length, np.broadcast_to(lo, u.shape).astype(np.float64),
+                                   np.broadcast_to(lo + voxel, u.shape).astype(np.float64)).sum())
+    return out
+
+
+def beam_misses_sampled(origin: np.ndarray, points: np.ndarray, cells: np.ndarray, voxel: float,
+                        margin: float | None = None, step: float | None = None) -> np.ndarray:
+    """Ray-centric alternative to :func:`beam_misses` (for the benchmark): every beam sampled at
+    ``step`` (default voxel / 2) up to its range minus ``margin``, each sample's voxel looked up
+    among ``cells``; a voxel counts a beam once. Approximate (a beam clipping a voxel corner may
+    be missed) and O(sum of ranges / step) whatever the layer holds."""
+    margin = voxel if margin is None else float(margin)
+    step = 0.5 * voxel if step is None else float(step)
+    o = np.asarray(origin, dtype=np.float64).reshape(3)
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    keys = pack_keys(np.asarray(cells, dtype=np.int64).reshape(-1, 3))
+    out = np.zeros(len(keys), np.int64)
+    if len(keys) == 0:
+        return out
+    order = np.argsort(keys)
+    sk = keys[order]
+    d = p - o
+    r = np.linalg.norm(d, axis=1)
+    n = np.maximum(np.floor((r - margin) / step).astype(np.int64), 0)
+    for a in range(0, len(p), 4096):          # bounded memory
+        nn = n[a:a + 4096]
+        s, beam = _ranges(np.zeros(len(nn), np.int64), nn)
+        beam = beam + a
+        t = (s + 0.5) * step / r[beam]
+        x = o + d[beam] * t[:, None]
+        k = pack_keys(np.floor(x / voxel).astype(np.int64))
+        pos = np.minimum(np.searchsorted(sk, k), len(sk) - 1)
+        hit = sk[pos] == k
+        pair = np.unique(np.stack([beam[hit], pos[hit]], axis=1), axis=0)
+        np.add.at(out, order[pair[:, 1]], 1)
+    return out
+
+
+# ----------------------------------------------------------------------------- the layer
+@dataclass
+class LiveGaussians:
+    """Obstacle voxels as Gaussians (map frame).
+
+    Attributes:
+        ids: (L,) int64 voxel ids, sorted.
+        means: (L, 3) float32, metres.
+        covariances: (L, 3, 3) float32, m^2.
+        opacities: (L,) float32 (all 1).
+    """
+
+    ids: np.ndarray
+    means: np.ndarray
+    covariances: np.ndarray
+    opacities: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+
+@dataclass
+class LiveChanges:
+    """What one :meth:`LiveLayer.update` (or :meth:`LiveLayer.clear`) changed.
+
+    Attributes:
+        stamp: scan time, seconds.
+        accepted: the scan was inserted (False: rejected, the layer is unchanged; see reason).
+        reason: "ok" or why the scan was not inserted.
+        removed_ids: (R,) int64 voxel ids that are no longer obstacles (or whose Gaussian was
+            refreshed: then also in added): apply first.
+        added: the voxels that became obstacles (or were refreshed), as Gaussians.
+        n_points: returns used (finite, beyond min_range).
+        n_evidence: returns that were obstacle evidence.
+        n_cleared: voxels dropped by beams passing through them.
+        n_decayed: voxels dropped by decay.
+        n_cells: voxels held after the update (evidence + obstacles); n_obstacles of them obstacles.
+        unexplained_fraction: n_evidence / returns in range (the max_unexplained_fraction gate).
+        time_s: wall time of the update, seconds; timings: its parts (filter, explain, insert,
+            clear, export), seconds.
+    """
+
+    stamp: float
+    accepted: bool
+    reason: str
+    removed_ids: np.ndarray
+    added: LiveGaussians
+    n_points: int = 0
+    n_evidence: int = 0
+    n_cleared: int = 0
+    n_decayed: int = 0
+    n_cells: int = 0
+    n_obstacles: int = 0
+    unexplained_fraction: float = 0.0
+    time_s: float = 0.0
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def changed(self) -> bool:
+        """Some voxel became, or stopped being, an obstacle."""
+        return bool(len(self.removed_ids) or len(self.added))
+
+
+def _empty_gaussians() -> LiveGaussians:
+    return LiveGaussians(np.zeros(0, np.int64), np.zeros((0, 3), np.float32),
+                         np.zeros((0, 3, 3), np.float32), np.zeros(0, np.float32))
+
+
+class LiveLayer:
+    """The live obstacle layer over one static map (see the module doc).
+
+    Args:
+        static: the static map: an object with ``means (N, 3)``, ``covariances (N, 3, 3)`` and
+            ``opacities (N,)`` (a GaussianScene), metres, map frame; or a prebuilt
+            :class:`StaticExplainer`.
+        config: the ``live.*`` parameters (validated here).
+        sigma_extent: the clearance check's ellipsoid size in std devs (``check.sigma_extent``):
+            the static map's ellipsoids for the explained test, and the size the ``cell``
+            Gaussians are made for.
+        min_opacity: static Gaussians fainter than this are not map (``check.min_opacity``).
+        floor_z: the planning floor (map z of the ground a legged robot's planning height is
+            measured from), metres.
+    """
+
+    _STAT_CAP = 64.0         # points remembered per voxel (older ones fade) for shape = points
+
+    def __init__(self, static, config: LiveConfig | None = None, *, sigma_extent: float = 2.0,
+                 min_opacity: float = 0.3, floor_z: float = 0.0) -> None:
+        self.config = config if config is not None else LiveConfig()
+        self.config.validate()
+        c = self.config
+        self.sigma_extent = float(sigma_extent)
+        if isinstance(static, StaticExplainer):
+            self.static = static
+        else:
+            self.static = StaticExplainer(static.means, static.covariances, static.opacities,
+                                          distance=c.static_distance, sigma_extent=sigma_extent,
+                                          min_opacity=min_opacity, ground_cell=c.ground_cell,
+                                          floor_z=floor_z)
+        self._cell_sigma = 0.5 * math.sqrt(3.0) * c.voxel_size / self.sigma_extent
+        self.last_stamp: float | None = None
+        self._reset()
+
+    def _reset(self) -> None:
+        self.keys = np.zeros(0, np.int64)          # sorted voxel ids
+        self.evidence = np.zeros(0, np.int64)
+        self.last_hit = np.zeros(0)                # seconds
+        self.first_seen = np.zeros(0)              # seconds: when it became an obstacle (nan: not yet)
+        self.obstacle = np.zeros(0, dtype=bool)
+        self._n = np.zeros(0)                      # shape = points: point statistics
+        self._sum = np.zeros((0, 3))
+        self._sq = np.zeros((0, 6))
+        self._exp_mean = np.zeros((0, 3))          # shape = points: the exported Gaussian
+        self._exp_cov = np.zeros((0, 3, 3))
+
+    # -- public API
+    def size(self) -> int:
+        """Obstacle voxels (exported Gaussians)."""
+        return int(np.count_nonzero(self.obstacle))
+
+    @property
+    def n_cells(self) -> int:
+        """Voxels held (evidence below min_hits included)."""
+        return len(self.keys)
+
+    def stats(self, now: float | None = None) -> dict:
+        """Diagnostics: voxels, obstacles, and obstacle ages (seconds since each became one, at
+        ``now``, default the last scan's time): min / median / max (0 without obstacles)."""
+        now = self.last_stamp if now is None else float(now)
+        ages = (now - self.first_seen[self.obstacle]) if (now is not None and self.size()) else np.zeros(0)
+        return {"cells": self.n_cells, "obstacles": self.size(),
+                "age_min_s": float(ages.min()) if len(ages) else 0.0,
+                "age_median_s": float(np.median(ages)) if len(ages) else 0.0,
+                "age_max_s": float(ages.max()) if len(ages) else 0.0,
+                "static_tiles": int(self.static.n_tiles_built)}
+
+    def obstacles(self) -> LiveGaussians:
+        """Every obstacle voxel as a Gaussian, sorted by id."""
+        return self._gaussians(np.flatnonzero(self.obstacle))
+
+    def cloud(self) -> np.ndarray:
+        """(L, 3) float32 obstacle Gaussian means (map frame, metres), for a PointCloud2."""
+        return self.obstacles().means
+
+    def clear(self, stamp: float | None = None) -> LiveChanges:
+        """Drop every voxel; the change report lists the removed obstacles."""
+        removed = self.keys[self.obstacle].copy()
+        self._reset()
+        st = float(stamp) if stamp is not None else (self.last_stamp if self.last_stamp is not None else 0.0)
+        return LiveChanges(st, True, "cleared", removed, _empty_gaussians())
+
+    def update(self, points: np.ndarray, origin: np.ndarray, stamp: float) -> LiveChanges:
+        """Insert one accepted scan.
+
+        Args:
+            points: (P, 3) float, metres, map frame (non-finite rows are dropped).
+            origin: (3,) sensor origin at the scan, metres, map frame.
+            stamp: scan time, seconds (not older than the last update's).
+
+        Returns:
+            The :class:`LiveChanges`. Raises ValueError (the layer unchanged) on bad input.
+        """
+        t_start = time.perf_counter()
+        c = self.config
+        pts = np.asarray(points)
+        if pts.ndim != 2 or pts.shape[1] < 3 or not np.issubdtype(pts.dtype, np.number):
+            raise ValueError(f"points must be (P, 3), got shape {pts.shape}")
+        o = np.asarray(origin, dtype=np.float64).reshape(-1)
+        if o.shape != (3,) or not np.all(np.isfinite(o)):
+            raise ValueError(f"origin must be 3 finite numbers, got {origin!r}")
+        stamp = float(stamp)
+        if not math.isfinite(stamp):
+            raise ValueError(f"stamp must be finite, got {stamp}")
+        if self.last_stamp is not None and stamp < self.last_stamp:
+            raise ValueError(f"scan at {stamp:.3f} s is older than the last update ({self.last_stamp:.3f} s); "
+                             "clear() the layer after a time jump")
+        timings: dict[str, float] = {"filter": 0.0, "explain": 0.0}
+        minr2, maxr2 = c.min_range ** 2, c.max_range ** 2
+        ev_parts, n_range, n_valid = [], 0, 0
+        for a in range(0, len(pts), _CHUNK):           # bounded temporaries
+            t0 = time.perf_counter()
+            p = pts[a:a + _CHUNK, :3]
+            d = p - o
+            r2 = np.einsum("ij,ij->i", d, d)
+            valid = (r2 >= minr2) & (r2 < 1e30)        # NaN and inf compare false
+            n_valid += int(np.count_nonzero(valid))
+            inr = np.flatnonzero(valid & (r2 <= maxr2))
+            n_range += len(inr)
+            pc = p[inr]
+            hg = pc[:, 2] - self.static.ground(pc)
+            ok = (hg >= c.ground_height) & (hg <= c.max_height)
+            pc = pc[ok]
+            t1 = time.perf_counter()
+            ev_parts.append(pc[~self.static.explained(pc)] if len(pc) else pc)
+            timings["filter"] += t1 - t0
+            timings["explain"] += time.perf_counter() - t1
+        ev = np.concatenate(ev_parts) if ev_parts else np.zeros((0, 3))
+        frac = len(ev) / n_range if n_range else 0.0
+        if frac > c.max_unexplained_fraction:
+            self.last_stamp = stamp
+            return LiveChanges(stamp, False, f"{100 * frac:.0f} % of the scan's points in range are not "
+                               f"explained by the map (> live.max_unexplained_fraction "
+                               f"{c.max_unexplained_fraction:g}): not inserted (localization error?)",
+                               np.zeros(0, np.int64), _empty_gaussians(), n_points=n_valid,
+                               n_evidence=len(ev), n_cells=self.n_cells, n_obstacles=self.size(),
+                               unexplained_fraction=frac, time_s=time.perf_counter() - t_start,
+                               timings=timings)
+        was_obstacle_keys = self.keys[self.obstacle]
+        # -- hits
+        t0 = time.perf_counter()
+        v = c.voxel_size
+        hk, inv, hcount = np.unique(pack_keys(np.floor(ev / v).astype(np.int64)), return_inverse=True,
+                                    return_counts=True)
+        self._merge(hk, o, stamp)
+        pos = np.searchsorted(self.keys, hk)
+        present = (pos < len(self.keys)) & (self.keys[np.minimum(pos, len(self.keys) - 1)] == hk)
+        hits = np.zeros(len(self.keys), np.int64)
+        hits[pos[present]] = hcount[present]
+        if c.shape == "points" and len(ev):
+            self._accumulate(pos, present, inv, ev)
+        timings["insert"] = time.perf_counter() - t0
+        # -- free-space clearing of the voxels no return hit
+        t0 = time.perf_counter()
+        idle = np.flatnonzero(hits == 0)
+        misses = np.zeros(len(self.keys), np.int64)
+        if len(idle):
+            misses[idle] = beam_misses(o, pts, unpack_keys(self.keys[idle]), v, min_range=c.min_range)
+        timings["clear"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        e = np.minimum(self.evidence + hits - misses, c.max_hits)
+        self.evidence = e
+        hit = hits > 0
+        self.last_hit[hit] = stamp
+        cleared = (e <= 0) & ~hit
+        decayed = ~cleared & (stamp - self.last_hit > c.decay_time)
+        newly = ~self.obstacle & (e >= c.min_hits)
+        self.obstacle |= newly
+        self.first_seen[newly] = stamp
+        refreshed = self._refresh(hit) if c.shape == "points" else np.zeros(len(self.keys), dtype=bool)
+        keep = ~(cleared | decayed)
+        n_cleared, n_decayed = int(cleared.sum()), int(decayed.sum())
+        self._select(keep)
+        self.last_stamp = stamp
+        now_keys = self.keys[self.obstacle]
+        removed = np.setdiff1d(was_obstacle_keys, now_keys, assume_unique=True)
+        refreshed = refreshed[keep] & self.obstacle
+        if refreshed.any():
+            removed = np.union1d(removed, np.intersect1d(self.keys[refreshed], was_obstacle_keys,
+                                                         assume_unique=True))
+        added_idx = np.flatnonzero(self.obstacle & (newly[keep] | refreshed))
+        added = self._gaussians(added_idx)
+        timings["export"] = time.perf_counter() - t0
+        return LiveChanges(stamp, True, "ok", removed, added, n_points=n_valid, n_evidence=len(ev),
+                           n_cleared=n_cleared, n_decayed=n_decayed, n_cells=self.n_cells,
+                           n_obstacles=self.size(), unexplained_fraction=frac,
+                           time_s=time.perf_counter() - t_start, timings=timings)
+
+    # -- internals
+    def _arrays(self) -> list[str]:
+        return ["keys", "evidence", "last_hit", "first_seen", "obstacle", "_n", "_sum", "_sq",
+                "_exp_mean", "_exp_cov"]
+
+    def _select(self, idx: np.ndarray) -> None:
+        for name in self._arrays():
+            setattr(self, name, getattr(self, name)[idx])
+
+    def _merge(self, hk: np.ndarray, origin: np.ndarray, stamp: float) -> None:
+        """Add the voxels of ``hk`` (sorted unique ids) that the layer does not hold yet (at most
+        up to max_cells, nearest to the sensor first)."""
+        pos = np.searchsorted(self.keys, hk)
+        known = (pos < len(self.keys)) & (self.keys[np.minimum(pos, max(len(self.keys) - 1, 0))] == hk) \
+            if len(self.keys) else np.zeros(len(hk), dtype=bool)
+        new = hk[~known]
+        room = self.config.max_cells - len(self.keys)
+        if len(new) > room:
+            if room <= 0:
+                return
+            centres = (unpack_keys(new) + 0.5) * self.config.voxel_size
+            near = np.argsort(np.linalg.norm(centres - origin, axis=1), kind="stable")[:room]
+            new = np.sort(new[near])
+        if len(new) == 0:
+            return
+        n = len(new)
+        fresh = {"keys": new, "evidence": np.zeros(n, np.int64), "last_hit": np.full(n, stamp),
+                 "first_seen": np.full(n, np.nan), "obstacle": np.zeros(n, dtype=bool),
+                 "_n": np.zeros(n), "_sum": np.zeros((n, 3)), "_sq": np.zeros((n, 6)),
+                 "_exp_mean": np.zeros((n, 3)), "_exp_cov": np.zeros((n, 3, 3))}
+        order = np.argsort(np.concatenate([self.keys, new]), kind="stable")
+        for name in self._arrays():
+            setattr(self, name, np.concatenate([getattr(self, name), fresh[name]])[order])
+
+    def _accumulate(self, pos: np.ndarray, present: np.ndarray, inv: np.ndarray, ev: np.ndarray) -> None:
+        """shape = points: add the evidence points to their voxels' statistics."""
+        ok = present[inv]
+        cell = pos[inv][ok]
+        p = ev[ok]
+        m = len(self.keys)
+        self._n += np.bincount(cell, minlength=m)
+        for a in range(3):
+            self._sum[:, a] += np.bincount(cell, p[:, a], minlength=m)
+        for col, (a, b) in enumerate(((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))):
+            self._sq[:, col] += np.bincount(cell, p[:, a] * p[:, b], minlength=m)
+        over = self._n > self._STAT_CAP
+        if over.any():
+            f = self._STAT_CAP / self._n[over]
+            self._n[over] *= f
+            self._sum[over] *= f[:, None]
+            self._sq[over] *= f[:, None]
+
+    def _moments(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """shape = points: (mean (K, 3), covariance (K, 3, 3)) of the voxels' points, floored."""
+        n = np.maximum(self._n[idx], 1e-12)[:, None]
+        mean = self._sum[idx] / n
+        sq = self._sq[idx] / n
+        cov = np.empty((len(idx), 3, 3))
+        for col, (a, b) in enumerate(((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))):
+            cov[:, a, b] = cov[:, b, a] = sq[:, col] - mean[:, a] * mean[:, b]
+        w, vec = np.linalg.eigh(cov)
+        w = np.maximum(w, self.config.min_sigma ** 2)
+        cov = np.einsum("kab,kb,kcb->kac", vec, w, vec)
+        return mean, cov
+
+    def _refresh(self, hit: np.ndarray) -> np.ndarray:
+        """shape = points: export the Gaussians of obstacle voxels never exported, and refresh
+        those hit in this scan whose export is stale (mean moved > voxel / 4, or the spread
+        changed by > 25 %). Returns (K,) bool over the voxels: refreshed (not first exports)."""
+        idx = np.flatnonzero(self.obstacle & hit)
+        out = np.zeros(len(self.keys), dtype=bool)
+        if len(idx) == 0:
+            return out
+        mean, cov = self._moments(idx)
+        scale = np.sqrt(np.einsum("kii->k", cov))
+        old = np.sqrt(np.einsum("kii->k", self._exp_cov[idx]))
+        new = old == 0
+        stale = new | (np.linalg.norm(mean - self._exp_mean[idx], axis=1) > 0.25 * self.config.voxel_size) \
+            | (np.abs(scale - old) > 0.25 * np.maximum(old, 1e-12))
+        upd = idx[stale]
+        self._exp_mean[upd] = mean[stale]
+        self._exp_cov[upd] = cov[stale]
+        out[upd] = ~new[stale]
+        return out
+
+    def _gaussians(self, idx: np.ndarray) -> LiveGaussians:
+        idx = np.asarray(idx, dtype=np.int64)
+        v = self.config.voxel_size
+        if self.config.shape == "points":
+            mean, cov = self._exp_mean[idx], self._exp_cov[idx]
+        else:
+            mean = (unpack_keys(self.keys[idx]) + 0.5) * v
+            cov = np.broadcast_to(np.eye(3) * self._cell_sigma ** 2, (len(idx), 3, 3))
+        return LiveGaussians(self.keys[idx].copy(), mean.astype(np.float32),
+                             np.ascontiguousarray(cov, dtype=np.float32), np.ones(len(idx), np.float32))
