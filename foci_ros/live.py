@@ -139,6 +139,11 @@ class StaticExplainer:
         o = np.arange(-pad, pad + 1)
         off = np.stack(np.meshgrid(o, o, o, indexing="ij"), axis=-1).reshape(-1, 3)
         self._offsets = off[np.einsum("ij,ij->i", off, off) <= self._reach ** 2 + 1e-9]
+        # the same ball as xy offsets with their largest |oz|
+        disc = {}
+        for ox, oy, oz in self._offsets:
+            disc[(ox, oy)] = max(disc.get((ox, oy), 0), abs(int(oz)))
+        self._disc = [(int(ox), int(oy), hz) for (ox, oy), hz in sorted(disc.items())]
         g4 = np.arange(4)
         self._stencil = np.stack(np.meshgrid(g4, g4, g4, indexing="ij"), axis=-1).reshape(-1, 3)
         sh = self._stencil * h
@@ -276,10 +281,14 @@ class StaticExplainer:
         mv = mv[np.all((mv >= 0) & (mv < S), axis=1)]
         grid[(mv[:, 0] * S + mv[:, 1]) * S + mv[:, 2]] = True
         grid = grid.reshape(S, S, S)
-        # dilate by the distance: OR of the grid shifted by every offset of the ball
+        # dilate by the distance (the ball of offsets |o| <= reach): z-runs of every half length,
+        # then one OR per offset of the ball's xy disc with that column's half length
+        zrun = [grid[:, :, pad:pad + T]]
+        for k in range(1, pad + 1):
+            zrun.append(zrun[-1] | grid[:, :, pad + k:pad + k + T] | grid[:, :, pad - k:pad - k + T])
         mask = np.zeros((T, T, T), dtype=bool)
-        for ox, oy, oz in self._offsets:
-            mask |= grid[pad + ox:pad + ox + T, pad + oy:pad + oy + T, pad + oz:pad + oz + T]
+        for ox, oy, hz in self._disc:
+            mask |= zrun[hz][pad + ox:pad + ox + T, pad + oy:pad + oy + T]
         return mask if mask.any() else None
 
     def _build_tiles(self, flat: np.ndarray) -> None:
@@ -489,15 +498,16 @@ def beam_misses(origin: np.ndarray, points: np.ndarray, cells: np.ndarray, voxel
 
 
 def beam_misses_reference(origin: np.ndarray, points: np.ndarray, cells: np.ndarray, voxel: float,
-                          margin: float | None = None) -> np.ndarray:
+                          margin: float | None = None, min_range: float = 0.0) -> np.ndarray:
     """:func:`beam_misses` by brute force: every beam against every voxel (the test oracle)."""
     margin = voxel if margin is None else float(margin)
     o = np.asarray(origin, dtype=np.float64).reshape(3)
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     cells = np.asarray(cells, dtype=np.int64).reshape(-1, 3)
     d = p - o
-    r = np.linalg.norm(d, axis=1)
-    ok = r > margin
+    with np.errstate(invalid="ignore"):
+        r = np.sqrt(np.einsum("ij,ij->i", d, d))
+        ok = (r > max(margin, min_range)) & (r < 1e30)
     u, length = d[ok] / r[ok, None], r[ok] - margin
     out = np.zeros(len(cells), np.int64)
     for c in range(len(cells)):
