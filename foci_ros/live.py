@@ -156,6 +156,7 @@ class StaticExplainer:
         self._index_tiles()
         T = self.TILE
         self._masks = np.zeros((8, T, T, T), dtype=bool)     # slot 0 stays all False
+        self._masks_flat = self._masks.reshape(-1).view(np.uint8)
         self._n_slots = 1
         self.n_tiles_built = 0
         self.tile_time_s = 0.0
@@ -169,6 +170,7 @@ class StaticExplainer:
             self.ground_cell = cell
             self._g_lo = np.zeros(2)
             self._ground = np.full((1, 1), self.floor_z)
+            self._ground_flat = self._ground.reshape(-1)
             return
         lo, hi = self.means[:, :2].min(axis=0), self.means[:, :2].max(axis=0)
         while np.prod(np.floor((hi - lo) / cell) + 1) > 4_000_000:
@@ -184,6 +186,7 @@ class StaticExplainer:
             g = g[idx[0], idx[1]]
         self._g_lo = lo
         self._ground = np.minimum(g, self.floor_z)
+        self._ground_flat = np.ascontiguousarray(self._ground.reshape(-1))
 
     def ground(self, xy: np.ndarray) -> np.ndarray:
         """Ground height under map-frame points: (P, >=2) -> (P,) float64 z, metres."""
@@ -191,7 +194,7 @@ class StaticExplainer:
         ny = self._ground.shape[1]
         i = np.clip(np.floor((xy[:, 0] - self._g_lo[0]) / self.ground_cell), 0, self._ground.shape[0] - 1)
         j = np.clip(np.floor((xy[:, 1] - self._g_lo[1]) / self.ground_cell), 0, ny - 1)
-        return self._ground.reshape(-1)[(i * ny + j).astype(np.int64)]
+        return self._ground_flat[(i * ny + j).astype(np.int64)]
 
     # -- explained grid
     def _index_tiles(self) -> None:
@@ -204,6 +207,7 @@ class StaticExplainer:
             self._dir_lo = np.zeros(3, np.int64)
             self._dir_shape = (1, 1, 1)
             self._dir = np.zeros(self._dir_shape, dtype=np.int32)
+            self._dir_flat = self._dir.reshape(-1)
             return
         reach = self._ext + self.distance + h
         t0 = np.floor((self.means - reach) / (h * T)).astype(np.int64)
@@ -229,6 +233,7 @@ class StaticExplainer:
         self._dir = np.zeros(self._dir_shape, dtype=np.int32)
         t = unpack_keys(np.unique(keys)) - self._dir_lo
         self._dir[t[:, 0], t[:, 1], t[:, 2]] = -1
+        self._dir_flat = self._dir.reshape(-1)
 
     def _build_tile(self, tkey: int) -> np.ndarray | None:
         """The (T, T, T) explained mask of one tile, or None when nothing reaches it."""
@@ -302,10 +307,11 @@ class StaticExplainer:
             if m is not None:
                 if self._n_slots == len(self._masks):
                     self._masks = np.concatenate([self._masks, np.zeros((len(self._masks), T, T, T), bool)])
+                    self._masks_flat = self._masks.reshape(-1).view(np.uint8)
                 self._masks[self._n_slots] = m
                 slot = self._n_slots
                 self._n_slots += 1
-            self._dir.reshape(-1)[f] = slot
+            self._dir_flat[f] = slot
         self.n_tiles_built += len(flat)
         self.tile_time_s += time.perf_counter() - t0
 
@@ -460,41 +466,106 @@ def beam_misses(origin: np.ndarray, points: np.ndarray, cells: np.ndarray, voxel
     """
     margin = voxel if margin is None else float(margin)
     cells = np.asarray(cells, dtype=np.int64).reshape(-1, 3)
-    out = np.zeros(len(cells), np.int64)
     if len(cells) == 0 or len(points) == 0:
-        return out
+        return np.zeros(len(cells), np.int64)
     o = np.asarray(origin, dtype=np.float64).reshape(3)
-    lo = cells * voxel
-    radius = 0.5 * math.sqrt(3.0) * voxel
-    rc, rfirst, rlast = _cell_bin_ranges(o, lo + 0.5 * voxel, radius)
-    bins, _ = _ranges(rfirst, rlast - rfirst + 1)
-    wanted = np.zeros(_N_EL * _N_AZ, dtype=bool)
-    wanted[bins] = True
-    us, ls, bs = [], [], []
-    for a in range(0, len(points), _CHUNK):          # bounded temporaries
-        d = np.asarray(points[a:a + _CHUNK, :3], dtype=np.float64) - o
+    ranges = _cell_bin_ranges(o, cells * voxel + 0.5 * voxel, 0.5 * math.sqrt(3.0) * voxel)
+    wanted = _wanted_bins(ranges)
+    pts = np.asarray(points)
+    bins = np.full(len(pts), -1, np.int32)
+    for a in range(0, len(pts), _CHUNK):          # bounded temporaries
+        d = np.asarray(pts[a:a + _CHUNK, :3], dtype=np.float64) - o
         r = np.sqrt(np.einsum("ij,ij->i", d, d))
         ok = np.flatnonzero((r > max(margin, min_range)) & (r < 1e30))
-        d, r = d[ok], r[ok]
-        bid = _beam_bins(d, r)
+        bid = _beam_bins(d[ok], r[ok])
         keep = wanted[bid]
-        us.append(d[keep] / r[keep, None])
-        ls.append(r[keep] - margin)
-        bs.append(bid[keep])
-    bid = np.concatenate(bs)
-    if len(bid) == 0:
+        bins[a + ok[keep]] = bid[keep]
+    beams = _SortedBeams.of(pts, o, bins, margin)
+    return _misses_numpy(o, cells, voxel, ranges, beams)
+
+
+def _wanted_bins(ranges: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+    """(N_EL * N_AZ,) bool: the bins of the runs of :func:`_cell_bin_ranges`."""
+    _, first, last = ranges
+    bins, _ = _ranges(first, last - first + 1)
+    wanted = np.zeros(_N_EL * _N_AZ, dtype=bool)
+    wanted[bins] = True
+    return wanted
+
+
+@dataclass
+class _SortedBeams:
+    """The beams that may clear voxels, sorted by direction bin: (B,) bins, (B, 3) unit
+    directions and their inverses, (B,) clearing lengths (range - margin), (N_EL * N_AZ + 1,)
+    start of every bin."""
+
+    bins: np.ndarray
+    u: np.ndarray
+    inv: np.ndarray
+    length: np.ndarray
+    offsets: np.ndarray
+
+    @classmethod
+    def of(cls, points: np.ndarray, origin: np.ndarray, bins: np.ndarray, margin: float) -> "_SortedBeams":
+        """From ``bins`` (P,) int32, -1 for the points that are no beam of interest."""
+        sel = np.flatnonzero(bins >= 0)
+        b = bins[sel].astype(np.int64)
+        order = np.argsort(b, kind="stable")
+        sel, b = sel[order], b[order]
+        d = np.asarray(points[sel, :3], dtype=np.float64) - origin
+        r = np.sqrt(np.einsum("ij,ij->i", d, d))
+        u = d / r[:, None] if len(r) else np.zeros((0, 3))
+        with np.errstate(divide="ignore"):
+            inv = 1.0 / np.where(u == 0.0, 1e-300, u)
+        offsets = np.zeros(_N_EL * _N_AZ + 1, np.int64)
+        np.cumsum(np.bincount(b, minlength=_N_EL * _N_AZ), out=offsets[1:])
+        return cls(b, u, inv, r - margin, offsets)
+
+
+def _cone(rel: np.ndarray, voxel: float, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Voxel centres from the origin (C, 3), their distance (C,) and the cosine of their
+    circumscribed spheres' half angle seen from the origin (C,; -1 when the origin is inside)."""
+    dc = rel + 0.5 * voxel
+    dist = np.sqrt(np.einsum("ij,ij->i", dc, dc))
+    cos_a = np.sqrt(np.maximum(0.0, 1.0 - np.minimum(1.0, radius / np.maximum(dist, 1e-12)) ** 2))
+    cos_a[dist <= radius] = -1.0
+    return dc, dist, cos_a
+
+
+def _misses_numpy(o: np.ndarray, cells: np.ndarray, voxel: float, ranges, beams: _SortedBeams) -> np.ndarray:
+    """Beams through each voxel (C,) int64: every (voxel, beam of its bins) pair, a cone and a
+    length rejection, then the slab test."""
+    out = np.zeros(len(cells), np.int64)
+    if len(beams.bins) == 0:
         return out
-    order = np.argsort(bid, kind="stable")
-    bid, u, length = bid[order], np.concatenate(us)[order], np.concatenate(ls)[order]
-    start = np.searchsorted(bid, rfirst, side="left")
-    stop = np.searchsorted(bid, rlast, side="right")
-    beams, seg = _ranges(start, stop - start)
+    rc, rfirst, rlast = ranges
+    radius = 0.5 * math.sqrt(3.0) * voxel
+    b_idx, seg = _ranges(beams.offsets[rfirst], beams.offsets[rlast + 1] - beams.offsets[rfirst])
     ci = rc[seg]
+    rel = cells * voxel - o                          # each voxel's low corner, from the origin
+    dc, dist, cos_a = _cone(rel, voxel, radius)
+    u, length = beams.u, beams.length
     for a in range(0, len(ci), 4 * _CHUNK):           # bounded temporaries
-        c_, b_ = ci[a:a + 4 * _CHUNK], beams[a:a + 4 * _CHUNK]
-        ok = _pass_through(o, u[b_], length[b_], lo[c_], lo[c_] + voxel)
+        c_, b_ = ci[a:a + 4 * _CHUNK], b_idx[a:a + 4 * _CHUNK]
+        dot = u[b_, 0] * dc[c_, 0] + u[b_, 1] * dc[c_, 1] + u[b_, 2] * dc[c_, 2]
+        ok = (dot >= cos_a[c_] * dist[c_] - 1e-9) & (length[b_] >= dist[c_] - radius)
+        c_, b_ = c_[ok], b_[ok]
+        ok = _pass_through_cols(rel[c_], beams.inv[b_], length[b_], voxel)
         out += np.bincount(c_[ok], minlength=len(cells))
     return out
+
+
+def _pass_through_cols(rel: np.ndarray, inv: np.ndarray, length: np.ndarray, voxel: float) -> np.ndarray:
+    """:func:`_pass_through` for boxes ``[rel, rel + voxel]`` relative to the beam origins, with the
+    beams' inverse directions, one axis at a time (the same arithmetic, in 1-D arrays)."""
+    tmin = np.zeros(len(rel))
+    tmax = np.full(len(rel), np.inf)
+    for ax in range(3):
+        t1 = rel[:, ax] * inv[:, ax]
+        t2 = (rel[:, ax] + voxel) * inv[:, ax]
+        np.maximum(tmin, np.minimum(t1, t2), out=tmin)
+        np.minimum(tmax, np.maximum(t1, t2), out=tmax)
+    return (tmax >= tmin) & (tmax <= length) & (tmax > 0.0)
 
 
 def beam_misses_reference(origin: np.ndarray, points: np.ndarray, cells: np.ndarray, voxel: float,
@@ -548,6 +619,288 @@ def beam_misses_sampled(origin: np.ndarray, points: np.ndarray, cells: np.ndarra
         pair = np.unique(np.stack([beam[hit], pos[hit]], axis=1), axis=0)
         np.add.at(out, order[pair[:, 1]], 1)
     return out
+
+
+# ----------------------------------------------------------------------------- the per-point pass
+#: per-point outcome of :func:`classify_points`
+INVALID, BEYOND, IN_RANGE, EVIDENCE, UNBUILT = 0, 1, 2, 3, 4
+
+
+def classify_points(points: np.ndarray, origin: np.ndarray, config: LiveConfig, static: StaticExplainer,
+                    wanted: np.ndarray | None, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """The per-point pass of an update, numpy (the reference of the Warp kernel).
+
+    Args:
+        points: (P, 3) float32, metres, map frame.
+        origin: (3,) sensor origin, metres, map frame.
+        config: the live parameters (ranges, ground band).
+        static: the static map's explained grid and ground (tiles are built as needed).
+        wanted: (N_EL * N_AZ,) bool direction bins of the voxels to clear, or None.
+        margin: a beam clears only voxels it leaves this far before its return, metres.
+
+    Returns:
+        flags (P,) int8: INVALID (non-finite, within min_range), BEYOND (beyond max_range),
+        IN_RANGE (in range, not evidence), EVIDENCE; bins (P,) int32: the direction bin of every
+        beam in a wanted bin (longer than margin and min_range), else -1.
+    """
+    c = config
+    minr2, maxr2 = c.min_range ** 2, c.max_range ** 2
+    beam_min = max(margin, c.min_range)
+    flags = np.zeros(len(points), np.int8)
+    bins = np.full(len(points), -1, np.int32)
+    for a in range(0, len(points), _CHUNK):           # bounded temporaries
+        p = np.asarray(points[a:a + _CHUNK], dtype=np.float64)
+        d = p - origin
+        r2 = np.einsum("ij,ij->i", d, d)
+        valid = (r2 >= minr2) & (r2 < 1e30)          # NaN and inf compare false
+        f = valid.astype(np.int8)
+        inr = np.flatnonzero(valid & (r2 <= maxr2))
+        f[inr] = IN_RANGE
+        pc = p[inr]
+        hg = pc[:, 2] - static.ground(pc)
+        band = (hg >= c.ground_height) & (hg <= c.max_height)
+        idx = inr[band]
+        if len(idx):
+            f[idx[~static.explained(pc[band])]] = EVIDENCE
+        flags[a:a + _CHUNK] = f
+        if wanted is not None:
+            r = np.sqrt(r2)
+            ok = np.flatnonzero(valid & (r > beam_min))
+            bid = _beam_bins(d[ok], r[ok])
+            keep = wanted[bid]
+            bins[a + ok[keep]] = bid[keep]
+    return flags, bins
+
+
+# ----------------------------------------------------------------------------- warp kernels
+_WARP: dict | None = None
+
+
+def _warp_kernels() -> dict:
+    """The Warp CPU kernels of the per-point pass and the clearing, defined on first use (Warp
+    loads lazily); raises where Warp cannot build CPU kernels."""
+    global _WARP
+    if _WARP is not None:
+        return _WARP
+    import warp as wp
+
+    if getattr(wp.config, "log_level", 0) < getattr(wp, "LOG_WARNING", 30):
+        wp.config.log_level = wp.LOG_WARNING                 # no start-up banner in the node's log
+    f64 = wp.float64
+
+    @wp.kernel
+    def live_classify(pts: wp.array(dtype=wp.vec3f), o: wp.vec3d, minr2: f64, maxr2: f64, beam_min: f64,
+                      ground: wp.array(dtype=f64), g_lo_x: f64, g_lo_y: f64, g_cell: f64, g_nx: f64,
+                      g_ny: f64, gh: f64, mh: f64, h: f64, tdir: wp.array(dtype=wp.int32),
+                      d_lo: wp.vec3d, d_shape: wp.vec3d, masks: wp.array(dtype=wp.uint8),
+                      wanted: wp.array(dtype=wp.uint8), use_bins: int, n_el: f64, n_az: f64,
+                      flags: wp.array(dtype=wp.int8), bins: wp.array(dtype=wp.int32)):
+        """One thread per point: classify_points' flags and bins (UNBUILT where the point needs
+        a tile of the explained grid that is not built yet)."""
+        i = wp.tid()
+        p = pts[i]
+        px = f64(p[0])
+        py = f64(p[1])
+        pz = f64(p[2])
+        dx = px - o[0]
+        dy = py - o[1]
+        dz = pz - o[2]
+        r2 = dx * dx + dy * dy + dz * dz
+        fl = int(0)
+        b = int(-1)
+        zero = f64(0.0)
+        one = f64(1.0)
+        if r2 >= minr2 and r2 < f64(1.0e30):
+            fl = 1
+            if use_bins != 0:
+                r = wp.sqrt(r2)
+                if r > beam_min:
+                    e = wp.clamp(wp.floor((dz / r + one) * (n_el * f64(0.5))), zero, n_el - one)
+                    a = wp.clamp(wp.floor((wp.atan2(dy, dx) + f64(3.141592653589793))
+                                          * (n_az / f64(6.283185307179586))), zero, n_az - one)
+                    bid = int(e * n_az + a)
+                    if wanted[bid] != wp.uint8(0):
+                        b = bid
+            if r2 <= maxr2:
+                fl = 2
+                gi = wp.clamp(wp.floor((px - g_lo_x) / g_cell), zero, g_nx - one)
+                gj = wp.clamp(wp.floor((py - g_lo_y) / g_cell), zero, g_ny - one)
+                hg = pz - ground[int(gi * g_ny + gj)]
+                if hg >= gh and hg <= mh:
+                    fx = wp.floor(px / h)
+                    fy = wp.floor(py / h)
+                    fz = wp.floor(pz / h)
+                    t32 = f64(32.0)
+                    tx = wp.floor(fx / t32)
+                    ty = wp.floor(fy / t32)
+                    tz = wp.floor(fz / t32)
+                    rx = tx - d_lo[0]
+                    ry = ty - d_lo[1]
+                    rz = tz - d_lo[2]
+                    fl = 3
+                    if rx >= zero and ry >= zero and rz >= zero and rx < d_shape[0] and ry < d_shape[1] \
+                            and rz < d_shape[2]:
+                        slot = tdir[int((rx * d_shape[1] + ry) * d_shape[2] + rz)]
+                        if slot < 0:
+                            fl = 4
+                        elif slot > 0:
+                            li = int(((fx - t32 * tx) * t32 + (fy - t32 * ty)) * t32 + (fz - t32 * tz))
+                            if masks[slot * 32768 + li] != wp.uint8(0):
+                                fl = 2
+        flags[i] = wp.int8(fl)
+        bins[i] = b
+
+    @wp.kernel
+    def live_misses(rel: wp.array(dtype=wp.vec3d), cell_start: wp.array(dtype=wp.int32),
+                    r_first: wp.array(dtype=wp.int32), r_last: wp.array(dtype=wp.int32),
+                    boff: wp.array(dtype=wp.int32), u: wp.array(dtype=wp.vec3d), inv: wp.array(dtype=wp.vec3d),
+                    length: wp.array(dtype=f64), voxel: f64, radius: f64, out: wp.array(dtype=wp.int32)):
+        """One thread per voxel: the beams of its bins that pass through it (_misses_numpy)."""
+        c = wp.tid()
+        rl = rel[c]
+        half = f64(0.5) * voxel
+        dcx = rl[0] + half
+        dcy = rl[1] + half
+        dcz = rl[2] + half
+        dist = wp.sqrt(dcx * dcx + dcy * dcy + dcz * dcz)
+        cos_a = f64(-1.0)
+        if dist > radius:
+            q = wp.min(f64(1.0), radius / wp.max(dist, f64(1e-12)))
+            cos_a = wp.sqrt(wp.max(f64(0.0), f64(1.0) - q * q))
+        thr = cos_a * dist - f64(1e-9)
+        near = dist - radius
+        n = int(0)
+        for k in range(cell_start[c], cell_start[c + 1]):
+            for j in range(boff[r_first[k]], boff[r_last[k] + 1]):
+                uu = u[j]
+                dot = uu[0] * dcx + uu[1] * dcy + uu[2] * dcz
+                ln = length[j]
+                if dot < thr or ln < near:
+                    continue
+                iv = inv[j]
+                t1 = rl[0] * iv[0]
+                t2 = (rl[0] + voxel) * iv[0]
+                tmin = wp.max(f64(0.0), wp.min(t1, t2))
+                tmax = wp.max(t1, t2)
+                t1 = rl[1] * iv[1]
+                t2 = (rl[1] + voxel) * iv[1]
+                tmin = wp.max(tmin, wp.min(t1, t2))
+                tmax = wp.min(tmax, wp.max(t1, t2))
+                t1 = rl[2] * iv[2]
+                t2 = (rl[2] + voxel) * iv[2]
+                tmin = wp.max(tmin, wp.min(t1, t2))
+                tmax = wp.min(tmax, wp.max(t1, t2))
+                if tmax >= tmin and tmax <= ln and tmax > f64(0.0):
+                    n += 1
+        out[c] = n
+
+    # compile now, so that a host without a CPU compiler fails here (the numpy path then serves)
+    wp.load_module(device="cpu")
+    _WARP = {"wp": wp, "classify": live_classify, "misses": live_misses}
+    return _WARP
+
+
+class _WarpBuffers:
+    """Warp views of the arrays a layer's launches reuse (the static map's grids, the output
+    buffers), re-made only when the numpy array behind one changes."""
+
+    def __init__(self) -> None:
+        self._views: dict[str, tuple[object, object]] = {}
+
+    def view(self, name: str, arr: np.ndarray, dtype) -> object:
+        held = self._views.get(name)
+        if held is None or held[0] is not arr:
+            wp = _warp_kernels()["wp"]
+            held = (arr, wp.array(arr, dtype=dtype, device="cpu", copy=False))
+            self._views[name] = held
+        return held[1]
+
+    def buffer(self, name: str, n: int, np_dtype, dtype) -> tuple[np.ndarray, object]:
+        """A reused output array of at least n elements: (numpy view of n, warp view of n)."""
+        held = self._views.get(name)
+        if held is None or len(held[0]) < n:
+            arr = np.empty(max(n, 1024) * 5 // 4, np_dtype)
+            wp = _warp_kernels()["wp"]
+            held = (arr, wp.array(arr, dtype=dtype, device="cpu", copy=False))
+            self._views[name] = held
+        arr, w = held
+        return arr[:n], (w if len(arr) == n else w[:n])
+
+
+def _classify_warp(points: np.ndarray, origin: np.ndarray, config: LiveConfig, static: StaticExplainer,
+                   wanted: np.ndarray | None, margin: float, buffers: _WarpBuffers) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`classify_points` as one Warp CPU launch (relaunched once tiles it needed are built)."""
+    k = _warp_kernels()
+    wp = k["wp"]
+    c = config
+    n = len(points)
+    if n == 0:
+        return np.zeros(0, np.int8), np.zeros(0, np.int32)
+    flags, w_flags = buffers.buffer("flags", n, np.int8, wp.int8)
+    bins, w_bins = buffers.buffer("bins", n, np.int32, wp.int32)
+    pts = wp.array(points, dtype=wp.vec3f, device="cpu", copy=False)
+    if wanted is None:
+        w_wanted = buffers.view("no_bins", _NO_BINS, wp.uint8)
+    else:
+        w_wanted = wp.array(wanted.view(np.uint8), dtype=wp.uint8, device="cpu", copy=False)
+    g = static._ground
+    for _ in range(2):
+        wp.launch(k["classify"], dim=n, device="cpu", inputs=[
+            pts, wp.vec3d(*origin), c.min_range ** 2, c.max_range ** 2, max(margin, c.min_range),
+            buffers.view("ground", static._ground_flat, wp.float64),
+            float(static._g_lo[0]), float(static._g_lo[1]), float(static.ground_cell), float(g.shape[0]),
+            float(g.shape[1]), c.ground_height, c.max_height, static.resolution,
+            buffers.view("dir", static._dir_flat, wp.int32),
+            wp.vec3d(*[float(v) for v in static._dir_lo]), wp.vec3d(*[float(v) for v in static._dir_shape]),
+            buffers.view("masks", static._masks_flat, wp.uint8), w_wanted, int(wanted is not None),
+            float(_N_EL), float(_N_AZ), w_flags, w_bins])
+        unbuilt = np.flatnonzero(flags == UNBUILT)
+        if len(unbuilt) == 0:
+            break
+        static.explained(np.asarray(points[unbuilt], dtype=np.float64))     # builds their tiles
+    return flags, bins
+
+
+_NO_BINS = np.zeros(1, np.uint8)
+
+
+def _misses_warp(o: np.ndarray, cells: np.ndarray, voxel: float, ranges, beams: _SortedBeams) -> np.ndarray:
+    """:func:`_misses_numpy` as one Warp CPU launch, one thread per voxel."""
+    k = _warp_kernels()
+    wp = k["wp"]
+    if len(beams.bins) == 0 or len(cells) == 0:
+        return np.zeros(len(cells), np.int64)
+    rc, rfirst, rlast = ranges
+    order = np.argsort(rc, kind="stable")
+    ints = np.empty(len(cells) + 1 + 2 * len(rc) + len(beams.offsets), np.int32)   # one array, four parts
+    n_c, n_r = len(cells), len(rc)
+    ints[0] = 0
+    np.cumsum(np.bincount(rc, minlength=n_c), out=ints[1:n_c + 1])
+    ints[n_c + 1:n_c + 1 + n_r] = rfirst[order]
+    ints[n_c + 1 + n_r:n_c + 1 + 2 * n_r] = rlast[order]
+    ints[n_c + 1 + 2 * n_r:] = beams.offsets
+    w_ints = wp.array(ints, dtype=wp.int32, device="cpu", copy=False)
+    rel = np.ascontiguousarray(cells * voxel - o, dtype=np.float64)
+    out = np.zeros(n_c, np.int32)
+    wp.launch(k["misses"], dim=n_c, device="cpu", inputs=[
+        wp.array(rel, dtype=wp.vec3d, device="cpu", copy=False),
+        w_ints[0:n_c + 1], w_ints[n_c + 1:n_c + 1 + n_r], w_ints[n_c + 1 + n_r:n_c + 1 + 2 * n_r],
+        w_ints[n_c + 1 + 2 * n_r:],
+        wp.array(beams.u, dtype=wp.vec3d, device="cpu", copy=False),
+        wp.array(beams.inv, dtype=wp.vec3d, device="cpu", copy=False),
+        wp.array(beams.length, dtype=wp.float64, device="cpu", copy=False),
+        float(voxel), 0.5 * math.sqrt(3.0) * voxel,
+        wp.array(out, dtype=wp.int32, device="cpu", copy=False)])
+    return out.astype(np.int64)
+
+
+def warp_available() -> tuple[bool, str]:
+    """(True, "") where the Warp CPU kernels build, else (False, why)."""
+    try:
+        _warp_kernels()
+        return True, ""
+    except Exception as exc:  # noqa: BLE001 - no Warp, or no CPU compiler for its kernels
+        return False, f"{type(exc).__name__}: {exc}"
 
 
 # ----------------------------------------------------------------------------- the layer
@@ -637,10 +990,23 @@ class LiveLayer:
     _STAT_CAP = 64.0         # points remembered per voxel (older ones fade) for shape = points
 
     def __init__(self, static, config: LiveConfig | None = None, *, sigma_extent: float = 2.0,
-                 min_opacity: float = 0.3, floor_z: float = 0.0) -> None:
+                 min_opacity: float = 0.3, floor_z: float = 0.0, backend: str = "auto") -> None:
         self.config = config if config is not None else LiveConfig()
         self.config.validate()
         c = self.config
+        if backend not in ("auto", "warp", "numpy"):
+            raise ValueError(f"backend must be 'auto', 'warp' or 'numpy', got {backend!r}")
+        self.backend, self.backend_note = "numpy", ""
+        if backend != "numpy":
+            ok, why = warp_available()
+            if ok:
+                self.backend = "warp"
+            elif backend == "warp":
+                raise RuntimeError(f"the Warp CPU kernels of the live layer do not build here: {why}")
+            else:
+                self.backend_note = f"numpy (Warp CPU kernels unavailable: {why})"
+        self._buffers = _WarpBuffers() if self.backend == "warp" else None
+        self._misses = _misses_warp if self.backend == "warp" else _misses_numpy
         self.sigma_extent = float(sigma_extent)
         if isinstance(static, StaticExplainer):
             self.static = static
@@ -726,27 +1092,22 @@ class LiveLayer:
         if self.last_stamp is not None and stamp < self.last_stamp:
             raise ValueError(f"scan at {stamp:.3f} s is older than the last update ({self.last_stamp:.3f} s); "
                              "clear() the layer after a time jump")
-        timings: dict[str, float] = {"filter": 0.0, "explain": 0.0}
-        minr2, maxr2 = c.min_range ** 2, c.max_range ** 2
-        ev_parts, n_range, n_valid = [], 0, 0
-        for a in range(0, len(pts), _CHUNK):           # bounded temporaries
-            t0 = time.perf_counter()
-            p = pts[a:a + _CHUNK, :3]
-            d = p - o
-            r2 = np.einsum("ij,ij->i", d, d)
-            valid = (r2 >= minr2) & (r2 < 1e30)        # NaN and inf compare false
-            n_valid += int(np.count_nonzero(valid))
-            inr = np.flatnonzero(valid & (r2 <= maxr2))
-            n_range += len(inr)
-            pc = p[inr]
-            hg = pc[:, 2] - self.static.ground(pc)
-            ok = (hg >= c.ground_height) & (hg <= c.max_height)
-            pc = pc[ok]
-            t1 = time.perf_counter()
-            ev_parts.append(pc[~self.static.explained(pc)] if len(pc) else pc)
-            timings["filter"] += t1 - t0
-            timings["explain"] += time.perf_counter() - t1
-        ev = np.concatenate(ev_parts) if ev_parts else np.zeros((0, 3))
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        pts = np.ascontiguousarray(pts[:, :3], dtype=np.float32)
+        v = c.voxel_size
+        margin = v
+        existing = unpack_keys(self.keys)
+        ranges = _cell_bin_ranges(o, existing * v + 0.5 * v, 0.5 * math.sqrt(3.0) * v) if len(existing) else None
+        wanted = _wanted_bins(ranges) if ranges is not None else None
+        if self._buffers is not None:
+            flags, bins = _classify_warp(pts, o, c, self.static, wanted, margin, self._buffers)
+        else:
+            flags, bins = classify_points(pts, o, c, self.static, wanted, margin)
+        ev = pts[flags == EVIDENCE].astype(np.float64)
+        n_valid = int(np.count_nonzero(flags))
+        n_range = int(np.count_nonzero(flags >= IN_RANGE))
+        timings["classify"] = time.perf_counter() - t0
         frac = len(ev) / n_range if n_range else 0.0
         if frac > c.max_unexplained_fraction:
             self.last_stamp = stamp
@@ -758,26 +1119,35 @@ class LiveLayer:
                                unexplained_fraction=frac, time_s=time.perf_counter() - t_start,
                                timings=timings)
         was_obstacle_keys = self.keys[self.obstacle]
-        # -- hits
+        # -- free-space clearing of the voxels held before this scan that no return hit
         t0 = time.perf_counter()
-        v = c.voxel_size
         hk, inv, hcount = np.unique(pack_keys(np.floor(ev / v).astype(np.int64)), return_inverse=True,
                                     return_counts=True)
+        old_keys = self.keys
+        old_misses = np.zeros(len(old_keys), np.int64)
+        if len(old_keys):
+            idle = ~np.isin(old_keys, hk, assume_unique=True)
+            if idle.any():
+                rc, rf, rl = ranges
+                keep = idle[rc]
+                remap = np.cumsum(idle) - 1
+                sub = (remap[rc[keep]], rf[keep], rl[keep])
+                beams = _SortedBeams.of(pts, o, bins, margin)
+                old_misses[idle] = self._misses(o, existing[idle], v, sub, beams)
+        timings["clear"] = time.perf_counter() - t0
+        # -- hits
+        t0 = time.perf_counter()
         self._merge(hk, o, stamp)
         pos = np.searchsorted(self.keys, hk)
         present = (pos < len(self.keys)) & (self.keys[np.minimum(pos, len(self.keys) - 1)] == hk)
         hits = np.zeros(len(self.keys), np.int64)
         hits[pos[present]] = hcount[present]
+        misses = np.zeros(len(self.keys), np.int64)
+        if len(old_keys):
+            misses[np.searchsorted(self.keys, old_keys)] = old_misses
         if c.shape == "points" and len(ev):
             self._accumulate(pos, present, inv, ev)
         timings["insert"] = time.perf_counter() - t0
-        # -- free-space clearing of the voxels no return hit
-        t0 = time.perf_counter()
-        idle = np.flatnonzero(hits == 0)
-        misses = np.zeros(len(self.keys), np.int64)
-        if len(idle):
-            misses[idle] = beam_misses(o, pts, unpack_keys(self.keys[idle]), v, min_range=c.min_range)
-        timings["clear"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         e = np.minimum(self.evidence + hits - misses, c.max_hits)
         self.evidence = e

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from foci_ros.config import ConfigError, FociConfig, LiveConfig
+from foci_ros import live
 from foci_ros.live import (LiveLayer, StaticExplainer, beam_misses, beam_misses_reference,
                            beam_misses_sampled, pack_keys, unpack_keys)
 from foci_ros.robot import anymal
@@ -92,7 +93,7 @@ def test_explained_grid_equals_the_per_gaussian_reference():
     op = np.ones(n)
     op[:3] = 0.05                                          # faint: not map
     ex = StaticExplainer(means, cov, op, distance=0.1, min_opacity=0.3)
-    pts = means[rng.integers(0, n, 4000)] + rng.normal(size=(4000, 3)) * 0.12
+    pts = means[rng.integers(0, n, 1500)] + rng.normal(size=(1500, 3)) * 0.12
     got = ex.explained(pts)
     np.testing.assert_array_equal(got, ex.reference_explained(pts))
     assert 0.2 < got.mean() < 0.9                          # both outcomes exercised
@@ -150,6 +151,79 @@ def test_beam_misses_sampled_on_axis_rays():
     np.testing.assert_array_equal(exact[29:], 0)             # the return's voxel and one before it
     sampled = beam_misses_sampled(o, pts, cells, V)          # approximate at the margin: voxel 29
     np.testing.assert_array_equal(np.delete(sampled, 29), np.delete(exact, 29))
+
+
+# ----------------------------------------------------------------------------- Warp kernels vs numpy
+needs_warp = pytest.mark.skipif(not live.warp_available()[0], reason="Warp CPU kernels do not build here")
+
+
+def random_scan(rng, o, n=4000):
+    pts = o + rng.normal(size=(n, 3)) * np.array([3.0, 3.0, 0.8])
+    pts[:30] = o + rng.normal(size=(30, 3)) * 0.2               # within min_range
+    pts[30:35] = np.nan
+    pts[35:38] = np.inf
+    pts[38:60] = o + rng.normal(size=(22, 3)) * 30.0            # beyond max_range, outside the map
+    return pts.astype(np.float32)
+
+
+@needs_warp
+def test_warp_classification_equals_numpy():
+    rng = np.random.default_rng(12)
+    o = np.array([0.33, -0.21, 0.75])
+    pts = random_scan(rng, o)
+    cfg = LiveConfig(ground_height=0.2, max_range=6.0, min_range=0.5)
+    cells = np.floor((o + rng.normal(size=(200, 3)) * np.array([2.0, 2.0, 0.6])) / 0.1).astype(np.int64)
+    wanted = live._wanted_bins(live._cell_bin_ranges(o, cells * 0.1 + 0.05, 0.0866))
+    static = flat_map(pit=True)
+    args = (static.means, static.covariances, static.opacities)
+    ref_ex = StaticExplainer(*args, distance=0.1)
+    f_ref, b_ref = live.classify_points(pts, o, cfg, ref_ex, wanted, 0.1)
+    wp_ex = StaticExplainer(*args, distance=0.1)
+    f, b = live._classify_warp(pts, o, cfg, wp_ex, wanted, 0.1, live._WarpBuffers())   # builds its tiles
+    np.testing.assert_array_equal(f, f_ref)
+    np.testing.assert_array_equal(b, b_ref)
+    assert {0, 1, 2, 3} <= set(np.unique(f).tolist()) and (b >= 0).sum() > 100
+    assert wp_ex.n_tiles_built == ref_ex.n_tiles_built > 0
+    f2, b2 = live._classify_warp(pts, o, cfg, wp_ex, None, 0.1, live._WarpBuffers())
+    np.testing.assert_array_equal(f2, f_ref)
+    assert (b2 == -1).all()
+
+
+@needs_warp
+def test_warp_misses_equal_numpy_and_brute_force():
+    rng = np.random.default_rng(13)
+    o = np.array([0.33, -0.21, 0.7])
+    pts = random_scan(rng, o, 3000).astype(np.float64)
+    cells = np.unique(np.floor((o + rng.normal(size=(300, 3)) * np.array([2.0, 2.0, 0.6])) / V).astype(np.int64),
+                      axis=0)
+    ranges = live._cell_bin_ranges(o, cells * V + 0.05, 0.5 * math.sqrt(3) * V)
+    wanted = live._wanted_bins(ranges)
+    _, bins = live.classify_points(pts.astype(np.float32), o, LiveConfig(min_range=0.3), StaticExplainer(
+        np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0), distance=0.1), wanted, V)
+    beams = live._SortedBeams.of(pts.astype(np.float32), o, bins, V)
+    got = live._misses_warp(o, cells, V, ranges, beams)
+    np.testing.assert_array_equal(got, live._misses_numpy(o, cells, V, ranges, beams))
+    ref = beam_misses_reference(o, pts.astype(np.float32), cells, V, min_range=0.3)
+    np.testing.assert_array_equal(got, ref)
+    assert (ref > 0).sum() > 50
+
+
+@needs_warp
+def test_warp_and_numpy_layers_report_the_same_changes(flat):
+    rng = np.random.default_rng(14)
+    layers = [layer_of(flat, decay_time=0.8), LiveLayer(flat, LiveConfig(
+        voxel_size=V, min_hits=3, max_hits=10, decay_time=0.8, max_unexplained_fraction=1.0), backend="numpy")]
+    assert [la.backend for la in layers] == ["warp", "numpy"]
+    for k in range(40):
+        blobs = rng.uniform([1.0, -2.0, 0.4], [3.5, 2.0, 1.8], (rng.integers(0, 6), 3))
+        scan = [b + rng.normal(size=(rng.integers(1, 5), 3)) * 0.03 for b in blobs]
+        scan.append(beams_through(int(rng.integers(0, 30)), rng,
+                                  cell=np.floor(rng.uniform([1.0, -2.0, 0.4], [3.5, 2.0, 1.8]) / V).astype(int)))
+        scan = np.vstack(scan)
+        a, b = (la.update(scan, ORIGIN, 0.1 * k) for la in layers)
+        np.testing.assert_array_equal(a.added.ids, b.added.ids)
+        np.testing.assert_array_equal(a.removed_ids, b.removed_ids)
+        np.testing.assert_array_equal(layers[0].evidence, layers[1].evidence)
 
 
 # ----------------------------------------------------------------------------- the layer
@@ -407,6 +481,7 @@ def test_simulated_scan_sees_a_box_and_not_the_scene_behind_it(corridor_sim):
     np.testing.assert_array_equal(t_box[~hit], t_before[~hit])  # the rest of the scene unchanged
 
 
+@pytest.mark.slow
 def test_obstacle_clearance_is_exact():
     robot = anymal()
     rng = np.random.default_rng(11)

@@ -1,0 +1,367 @@
+"""Benchmark of the live obstacle layer alone (:class:`foci_ros.live.LiveLayer`), per built-in scene.
+
+Simulated LiDAR (32 beams x 900 columns, ~29k returns per scan, 0.2 m above the base, 1 cm range
+noise), the robot moving 0.1 m and 2 degrees per scan (10 Hz, 1 m/s) along the localization
+benchmark's drive, true poses (the layer's own error, not the localizer's). Two runs per scene:
+
+* ``static``: the scene alone. ``false_obstacle_fraction`` = scan points of the static scene that
+  fall in an obstacle voxel after their scan's update, over all points of the run.
+* ``obstacles``: a 0.4 x 0.6 x 1.2 m box appearing 3.5 m ahead at t = 0.3 s, a person-sized
+  cylinder (r 0.25 m, 1.7 m) crossing the drive 2.5 m ahead at 1 m/s (on the line at t = 1.0 s),
+  and a box 1.6 m ahead and 1.2 m aside that disappears at t = 1.0 s (positions re-drawn until
+  they are clear of the scene). ``detect_scans``: scans from the first that holds the appearing
+  box's points to the first whose layer holds >= 5 of its voxels; ``clear_scans``: scans after the
+  vanishing box is gone until no voxel of it is left; ``stale_cells_max``: obstacle voxels more
+  than one voxel diagonal from every present obstacle (a moving person's trail, a vanished box's
+  remains, false obstacles), the most over the run.
+
+Reported per run: median / p90 wall time of ``update`` and median thread CPU time (less sensitive
+to other load on the machine than wall time), the parts (filter, explain, insert, clear, export),
+the first scan's time (lazy tiles of the explained grid) and ``prepare`` (all tiles at once).
+
+Method studies on one scene (``--studies``): free-space clearing by exact binned slab tests
+(the layer's), by sampling every beam at half a voxel, and by brute force, for one scan against the
+layer's voxels; the explained test by the tiled grid vs a KD-tree of the means (distance to the
+nearest mean); and the obstacle Gaussian shape (``cell`` vs ``points``): the robot box at poses
+between the sensor and the box that the live Gaussians' clearance check passes, with their true
+clearance to the box (negative = the check let it collide) and the margin the shape adds.
+
+Usage::
+
+    .venv/bin/python -m foci_ros.tools.bench_live [--scenes corridor pillars hall] [--scans 20]
+        [--quick] [--studies] [--json out.json]
+
+:func:`run_live_layer` is the entry point for ``foci bench --live``.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .. import scenes
+from ..check import ClearanceChecker
+from ..config import LiveConfig
+from ..live import LiveLayer, beam_misses, beam_misses_reference, beam_misses_sampled, pack_keys, unpack_keys
+from ..robot import anymal
+from .bench_machine import cpu_model
+from .live_sim import LiveLidar, box, obstacle_clearance, person
+
+STEP_M, STEP_YAW = 0.1, math.radians(2.0)
+
+
+def drive(name: str, start: np.ndarray, n: int) -> list[np.ndarray]:
+    """Base poses (x, y, z, yaw), one per scan (10 Hz, 1 m/s): the localization benchmark's
+    drive (the corridor's in its left half-room), at 0.1 m per scan."""
+    if name == "corridor":
+        x, y, yaw = -3.2, -1.6, 0.35
+    else:
+        x, y, yaw = float(start[0]), float(start[1]), float(start[3])
+    out = []
+    for _ in range(n):
+        out.append(np.array([x, y, scenes.PLANNING_HEIGHT, yaw]))
+        x, y, yaw = x + STEP_M * math.cos(yaw), y + STEP_M * math.sin(yaw), yaw + STEP_YAW
+    return out
+
+
+def _clear_of_scene(means: np.ndarray, xy: np.ndarray, radius: float) -> bool:
+    d = np.linalg.norm(means[:, :2] - xy, axis=1)
+    return bool(d[means[:, 2] > 0.1].min() > radius) if len(means) else True
+
+
+def scenario(built, poses: list[np.ndarray], seed: int = 0) -> tuple[list, dict]:
+    """The obstacles of the ``obstacles`` run (see the module doc) and their roles."""
+    rng = np.random.default_rng(seed)
+    p0 = poses[0]
+    h = np.array([math.cos(p0[3]), math.sin(p0[3])])
+    n = np.array([-h[1], h[0]])
+    means = built.scene.means
+    jit = 0.0
+    for _ in range(50):
+        a = p0[:2] + h * (3.5 + jit) + n * rng.uniform(-0.2, 0.2)
+        v = p0[:2] + h * (1.6 + jit) + n * (1.2 + rng.uniform(-0.1, 0.1))
+        c = p0[:2] + h * (2.5 + jit)
+        if _clear_of_scene(means, a, 0.6) and _clear_of_scene(means, v, 0.6) and _clear_of_scene(means, c, 0.4):
+            break
+        jit = rng.uniform(-0.8, 0.3)
+    yaw = float(p0[3])
+    appear = box(a, yaw=yaw, t_on=0.3)
+    vanish = box(v, yaw=yaw, t_off=1.0)
+    walker = person(c - n * 1.0, velocity=tuple(n * 1.0), t_ref=0.0)  # on the line at t = 1.0 s
+    return [appear, walker, vanish], {"appear": 0, "person": 1, "vanish": 2}
+
+
+def _near_surface(cells: np.ndarray, ob, t: float, tol: float) -> np.ndarray:
+    """(L,) bool: cell centres within ``tol`` of the obstacle (inside counts) at time t."""
+    if not ob.present(t) or len(cells) == 0:
+        return np.zeros(len(cells), dtype=bool)
+    c = ob.centre_xy(t)
+    z = np.clip(cells[:, 2], ob.base_z, ob.base_z + ob.height) - cells[:, 2]
+    if ob.kind == "cylinder":
+        dxy = np.maximum(np.linalg.norm(cells[:, :2] - c, axis=1) - ob.radius, 0.0)
+    else:
+        cy, sy = math.cos(ob.yaw), math.sin(ob.yaw)
+        rel = cells[:, :2] - c
+        lx, ly = cy * rel[:, 0] + sy * rel[:, 1], -sy * rel[:, 0] + cy * rel[:, 1]
+        dxy = np.hypot(np.maximum(np.abs(lx) - ob.size[0] / 2, 0), np.maximum(np.abs(ly) - ob.size[1] / 2, 0))
+    return np.hypot(dxy, z) <= tol
+
+
+def _timed_update(layer: LiveLayer, pts: np.ndarray, o: np.ndarray, t: float):
+    w0, c0 = time.perf_counter(), time.thread_time()
+    ch = layer.update(pts, o, t)
+    return ch, time.perf_counter() - w0, time.thread_time() - c0
+
+
+def _summary(wall: list[float], cpu: list[float], parts: list[dict]) -> dict:
+    w = np.array(wall[1:] or wall) * 1e3      # the first scan builds tiles: reported apart
+    c = np.array(cpu[1:] or cpu) * 1e3
+    keys = parts[0].keys() if parts else []
+    return {"update_median_ms": float(np.median(w)), "update_p90_ms": float(np.percentile(w, 90)),
+            "update_max_ms": float(w.max()), "update_cpu_median_ms": float(np.median(c)),
+            "first_scan_ms": float(wall[0] * 1e3),
+            "parts_median_ms": {k: float(np.median([p[k] for p in parts[1:] or parts]) * 1e3) for k in keys}}
+
+
+def run_scene(name: str, n_scans: int = 20, config: LiveConfig | None = None, seed: int = 0,
+              built=None) -> list[dict]:
+    """The ``static`` and ``obstacles`` runs of one scene: two JSON records."""
+    cfg = config or LiveConfig()
+    built = built or scenes.build(name)
+    sim = LiveLidar(built.mesh_vertices, built.mesh_triangles)
+    poses = drive(name, built.start, n_scans)
+    rows = []
+    for variant in ("static", "obstacles"):
+        obstacles, role = scenario(built, poses, seed) if variant == "obstacles" else ([], {})
+        sim.obstacles = obstacles
+        t0 = time.perf_counter()
+        layer = LiveLayer(built.scene, cfg)
+        init_s = time.perf_counter() - t0
+        wall, cpu, parts = [], [], []
+        n_static = n_false = 0
+        n_pts, n_ev, changes = [], [], []
+        seen_at = detect_at = None
+        gone_cleared_at = None
+        stale_max = 0
+        for k, pose in enumerate(poses):
+            t = 0.1 * k
+            pts, o, lab = sim.scan_map(pose, t, seed=seed * 1000 + k)
+            ch, w, c = _timed_update(layer, pts, o, t)
+            wall.append(w)
+            cpu.append(c)
+            parts.append(ch.timings)
+            n_pts.append(len(pts))
+            n_ev.append(ch.n_evidence)
+            changes.append(len(ch.added) + len(ch.removed_ids))
+            ids = layer.obstacles().ids
+            v = cfg.voxel_size
+            keys = pack_keys(np.floor(pts / v).astype(np.int64))
+            static_pts = lab == -1
+            n_static += int(static_pts.sum())
+            n_false += int(np.isin(keys[static_pts], ids).sum())
+            if obstacles:
+                cells = (unpack_keys(ids) + 0.5) * v
+                tol = v * math.sqrt(3)
+                a = obstacles[role["appear"]]
+                if seen_at is None and (lab == role["appear"]).sum() >= 20:
+                    seen_at = k
+                if seen_at is not None and detect_at is None and _near_surface(cells, a, t, tol).sum() >= 5:
+                    detect_at = k
+                gone = obstacles[role["vanish"]]
+                if t >= gone.t_off and gone_cleared_at is None:
+                    if not _near_surface(cells, dataclasses.replace(gone, t_off=math.inf), t, tol).any():
+                        gone_cleared_at = k
+                near_any = np.zeros(len(cells), dtype=bool)
+                for ob in obstacles:
+                    near_any |= _near_surface(cells, ob, t, tol)
+                stale_max = max(stale_max, int((~near_any).sum()))
+        row = {"variant": "live_layer", "run": variant, "scene": name, "scans": n_scans,
+               "scan_points_mean": float(np.mean(n_pts)), "evidence_points_mean": float(np.mean(n_ev)),
+               "gaussians": len(built.scene), "init_s": init_s,
+               "prepare_s": None, "static_tiles": int(layer.static.n_tiles_built),
+               "tile_time_s": float(layer.static.tile_time_s),
+               "false_obstacle_fraction": n_false / max(n_static, 1),
+               "obstacles_final": layer.size(), "cells_final": layer.n_cells,
+               "changes_per_scan_median": float(np.median(changes))}
+        row.update(_summary(wall, cpu, parts))
+        if obstacles:
+            first_off = next(k for k in range(n_scans) if 0.1 * k >= obstacles[role["vanish"]].t_off)
+            row.update({"detect_scans": None if detect_at is None or seen_at is None else detect_at - seen_at,
+                        "clear_scans": None if gone_cleared_at is None else gone_cleared_at - first_off,
+                        "stale_cells_max": stale_max})
+        rows.append(row)
+    t0 = time.perf_counter()
+    fresh = LiveLayer(built.scene, cfg)
+    n_tiles = fresh.static.prepare()
+    rows[0]["prepare_s"] = time.perf_counter() - t0
+    rows[0]["prepare_tiles"] = n_tiles
+    return rows
+
+
+# ----------------------------------------------------------------------------- method studies
+def _median_time(f, n: int = 7) -> float:
+    ts = []
+    for _ in range(n):
+        t0 = time.thread_time()
+        f()
+        ts.append(time.thread_time() - t0)
+    return float(np.median(ts))
+
+
+def study_clearing(name: str = "pillars", n_scans: int = 12, built=None) -> dict:
+    """Clearing methods for one scan against the voxels of the ``obstacles`` run's layer (padded
+    with more evidence voxels to ~1000 so that the layer-size dependence shows)."""
+    built = built or scenes.build(name)
+    sim = LiveLidar(built.mesh_vertices, built.mesh_triangles)
+    poses = drive(name, built.start, n_scans)
+    sim.obstacles, _ = scenario(built, poses)
+    layer = LiveLayer(built.scene, LiveConfig())
+    for k, p in enumerate(poses):
+        pts, o, _ = sim.scan_map(p, 0.1 * k, seed=k)
+        layer.update(pts, o, 0.1 * k)
+    out = {"scene": name, "scan_points": int(len(pts))}
+    cells_layer = unpack_keys(layer.keys)
+    rng = np.random.default_rng(0)
+    extra = np.floor((o + rng.normal(size=(1000, 3)) * [3.0, 3.0, 0.4]) / 0.1).astype(np.int64)
+    for label, cells in (("layer", cells_layer), ("1000", np.unique(np.vstack([cells_layer, extra]), axis=0)[:1000])):
+        exact = beam_misses(o, pts, cells, 0.1)
+        t_exact = _median_time(lambda: beam_misses(o, pts, cells, 0.1))
+        t_samp = _median_time(lambda: beam_misses_sampled(o, pts, cells, 0.1), n=3)
+        samp = beam_misses_sampled(o, pts, cells, 0.1)
+        t_ref = _median_time(lambda: beam_misses_reference(o, pts, cells, 0.1), n=1)
+        ref = beam_misses_reference(o, pts, cells, 0.1)
+        out[label] = {"cells": int(len(cells)), "exact_ms": t_exact * 1e3, "sampled_ms": t_samp * 1e3,
+                      "brute_force_ms": t_ref * 1e3, "exact_equals_brute_force": bool((exact == ref).all()),
+                      "sampled_disagrees": int((samp != ref).sum())}
+    return out
+
+
+def study_explained(name: str = "hall", built=None) -> dict:
+    """Tiled explained grid vs a KD-tree of the kept means for the evidence candidates of a scan."""
+    from scipy.spatial import cKDTree
+
+    built = built or scenes.build(name)
+    sim = LiveLidar(built.mesh_vertices, built.mesh_triangles)
+    cfg = LiveConfig()
+    layer = LiveLayer(built.scene, cfg)
+    pts, o, _ = sim.scan_map(built.start, 0.0)
+    r = np.linalg.norm(pts - o, axis=1)
+    hg = pts[:, 2] - layer.static.ground(pts)
+    cand = pts[(r <= cfg.max_range) & (r >= cfg.min_range) & (hg >= cfg.ground_height) & (hg <= cfg.max_height)]
+    t0 = time.perf_counter()
+    layer.static.explained(cand)
+    first = time.perf_counter() - t0
+    t_grid = _median_time(lambda: layer.static.explained(cand))
+    ex = layer.static.explained(cand)
+    t0 = time.perf_counter()
+    tree = cKDTree(layer.static.means)
+    build = time.perf_counter() - t0
+    t_kd = _median_time(lambda: tree.query(cand, k=1, distance_upper_bound=cfg.static_distance))
+    d, _ = tree.query(cand, k=1, distance_upper_bound=1.0)
+    out = {"scene": name, "candidates": int(len(cand)), "grid_ms": t_grid * 1e3, "grid_first_scan_ms": first * 1e3,
+           "grid_unexplained_fraction": float((~ex).mean()), "kdtree_ms": t_kd * 1e3, "kdtree_build_s": build}
+    for dist in (0.1, 0.15):
+        out[f"kdtree_unexplained_fraction_{dist:g}"] = float((d > dist).mean())
+    return out
+
+
+def study_shape(name: str = "corridor", n_scans: int = 5, built=None) -> list[dict]:
+    """Obstacle Gaussian shapes: the robot box at poses in front of a box 2.5 m ahead; the live
+    Gaussians' clearance check vs the true clearance (see the module doc)."""
+    built = built or scenes.build(name)
+    robot = anymal()
+    sim = LiveLidar(built.mesh_vertices, built.mesh_triangles)
+    p0 = drive(name, built.start, 1)[0]
+    h = np.array([math.cos(p0[3]), math.sin(p0[3])])
+    ob = box(p0[:2] + 2.5 * h, yaw=float(p0[3]) + 0.3)
+    sim.obstacles = [ob]
+    scans = [sim.scan_map(p0 + [0.05 * k * h[0], 0.05 * k * h[1], 0, 0], 0.1 * k, seed=k) for k in range(n_scans)]
+    rng = np.random.default_rng(1)
+    m = 4000
+    ang = rng.uniform(-1.2, 1.2, m) + p0[3] + math.pi           # around the box, on the sensor's side
+    dist = rng.uniform(0.3, 1.3, m)
+    c = ob.centre_xy(0.0)
+    poses = np.column_stack([c[0] + dist * np.cos(ang), c[1] + dist * np.sin(ang), np.full(m, 0.55),
+                             rng.uniform(-math.pi, math.pi, m)])
+    true = obstacle_clearance(poses, robot, [ob], 0.0)
+    rows = []
+    for shape in ("cell", "points"):
+        for voxel in (0.1, 0.15):
+            layer = LiveLayer(built.scene, LiveConfig(shape=shape, voxel_size=voxel))
+            for k, (pts, o, _) in enumerate(scans):
+                layer.update(pts, o, 0.1 * k)
+            g = layer.obstacles()
+            chk = ClearanceChecker(g, robot, sigma_extent=2.0, min_opacity=0.3, search_margin=2.0)
+            live = np.array([chk.check(p[None]).min_clearance_m for p in poses])
+            ok = live > 0.0
+            near = ok & (live < 0.1)
+            rows.append({"scene": name, "shape": shape, "voxel_size": voxel, "gaussians": len(g),
+                         "poses_passed": int(ok.sum()),
+                         "min_true_clearance_of_passed_m": float(true[ok].min()) if ok.any() else None,
+                         "colliding_passed": int((ok & (true <= 0)).sum()),
+                         "margin_median_m": float(np.median(true[near] - live[near])) if near.any() else None})
+    return rows
+
+
+def run_live_layer(scene_names=scenes.NAMES, n_scans: int = 20, quick: bool = False,
+                   config: LiveConfig | None = None) -> list[dict]:
+    """The per-scene records (``static`` and ``obstacles`` runs) for ``foci bench --live``."""
+    rows = []
+    for name in scene_names:
+        rows += run_scene(name, 8 if quick else n_scans, config)
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenes", nargs="*", default=list(scenes.NAMES), choices=scenes.NAMES)
+    ap.add_argument("--scans", type=int, default=20)
+    ap.add_argument("--quick", action="store_true", help="8 scans per run")
+    ap.add_argument("--studies", action="store_true", help="also the method studies")
+    ap.add_argument("--json", help="write the results here")
+    args = ap.parse_args(argv)
+    load0 = os.getloadavg()
+    rows = run_live_layer(args.scenes, args.scans, args.quick)
+    hdr = (f"{'scene':9} {'run':9} {'pts':>6} {'median':>7} {'p90':>7} {'cpu':>6} {'1st':>7} {'class':>6} "
+           f"{'clear':>5} {'false %':>8} {'cells':>5} {'detect':>6} {'clear':>5} {'stale':>5}")
+    print(hdr)
+    print("-" * len(hdr))
+    for r in rows:
+        p = r["parts_median_ms"]
+        print(f"{r['scene']:9} {r['run']:9} {r['scan_points_mean']:6.0f} {r['update_median_ms']:7.2f} "
+              f"{r['update_p90_ms']:7.2f} {r['update_cpu_median_ms']:6.2f} {r['first_scan_ms']:7.1f} "
+              f"{p['classify']:6.2f} {p['clear']:5.2f} "
+              f"{100 * r['false_obstacle_fraction']:8.4f} {r['obstacles_final']:5d} "
+              f"{str(r.get('detect_scans', '-')):>6} {str(r.get('clear_scans', '-')):>5} "
+              f"{str(r.get('stale_cells_max', '-')):>5}")
+    for r in rows:
+        if r.get("prepare_s") is not None:
+            print(f"({r['scene']}: init {r['init_s']:.2f} s, prepare() of all {r['prepare_tiles']} tiles "
+                  f"{r['prepare_s']:.2f} s)")
+    studies = {}
+    if args.studies:
+        studies["clearing"] = study_clearing()
+        studies["explained"] = study_explained()
+        studies["shape"] = study_shape()
+        print(json.dumps(studies, indent=1))
+    load1 = os.getloadavg()
+    print(f"(ms per update, wall; cpu = thread CPU time; {os.cpu_count()} CPUs, {cpu_model()}; "
+          f"load average {load0[0]:.2f} -> {load1[0]:.2f})")
+    if args.json:
+        doc = {"machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "processor": cpu_model(),
+                           "python": platform.python_version(), "loadavg_before": load0, "loadavg_after": load1},
+               "config": dataclasses.asdict(LiveConfig()), "results": rows, "studies": studies}
+        Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
