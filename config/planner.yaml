@@ -228,17 +228,17 @@
       # Frame of the LiDAR (lidar_to_base is its pose in the base frame). Scans in another frame are transformed by TF where tf2_ros imports, else rejected.
       lidar_frame: lidar
     live:
-      # Build the live obstacle layer from every accepted LiDAR scan.
+      # Build the live obstacle layer from every accepted LiDAR scan (static scene: ~2.5 ms of one core per scan, measured).
       enabled: true
-      # Edge of the layer's voxels (one Gaussian per obstacle voxel), metres. [0.02, 2.0]
+      # Edge of the layer's voxels (one Gaussian per obstacle voxel), metres (0.15: the robot kept 17 cm from a box instead of 13 cm). [0.02, 2.0]
       voxel_size: 0.1
       # A voxel becomes an obstacle once its evidence (scan points in it, summed over scans, minus the beams that passed through it) reaches this. [1, 10000]
       min_hits: 3
       # Evidence cap: an obstacle voxel is cleared after this many beams passed through it in scans that did not hit it (>= min_hits). [1, 100000]
       max_hits: 10
-      # Voxels not hit for this long are dropped (out of view, occluded), seconds. [0.05, 100000.0]
+      # Voxels not hit for this long are dropped (out of view, occluded: the blind zone next to the robot is remembered this long), seconds. [0.05, 100000.0]
       decay_time: 5.0
-      # Points within this distance of a kept static Gaussian's check.sigma_extent ellipsoid are explained by the map (no evidence), metres. [0.0, 5.0]
+      # Points within this distance of a kept static Gaussian's check.sigma_extent ellipsoid are explained by the map (no evidence), metres, resolved to ~static_distance (measured: 0.1 leaves no false obstacle with 3 cm / 0.3 deg pose error; 0.05 makes 3-7 % of the points false; 0.15 hides a box's lowest 0.1 m). [0.0, 5.0]
       static_distance: 0.1
       # Points lower than this above the ground are terrain for the legs (no evidence); the ground under a point is the lower of the map's z = 0 and the lowest kept static Gaussian in its ground_cell column, metres. [0.0, 100.0]
       ground_height: 0.2
@@ -250,7 +250,7 @@
       min_range: 0.5
       # Points farther than this from the sensor add no evidence (their beams still clear the voxels they pass), metres. [0.1, 1000.0]
       max_range: 10.0
-      # Gaussian of an obstacle voxel: 'cell' = isotropic at the voxel centre, its check.sigma_extent sphere circumscribing the voxel (never changes while the voxel is an obstacle); 'points' = mean and covariance of the voxel's points, every std dev at least min_sigma. {cell, points}
+      # Gaussian of an obstacle voxel: 'cell' = isotropic at the voxel centre, its check.sigma_extent sphere circumscribing the voxel (never changes while the voxel is an obstacle); 'points' = mean and covariance of the voxel's points, every std dev at least min_sigma, refreshed as they move (measured: both keep the robot clear of a box face, cell 3.3 cm at the closest, points 1.8 cm). {cell, points}
       shape: cell
       # shape = points: floor on every std dev of a voxel's Gaussian, metres. [0.001, 10.0]
       min_sigma: 0.03

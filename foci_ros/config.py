@@ -327,20 +327,25 @@ class LiveConfig:
     """Live obstacle layer: scan points the static map does not explain, kept as voxel Gaussians.
 
     The one live-layer config: the node declares these as ``live.*`` parameters and
-    :class:`foci_ros.live.LiveLayer` takes it as it is.
+    :class:`foci_ros.live.LiveLayer` takes it as it is. Measured with
+    ``python -m foci_ros.tools.bench_live`` (simulated 29k-point scans, this 2-core CPU).
     """
-    enabled: bool = param(True, "Build the live obstacle layer from every accepted LiDAR scan.")
-    voxel_size: float = param(0.1, "Edge of the layer's voxels (one Gaussian per obstacle voxel), metres.",
-                              lo=0.02, hi=2.0)
+    enabled: bool = param(True, "Build the live obstacle layer from every accepted LiDAR scan (static "
+                          "scene: ~2.5 ms of one core per scan, measured).")
+    voxel_size: float = param(0.1, "Edge of the layer's voxels (one Gaussian per obstacle voxel), metres "
+                              "(0.15: the robot kept 17 cm from a box instead of 13 cm).", lo=0.02, hi=2.0)
     min_hits: int = param(3, "A voxel becomes an obstacle once its evidence (scan points in it, summed over "
                           "scans, minus the beams that passed through it) reaches this.", lo=1, hi=10000)
     max_hits: int = param(10, "Evidence cap: an obstacle voxel is cleared after this many beams passed "
                           "through it in scans that did not hit it (>= min_hits).", lo=1, hi=100000)
-    decay_time: float = param(5.0, "Voxels not hit for this long are dropped (out of view, occluded), "
-                              "seconds.", lo=0.05, hi=1e5)
+    decay_time: float = param(5.0, "Voxels not hit for this long are dropped (out of view, occluded: the "
+                              "blind zone next to the robot is remembered this long), seconds.",
+                              lo=0.05, hi=1e5)
     static_distance: float = param(0.1, "Points within this distance of a kept static Gaussian's "
                                    "check.sigma_extent ellipsoid are explained by the map (no evidence), "
-                                   "metres.", lo=0.0, hi=5.0)
+                                   "metres, resolved to ~static_distance (measured: 0.1 leaves no false "
+                                   "obstacle with 3 cm / 0.3 deg pose error; 0.05 makes 3-7 % of the "
+                                   "points false; 0.15 hides a box's lowest 0.1 m).", lo=0.0, hi=5.0)
     ground_height: float = param(0.2, "Points lower than this above the ground are terrain for the legs "
                                  "(no evidence); the ground under a point is the lower of the map's z = 0 "
                                  "and the lowest kept static Gaussian in its ground_cell column, metres.",
@@ -356,7 +361,9 @@ class LiveConfig:
     shape: str = param("cell", "Gaussian of an obstacle voxel: 'cell' = isotropic at the voxel centre, its "
                        "check.sigma_extent sphere circumscribing the voxel (never changes while the voxel "
                        "is an obstacle); 'points' = mean and covariance of the voxel's points, every std "
-                       "dev at least min_sigma.", choices=("cell", "points"))
+                       "dev at least min_sigma, refreshed as they move (measured: both keep the robot "
+                       "clear of a box face, cell 3.3 cm at the closest, points 1.8 cm).",
+                       choices=("cell", "points"))
     min_sigma: float = param(0.03, "shape = points: floor on every std dev of a voxel's Gaussian, metres.",
                              lo=1e-3, hi=10.0)
     max_cells: int = param(100_000, "Most voxels the layer holds (evidence and obstacles); new voxels beyond "

@@ -33,7 +33,13 @@ voxel layer of edge ``voxel_size``:
 Frames and units: map frame, metres, seconds. Voxel ids are int64 packings of the voxel's integer
 coordinates ``floor(x / voxel_size)`` (21 bits per axis), stable for the layer's lifetime.
 
-numpy + scipy only (no ROS, no Open3D).
+Speed: the per-point pass over the scan (:func:`classify_points`) and the clearing slab tests
+(:func:`_misses_numpy`) run as Warp CPU kernels where Warp builds them (``backend = "auto"``),
+else in numpy; the two give the same flags, counts and change reports (the tests hold them to it).
+Measured on the 2-core CPU (``foci_ros.tools.bench_live``, ~29k-point scans, thread CPU time per
+update): static scene ~2.5 ms with Warp (numpy ~5-7 ms); with ~200 live voxels ~5-9 ms.
+
+numpy + scipy, Warp optional (no ROS, no Open3D).
 """
 from __future__ import annotations
 
@@ -941,8 +947,9 @@ class LiveChanges:
         n_decayed: voxels dropped by decay.
         n_cells: voxels held after the update (evidence + obstacles); n_obstacles of them obstacles.
         unexplained_fraction: n_evidence / returns in range (the max_unexplained_fraction gate).
-        time_s: wall time of the update, seconds; timings: its parts (filter, explain, insert,
-            clear, export), seconds.
+        time_s: wall time of the update, seconds; timings: its parts, seconds: classify (the
+            per-point pass: range, ground band, explained test, direction bins), clear (the beams
+            through the voxels held before the scan), insert (hits), export (the change report).
     """
 
     stamp: float

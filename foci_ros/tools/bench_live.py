@@ -11,9 +11,12 @@ benchmark's drive, true poses (the layer's own error, not the localizer's). Two 
   and a box 1.6 m ahead and 1.2 m aside that disappears at t = 1.0 s (positions re-drawn until
   they are clear of the scene). ``detect_scans``: scans from the first that holds the appearing
   box's points to the first whose layer holds >= 5 of its voxels; ``clear_scans``: scans after the
-  vanishing box is gone until no voxel of it is left; ``stale_cells_max``: obstacle voxels more
-  than one voxel diagonal from every present obstacle (a moving person's trail, a vanished box's
-  remains, false obstacles), the most over the run.
+  vanishing box is gone until at most 10 % of its voxels in the sensor's vertical field of view
+  are left (``vanished_cells_left``: those at the end; voxels out of view, the blind zone close to
+  the robot, are kept until they decay, as a box there must be); ``stale_cells_max``: obstacle
+  voxels more than one voxel diagonal from every present obstacle (a moving person's trail, a
+  vanished box's remains, false obstacles), the most over the run, ``stale_body_cells_max`` those
+  at heights the robot's body box can meet.
 
 Reported per run: median / p90 wall time of ``update`` and median thread CPU time (less sensitive
 to other load on the machine than wall time), the parts (filter, explain, insert, clear, export),
@@ -56,6 +59,10 @@ from .bench_machine import cpu_model
 from .live_sim import LiveLidar, box, obstacle_clearance, person
 
 STEP_M, STEP_YAW = 0.1, math.radians(2.0)
+#: heights that the robot's body box (0.40-0.70 m) can meet through a cell's 2-sigma sphere (0.087 m)
+BODY_BAND = (0.40 - 0.09, 0.70 + 0.09)
+#: the simulated LiDAR's vertical half field of view, degrees
+FOV_DEG = 15.0
 
 
 def drive(name: str, start: np.ndarray, n: int) -> list[np.ndarray]:
@@ -132,25 +139,32 @@ def _summary(wall: list[float], cpu: list[float], parts: list[dict]) -> dict:
 
 
 def run_scene(name: str, n_scans: int = 20, config: LiveConfig | None = None, seed: int = 0,
-              built=None) -> list[dict]:
-    """The ``static`` and ``obstacles`` runs of one scene: two JSON records."""
+              built=None, prepared: bool = True) -> list[dict]:
+    """The ``static`` and ``obstacles`` runs of one scene: two JSON records (``prepared``: the
+    explained grid's tiles built before the first scan, as the node does at map load)."""
     cfg = config or LiveConfig()
     built = built or scenes.build(name)
     sim = LiveLidar(built.mesh_vertices, built.mesh_triangles)
     poses = drive(name, built.start, n_scans)
     rows = []
+    t0 = time.perf_counter()
+    shared = LiveLayer(built.scene, cfg).static
+    init_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    n_tiles = shared.prepare() if prepared else 0
+    prepare_s = time.perf_counter() - t0
     for variant in ("static", "obstacles"):
         obstacles, role = scenario(built, poses, seed) if variant == "obstacles" else ([], {})
         sim.obstacles = obstacles
-        t0 = time.perf_counter()
-        layer = LiveLayer(built.scene, cfg)
-        init_s = time.perf_counter() - t0
+        layer = LiveLayer(shared if prepared else built.scene, cfg)
         wall, cpu, parts = [], [], []
         n_static = n_false = 0
         n_pts, n_ev, changes = [], [], []
         seen_at = detect_at = None
         gone_cleared_at = None
-        stale_max = 0
+        gone_cells_at_off = None
+        gone_left = 0
+        stale_max = stale_body_max = 0
         for k, pose in enumerate(poses):
             t = 0.1 * k
             pts, o, lab = sim.scan_map(pose, t, seed=seed * 1000 + k)
@@ -176,17 +190,28 @@ def run_scene(name: str, n_scans: int = 20, config: LiveConfig | None = None, se
                 if seen_at is not None and detect_at is None and _near_surface(cells, a, t, tol).sum() >= 5:
                     detect_at = k
                 gone = obstacles[role["vanish"]]
-                if t >= gone.t_off and gone_cleared_at is None:
-                    if not _near_surface(cells, dataclasses.replace(gone, t_off=math.inf), t, tol).any():
-                        gone_cleared_at = k
+                rel = cells - o
+                el = np.degrees(np.arcsin(rel[:, 2] / np.maximum(np.linalg.norm(rel, axis=1), 1e-9)))
+                in_view = np.abs(el) <= FOV_DEG                  # the beams can reach these
+                n_gone = int((_near_surface(cells, dataclasses.replace(gone, t_off=math.inf), t, tol)
+                              & in_view).sum())
+                if t < gone.t_off:
+                    gone_cells_at_off = n_gone
+                elif gone_cleared_at is None and n_gone <= 0.1 * max(gone_cells_at_off or 0, 1):
+                    gone_cleared_at = k
+                gone_left = n_gone
                 near_any = np.zeros(len(cells), dtype=bool)
                 for ob in obstacles:
                     near_any |= _near_surface(cells, ob, t, tol)
-                stale_max = max(stale_max, int((~near_any).sum()))
+                stale = ~near_any
+                stale_max = max(stale_max, int(stale.sum()))
+                body = (cells[:, 2] > BODY_BAND[0]) & (cells[:, 2] < BODY_BAND[1])
+                stale_body_max = max(stale_body_max, int((stale & body).sum()))
         row = {"variant": "live_layer", "run": variant, "scene": name, "scans": n_scans,
                "scan_points_mean": float(np.mean(n_pts)), "evidence_points_mean": float(np.mean(n_ev)),
-               "gaussians": len(built.scene), "init_s": init_s,
-               "prepare_s": None, "static_tiles": int(layer.static.n_tiles_built),
+               "gaussians": len(built.scene), "init_s": init_s, "prepared": prepared,
+               "prepare_s": prepare_s, "prepare_tiles": n_tiles, "backend": layer.backend,
+               "static_tiles": int(layer.static.n_tiles_built),
                "tile_time_s": float(layer.static.tile_time_s),
                "false_obstacle_fraction": n_false / max(n_static, 1),
                "obstacles_final": layer.size(), "cells_final": layer.n_cells,
@@ -196,13 +221,9 @@ def run_scene(name: str, n_scans: int = 20, config: LiveConfig | None = None, se
             first_off = next(k for k in range(n_scans) if 0.1 * k >= obstacles[role["vanish"]].t_off)
             row.update({"detect_scans": None if detect_at is None or seen_at is None else detect_at - seen_at,
                         "clear_scans": None if gone_cleared_at is None else gone_cleared_at - first_off,
-                        "stale_cells_max": stale_max})
+                        "vanished_cells_before": gone_cells_at_off, "vanished_cells_left": gone_left,
+                        "stale_cells_max": stale_max, "stale_body_cells_max": stale_body_max})
         rows.append(row)
-    t0 = time.perf_counter()
-    fresh = LiveLayer(built.scene, cfg)
-    n_tiles = fresh.static.prepare()
-    rows[0]["prepare_s"] = time.perf_counter() - t0
-    rows[0]["prepare_tiles"] = n_tiles
     return rows
 
 
@@ -311,12 +332,65 @@ def study_shape(name: str = "corridor", n_scans: int = 5, built=None) -> list[di
     return rows
 
 
+def _perturb(pts: np.ndarray, o: np.ndarray, rng: np.random.Generator, sigma_t: float,
+             sigma_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """The scan placed with a localization error: rotated about the sensor (each axis N(0,
+    sigma_deg)) and shifted (each axis N(0, sigma_t) metres)."""
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_rotvec(np.radians(rng.normal(0.0, sigma_deg, 3))).as_matrix()
+    t = rng.normal(0.0, sigma_t, 3)
+    return (pts - o) @ R.T + o + t, o + t
+
+
+def study_static_distance(distances=(0.05, 0.1, 0.15), errors=((0.0, 0.0), (0.015, 0.15), (0.03, 0.3)),
+                          n_scans: int = 10) -> list[dict]:
+    """``live.static_distance`` against localization error: the false obstacle fraction of
+    static scans per scene, and how much of a box standing on the floor the map hides (its points
+    above the leg band that the floor explains), per height band."""
+    rows = []
+    for name in scenes.NAMES:
+        built = scenes.build(name)
+        sim = LiveLidar(built.mesh_vertices, built.mesh_triangles)
+        poses = drive(name, built.start, n_scans)
+        p0 = poses[0]
+        h = np.array([math.cos(p0[3]), math.sin(p0[3])])
+        ob = box(p0[:2] + 2.2 * h, yaw=float(p0[3]))
+        scans = [sim.scan_map(p, 0.1 * k, seed=k) for k, p in enumerate(poses)]
+        sim.obstacles = [ob]
+        boxed = sim.scan_map(p0, 0.0, seed=99)
+        for dist in distances:
+            shared = LiveLayer(built.scene, LiveConfig(static_distance=dist)).static
+            shared.prepare()
+            for sigma_t, sigma_deg in errors:
+                rng = np.random.default_rng(0)
+                layer = LiveLayer(shared, LiveConfig(static_distance=dist))
+                n_static = n_false = 0
+                for k, (pts, o, lab) in enumerate(scans):
+                    pp, oo = _perturb(pts, o, rng, sigma_t, sigma_deg)
+                    layer.update(pp, oo, 0.1 * k)
+                    keys = pack_keys(np.floor(pp / layer.config.voxel_size).astype(np.int64))
+                    n_false += int(np.isin(keys, layer.obstacles().ids).sum())
+                    n_static += len(pp)
+                bp, bo, blab = boxed
+                on = bp[blab == 0]
+                ex = shared.explained(on)
+                bands = {}
+                for lo_z, hi_z in ((0.2, 0.3), (0.3, 0.4), (0.4, 1.2)):
+                    sel = (on[:, 2] >= lo_z) & (on[:, 2] < hi_z)
+                    bands[f"{lo_z:g}-{hi_z:g}"] = float(ex[sel].mean()) if sel.any() else None
+                rows.append({"scene": name, "static_distance": dist, "pose_error_m": sigma_t,
+                             "pose_error_deg": sigma_deg, "false_obstacle_fraction": n_false / n_static,
+                             "box_hidden_fraction_by_height": bands})
+    return rows
+
+
 def run_live_layer(scene_names=scenes.NAMES, n_scans: int = 20, quick: bool = False,
-                   config: LiveConfig | None = None) -> list[dict]:
+                   config: LiveConfig | None = None, prepared: bool = True) -> list[dict]:
     """The per-scene records (``static`` and ``obstacles`` runs) for ``foci bench --live``."""
     rows = []
     for name in scene_names:
-        rows += run_scene(name, 8 if quick else n_scans, config)
+        rows += run_scene(name, 12 if quick else n_scans, config, prepared=prepared)
     return rows
 
 
@@ -324,14 +398,15 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenes", nargs="*", default=list(scenes.NAMES), choices=scenes.NAMES)
     ap.add_argument("--scans", type=int, default=20)
-    ap.add_argument("--quick", action="store_true", help="8 scans per run")
+    ap.add_argument("--quick", action="store_true", help="12 scans per run")
+    ap.add_argument("--lazy", action="store_true", help="no prepare(): tiles built as scans reach them")
     ap.add_argument("--studies", action="store_true", help="also the method studies")
     ap.add_argument("--json", help="write the results here")
     args = ap.parse_args(argv)
     load0 = os.getloadavg()
-    rows = run_live_layer(args.scenes, args.scans, args.quick)
+    rows = run_live_layer(args.scenes, args.scans, args.quick, prepared=not args.lazy)
     hdr = (f"{'scene':9} {'run':9} {'pts':>6} {'median':>7} {'p90':>7} {'cpu':>6} {'1st':>7} {'class':>6} "
-           f"{'clear':>5} {'false %':>8} {'cells':>5} {'detect':>6} {'clear':>5} {'stale':>5}")
+           f"{'clear':>5} {'false %':>8} {'cells':>5} {'detect':>6} {'clear':>5} {'left':>4} {'stale':>5} {'body':>4}")
     print(hdr)
     print("-" * len(hdr))
     for r in rows:
@@ -341,16 +416,17 @@ def main(argv: list[str] | None = None) -> int:
               f"{p['classify']:6.2f} {p['clear']:5.2f} "
               f"{100 * r['false_obstacle_fraction']:8.4f} {r['obstacles_final']:5d} "
               f"{str(r.get('detect_scans', '-')):>6} {str(r.get('clear_scans', '-')):>5} "
-              f"{str(r.get('stale_cells_max', '-')):>5}")
-    for r in rows:
-        if r.get("prepare_s") is not None:
-            print(f"({r['scene']}: init {r['init_s']:.2f} s, prepare() of all {r['prepare_tiles']} tiles "
-                  f"{r['prepare_s']:.2f} s)")
+              f"{str(r.get('vanished_cells_left', '-')):>4} {str(r.get('stale_cells_max', '-')):>5} "
+              f"{str(r.get('stale_body_cells_max', '-')):>4}")
+    for r in rows[::2]:
+        print(f"({r['scene']}: layer init {r['init_s']:.2f} s, prepare() of all {r['prepare_tiles']} tiles "
+              f"{r['prepare_s']:.2f} s; backend {r['backend']})")
     studies = {}
     if args.studies:
         studies["clearing"] = study_clearing()
         studies["explained"] = study_explained()
         studies["shape"] = study_shape()
+        studies["static_distance"] = study_static_distance()
         print(json.dumps(studies, indent=1))
     load1 = os.getloadavg()
     print(f"(ms per update, wall; cpu = thread CPU time; {os.cpu_count()} CPUs, {cpu_model()}; "
