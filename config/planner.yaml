@@ -258,6 +258,10 @@
       max_cells: 100000
       # A scan whose points in range are more than this fraction unexplained is not inserted (a localization error, not obstacles); 1 = never refuse. [0.0, 1.0]
       max_unexplained_fraction: 0.5
+      # Report static Gaussians removed (an opened door, a floater) once beams passed through their 1-sigma core in remove_scans consecutive scans without a return near them; restored when returns land near them again.
+      remove_static: false
+      # remove_static: consecutive seen-through scans that remove a static Gaussian. [1, 10000]
+      remove_scans: 5
     node:
       # Frame of goals, paths and the splat. (read-only)
       global_frame: map

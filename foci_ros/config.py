@@ -371,6 +371,11 @@ class LiveConfig:
     max_unexplained_fraction: float = param(0.5, "A scan whose points in range are more than this fraction "
                                             "unexplained is not inserted (a localization error, not "
                                             "obstacles); 1 = never refuse.", lo=0.0, hi=1.0)
+    remove_static: bool = param(False, "Report static Gaussians removed (an opened door, a floater) once "
+                                "beams passed through their 1-sigma core in remove_scans consecutive scans "
+                                "without a return near them; restored when returns land near them again.")
+    remove_scans: int = param(5, "remove_static: consecutive seen-through scans that remove a static "
+                              "Gaussian.", lo=1, hi=10000)
 
     def validate(self) -> None:
         """Check every field and the cross-field rules; raises ConfigError naming the field."""

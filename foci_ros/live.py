@@ -23,6 +23,12 @@ voxel layer of edge ``voxel_size``:
   not erode it. Exact ray/voxel slab tests of the beams whose direction can reach each voxel
   (:func:`beam_misses`): the cost grows with the layer, not with the scan's ranges.
 * **Decay.** Voxels not hit for ``decay_time`` seconds are dropped.
+* **Opened doors** (``remove_static``, off by default: +9-19 ms per scan measured). A kept static
+  Gaussian whose own direction bin holds a beam that crosses its 1-sigma core and returns at
+  least a voxel beyond it, in ``remove_scans`` scans since the last return near it (inside its
+  ellipsoid widened by ``static_distance``), is reported removed; a return near it restores it.
+  Points a removed Gaussian would explain still add no evidence (the explained grid keeps it), so
+  a closing door comes back as static Gaussians, not as live voxels.
 * **Export.** Obstacle voxels become Gaussians of opacity 1 (``shape = "cell"``: isotropic at
   the voxel centre with its ``sigma_extent`` sphere circumscribing the voxel; ``"points"``: mean
   and covariance of the voxel's points, std devs floored at ``min_sigma``).
@@ -133,7 +139,10 @@ class StaticExplainer:
             raise ValueError("distance must be >= 0, sigma_extent and ground_cell > 0")
         keep = (opac >= min_opacity) & np.all(np.isfinite(means), axis=1) & np.all(np.isfinite(cov), axis=(1, 2))
         self.means = means[keep]
+        self.index = np.flatnonzero(keep)                    # kept -> the map's own index
+        self.covariances = None                              # set below (kept, symmetrised)
         cov = 0.5 * (cov[keep] + cov[keep].transpose(0, 2, 1))
+        self.covariances = cov
         self.distance = float(distance)
         self.sigma_extent = float(sigma_extent)
         self.floor_z = float(floor_z)
@@ -678,6 +687,52 @@ def classify_points(points: np.ndarray, origin: np.ndarray, config: LiveConfig, 
     return flags, bins
 
 
+# ----------------------------------------------------------------------------- seen-through static Gaussians
+NOT_SEEN, SEEN_THROUGH, SEEN_HIT = 0, 1, 2
+
+
+def seen_through_numpy(o: np.ndarray, means: np.ndarray, a_core: np.ndarray, a_near: np.ndarray,
+                       beams: "_SortedBeams", margin: float, min_range: float, max_range: float,
+                       k2: float) -> np.ndarray:
+    """What one scan says about each static Gaussian (``remove_static``), numpy reference.
+
+    Only the beams of the Gaussian's own direction bin are looked at. SEEN_HIT: a return of them
+    lies in the Gaussian's widened ellipsoid ``(p - mu)^T a_near (p - mu) <= k2``; else
+    SEEN_THROUGH: one of them crosses its 1-sigma core (``a_core``, the inverse covariance) and
+    leaves it ``margin`` before its return; else NOT_SEEN (also beyond [min_range, max_range]).
+
+    Args:
+        o: (3,) sensor origin; means (G, 3); a_core, a_near (G, 3, 3) inverse matrices, map frame.
+        beams: every beam of the scan, sorted by direction bin.
+    Returns:
+        (G,) int8.
+    """
+    out = np.zeros(len(means), np.int8)
+    d = means - o
+    dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+    g = np.flatnonzero((dist >= min_range) & (dist <= max_range) & (dist > 0))
+    if len(g) == 0 or len(beams.bins) == 0:
+        return out
+    bid = _beam_bins(d[g], dist[g])
+    j, seg = _ranges(beams.offsets[bid], beams.offsets[bid + 1] - beams.offsets[bid])
+    gg = g[seg]
+    u = beams.u[j]
+    R = beams.length[j] + margin
+    dp = o + u * R[:, None] - means[gg]
+    near = np.einsum("ka,kab,kb->k", dp, a_near[gg], dp) <= k2
+    w = o - means[gg]
+    Au = np.einsum("kab,kb->ka", a_core[gg], u)
+    qa = np.einsum("ka,ka->k", u, Au)
+    qb = 2.0 * np.einsum("ka,ka->k", Au, w)
+    qc = np.einsum("ka,kab,kb->k", w, a_core[gg], w) - 1.0
+    disc = qb * qb - 4.0 * qa * qc
+    t_exit = (-qb + np.sqrt(np.maximum(disc, 0.0))) / (2.0 * qa)
+    through = (disc >= 0) & (t_exit > 0) & (t_exit <= R - margin)
+    res = np.where(near, SEEN_HIT, np.where(through, SEEN_THROUGH, NOT_SEEN)).astype(np.int8)
+    np.maximum.at(out, gg, res)
+    return out
+
+
 # ----------------------------------------------------------------------------- warp kernels
 _WARP: dict | None = None
 
@@ -800,9 +855,52 @@ def _warp_kernels() -> dict:
                     n += 1
         out[c] = n
 
+    @wp.kernel
+    def live_seen_through(means: wp.array(dtype=wp.vec3d), a_core: wp.array(dtype=wp.mat33d),
+                          a_near: wp.array(dtype=wp.mat33d), o: wp.vec3d, min_range: f64, max_range: f64,
+                          margin: f64, boff: wp.array(dtype=wp.int32), u: wp.array(dtype=wp.vec3d),
+                          length: wp.array(dtype=f64), k2: f64, n_el: f64, n_az: f64,
+                          out: wp.array(dtype=wp.int8)):
+        """One thread per static Gaussian: seen_through_numpy."""
+        g = wp.tid()
+        m = means[g]
+        dx = m[0] - o[0]
+        dy = m[1] - o[1]
+        dz = m[2] - o[2]
+        dist = wp.sqrt(dx * dx + dy * dy + dz * dz)
+        res = int(0)
+        if dist >= min_range and dist <= max_range and dist > f64(0.0):
+            one = f64(1.0)
+            zero = f64(0.0)
+            e = wp.clamp(wp.floor((dz / dist + one) * (n_el * f64(0.5))), zero, n_el - one)
+            a = wp.clamp(wp.floor((wp.atan2(dy, dx) + f64(3.141592653589793))
+                                  * (n_az / f64(6.283185307179586))), zero, n_az - one)
+            bid = int(e * n_az + a)
+            A = a_core[g]
+            N = a_near[g]
+            w = o - m
+            Aw = A * w
+            qc = wp.dot(w, Aw) - one
+            for j in range(boff[bid], boff[bid + 1]):
+                uu = u[j]
+                R = length[j] + margin
+                dp = o + uu * R - m
+                if wp.dot(dp, N * dp) <= k2:
+                    res = 2
+                    break
+                Au = A * uu
+                qa = wp.dot(uu, Au)
+                qb = f64(2.0) * wp.dot(Au, w)
+                disc = qb * qb - f64(4.0) * qa * qc
+                if disc >= zero:
+                    t_exit = (-qb + wp.sqrt(disc)) / (f64(2.0) * qa)
+                    if t_exit > zero and t_exit <= R - margin:
+                        res = 1
+        out[g] = wp.int8(res)
+
     # compile now, so that a host without a CPU compiler fails here (the numpy path then serves)
     wp.load_module(device="cpu")
-    _WARP = {"wp": wp, "classify": live_classify, "misses": live_misses}
+    _WARP = {"wp": wp, "classify": live_classify, "misses": live_misses, "seen_through": live_seen_through}
     return _WARP
 
 
@@ -868,6 +966,7 @@ def _classify_warp(points: np.ndarray, origin: np.ndarray, config: LiveConfig, s
 
 
 _NO_BINS = np.zeros(1, np.uint8)
+_ALL_BINS = np.ones(_N_EL * _N_AZ, dtype=bool)
 
 
 def _misses_warp(o: np.ndarray, cells: np.ndarray, voxel: float, ranges, beams: _SortedBeams) -> np.ndarray:
@@ -898,6 +997,25 @@ def _misses_warp(o: np.ndarray, cells: np.ndarray, voxel: float, ranges, beams: 
         float(voxel), 0.5 * math.sqrt(3.0) * voxel,
         wp.array(out, dtype=wp.int32, device="cpu", copy=False)])
     return out.astype(np.int64)
+
+
+def _seen_through_warp(o: np.ndarray, means: np.ndarray, a_core: np.ndarray, a_near: np.ndarray,
+                       beams: _SortedBeams, margin: float, min_range: float, max_range: float,
+                       k2: float, buffers: "_WarpBuffers") -> np.ndarray:
+    """:func:`seen_through_numpy` as one Warp CPU launch, one thread per static Gaussian."""
+    k = _warp_kernels()
+    wp = k["wp"]
+    out = np.zeros(len(means), np.int8)
+    if len(beams.bins) == 0 or len(means) == 0:
+        return out
+    wp.launch(k["seen_through"], dim=len(means), device="cpu", inputs=[
+        buffers.view("st_means", means, wp.vec3d), buffers.view("st_core", a_core, wp.mat33d),
+        buffers.view("st_near", a_near, wp.mat33d), wp.vec3d(*o), float(min_range), float(max_range),
+        float(margin), wp.array(beams.offsets.astype(np.int32), dtype=wp.int32, device="cpu"),
+        wp.array(beams.u, dtype=wp.vec3d, device="cpu", copy=False),
+        wp.array(beams.length, dtype=wp.float64, device="cpu", copy=False), float(k2),
+        float(_N_EL), float(_N_AZ), wp.array(out, dtype=wp.int8, device="cpu", copy=False)])
+    return out
 
 
 def warp_available() -> tuple[bool, str]:
@@ -947,6 +1065,8 @@ class LiveChanges:
         n_decayed: voxels dropped by decay.
         n_cells: voxels held after the update (evidence + obstacles); n_obstacles of them obstacles.
         unexplained_fraction: n_evidence / returns in range (the max_unexplained_fraction gate).
+        static_removed, static_restored: (K,) int64 indices into the static map given to the
+            layer: Gaussians seen through (``remove_static``) and, later, seen again.
         time_s: wall time of the update, seconds; timings: its parts, seconds: classify (the
             per-point pass: range, ground band, explained test, direction bins), clear (the beams
             through the voxels held before the scan), insert (hits), export (the change report).
@@ -966,11 +1086,15 @@ class LiveChanges:
     unexplained_fraction: float = 0.0
     time_s: float = 0.0
     timings: dict = field(default_factory=dict)
+    static_removed: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    static_restored: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
     @property
     def changed(self) -> bool:
-        """Some voxel became, or stopped being, an obstacle."""
-        return bool(len(self.removed_ids) or len(self.added))
+        """Some voxel became, or stopped being, an obstacle (or a static Gaussian was removed or
+        restored)."""
+        return bool(len(self.removed_ids) or len(self.added) or len(self.static_removed)
+                    or len(self.static_restored))
 
 
 def _empty_gaussians() -> LiveGaussians:
@@ -1024,6 +1148,13 @@ class LiveLayer:
                                           floor_z=floor_z)
         self._cell_sigma = 0.5 * math.sqrt(3.0) * c.voxel_size / self.sigma_extent
         self.last_stamp: float | None = None
+        if c.remove_static:
+            cov = self.static.covariances
+            eye = np.eye(3)
+            self._st_means = np.ascontiguousarray(self.static.means)
+            self._st_core = np.ascontiguousarray(np.linalg.inv(cov + eye * 1e-12))
+            rho = max(c.static_distance, 1e-3) / self.sigma_extent
+            self._st_near = np.ascontiguousarray(np.linalg.inv(cov + eye * rho ** 2))
         self._reset()
 
     def _reset(self) -> None:
@@ -1037,6 +1168,9 @@ class LiveLayer:
         self._sq = np.zeros((0, 6))
         self._exp_mean = np.zeros((0, 3))          # shape = points: the exported Gaussian
         self._exp_cov = np.zeros((0, 3, 3))
+        n_st = len(self.static.means) if self.config.remove_static else 0
+        self._st_count = np.zeros(n_st, np.int32)  # remove_static: seen-through scans since a return
+        self._st_removed = np.zeros(n_st, dtype=bool)
 
     # -- public API
     def size(self) -> int:
@@ -1068,11 +1202,17 @@ class LiveLayer:
         return self.obstacles().means
 
     def clear(self, stamp: float | None = None) -> LiveChanges:
-        """Drop every voxel; the change report lists the removed obstacles."""
+        """Drop every voxel (and restore every removed static Gaussian); the change report lists
+        what that changed."""
         removed = self.keys[self.obstacle].copy()
+        restored = self.static.index[self._st_removed]
         self._reset()
         st = float(stamp) if stamp is not None else (self.last_stamp if self.last_stamp is not None else 0.0)
-        return LiveChanges(st, True, "cleared", removed, _empty_gaussians())
+        return LiveChanges(st, True, "cleared", removed, _empty_gaussians(), static_restored=restored)
+
+    def removed_static(self) -> np.ndarray:
+        """(K,) int64 indices into the static map of the Gaussians removed now (remove_static)."""
+        return self.static.index[self._st_removed]
 
     def update(self, points: np.ndarray, origin: np.ndarray, stamp: float) -> LiveChanges:
         """Insert one accepted scan.
@@ -1106,7 +1246,10 @@ class LiveLayer:
         margin = v
         existing = unpack_keys(self.keys)
         ranges = _cell_bin_ranges(o, existing * v + 0.5 * v, 0.5 * math.sqrt(3.0) * v) if len(existing) else None
-        wanted = _wanted_bins(ranges) if ranges is not None else None
+        if c.remove_static:
+            wanted = _ALL_BINS
+        else:
+            wanted = _wanted_bins(ranges) if ranges is not None else None
         if self._buffers is not None:
             flags, bins = _classify_warp(pts, o, c, self.static, wanted, margin, self._buffers)
         else:
@@ -1132,6 +1275,7 @@ class LiveLayer:
                                     return_counts=True)
         old_keys = self.keys
         old_misses = np.zeros(len(old_keys), np.int64)
+        beams = _SortedBeams.of(pts, o, bins, margin) if c.remove_static else None
         if len(old_keys):
             idle = ~np.isin(old_keys, hk, assume_unique=True)
             if idle.any():
@@ -1139,9 +1283,14 @@ class LiveLayer:
                 keep = idle[rc]
                 remap = np.cumsum(idle) - 1
                 sub = (remap[rc[keep]], rf[keep], rl[keep])
-                beams = _SortedBeams.of(pts, o, bins, margin)
+                beams = beams if beams is not None else _SortedBeams.of(pts, o, bins, margin)
                 old_misses[idle] = self._misses(o, existing[idle], v, sub, beams)
         timings["clear"] = time.perf_counter() - t0
+        st_removed = st_restored = np.zeros(0, np.int64)
+        if c.remove_static:
+            t0 = time.perf_counter()
+            st_removed, st_restored = self._static_step(o, beams, margin)
+            timings["static"] = time.perf_counter() - t0
         # -- hits
         t0 = time.perf_counter()
         self._merge(hk, o, stamp)
@@ -1182,9 +1331,26 @@ class LiveLayer:
         return LiveChanges(stamp, True, "ok", removed, added, n_points=n_valid, n_evidence=len(ev),
                            n_cleared=n_cleared, n_decayed=n_decayed, n_cells=self.n_cells,
                            n_obstacles=self.size(), unexplained_fraction=frac,
-                           time_s=time.perf_counter() - t_start, timings=timings)
+                           time_s=time.perf_counter() - t_start, timings=timings,
+                           static_removed=st_removed, static_restored=st_restored)
 
     # -- internals
+    def _static_step(self, o: np.ndarray, beams: "_SortedBeams", margin: float) -> tuple[np.ndarray, np.ndarray]:
+        """remove_static: count the scans that saw through each static Gaussian since its last
+        return; (removed now, restored now) as indices into the static map."""
+        c = self.config
+        args = (o, self._st_means, self._st_core, self._st_near, beams, margin, c.min_range, c.max_range,
+                self.sigma_extent ** 2)
+        seen = _seen_through_warp(*args, self._buffers) if self._buffers is not None else seen_through_numpy(*args)
+        hit = seen == SEEN_HIT
+        restored = self._st_removed & hit
+        self._st_removed &= ~hit
+        self._st_count[hit] = 0
+        self._st_count[seen == SEEN_THROUGH] += 1
+        newly = ~self._st_removed & (self._st_count >= c.remove_scans)
+        self._st_removed |= newly
+        return self.static.index[newly], self.static.index[restored]
+
     def _arrays(self) -> list[str]:
         return ["keys", "evidence", "last_hit", "first_seen", "obstacle", "_n", "_sum", "_sq",
                 "_exp_mean", "_exp_cov"]

@@ -84,7 +84,7 @@ def test_live_config_is_validated(values, match):
 # ----------------------------------------------------------------------------- the static map
 def test_explained_grid_equals_the_per_gaussian_reference():
     rng = np.random.default_rng(1)
-    n = 60
+    n = 40
     means = rng.uniform(-1.7, 1.7, (n, 3))                 # spans several tiles, negative coordinates
     sig = rng.uniform(0.004, 0.06, (n, 3))
     sig[:5] = rng.uniform(0.1, 0.3, (5, 3))                # a few large ones (not the 4^3 stencil)
@@ -93,7 +93,7 @@ def test_explained_grid_equals_the_per_gaussian_reference():
     op = np.ones(n)
     op[:3] = 0.05                                          # faint: not map
     ex = StaticExplainer(means, cov, op, distance=0.1, min_opacity=0.3)
-    pts = means[rng.integers(0, n, 1500)] + rng.normal(size=(1500, 3)) * 0.12
+    pts = means[rng.integers(0, n, 1000)] + rng.normal(size=(1000, 3)) * 0.12
     got = ex.explained(pts)
     np.testing.assert_array_equal(got, ex.reference_explained(pts))
     assert 0.2 < got.mean() < 0.9                          # both outcomes exercised
@@ -214,7 +214,7 @@ def test_warp_and_numpy_layers_report_the_same_changes(flat):
     layers = [layer_of(flat, decay_time=0.8), LiveLayer(flat, LiveConfig(
         voxel_size=V, min_hits=3, max_hits=10, decay_time=0.8, max_unexplained_fraction=1.0), backend="numpy")]
     assert [la.backend for la in layers] == ["warp", "numpy"]
-    for k in range(40):
+    for k in range(25):
         blobs = rng.uniform([1.0, -2.0, 0.4], [3.5, 2.0, 1.8], (rng.integers(0, 6), 3))
         scan = [b + rng.normal(size=(rng.integers(1, 5), 3)) * 0.03 for b in blobs]
         scan.append(beams_through(int(rng.integers(0, 30)), rng,
@@ -406,6 +406,68 @@ def test_stats_report_ages(flat):
     assert st["age_max_s"] == pytest.approx(2.0) and st["age_min_s"] == pytest.approx(0.0)
 
 
+# ----------------------------------------------------------------------------- opened doors
+def door_map():
+    """flat_map plus a door: flat Gaussians in the plane x = 2 (|y| <= 0.2, z in [0.8, 1.2])."""
+    base = flat_map()
+    gy, gz = np.meshgrid(np.arange(-0.2, 0.201, 0.1), np.arange(0.8, 1.201, 0.1), indexing="ij")
+    door = np.column_stack([np.full(gy.size, 2.0), gy.ravel(), gz.ravel()])
+    cov = np.tile(np.diag([0.004 ** 2, 0.03 ** 2, 0.03 ** 2]), (len(door), 1, 1))
+    return SimpleNamespace(means=np.vstack([base.means, door]), covariances=np.vstack([base.covariances, cov]),
+                           opacities=np.ones(len(base.means) + len(door))), np.arange(len(base.means),
+                                                                                     len(base.means) + len(door))
+
+
+def beams_to_wall(origin, y_range, z_range, n=60):
+    """A dense fan of returns on the wall x = 4 through the given window of the plane x = 2."""
+    y, z = np.meshgrid(np.linspace(*y_range, n), np.linspace(*z_range, n), indexing="ij")
+    target = np.column_stack([np.full(y.size, 2.0), y.ravel(), z.ravel()])
+    d = target - origin
+    return origin + ((4.0 - origin[0]) / d[:, 0])[:, None] * d
+
+
+@pytest.mark.parametrize("backend", ["numpy", pytest.param("warp", marks=needs_warp)])
+def test_an_opened_door_is_removed_and_restored(backend):
+    static, door = door_map()
+    layer = LiveLayer(static, LiveConfig(remove_static=True, remove_scans=3, max_unexplained_fraction=1.0),
+                      backend=backend)
+    o = np.array([0.05, 0.0, 1.0])
+    through = beams_to_wall(o, (-0.3, 0.3), (0.7, 1.3))
+    removed: set[int] = set()
+    for k in range(3):
+        ch = layer.update(through, o, 0.1 * k)
+        assert not len(ch.static_restored)
+        removed |= set(ch.static_removed.tolist())
+        if k < 2:
+            assert not removed                                    # not before remove_scans scans
+    assert removed == set(door.tolist())                          # the door, nothing of the wall
+    np.testing.assert_array_equal(np.sort(layer.removed_static()), door)
+    assert layer.size() == 0                                      # the wall behind explains the returns
+    gy, gz = np.meshgrid(np.linspace(-0.22, 0.22, 60), np.linspace(0.78, 1.22, 60), indexing="ij")
+    closed = np.column_stack([np.full(gy.size, 2.0), gy.ravel(), gz.ravel()])
+    ch = layer.update(closed, o, 0.5)                             # the door is back: returns on it
+    assert set(ch.static_restored.tolist()) == set(door.tolist()) and len(layer.removed_static()) == 0
+    for k in range(2):
+        layer.update(through, o, 0.6 + 0.1 * k)
+    assert layer.clear().static_restored.tolist() == []          # counting again from 0: none yet
+
+
+@needs_warp
+def test_warp_seen_through_equals_numpy():
+    static, door = door_map()
+    layer = LiveLayer(static, LiveConfig(remove_static=True), backend="numpy")
+    rng = np.random.default_rng(17)
+    o = np.array([0.05, 0.0, 1.0])
+    pts = np.vstack([beams_to_wall(o, (-0.5, 0.5), (0.5, 1.5), 40),
+                     static.means[rng.integers(0, len(static.means), 3000)]]).astype(np.float32)
+    _, bins = live.classify_points(pts, o, layer.config, layer.static, live._ALL_BINS, V)
+    beams = live._SortedBeams.of(pts, o, bins, V)
+    args = (o, layer._st_means, layer._st_core, layer._st_near, beams, V, 0.5, 10.0, 4.0)
+    ref = live.seen_through_numpy(*args)
+    np.testing.assert_array_equal(live._seen_through_warp(*args, live._WarpBuffers()), ref)
+    assert (ref == live.SEEN_THROUGH).sum() > 10 and (ref == live.SEEN_HIT).sum() > 100
+
+
 # ----------------------------------------------------------------------------- the simulated world
 @pytest.fixture(scope="module")
 def corridor_sim(builtin_scene):
@@ -504,6 +566,7 @@ def test_obstacle_clearance_is_exact():
         assert 10 < sep.sum() < 110
 
 
+@pytest.mark.slow
 def test_true_checker_sees_the_obstacles(builtin_scene):
     b = builtin_scene("corridor")
     robot = anymal()

@@ -385,6 +385,61 @@ def study_static_distance(distances=(0.05, 0.1, 0.15), errors=((0.0, 0.0), (0.01
     return rows
 
 
+def study_remove_static(n_scans: int = 15) -> dict:
+    """``live.remove_static``: a door (flat Gaussians filling the corridor's doorway) in the map but
+    open in the world, scans from 1.5 m before it: the door Gaussians in the sensor's vertical view
+    removed after each scan; false removals over every scene's static drive; the update's thread
+    CPU time with and without the option."""
+    from ..splat import GaussianScene, flat_surface_rotation
+
+    built = scenes.build("corridor")
+    s = built.scene
+    gy, gz = np.meshgrid(np.arange(-0.36, 0.37, 0.085), np.arange(0.05, 2.0, 0.085), indexing="ij")
+    dm = np.column_stack([np.zeros(gy.size), gy.ravel(), gz.ravel()])
+    door = GaussianScene(np.vstack([s.means, dm]), np.vstack([s.scales, np.tile([0.025, 0.025, 0.004], (len(dm), 1))]),
+                         np.vstack([s.rotations, flat_surface_rotation(np.tile([1.0, 0, 0], (len(dm), 1)))]),
+                         np.concatenate([s.opacities, np.full(len(dm), 0.9)]))
+    n0 = len(s.means)
+    sim = LiveLidar(built.mesh_vertices, built.mesh_triangles)
+    layer = LiveLayer(door, LiveConfig(remove_static=True))
+    pose = np.array([-1.5, -0.5, 0.55, 0.0])
+    removed: set[int] = set()
+    in_view = None
+    frac, cpu = [], []
+    for k in range(n_scans):
+        pts, o, _ = sim.scan_map(pose, 0.1 * k, seed=k)
+        if in_view is None:
+            rel = dm - o
+            in_view = np.abs(np.degrees(np.arcsin(rel[:, 2] / np.linalg.norm(rel, axis=1)))) < FOV_DEG - 1
+        t0 = time.thread_time()
+        ch = layer.update(pts, o, 0.1 * k)
+        cpu.append(time.thread_time() - t0)
+        removed = (removed | set(ch.static_removed.tolist())) - set(ch.static_restored.tolist())
+        r = np.array(sorted(removed), dtype=np.int64)
+        frac.append(float(np.isin(n0 + np.flatnonzero(in_view), r).mean()))
+        pose = pose + [0.05, 0.03, 0.0, 0.02]
+    false = {}
+    for name in scenes.NAMES:
+        b = built if name == "corridor" else scenes.build(name)
+        sm = LiveLidar(b.mesh_vertices, b.mesh_triangles)
+        la = LiveLayer(b.scene, LiveConfig(remove_static=True))
+        plain = LiveLayer(la.static, LiveConfig())
+        t_on, t_off, gone = [], [], set()
+        for k, p in enumerate(drive(name, b.start, n_scans)):
+            pts, o, _ = sm.scan_map(p, 0.1 * k, seed=k)
+            t0 = time.thread_time()
+            ch = la.update(pts, o, 0.1 * k)
+            t_on.append(time.thread_time() - t0)
+            t0 = time.thread_time()
+            plain.update(pts, o, 0.1 * k)
+            t_off.append(time.thread_time() - t0)
+            gone = (gone | set(ch.static_removed.tolist())) - set(ch.static_restored.tolist())
+        false[name] = {"removed": len(gone), "cpu_on_ms": float(np.median(t_on[1:]) * 1e3),
+                       "cpu_off_ms": float(np.median(t_off[1:]) * 1e3)}
+    return {"door_gaussians_in_view": int(in_view.sum()), "door_removed_fraction_by_scan": frac,
+            "door_update_cpu_median_ms": float(np.median(cpu[1:]) * 1e3), "static_drives": false}
+
+
 def run_live_layer(scene_names=scenes.NAMES, n_scans: int = 20, quick: bool = False,
                    config: LiveConfig | None = None, prepared: bool = True) -> list[dict]:
     """The per-scene records (``static`` and ``obstacles`` runs) for ``foci bench --live``."""
@@ -427,6 +482,7 @@ def main(argv: list[str] | None = None) -> int:
         studies["explained"] = study_explained()
         studies["shape"] = study_shape()
         studies["static_distance"] = study_static_distance()
+        studies["remove_static"] = study_remove_static()
         print(json.dumps(studies, indent=1))
     load1 = os.getloadavg()
     print(f"(ms per update, wall; cpu = thread CPU time; {os.cpu_count()} CPUs, {cpu_model()}; "
