@@ -179,8 +179,6 @@ class StaticExplainer:
 
     # -- ground
     def _build_ground(self, cell: float) -> None:
-        from scipy import ndimage
-
         if len(self.means) == 0:
             self.ground_cell = cell
             self._g_lo = np.zeros(2)
@@ -196,9 +194,12 @@ class StaticExplainer:
         g = np.full(shape, np.inf)
         np.minimum.at(g, (ij[:, 0], ij[:, 1]), self.means[:, 2])
         empty = ~np.isfinite(g)
-        if empty.any():
-            idx = ndimage.distance_transform_edt(empty, return_distances=False, return_indices=True)
-            g = g[idx[0], idx[1]]
+        if empty.any():                            # an empty column takes its nearest mapped one's
+            from scipy.spatial import cKDTree
+
+            full = np.argwhere(~empty)
+            _, near = cKDTree(full).query(np.argwhere(empty))
+            g[empty] = g[full[near, 0], full[near, 1]]
         self._g_lo = lo
         self._ground = np.minimum(g, self.floor_z)
         self._ground_flat = np.ascontiguousarray(self._ground.reshape(-1))

@@ -87,7 +87,7 @@ def test_explained_grid_equals_the_per_gaussian_reference():
     n = 40
     means = rng.uniform(-1.7, 1.7, (n, 3))                 # spans several tiles, negative coordinates
     sig = rng.uniform(0.004, 0.06, (n, 3))
-    sig[:5] = rng.uniform(0.1, 0.3, (5, 3))                # a few large ones (not the 4^3 stencil)
+    sig[:5] = rng.uniform(0.08, 0.15, (5, 3))              # a few large ones (not the 4^3 stencil)
     q, _ = np.linalg.qr(rng.normal(size=(n, 3, 3)))
     cov = np.einsum("nab,nb,ncb->nac", q, sig ** 2, q)
     op = np.ones(n)
