@@ -755,7 +755,8 @@ def _warp_kernels() -> dict:
                       ground: wp.array(dtype=f64), g_lo_x: f64, g_lo_y: f64, g_cell: f64, g_nx: f64,
                       g_ny: f64, gh: f64, mh: f64, h: f64, tdir: wp.array(dtype=wp.int32),
                       d_lo: wp.vec3d, d_shape: wp.vec3d, masks: wp.array(dtype=wp.uint8),
-                      wanted: wp.array(dtype=wp.uint8), use_bins: int, n_el: f64, n_az: f64,
+                      wanted: wp.array(dtype=wp.uint8), wanted_rows: wp.array(dtype=wp.uint8),
+                      use_bins: int, n_el: f64, n_az: f64,
                       flags: wp.array(dtype=wp.int8), bins: wp.array(dtype=wp.int32)):
         """One thread per point: classify_points' flags and bins (UNBUILT where the point needs
         a tile of the explained grid that is not built yet)."""
@@ -778,11 +779,12 @@ def _warp_kernels() -> dict:
                 r = wp.sqrt(r2)
                 if r > beam_min:
                     e = wp.clamp(wp.floor((dz / r + one) * (n_el * f64(0.5))), zero, n_el - one)
-                    a = wp.clamp(wp.floor((wp.atan2(dy, dx) + f64(3.141592653589793))
-                                          * (n_az / f64(6.283185307179586))), zero, n_az - one)
-                    bid = int(e * n_az + a)
-                    if wanted[bid] != wp.uint8(0):
-                        b = bid
+                    if wanted_rows[int(e)] != wp.uint8(0):      # the azimuth only where it may matter
+                        a = wp.clamp(wp.floor((wp.atan2(dy, dx) + f64(3.141592653589793))
+                                              * (n_az / f64(6.283185307179586))), zero, n_az - one)
+                        bid = int(e * n_az + a)
+                        if wanted[bid] != wp.uint8(0):
+                            b = bid
             if r2 <= maxr2:
                 fl = 2
                 gi = wp.clamp(wp.floor((px - g_lo_x) / g_cell), zero, g_nx - one)
@@ -945,9 +947,11 @@ def _classify_warp(points: np.ndarray, origin: np.ndarray, config: LiveConfig, s
     bins, w_bins = buffers.buffer("bins", n, np.int32, wp.int32)
     pts = wp.array(points, dtype=wp.vec3f, device="cpu", copy=False)
     if wanted is None:
-        w_wanted = buffers.view("no_bins", _NO_BINS, wp.uint8)
+        w_wanted = w_rows = buffers.view("no_bins", _NO_BINS, wp.uint8)
     else:
         w_wanted = wp.array(wanted.view(np.uint8), dtype=wp.uint8, device="cpu", copy=False)
+        rows = np.ascontiguousarray(wanted.reshape(_N_EL, _N_AZ).any(axis=1)).view(np.uint8)
+        w_rows = wp.array(rows, dtype=wp.uint8, device="cpu", copy=False)
     g = static._ground
     for _ in range(2):
         wp.launch(k["classify"], dim=n, device="cpu", inputs=[
@@ -957,7 +961,7 @@ def _classify_warp(points: np.ndarray, origin: np.ndarray, config: LiveConfig, s
             float(g.shape[1]), c.ground_height, c.max_height, static.resolution,
             buffers.view("dir", static._dir_flat, wp.int32),
             wp.vec3d(*[float(v) for v in static._dir_lo]), wp.vec3d(*[float(v) for v in static._dir_shape]),
-            buffers.view("masks", static._masks_flat, wp.uint8), w_wanted, int(wanted is not None),
+            buffers.view("masks", static._masks_flat, wp.uint8), w_wanted, w_rows, int(wanted is not None),
             float(_N_EL), float(_N_AZ), w_flags, w_bins])
         unbuilt = np.flatnonzero(flags == UNBUILT)
         if len(unbuilt) == 0:
