@@ -627,3 +627,16 @@ def test_false_obstacle_fraction_of_static_scans(builtin_scene, name):
         n_pts += len(pts)
         pose = pose + np.array([0.1 * math.cos(pose[3]), 0.1 * math.sin(pose[3]), 0.0, 0.05])
     assert n_false / n_pts < 0.01                             # loose; the benchmark holds the tight bound
+
+
+@pytest.mark.slow
+def test_layer_benchmark_records(builtin_scene):
+    from foci_ros.tools import bench_live
+
+    rows = bench_live.run_scene("corridor", n_scans=12, built=builtin_scene("corridor"))
+    static, obst = rows
+    assert static["run"] == "static" and obst["run"] == "obstacles" and static["variant"] == "live_layer"
+    assert static["false_obstacle_fraction"] == 0.0 and static["obstacles_final"] == 0
+    assert obst["detect_scans"] is not None and obst["detect_scans"] <= 1
+    assert obst["clear_scans"] is not None and obst["clear_scans"] <= 2
+    assert 0 < static["update_median_ms"] and set(static["parts_median_ms"]) >= {"classify", "clear"}

@@ -29,10 +29,13 @@ nearest mean); and the obstacle Gaussian shape (``cell`` vs ``points``): the rob
 between the sensor and the box that the live Gaussians' clearance check passes, with their true
 clearance to the box (negative = the check let it collide) and the margin the shape adds.
 
+Real scans (``--kitti DIR``, default ``../shared/data/real/kitti`` when it exists): the layer on
+the four KITTI scans over a map made of scan 000000 (:func:`run_kitti_layer`).
+
 Usage::
 
     .venv/bin/python -m foci_ros.tools.bench_live [--scenes corridor pillars hall] [--scans 20]
-        [--quick] [--studies] [--json out.json]
+        [--quick] [--lazy] [--studies] [--kitti DIR|none] [--json out.json]
 
 :func:`run_live_layer` is the entry point for ``foci bench --live``.
 """
@@ -57,6 +60,9 @@ from ..live import LiveLayer, beam_misses, beam_misses_reference, beam_misses_sa
 from ..robot import anymal
 from .bench_machine import cpu_model
 from .live_sim import LiveLidar, box, obstacle_clearance, person
+
+#: the real KITTI scans, relative to the repository root (read-only shared data)
+KITTI_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real" / "kitti"
 
 STEP_M, STEP_YAW = 0.1, math.radians(2.0)
 #: heights that the robot's body box (0.40-0.70 m) can meet through a cell's 2-sigma sphere (0.087 m)
@@ -218,9 +224,10 @@ def run_scene(name: str, n_scans: int = 20, config: LiveConfig | None = None, se
                "changes_per_scan_median": float(np.median(changes))}
         row.update(_summary(wall, cpu, parts))
         if obstacles:
-            first_off = next(k for k in range(n_scans) if 0.1 * k >= obstacles[role["vanish"]].t_off)
+            first_off = next((k for k in range(n_scans) if 0.1 * k >= obstacles[role["vanish"]].t_off), None)
             row.update({"detect_scans": None if detect_at is None or seen_at is None else detect_at - seen_at,
-                        "clear_scans": None if gone_cleared_at is None else gone_cleared_at - first_off,
+                        "clear_scans": None if gone_cleared_at is None or first_off is None
+                        else gone_cleared_at - first_off,
                         "vanished_cells_before": gone_cells_at_off, "vanished_cells_left": gone_left,
                         "stale_cells_max": stale_max, "stale_body_cells_max": stale_body_max})
         rows.append(row)
@@ -440,6 +447,38 @@ def study_remove_static(n_scans: int = 15) -> dict:
             "door_update_cpu_median_ms": float(np.median(cpu[1:]) * 1e3), "static_drives": false}
 
 
+def run_kitti_layer(kitti_dir: Path, max_ranges=(10.0, 20.0)) -> list[dict]:
+    """The layer on the four real KITTI scans: the map is scan 000000 as a point cloud (one 5 cm
+    Gaussian per point), scans 000000-000003 placed with KISS-ICP's frame-to-frame poses (as the
+    localization benchmark's reference), the defaults but ``max_range``. Per scan: the unexplained
+    fraction, live voxels and obstacles, how many obstacles the previous scan also held, thread
+    CPU time (the first scan builds the explained grid's tiles around the car)."""
+    from ..scans import load_scan
+    from .bench_localization import kiss_reference, points_scene
+
+    scans = [load_scan(kitti_dir / f"{i:06d}.bin") for i in range(4)]
+    ref = kiss_reference(scans)
+    scene = points_scene(scans[0])
+    rows = []
+    for max_range in max_ranges:
+        layer = LiveLayer(scene, LiveConfig(max_range=max_range))
+        prev: set[int] = set()
+        per_scan = []
+        for i, (pts, T) in enumerate(zip(scans, ref)):
+            pm = pts @ T[:3, :3].T + T[:3, 3]
+            t0 = time.thread_time()
+            ch = layer.update(pm, T[:3, 3], 0.1 * i)
+            cpu = time.thread_time() - t0
+            ids = set(layer.obstacles().ids.tolist())
+            per_scan.append({"points": int(len(pts)), "accepted": ch.accepted,
+                             "unexplained_fraction": ch.unexplained_fraction, "cells": layer.n_cells,
+                             "obstacles": layer.size(), "obstacles_also_before": len(ids & prev),
+                             "cpu_ms": cpu * 1e3})
+            prev = ids
+        rows.append({"scene": "kitti", "max_range": max_range, "scans": per_scan})
+    return rows
+
+
 def run_live_layer(scene_names=scenes.NAMES, n_scans: int = 20, quick: bool = False,
                    config: LiveConfig | None = None, prepared: bool = True) -> list[dict]:
     """The per-scene records (``static`` and ``obstacles`` runs) for ``foci bench --live``."""
@@ -456,6 +495,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="12 scans per run")
     ap.add_argument("--lazy", action="store_true", help="no prepare(): tiles built as scans reach them")
     ap.add_argument("--studies", action="store_true", help="also the method studies")
+    ap.add_argument("--kitti", default=str(KITTI_DIR) if KITTI_DIR.is_dir() else "none",
+                    help="directory of the KITTI scans 000000-000003.bin, or 'none'")
     ap.add_argument("--json", help="write the results here")
     args = ap.parse_args(argv)
     load0 = os.getloadavg()
@@ -476,6 +517,13 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows[::2]:
         print(f"({r['scene']}: layer init {r['init_s']:.2f} s, prepare() of all {r['prepare_tiles']} tiles "
               f"{r['prepare_s']:.2f} s; backend {r['backend']})")
+    kitti = []
+    if args.kitti != "none":
+        kitti = run_kitti_layer(Path(args.kitti))
+        for r in kitti:
+            print(f"kitti max_range {r['max_range']:g} m: " + "; ".join(
+                f"scan {i}: {100 * x['unexplained_fraction']:.2f} % unexplained, {x['obstacles']} obstacles "
+                f"({x['obstacles_also_before']} held before), {x['cpu_ms']:.0f} ms" for i, x in enumerate(r["scans"])))
     studies = {}
     if args.studies:
         studies["clearing"] = study_clearing()
@@ -490,7 +538,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         doc = {"machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "processor": cpu_model(),
                            "python": platform.python_version(), "loadavg_before": load0, "loadavg_after": load1},
-               "config": dataclasses.asdict(LiveConfig()), "results": rows, "studies": studies}
+               "config": dataclasses.asdict(LiveConfig()), "results": rows, "kitti": kitti, "studies": studies}
         Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
     return 0
 
