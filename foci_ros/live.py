@@ -58,7 +58,8 @@ import numpy as np
 from .config import LiveConfig
 
 __all__ = ["LiveLayer", "LiveChanges", "LiveGaussians", "StaticExplainer", "beam_misses",
-           "beam_misses_reference", "beam_misses_sampled", "pack_keys", "unpack_keys"]
+           "beam_misses_reference", "beam_misses_sampled", "classify_points", "seen_through_numpy",
+           "pack_keys", "unpack_keys", "warp_available"]
 
 _BITS = 21
 #: per-point work runs in chunks of this many points: arrays of (8192, 3) float64 stay off fresh
@@ -104,13 +105,18 @@ class StaticExplainer:
     """Which map-frame points the static map explains, and the ground height under a point.
 
     A point is explained when it lies within ``distance`` of the ``sigma_extent`` ellipsoid of a
-    kept static Gaussian (opacity >= ``min_opacity``), resolved on a grid of edge
-    ``resolution`` (default ``distance / 2``, clipped to [0.02, 0.1] m): a grid voxel is marked
-    when its centre lies in a Gaussian's ellipsoid (covariance widened by ``(resolution / 2)^2``
-    so thin surface Gaussians are not missed) or holds its mean, and a point is explained when a
-    marked voxel centre is within ``distance`` of its voxel's centre. The grid is built lazily in
-    tiles of 32^3 voxels as scan points reach them (a few ms per tile, then ~1 ms per 30k-point
-    query), so start-up costs nothing and memory follows where the robot has been.
+    kept static Gaussian (opacity >= ``min_opacity``), resolved on a grid of edge ``h =
+    resolution`` (default ``distance / 2``, clipped to [0.02, 0.1] m): a grid voxel is marked
+    when its centre lies in a Gaussian's ellipsoid (covariance widened by ``(h / 2)^2`` so thin
+    surface Gaussians are not missed) or holds its mean, and a point is explained when a marked
+    voxel centre is within ``distance`` of its voxel's centre. So points closer than about
+    ``distance - h sqrt 3`` to an ellipsoid are always explained, points farther than ``distance
+    + h (sqrt 3 + 1)`` never (0.013 / 0.24 m at the defaults; the tests pin both).
+
+    The grid is built in tiles of 32^3 voxels (1.6 m at the default), lazily as scan points reach
+    them (2-6 ms a tile on the 2-core CPU), or all at once by :meth:`prepare` (measured: 68 tiles
+    0.5-1 s for the corridor, 318 tiles 1-2.6 s for pillars, 1177 tiles 7.5 s for the hall); a
+    lookup is one gather per point. Memory: 32 KB per tile that holds map.
 
     Args:
         means: (N, 3) float, metres, map frame.

@@ -389,6 +389,13 @@ def test_points_shape_gaussian_and_its_refresh(flat):
     assert ch.added.means[0][0] > g.means[0][0] + 0.025
 
 
+def test_an_empty_map_explains_nothing():
+    empty = SimpleNamespace(means=np.zeros((0, 3)), covariances=np.zeros((0, 3, 3)), opacities=np.zeros(0))
+    layer = layer_of(empty, min_hits=1)
+    ch = layer.update(np.array([[1.0, 0.0, 0.1], [1.0, 0.0, 1.0]]), np.array([0.0, 0.0, 0.75]), 0.0)
+    assert ch.n_evidence == 1 and layer.size() == 1           # the ground band: the floor z = 0
+
+
 def test_max_cells_keeps_the_nearest(flat):
     layer = layer_of(flat, min_hits=1, max_cells=3)
     pts = np.array([[1.05, 0.05, 1.05], [1.55, 0.05, 1.05], [2.05, 0.05, 1.05], [3.05, 0.05, 1.05]])
