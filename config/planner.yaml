@@ -248,6 +248,8 @@
       max_height: 2.0
       # Points closer than this to the sensor are ignored (the robot's own body), metres. [0.0, 100.0]
       min_range: 0.5
+      # Points inside the robot's footprint (its body box grown by this in x and y, from the ground to this above the box top) at the scan's base pose are the robot's own legs and body, not obstacles, metres. [0.0, 10.0]
+      self_margin: 0.1
       # Points farther than this from the sensor add no evidence (their beams still clear the voxels they pass), metres. [0.1, 1000.0]
       max_range: 10.0
       # Gaussian of an obstacle voxel: 'cell' = isotropic at the voxel centre, its check.sigma_extent sphere circumscribing the voxel (never changes while the voxel is an obstacle); 'points' = mean and covariance of the voxel's points, every std dev at least min_sigma, refreshed as they move (measured: both keep the robot clear of a box face, cell 3.3 cm at the closest, points 1.8 cm). {cell, points}

@@ -356,6 +356,9 @@ class LiveConfig:
                               "misses), metres (> ground_height).", lo=0.01, hi=1000.0)
     min_range: float = param(0.5, "Points closer than this to the sensor are ignored (the robot's own body), "
                              "metres.", lo=0.0, hi=100.0)
+    self_margin: float = param(0.1, "Points inside the robot's footprint (its body box grown by this in x and "
+                               "y, from the ground to this above the box top) at the scan's base pose are the "
+                               "robot's own legs and body, not obstacles, metres.", lo=0.0, hi=10.0)
     max_range: float = param(10.0, "Points farther than this from the sensor add no evidence (their beams "
                              "still clear the voxels they pass), metres.", lo=0.1, hi=1000.0)
     shape: str = param("cell", "Gaussian of an obstacle voxel: 'cell' = isotropic at the voxel centre, its "

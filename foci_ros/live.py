@@ -12,7 +12,8 @@ voxel layer of edge ``voxel_size``:
   ``ground_cell`` column (the nearest mapped column where a column is empty). On mapped uneven
   terrain (a ramp or a pit below the floor, a KITTI-like map whose road is at z = -1.7) the band
   follows the terrain; unmapped terrain above the floor counts as an obstacle (conservative: the
-  legs may not manage it).
+  legs may not manage it). With a robot model and the scan's base pose, points inside the robot's
+  own footprint (body box grown by ``self_margin``, from the ground up) are no evidence either.
 * **Hits.** Every evidence point adds 1 to its voxel's evidence (capped at ``max_hits``); a voxel
   is an obstacle from ``min_hits`` on, and stays one until its evidence falls to 0.
 * **Free-space clearing.** A beam (sensor origin -> return, every return of the scan) passes
@@ -1127,12 +1128,16 @@ class LiveLayer:
         min_opacity: static Gaussians fainter than this are not map (``check.min_opacity``).
         floor_z: the planning floor (map z of the ground a legged robot's planning height is
             measured from), metres.
+        backend: "auto" (Warp CPU kernels where they build, else numpy), "warp" or "numpy".
+        robot: the :class:`~foci_ros.robot.RobotModel` whose footprint ``update(base_pose=...)``
+            removes from the evidence (None: no self filter).
     """
 
     _STAT_CAP = 64.0         # points remembered per voxel (older ones fade) for shape = points
 
     def __init__(self, static, config: LiveConfig | None = None, *, sigma_extent: float = 2.0,
-                 min_opacity: float = 0.3, floor_z: float = 0.0, backend: str = "auto") -> None:
+                 min_opacity: float = 0.3, floor_z: float = 0.0, backend: str = "auto",
+                 robot=None) -> None:
         self.config = config if config is not None else LiveConfig()
         self.config.validate()
         c = self.config
@@ -1158,6 +1163,7 @@ class LiveLayer:
                                           min_opacity=min_opacity, ground_cell=c.ground_cell,
                                           floor_z=floor_z)
         self._cell_sigma = 0.5 * math.sqrt(3.0) * c.voxel_size / self.sigma_extent
+        self.robot = robot
         self.last_stamp: float | None = None
         if c.remove_static:
             cov = self.static.covariances
@@ -1225,13 +1231,16 @@ class LiveLayer:
         """(K,) int64 indices into the static map of the Gaussians removed now (remove_static)."""
         return self.static.index[self._st_removed]
 
-    def update(self, points: np.ndarray, origin: np.ndarray, stamp: float) -> LiveChanges:
+    def update(self, points: np.ndarray, origin: np.ndarray, stamp: float,
+               base_pose: np.ndarray | None = None) -> LiveChanges:
         """Insert one accepted scan.
 
         Args:
             points: (P, 3) float, metres, map frame (non-finite rows are dropped).
             origin: (3,) sensor origin at the scan, metres, map frame.
             stamp: scan time, seconds (not older than the last update's).
+            base_pose: (4,) [x, y, z, yaw] of the robot's base at the scan, metres / rad, map frame:
+                with a ``robot``, evidence inside its footprint (``live.self_margin``) is dropped.
 
         Returns:
             The :class:`LiveChanges`. Raises ValueError (the layer unchanged) on bad input.
@@ -1250,6 +1259,10 @@ class LiveLayer:
         if self.last_stamp is not None and stamp < self.last_stamp:
             raise ValueError(f"scan at {stamp:.3f} s is older than the last update ({self.last_stamp:.3f} s); "
                              "clear() the layer after a time jump")
+        if base_pose is not None:
+            base_pose = np.asarray(base_pose, dtype=np.float64).reshape(-1)
+            if base_pose.shape != (4,) or not np.all(np.isfinite(base_pose)):
+                raise ValueError(f"base_pose must be 4 finite numbers [x, y, z, yaw], got {base_pose!r}")
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
         pts = np.ascontiguousarray(pts[:, :3], dtype=np.float32)
@@ -1266,6 +1279,8 @@ class LiveLayer:
         else:
             flags, bins = classify_points(pts, o, c, self.static, wanted, margin)
         ev = pts[flags == EVIDENCE].astype(np.float64)
+        if base_pose is not None and self.robot is not None and len(ev):
+            ev = ev[~self._on_robot(ev, base_pose)]
         n_valid = int(np.count_nonzero(flags))
         n_range = int(np.count_nonzero(flags >= IN_RANGE))
         timings["classify"] = time.perf_counter() - t0
@@ -1346,6 +1361,19 @@ class LiveLayer:
                            static_removed=st_removed, static_restored=st_restored)
 
     # -- internals
+    def _on_robot(self, p: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        """(K,) bool: points inside the robot's footprint prism at ``pose`` (self_margin)."""
+        m = self.config.self_margin
+        half = 0.5 * np.asarray(self.robot.box_size, dtype=np.float64)
+        off = np.asarray(self.robot.box_offset, dtype=np.float64)
+        c, s = math.cos(pose[3]), math.sin(pose[3])
+        cx = pose[0] + c * off[0] - s * off[1]
+        cy = pose[1] + s * off[0] + c * off[1]
+        top = pose[2] + off[2] + half[2] + m
+        rx, ry = p[:, 0] - cx, p[:, 1] - cy
+        lx, ly = c * rx + s * ry, -s * rx + c * ry
+        return (np.abs(lx) <= half[0] + m) & (np.abs(ly) <= half[1] + m) & (p[:, 2] <= top)
+
     def _static_step(self, o: np.ndarray, beams: "_SortedBeams", margin: float) -> tuple[np.ndarray, np.ndarray]:
         """remove_static: count the scans that saw through each static Gaussian since its last
         return; (removed now, restored now) as indices into the static map."""

@@ -389,6 +389,21 @@ def test_points_shape_gaussian_and_its_refresh(flat):
     assert ch.added.means[0][0] > g.means[0][0] + 0.025
 
 
+def test_the_robot_itself_is_no_obstacle(flat):
+    layer = LiveLayer(flat, LiveConfig(min_hits=1, self_margin=0.1, max_unexplained_fraction=1.0), robot=anymal())
+    pose = np.array([1.0, 1.0, 0.55, 0.5])
+    o = pose[:3] + [0.0, 0.0, 0.2]
+    c, s = math.cos(0.5), math.sin(0.5)
+    legs = np.array([[x * c - y * s + 1.0, x * s + y * c + 1.0, z] for x in (-0.55, 0.55) for y in (-0.3, 0.3)
+                     for z in (0.3, 0.6, 0.75)])                  # under / at the body box, inside 0.1 m
+    outside = np.array([[1.0 + 0.8 * c, 1.0 + 0.8 * s, 0.5]])  # 0.3 m ahead of the box
+    ch = layer.update(np.vstack([legs, outside]), o, 0.0, base_pose=pose)
+    assert ch.n_evidence == 1 and layer.size() == 1
+    assert layer_of(flat, min_hits=1).update(legs, o, 0.0).n_evidence == len(legs)   # without the filter
+    with pytest.raises(ValueError):
+        layer.update(legs, o, 0.1, base_pose=[1.0, np.nan, 0.0, 0.0])
+
+
 def test_an_empty_map_explains_nothing():
     empty = SimpleNamespace(means=np.zeros((0, 3)), covariances=np.zeros((0, 3, 3)), opacities=np.zeros(0))
     layer = layer_of(empty, min_hits=1)
