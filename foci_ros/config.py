@@ -220,6 +220,11 @@ class PlanningConfig:
     replan_max_drift: float = param(0.25, "Replans start from the executing trajectory's state at the switch "
                                     "time while the measured pose is within this distance of it; farther, "
                                     "a full plan from the measured pose replaces it, metres.", lo=0.0, hi=100.0)
+    cpu_threads: int = param(1, "Threads of each BLAS / OpenMP pool in the planner's process (CasADi's, "
+                             "numpy's and SciPy's OpenBLAS; OpenMP of the solving thread), set when a "
+                             "solver is built: the NLP's matrices are small, so wide pools only add "
+                             "wake-ups and spinning workers; 0 = the libraries' own sizes (one per core, "
+                             "or OPENBLAS_NUM_THREADS / OMP_NUM_THREADS).", lo=0, hi=1024)
     replan_continuity_tolerance: float = param(0.01, "A replan is published only if its position at the "
                                                "switch time is within this of the executing trajectory's "
                                                "(metres; velocity: 10x this in m/s, yaw: this in rad).",

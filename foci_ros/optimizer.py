@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import spline
+from . import spline, threads
 from .callbacks import CollisionCallback, StopCallback
 from .collision import OverlapField
 from .config import FociConfig
@@ -301,6 +301,7 @@ class TrajectoryOptimizer:
         opts["iteration_callback"] = stop
         nlp = {"x": ca.vec(q), "p": p, "f": objective, "g": g_all}
         solver = ca.nlpsol("foci", "ipopt", nlp, opts)
+        threads.limit(cfg.planning.cpu_threads)  # after nlpsol: IPOPT's OpenBLAS is loaded by now
         terms = ca.Function("terms", [ca.vec(q), p], [collision, jerk_cost, goal_cost])
         self.build_time_s += time.perf_counter() - t_build
         return solver, (cb, stop), terms, np.array(lbg), np.array(ubg), layout
