@@ -326,6 +326,8 @@ def main(argv: list[str] | None = None) -> int:
                 rec = {"label": label, **json.loads(line[-1].split(" ", 1)[1])}
             rec["wall_s"] = time.perf_counter() - t0
             records.append(rec)
+            if args.json:  # after every variant: a run cut short keeps what it measured
+                Path(args.json).write_text(json.dumps(records, indent=1))
             print(f"bench_host: {label} on {dev}: "
                   + ("failed" if "error" in rec else
                      f"{rec['profile']['median']['per_iter_ms']['solve']:.2f} ms / iteration")
