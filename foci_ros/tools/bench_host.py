@@ -37,6 +37,7 @@ VARIANTS: tuple[tuple[str, dict, list, bool], ...] = (
     ("cpu_threads 4", {}, ["--cpu-threads", "4"], False),
     ("cpu_threads 0, pinned to one core", {}, ["--cpu-threads", "0", "--pin"], False),
     ("cpu_threads 1, pinned to one core", {}, ["--pin"], False),
+    ("cpu_threads 1, NLP split into one-output SX functions (experiment)", {}, ["--split"], True),
 )
 
 
@@ -170,6 +171,54 @@ def _timed(cls, box: dict, key: str) -> None:
     cls.eval = eval_
 
 
+def use_split_nlp() -> None:
+    """Experiment: build the NLP from one-output SX functions (constraints; samples; jerk + goal)
+    instead of one four-output SX function, so that CasADi's constraint Jacobian and objective
+    gradient differentiate only what they need. Same NLP, same iterates; patches
+    :class:`foci_ros.optimizer.TrajectoryOptimizer` in this process only."""
+    import casadi as ca
+    import numpy as np
+
+    from .. import optimizer as O
+    from ..callbacks import CollisionCallback, StopCallback
+    original = O.TrajectoryOptimizer._build
+
+    def build(self, shape):
+        box: dict = {}
+        real = ca.nlpsol
+
+        def spy(name, plugin, nlp, opts=None, *rest):  # the original build's IPOPT options
+            box["opts"] = dict(opts or {})
+            return real(name, plugin, nlp, opts, *rest)
+        ca.nlpsol = spy
+        try:
+            _, _, _, lbg, ubg, layout = original(self, shape)
+        finally:
+            ca.nlpsol = real
+        t0 = time.perf_counter()
+        h, k = shape.n_control, shape.n_samples
+        qs, ps = ca.SX.sym("Q", h, 4), ca.SX.sym("p", O.N_PARAMS)
+        xs, js, gs, g_s, _, _, _ = self._expressions(ca.SX, shape, qs, ps)
+        q, p = ca.MX.sym("Q", h, 4), ca.MX.sym("p", O.N_PARAMS)
+        samples = ca.Function("samples", [qs], [xs])
+        smooth = ca.Function("smooth", [qs, ps], [ps[18] * js + ps[19] * gs])
+        cons = ca.Function("constraints", [qs, ps], [g_s])
+        cb = CollisionCallback("overlap", self.overlap, k,
+                               gauss_newton=self.config.ipopt.hessian_approximation == "exact")
+        collision = cb(samples(q))
+        g_all = cons(q, p)
+        opts = box["opts"]
+        stop = StopCallback("stop", 4 * h, g_all.numel(), p.numel(), lambda: self.should_stop())
+        opts["iteration_callback"] = stop
+        solver = real("foci", "ipopt", {"x": ca.vec(q), "p": p, "f": p[17] * collision + smooth(q, p),
+                                        "g": g_all}, opts)
+        jt, gt = ca.Function("jg", [qs, ps], [js, gs])(q, p)
+        terms = ca.Function("terms", [ca.vec(q), p], [collision, jt, gt])
+        self.build_time_s += time.perf_counter() - t0
+        return solver, (cb, stop), terms, np.asarray(lbg), np.asarray(ubg), layout
+    O.TrajectoryOptimizer._build = build
+
+
 def profile_fixed_query(device: str, n: int, repeats: int, cpu_threads: int) -> dict[str, Any]:
     """Plan the fixed query ``repeats`` times after a warm-up; the median solve's breakdown."""
     from .. import threads
@@ -253,11 +302,14 @@ def child(args: argparse.Namespace) -> dict[str, Any]:
     """One variant in this process: pools, micro-benchmarks, the fixed query's profile."""
     if args.pin:
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    if args.split:
+        use_split_nlp()
     from .. import threads
     import numpy  # noqa: F401 - load numpy's OpenBLAS before counting threads
     rec: dict[str, Any] = {"cpu": cpu_info(), "threads_after_numpy": threads.process_threads(),
                            "env": {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")},
-                           "cpu_threads": args.cpu_threads, "pinned": bool(args.pin)}
+                           "cpu_threads": args.cpu_threads, "pinned": bool(args.pin),
+                           "split_nlp": bool(args.split)}
     rec["profile"] = profile_fixed_query(args.device, args.n, args.repeats, args.cpu_threads)
     rec["micro"] = micro_benchmarks()
     rec["pools_end"] = [vars(p) for p in threads.pools()]
@@ -303,6 +355,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--device", default="cpu", help=argparse.SUPPRESS)
     ap.add_argument("--cpu-threads", type=int, default=1, help=argparse.SUPPRESS)
     ap.add_argument("--pin", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--split", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
         print("BENCH_HOST_JSON " + json.dumps(child(args)))
