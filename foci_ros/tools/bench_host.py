@@ -37,7 +37,7 @@ VARIANTS: tuple[tuple[str, dict, list, bool], ...] = (
     ("cpu_threads 4", {}, ["--cpu-threads", "4"], False),
     ("cpu_threads 0, pinned to one core", {}, ["--cpu-threads", "0", "--pin"], False),
     ("cpu_threads 1, pinned to one core", {}, ["--pin"], False),
-    ("cpu_threads 1, NLP split into one-output SX functions (experiment)", {}, ["--split"], True),
+    ("cpu_threads 1, NLP split into one-output SX functions (experiment)", {}, ["--split"], False),
 )
 
 
