@@ -169,6 +169,7 @@ class TrajectoryOptimizer:
     def __init__(self, overlap: OverlapField, config: FociConfig) -> None:
         self.overlap = overlap
         self.config = config
+        threads.limit(config.planning.cpu_threads)  # numpy's / SciPy's pools, before the first guess
         #: built solvers by shape key, least recently used first (bounded: each holds IPOPT + CasADi)
         self._solvers: "OrderedDict[tuple, tuple]" = OrderedDict()
         #: polled after every IPOPT iteration; return True to stop the solve (User_Requested_Stop)

@@ -158,6 +158,27 @@ def cpu_info() -> dict[str, Any]:
     return info
 
 
+def other_threads_cpu_s() -> float:
+    """CPU seconds of every thread of this process but the calling one (/proc/self/task): BLAS
+    or OpenMP workers that run (or spin) while the planner thread solves."""
+    me, tck, total = threading_native_id(), os.sysconf("SC_CLK_TCK"), 0.0
+    for tid in os.listdir("/proc/self/task"):
+        if int(tid) == me:
+            continue
+        try:
+            stat = Path(f"/proc/self/task/{tid}/stat").read_text()
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()
+        total += (int(fields[11]) + int(fields[12])) / tck
+    return total
+
+
+def threading_native_id() -> int:
+    import threading
+    return threading.get_native_id()
+
+
 def _timed(cls, box: dict, key: str) -> None:
     """Wrap ``cls.eval`` to add its wall time to ``box[key]``."""
     orig = cls.eval
@@ -219,7 +240,8 @@ def use_split_nlp() -> None:
     O.TrajectoryOptimizer._build = build
 
 
-def profile_fixed_query(device: str, n: int, repeats: int, cpu_threads: int) -> dict[str, Any]:
+def profile_fixed_query(device: str, n: int, repeats: int, cpu_threads: int,
+                        config_path: str | None = None) -> dict[str, Any]:
     """Plan the fixed query ``repeats`` times after a warm-up; the median solve's breakdown."""
     from .. import threads
     from ..callbacks import CollisionCallback, CollisionJacobian, StopCallback
@@ -232,7 +254,7 @@ def profile_fixed_query(device: str, n: int, repeats: int, cpu_threads: int) -> 
     _timed(CollisionJacobian, box, "jacobian_cb")
     _timed(StopCallback, box, "iteration_cb")
     fs = pillar_field(n)
-    cfg = default_config(device, overrides={"planning.cpu_threads": int(cpu_threads)})
+    cfg = default_config(device, config_path, overrides={"planning.cpu_threads": int(cpu_threads)})
     rows = []
     with ipopt_timing_solvers() as solvers:
         planner = Planner(fs.scene, cfg)
@@ -247,9 +269,11 @@ def profile_fixed_query(device: str, n: int, repeats: int, cpu_threads: int) -> 
             for key in box:
                 box[key] = 0.0
             ov0 = planner.overlap.stats.time_s
+            o0 = other_threads_cpu_s()
             r0, c0 = resource.getrusage(resource.RUSAGE_SELF), time.process_time()
             res = inner(*a, **k)
             c1, r1 = time.process_time(), resource.getrusage(resource.RUSAGE_SELF)
+            last["others"] = other_threads_cpu_s() - o0
             last.update(res=res, cpu=c1 - c0, kernel=planner.overlap.stats.time_s - ov0, cb=dict(box),
                         minflt=r1.ru_minflt - r0.ru_minflt, nvcsw=r1.ru_nvcsw - r0.ru_nvcsw,
                         nivcsw=r1.ru_nivcsw - r0.ru_nivcsw, threads=threads.process_threads())
@@ -280,6 +304,7 @@ def profile_fixed_query(device: str, n: int, repeats: int, cpu_threads: int) -> 
             rows.append({"iterations": its, "per_iter_ms": {k: v / its * 1e3 for k, v in parts.items()},
                          "total_ms": {k: v * 1e3 for k, v in parts.items()},
                          "cpu_over_wall": last["cpu"] / wall if wall > 0 else None,
+                         "other_threads_cpu_ms": last["others"] * 1e3,
                          "minflt": last["minflt"], "nvcsw": last["nvcsw"], "nivcsw": last["nivcsw"],
                          "threads": last["threads"], "status": res.status,
                          "n_calls": {k: st.get(k) for k in st if k.startswith("n_call_")},
@@ -310,7 +335,7 @@ def child(args: argparse.Namespace) -> dict[str, Any]:
                            "env": {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")},
                            "cpu_threads": args.cpu_threads, "pinned": bool(args.pin),
                            "split_nlp": bool(args.split)}
-    rec["profile"] = profile_fixed_query(args.device, args.n, args.repeats, args.cpu_threads)
+    rec["profile"] = profile_fixed_query(args.device, args.n, args.repeats, args.cpu_threads, args.config)
     rec["micro"] = micro_benchmarks()
     rec["pools_end"] = [vars(p) for p in threads.pools()]
     rec["threads_end"] = threads.process_threads()
@@ -324,7 +349,7 @@ PARTS = ("solve", "overlap_kernel", "python_callbacks", "casadi_objective_gradie
 
 def format_table(records: list[dict]) -> str:
     """Markdown: one row per variant, per-iteration ms of each part, CPU / wall, pools."""
-    head = ("| variant | device | it | plain solve / it | " + " | ".join(PARTS) + " | CPU/wall | ctx sw (vol/invol) | threads | "
+    head = ("| variant | device | it | plain solve / it | " + " | ".join(PARTS) + " | CPU/wall | other threads' CPU ms | ctx sw (vol/invol) | threads | "
             "python loop ns | SX VM ns/instr | SX call us | gemm400 ms (CPU ms) |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in records:
@@ -337,7 +362,7 @@ def format_table(records: list[dict]) -> str:
         lines.append(f"| {r['label']} | {r['profile']['device']} | {m['iterations']} | "
                      f"{r['profile']['plain_solve_per_iter_ms']:.2f} | "
                      + " | ".join(f"{pi[k]:.2f}" for k in PARTS)
-                     + f" | {m['cpu_over_wall']:.2f} | {m['nvcsw']}/{m['nivcsw']} | {m['threads']} | "
+                     + f" | {m['cpu_over_wall']:.2f} | {m['other_threads_cpu_ms']:.0f} | {m['nvcsw']}/{m['nivcsw']} | {m['threads']} | "
                      f"{mi['python_loop_ns']:.0f} | {mi['casadi_sx_vm_ns_per_instruction']:.2f} | "
                      f"{mi['casadi_sx_python_call_us']:.1f} | {mi['numpy_gemm400_ms']:.2f} "
                      f"({mi['numpy_gemm400_cpu_ms']:.2f}) |")
@@ -350,6 +375,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--devices", nargs="+", default=["cpu"], help="Warp devices (first: every variant)")
     ap.add_argument("--n", type=int, default=10_000, help="pillar field size (the size sweep's first N)")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--config", help="planner parameter YAML (default: config/planner.yaml)")
     ap.add_argument("--variants", default=None, help="comma list of variant indices (default: all)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--device", default="cpu", help=argparse.SUPPRESS)
@@ -369,7 +395,8 @@ def main(argv: list[str] | None = None) -> int:
             if di > 0 and not every:
                 continue
             cmd = [sys.executable, "-m", "foci_ros.tools.bench_host", "--child", "--device", dev,
-                   "--n", str(args.n), "--repeats", str(args.repeats), *extra]
+                   "--n", str(args.n), "--repeats", str(args.repeats), *extra,
+                   *(["--config", args.config] if args.config else [])]
             t0 = time.perf_counter()
             proc = subprocess.run(cmd, env={**os.environ, **env}, capture_output=True, text=True)
             line = [l for l in proc.stdout.splitlines() if l.startswith("BENCH_HOST_JSON ")]
