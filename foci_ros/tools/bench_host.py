@@ -241,8 +241,9 @@ def use_split_nlp() -> None:
 
 
 def profile_fixed_query(device: str, n: int, repeats: int, cpu_threads: int,
-                        config_path: str | None = None) -> dict[str, Any]:
-    """Plan the fixed query ``repeats`` times after a warm-up; the median solve's breakdown."""
+                        config_path: str | None = None, scene: str = "") -> dict[str, Any]:
+    """Plan the fixed query (or a built-in ``scene``'s default one) ``repeats`` times after a
+    warm-up; the median solve's breakdown."""
     from .. import threads
     from ..callbacks import CollisionCallback, CollisionJacobian, StopCallback
     from ..planner import Planner
@@ -253,7 +254,11 @@ def profile_fixed_query(device: str, n: int, repeats: int, cpu_threads: int,
     _timed(CollisionCallback, box, "objective_cb")
     _timed(CollisionJacobian, box, "jacobian_cb")
     _timed(StopCallback, box, "iteration_cb")
-    fs = pillar_field(n)
+    if scene:
+        from .. import scenes
+        fs = scenes.build(scene, seed=0)
+    else:
+        fs = pillar_field(n)
     cfg = default_config(device, config_path, overrides={"planning.cpu_threads": int(cpu_threads)})
     rows = []
     with ipopt_timing_solvers() as solvers:
@@ -335,7 +340,8 @@ def child(args: argparse.Namespace) -> dict[str, Any]:
                            "env": {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")},
                            "cpu_threads": args.cpu_threads, "pinned": bool(args.pin),
                            "split_nlp": bool(args.split)}
-    rec["profile"] = profile_fixed_query(args.device, args.n, args.repeats, args.cpu_threads, args.config)
+    rec["profile"] = profile_fixed_query(args.device, args.n, args.repeats, args.cpu_threads, args.config,
+                                         args.scene)
     rec["micro"] = micro_benchmarks()
     rec["pools_end"] = [vars(p) for p in threads.pools()]
     rec["threads_end"] = threads.process_threads()
@@ -375,6 +381,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--devices", nargs="+", default=["cpu"], help="Warp devices (first: every variant)")
     ap.add_argument("--n", type=int, default=10_000, help="pillar field size (the size sweep's first N)")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--scene", default="", help="a built-in scene's default query instead of the fixed one")
     ap.add_argument("--config", help="planner parameter YAML (default: config/planner.yaml)")
     ap.add_argument("--variants", default=None, help="comma list of variant indices (default: all)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
@@ -396,7 +403,8 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             cmd = [sys.executable, "-m", "foci_ros.tools.bench_host", "--child", "--device", dev,
                    "--n", str(args.n), "--repeats", str(args.repeats), *extra,
-                   *(["--config", args.config] if args.config else [])]
+                   *(["--config", args.config] if args.config else []),
+                   *(["--scene", args.scene] if args.scene else [])]
             t0 = time.perf_counter()
             proc = subprocess.run(cmd, env={**os.environ, **env}, capture_output=True, text=True)
             line = [l for l in proc.stdout.splitlines() if l.startswith("BENCH_HOST_JSON ")]
