@@ -162,7 +162,7 @@
       replan_horizon: 4.0
       # Replans start from the executing trajectory's state at the switch time while the measured pose is within this distance of it; farther, a full plan from the measured pose replaces it, metres. [0.0, 100.0]
       replan_max_drift: 0.25
-      # Threads of each BLAS / OpenMP pool in the planner's process (CasADi's, numpy's and SciPy's OpenBLAS; OpenMP of the solving thread), set when a solver is built: the NLP's matrices are small, so wide pools only add wake-ups and spinning workers; 0 = the libraries' own sizes (one per core, or OPENBLAS_NUM_THREADS / OMP_NUM_THREADS). [0, 1024]
+      # Threads of each BLAS / OpenMP pool in the planner's process (CasADi's, numpy's and SciPy's OpenBLAS; OpenMP of the calling thread), set when the optimiser is made and when a solver is built: the planner's matrices are small, and a product split over a wide pool costs more in waking and spinning workers than it saves (the hall's guess fit); 0 = the libraries' own sizes (one per core, or OPENBLAS_NUM_THREADS / OMP_NUM_THREADS). [0, 1024]
       cpu_threads: 1
       # A replan is published only if its position at the switch time is within this of the executing trajectory's (metres; velocity: 10x this in m/s, yaw: this in rad). [1e-06, 1.0]
       replan_continuity_tolerance: 0.01

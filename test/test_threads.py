@@ -114,3 +114,34 @@ print("POOLS " + json.dumps({"first": first, "one": one, "back": back}))
     assert got["first"] == [2] * len(got["first"]) and got["first"], got
     assert got["one"] == [1] * len(got["first"]), got
     assert got["back"] == got["first"], got
+
+
+def test_other_threads_cpu_counts_workers_not_the_caller():
+    import threading
+    import time
+
+    from foci_ros.tools.bench_host import other_threads_cpu_s
+
+    def spin(seconds):
+        end = time.process_time() + seconds
+        while time.process_time() < end:
+            pass
+
+    before = other_threads_cpu_s()
+    spin(0.15)  # the calling thread's own work is not counted
+    mine = other_threads_cpu_s() - before
+    done, leave = threading.Event(), threading.Event()
+
+    def work():  # a pool worker: it stays alive after its job (an exited thread has no CPU record)
+        spin(0.3)
+        done.set()
+        leave.wait(30)
+    worker = threading.Thread(target=work)
+    before = other_threads_cpu_s()
+    worker.start()
+    assert done.wait(30)
+    theirs = other_threads_cpu_s() - before
+    leave.set()
+    worker.join()
+    assert mine < 0.08, mine
+    assert theirs >= 0.1, theirs

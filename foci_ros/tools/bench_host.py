@@ -160,7 +160,8 @@ def cpu_info() -> dict[str, Any]:
 
 def other_threads_cpu_s() -> float:
     """CPU seconds of every thread of this process but the calling one (/proc/self/task): BLAS
-    or OpenMP workers that run (or spin) while the planner thread solves."""
+    or OpenMP workers that run (or spin) while the planner thread solves. Threads that have
+    exited meanwhile are not counted (pool workers live as long as the process)."""
     me, tck, total = threading_native_id(), os.sysconf("SC_CLK_TCK"), 0.0
     for tid in os.listdir("/proc/self/task"):
         if int(tid) == me:
