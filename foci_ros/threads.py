@@ -106,10 +106,9 @@ def _handles() -> list[tuple[str, str, object]]:
     return out
 
 
-def pools() -> list[Pool]:
-    """Every OpenBLAS / OpenMP pool loaded in this process and its current size."""
+def _describe(handles) -> list[Pool]:
     out = []
-    for kind, path, api in _handles():
+    for kind, path, api in handles:
         if kind == "openblas":
             get, _, cfg = api
             detail = cfg().decode(errors="replace").strip() if cfg is not None else ""
@@ -117,6 +116,11 @@ def pools() -> list[Pool]:
         else:
             out.append(Pool(kind, path, int(api.omp_get_max_threads())))
     return out
+
+
+def pools() -> list[Pool]:
+    """Every OpenBLAS / OpenMP pool loaded in this process and its current size."""
+    return _describe(_handles())
 
 
 #: each pool's size when this module first saw it (what ``limit(0)`` goes back to), by path
@@ -136,7 +140,8 @@ def limit(n: int) -> list[Pool]:
     """
     if n < 0:
         raise ValueError(f"thread count must be >= 0, got {n}")
-    for kind, path, api in _handles():
+    handles = _handles()
+    for kind, path, api in handles:
         if kind == "openblas":
             get, put = api[0], api[1]
         else:
@@ -145,7 +150,7 @@ def limit(n: int) -> list[Pool]:
         want = int(n) if n > 0 else first
         if int(get()) != want:
             put(want)
-    return pools()
+    return _describe(handles)
 
 
 def process_threads() -> int:
