@@ -35,7 +35,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import spline
+from . import spline, threads
 from .callbacks import CollisionCallback, StopCallback
 from .collision import OverlapField
 from .config import FociConfig
@@ -176,6 +176,7 @@ class TrajectoryOptimizer:
     def __init__(self, overlap: OverlapField, config: FociConfig) -> None:
         self.overlap = overlap
         self.config = config
+        threads.limit(config.planning.cpu_threads)  # numpy's / SciPy's pools, before the first guess
         #: built solvers by shape key, least recently used first (bounded: each holds IPOPT + CasADi)
         self._solvers: "OrderedDict[tuple, tuple]" = OrderedDict()
         #: the running solve's stop predicate (see :meth:`solve`); polled after every IPOPT iteration
@@ -308,6 +309,7 @@ class TrajectoryOptimizer:
         opts["iteration_callback"] = stop
         nlp = {"x": ca.vec(q), "p": p, "f": objective, "g": g_all}
         solver = ca.nlpsol("foci", "ipopt", nlp, opts)
+        threads.limit(cfg.planning.cpu_threads)  # after nlpsol: IPOPT's OpenBLAS is loaded by now
         terms = ca.Function("terms", [ca.vec(q), p], [collision, jerk_cost, goal_cost])
         self.build_time_s += time.perf_counter() - t_build
         return solver, (cb, stop), terms, np.array(lbg), np.array(ubg), layout
