@@ -149,9 +149,12 @@ class CullGrid:
         """
         if not 0.0 < tolerance < 1.0:
             raise ValueError("tolerance must be in (0, 1) for a culled grid")
-        means = np.asarray(means, dtype=np.float64)
-        covariances = np.asarray(covariances, dtype=np.float64)
+        means = np.asarray(means, dtype=np.float64).reshape(-1, 3)
+        covariances = np.asarray(covariances, dtype=np.float64).reshape(-1, 3, 3)
         n = len(means)
+        if n == 0:  # nothing above the terrain (e.g. a flat capture): one empty cell, zero cost
+            return cls(np.zeros(3), 1.0, np.array([1, 1, 1]), np.zeros(2, dtype=np.int32),
+                       np.zeros(0, dtype=np.int32), np.zeros((0, 3)), np.zeros(0))
         two_log = 2.0 * math.log(1.0 / tolerance)
         rc = robot.covariances
         robot_xy = float(np.max(np.linalg.eigvalsh(rc[:, :2, :2])))  # max over yaw of (R C R^T)_xx
@@ -194,6 +197,63 @@ class CullGrid:
 
 # ----------------------------------------------------------------------------- warp kernels
 _KERNELS: dict | None = None
+#: What Warp's native start-up printed and :func:`import_warp` held back (the CUDA-driver line
+#: on a machine without an NVIDIA driver), for diagnostics such as ``foci gpu-check``.
+WARP_INIT_NOTES: list[str] = []
+#: Lines of Warp's native start-up that say only that there is no GPU (expected on a CPU host).
+_NO_DRIVER_LINES = ("Could not find or load the NVIDIA CUDA driver",)
+
+
+def import_warp():
+    """Import and initialise Warp once, without its start-up chatter; returns the module.
+
+    Warp >= 1.10 dropped ``config.quiet`` for ``config.log_level``, so both are set. Its native
+    library prints "Could not find or load the NVIDIA CUDA driver" to file descriptor 2 during
+    ``wp.init()`` on every machine without an NVIDIA driver; that line says nothing on a CPU host,
+    so stderr is captured while Warp initialises, that line is kept in :data:`WARP_INIT_NOTES`
+    and anything else Warp printed is passed on to stderr unchanged.
+    """
+    import os
+    import sys
+    import tempfile
+
+    import warp as wp
+
+    wp.config.quiet = True
+    if hasattr(wp, "LOG_WARNING"):
+        wp.config.log_level = wp.LOG_WARNING
+    import importlib
+    for name in ("warp._src.context", "warp.context"):  # where the runtime lives, by version
+        try:
+            if getattr(importlib.import_module(name), "runtime", None) is not None:
+                return wp  # already initialised (another module got there first)
+            break
+        except ImportError:
+            continue
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):
+        wp.init()
+        return wp
+    with tempfile.TemporaryFile(mode="w+b") as cap:
+        try:
+            os.dup2(cap.fileno(), 2)
+            wp.init()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        cap.seek(0)
+        text = cap.read().decode("utf-8", errors="replace")
+    passed = []
+    for line in text.splitlines():
+        if any(k in line for k in _NO_DRIVER_LINES):
+            WARP_INIT_NOTES.append(line.strip())
+        elif line.strip():
+            passed.append(line)
+    if passed:
+        print("\n".join(passed), file=sys.stderr)
+    return wp
 
 
 def _kernels() -> dict:
@@ -201,9 +261,7 @@ def _kernels() -> dict:
     global _KERNELS
     if _KERNELS is not None:
         return _KERNELS
-    import warp as wp
-
-    wp.config.quiet = True
+    wp = import_warp()
 
     @wp.func
     def yaw_mat(c: wp.float64, s: wp.float64):
@@ -319,7 +377,8 @@ def resolve_device(device: str) -> str:
     if device == "auto":
         return "cuda:0" if wp.is_cuda_available() else "cpu"
     if device.startswith("cuda") and not wp.is_cuda_available():
-        raise RuntimeError("collision.device is 'cuda' but Warp finds no CUDA device")
+        why = f" ({WARP_INIT_NOTES[0]})" if WARP_INIT_NOTES else ""
+        raise RuntimeError(f"collision.device is 'cuda' but Warp finds no CUDA device{why}")
     if device == "cuda":
         return "cuda:0"
     return device
@@ -458,6 +517,10 @@ class OverlapField:
         wp = k["wp"]
         t0 = time.perf_counter()
         pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 4)
+        if self.n_gaussians == 0:  # no obstacle Gaussians: the cost is exactly zero
+            self.stats.evaluations += 1
+            self.stats.gradient_evaluations += int(gradient)
+            return 0.0, (np.zeros((len(pts), 4)) if gradient else None)
         d_pts, d_val, d_grad = self._outputs(len(pts))
         d_pts.assign(pts)
         d_val.zero_()
@@ -497,6 +560,8 @@ class OverlapField:
 
     def per_point(self, points: np.ndarray) -> np.ndarray:
         """(K,) overlap cost of each point separately (for reports and plots)."""
+        if self.n_gaussians == 0:
+            return np.zeros(len(np.asarray(points).reshape(-1, 4)))
         self.evaluate(points, gradient=False)
         return self._outputs(len(points))[1].numpy().copy()
 
