@@ -19,6 +19,16 @@ active sets) gives the separating plane normal to ``Sigma^-1 (x* - mu)`` with ga
 ``sqrt(q*) (sqrt(q*) - k) / |Sigma^-1 (x* - mu)|``, positive exactly when the k-sigma ellipsoid
 misses the box; the larger of the two bounds is the clearance.
 
+Needle- and disc-shaped Gaussians (smallest / largest std dev below :data:`DEGENERATE_RATIO`,
+common in real 3DGS: sigma 3e-8 m beside 0.08 m) make ``Sigma^-1`` too ill-conditioned for that QP
+in float64, so they are judged through their factor ``L`` (``Sigma = L L^T``, from the scales and
+rotations in float64) instead: :func:`box_ellipsoid_distance` minimises the distance from the box to
+the point ``mu + k L z`` over ``|z| <= 1`` (for each of the 26 sets of box faces the point lies
+beyond, a trust-region problem solved exactly through the SVD of ``k L`` on those axes) and turns
+each minimiser into a separating direction ``u``, whose support-function gap
+``u.(mu - c) - |k L^T u| - sum_a h_a |u_a|`` is a sound lower bound for any ``u`` and equals the
+distance at the optimum: exact for disjoint pairs, <= 0 for touching ones.
+
 Candidates: every Gaussian with a clearance below ``search_margin`` lies within
 ``r_box + k sigma_max,i + search_margin`` of the box centre (``r_box`` the box's 3D
 circumradius). The Gaussians are split into buckets by their largest std dev; each bucket is
@@ -44,7 +54,11 @@ from scipy.spatial import cKDTree
 from .robot import RobotModel
 
 __all__ = ["ClearanceReport", "ClearanceChecker", "densify", "box_clearance", "exact_sign_clearance",
-           "mahalanobis_to_box"]
+           "mahalanobis_to_box", "box_ellipsoid_distance", "support_gap", "DEGENERATE_RATIO"]
+
+#: Gaussians whose smallest / largest std dev is below this are judged through their factor L
+#: (:func:`box_ellipsoid_distance`), not through Sigma^-1 (condition number ratio^-2).
+DEGENERATE_RATIO: float = 1e-3
 
 
 @dataclass
@@ -174,26 +188,197 @@ def mahalanobis_to_box(mu: np.ndarray, cov6: np.ndarray, centre: np.ndarray, yaw
 
 
 def exact_sign_clearance(mu: np.ndarray, cov6: np.ndarray, sigma_min: np.ndarray, centre: np.ndarray,
-                         yaw: np.ndarray, half: np.ndarray, sigma_extent: float) -> np.ndarray:
+                         yaw: np.ndarray, half: np.ndarray, sigma_extent: float,
+                         factor: np.ndarray | None = None) -> np.ndarray:
     """:func:`box_clearance`, tightened: also the separating plane through the box point x* of
     least Mahalanobis distance q* (normal ``u = Sigma^-1 (x* - mu)``), whose gap
     ``sqrt(q*) (sqrt(q*) - k) / |u|`` is positive exactly when the ellipsoid misses the box.
-    The larger of the two lower bounds is returned (metres; positive <=> disjoint)."""
+    Needles and discs (smallest / largest std dev < :data:`DEGENERATE_RATIO`) take
+    :func:`box_ellipsoid_distance` instead (``factor``: their (K, 3, 3) ``L``, default from
+    ``cov6``). The larger of the lower bounds is returned (metres; positive <=> disjoint)."""
     out = box_clearance(mu, cov6, sigma_min, centre, yaw, half, sigma_extent)
     if len(mu) == 0:
         return out
-    q, v = mahalanobis_to_box(mu, cov6, centre, yaw, half)
-    c, s = np.cos(yaw), np.sin(yaw)
     cov = np.empty((len(mu), 3, 3))
     for (a, b), col in zip(((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)), range(6)):
         cov[:, a, b] = cov[:, b, a] = cov6[:, col]
+    if factor is None:
+        factor = factor_from_covariance(cov)
+    sig = np.linalg.norm(factor, axis=1)                     # (K, 3) column norms: the std devs
+    deg = sig.min(axis=1) < DEGENERATE_RATIO * sig.max(axis=1)
+    if deg.any():
+        out[deg] = np.maximum(out[deg], box_ellipsoid_distance(mu[deg], factor[deg], centre[deg], yaw[deg],
+                                                               half, sigma_extent))
+    if deg.all():
+        return out
+    ok = ~deg
+    out[ok] = np.maximum(out[ok], _mahalanobis_gap(mu[ok], cov6[ok], cov[ok], centre[ok], yaw[ok], half,
+                                                   sigma_extent))
+    return out
+
+
+def _mahalanobis_gap(mu: np.ndarray, cov6: np.ndarray, cov: np.ndarray, centre: np.ndarray, yaw: np.ndarray,
+                     half: np.ndarray, sigma_extent: float) -> np.ndarray:
+    """The gap of the plane through the box point of least Mahalanobis distance (see
+    :func:`exact_sign_clearance`); -inf where the ellipsoid reaches the box."""
+    q, v = mahalanobis_to_box(mu, cov6, centre, yaw, half)
+    c, s = np.cos(yaw), np.sin(yaw)
     vm = np.stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1], v[:, 2]], axis=1)  # map frame
     u = np.linalg.solve(cov + np.eye(3) * 1e-12, vm[..., None])[..., 0]
     un = np.linalg.norm(u, axis=1)
     sq = np.sqrt(np.maximum(q, 0.0))
-    gap = np.where((q > sigma_extent ** 2) & (un > 0), sq * (sq - sigma_extent) / np.where(un > 0, un, 1.0),
-                   -np.inf)
-    return np.maximum(out, gap)
+    return np.where((q > sigma_extent ** 2) & (un > 0), sq * (sq - sigma_extent) / np.where(un > 0, un, 1.0),
+                    -np.inf)
+
+
+def _to_box_frame(mu: np.ndarray, factor: np.ndarray, centre: np.ndarray, yaw: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(d (K, 3) = R^T (mu - centre), G (K, 3, 3) = R^T L, R (K, 3, 3) box -> map) in the box frame."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    rot = np.zeros((len(mu), 3, 3))
+    rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -s, s, c, 1.0
+    d = np.einsum("kba,kb->ka", rot, mu - centre)
+    g = np.einsum("kba,kbc->kac", rot, factor)
+    return d, g, rot
+
+
+def support_gap(u: np.ndarray, d: np.ndarray, g: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """Gap between the box and the ellipsoid along unit directions ``u`` (box frame, box -> ellipsoid).
+
+    ``min_{y in E} u.y - max_{x in B} u.x`` with the ellipsoid ``E = {d + g z : |z| <= 1}`` and the
+    box ``B = [-half, half]``: a lower bound on their distance for every ``u`` (<= 0 when they meet).
+
+    Args:
+        u: (K, 3) unit vectors; d: (K, 3) ellipsoid centres; g: (K, 3, 3) ellipsoid factors
+            (k times L); half: (3,) box half extents. Box frame, metres.
+    Returns:
+        (K,) metres.
+    """
+    return (np.einsum("ka,ka->k", u, d) - np.linalg.norm(np.einsum("kab,ka->kb", g, u), axis=1)
+            - np.abs(u) @ half)
+
+
+def _ball_least_squares(svd: tuple[np.ndarray, np.ndarray, np.ndarray], b: np.ndarray) -> np.ndarray:
+    """``argmin |b + m z|`` over ``|z| <= 1``, exactly (trust-region problem), vectorised.
+
+    Args:
+        svd: ``np.linalg.svd(m, full_matrices=False)`` of the (K, r, 3) matrices ``m``.
+        b: (K, r).
+    Returns:
+        (K, 3) minimisers (the least-norm one where the minimum is not unique).
+    """
+    u, sv, vt = svd                                                 # (K,r,r), (K,r), (K,r,3)
+    c = np.einsum("kji,kj->ki", u, b)                               # U^T b
+    tol = 1e-12 * np.maximum(sv.max(axis=1, keepdims=True), 1e-300)
+    big = sv > tol
+    inv = np.where(big, 1.0 / np.where(big, sv, 1.0), 0.0)
+    w0 = -inv * c                                                   # V^T z of the free minimiser
+    n0 = np.linalg.norm(w0, axis=1)
+    out = np.einsum("kji,kj->ki", vt, w0)
+    edge = n0 > 1.0
+    if edge.any():
+        # on the sphere: w_j = -a_j / (s_j + lam) with a = sigma c, s = sigma^2, and |w| = 1;
+        # phi(lam) = 1/|w| - 1 is increasing and concave, so Newton from lam = 0 (phi < 0) climbs
+        # monotonically to the root (More and Sorensen's secular equation)
+        a = (sv * c)[edge]
+        s2 = (sv * sv)[edge]
+        lam = np.zeros(len(a))
+        live = np.arange(len(a))
+        for _ in range(60):
+            den = s2[live] + lam[live, None]
+            aa = a[live]
+            nrm = np.sqrt(np.sum((aa / den) ** 2, axis=1))
+            d3 = np.sum(aa * aa / den ** 3, axis=1)
+            lam[live] = np.maximum(lam[live] - (1.0 / nrm - 1.0) * nrm ** 3 / np.maximum(d3, 1e-300), 0.0)
+            live = live[np.abs(nrm - 1.0) > 1e-13]
+            if len(live) == 0:
+                break
+        w = -a / (s2 + lam[:, None])
+        w /= np.maximum(np.linalg.norm(w, axis=1, keepdims=True), 1.0)  # |z| <= 1 exactly
+        out[edge] = np.einsum("kji,kj->ki", vt[edge], w)
+    return out
+
+
+def box_ellipsoid_distance(mu: np.ndarray, factor: np.ndarray, centre: np.ndarray, yaw: np.ndarray,
+                           half: np.ndarray, sigma_extent: float) -> np.ndarray:
+    """Distance between the body box and the k-sigma ellipsoid ``{mu + k L z : |z| <= 1}``, exact
+    for disjoint pairs (<= 0 where they touch), valid for singular ``L`` (needles, discs).
+
+    The point of the ellipsoid nearest to the box lies beyond some set of the box's faces; for each
+    of the 26 such sets the distance to those faces is a least-squares problem in ``z`` over the unit
+    ball (:func:`_ball_least_squares`). Each minimiser gives a direction from the box to the
+    ellipsoid; the largest :func:`support_gap` over them (each a sound lower bound) is returned, and
+    the minimiser of the true face set makes it the distance.
+
+    Args:
+        mu: (K, 3) means, metres, map frame.
+        factor: (K, 3, 3) ``L`` with ``Sigma = L L^T`` (e.g. ``R diag(sigma)``), map frame, metres.
+        centre, yaw, half, sigma_extent: as in :func:`box_clearance`.
+    Returns:
+        (K,) float64 metres.
+    """
+    mu = np.asarray(mu, dtype=np.float64).reshape(-1, 3)
+    if len(mu) == 0:
+        return np.zeros(0)
+    d, g, _ = _to_box_frame(mu, sigma_extent * np.asarray(factor, dtype=np.float64), centre, yaw)
+    # pairs that certainly meet need no search: the mean, or the ellipsoid's farthest point towards
+    # the box point nearest the mean, lies in the box (most re-judged pairs of a collision)
+    p0 = np.clip(d, -half, half)
+    t = np.einsum("kab,ka->kb", g, p0 - d)
+    tn = np.linalg.norm(t, axis=1)
+    y = d + np.einsum("kab,kb->ka", g, t / np.where(tn > 0, tn, 1.0)[:, None])
+    meet = np.all(np.abs(d) <= half, axis=1) | np.all(np.abs(y) <= half, axis=1)
+    best = np.full(len(mu), -np.inf)
+    if meet.any():
+        r0 = d[meet] - p0[meet]
+        n0 = np.linalg.norm(r0, axis=1)
+        inside = n0 <= 1e-12
+        u0 = r0 / np.where(inside, 1.0, n0)[:, None]
+        best[meet] = np.where(inside, -np.min(half - np.abs(d[meet]), axis=1),
+                              np.minimum(support_gap(u0, d[meet], g[meet], half), 0.0))
+        if meet.all():
+            return best
+        todo = np.flatnonzero(~meet)
+        best[todo] = _search_distance(d[todo], g[todo], half)
+        return best
+    return _search_distance(d, g, half)
+
+
+def _search_distance(d: np.ndarray, g: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """The face-set search of :func:`box_ellipsoid_distance` (box frame: centres d, factors g)."""
+    best = np.full(len(d), -np.inf)
+    svds: dict[tuple[int, ...], tuple] = {}                          # one SVD per set of axes
+    for pattern in product((-1, 0, 1), repeat=3):
+        act = [a for a in range(3) if pattern[a] != 0]
+        if not act:
+            continue
+        sgn = np.array([pattern[a] for a in act], dtype=np.float64)
+        b = d[:, act] - sgn * half[act]
+        key = tuple(act)
+        if key not in svds:
+            svds[key] = np.linalg.svd(g[:, act, :], full_matrices=False)
+        z = _ball_least_squares(svds[key], b)
+        p = d + np.einsum("kab,kb->ka", g, z)                     # the ellipsoid point, box frame
+        for r in (p - np.clip(p, -half, half), _face_residual(p, act, sgn, half)):
+            n = np.linalg.norm(r, axis=1)
+            ok = n > 0
+            if ok.any():
+                u = r[ok] / n[ok, None]
+                best[ok] = np.maximum(best[ok], support_gap(u, d[ok], g[ok], half))
+    return np.where(np.isfinite(best), best, 0.0)
+
+
+def _face_residual(p: np.ndarray, act: list[int], sgn: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """(K, 3): the offset of ``p`` beyond the faces ``act`` (signs ``sgn``), zero on the other axes."""
+    r = np.zeros_like(p)
+    r[:, act] = p[:, act] - sgn * half[act]
+    return r
+
+
+def factor_from_covariance(cov: np.ndarray) -> np.ndarray:
+    """(K, 3, 3) ``L = V sqrt(max(ev, 0))`` with ``L L^T`` the PSD part of the (K, 3, 3) covariances."""
+    ev, vec = np.linalg.eigh(0.5 * (cov + np.swapaxes(cov, 1, 2)))
+    return vec * np.sqrt(np.maximum(ev, 0.0))[:, None, :]
 
 
 class ClearanceChecker:
@@ -230,14 +415,28 @@ class ClearanceChecker:
         means = np.asarray(scene.means, dtype=np.float64).reshape(-1, 3)
         opac = np.asarray(scene.opacities, dtype=np.float64).reshape(-1)
         keep = np.flatnonzero((opac >= self.min_opacity) & np.all(np.isfinite(means), axis=1))
-        cov = np.asarray(scene.covariances, dtype=np.float64).reshape(-1, 3, 3)[keep]
-        cov = 0.5 * (cov + cov.transpose(0, 2, 1))
-        ev = np.linalg.eigvalsh(cov) if len(cov) else np.zeros((0, 3))
+        scales, rots = getattr(scene, "scales", None), getattr(scene, "rotations", None)
+        if scales is not None and rots is not None and len(scales) == len(means):
+            # float64 from the scales: a float32 covariance loses a needle's 3e-8 m axis entirely
+            from .splat import quat_to_rotmat
+            sig = np.asarray(scales, dtype=np.float64)[keep]
+            factor = quat_to_rotmat(np.asarray(rots, dtype=np.float64)[keep]) * sig[:, None, :] \
+                if len(keep) else np.zeros((0, 3, 3))
+        else:
+            factor = factor_from_covariance(np.asarray(scene.covariances, dtype=np.float64).reshape(-1, 3, 3)[keep]) \
+                if len(keep) else np.zeros((0, 3, 3))
+            sig = np.linalg.norm(factor, axis=1)
+        cov = np.einsum("kab,kcb->kac", factor, factor)
         self.index = keep                         # filtered -> scene index
         self.means = means[keep]
         self.cov6 = _sym6(cov) if len(cov) else np.zeros((0, 6))
-        self.sigma_min = np.sqrt(np.maximum(ev[:, 0], 0.0))
-        self.sigma_max = np.sqrt(np.maximum(ev[:, 2], 0.0))
+        self.sigma_min = sig.min(axis=1) if len(sig) else np.zeros(0)
+        self.sigma_max = sig.max(axis=1) if len(sig) else np.zeros(0)
+        #: needles and discs: judged through their factor (float64, map frame), see the module doc
+        deg = self.sigma_min < DEGENERATE_RATIO * self.sigma_max
+        self._deg_slot = np.full(len(keep), -1, dtype=np.int64)
+        self._deg_slot[deg] = np.arange(int(deg.sum()))
+        self._deg_factor = factor[deg]
         self.buckets = self._make_buckets(int(brute_force_max))
 
     def _make_buckets(self, brute_force_max: int) -> list[tuple[np.ndarray, cKDTree | None, float]]:
@@ -308,8 +507,17 @@ class ClearanceChecker:
         low = np.flatnonzero(val <= self.min_clearance)
         if len(low):
             gl = g_[low]
-            val[low] = exact_sign_clearance(self.means[gl], self.cov6[gl], self.sigma_min[gl],
-                                            centres[low], yaw[low], self.box_half, self.sigma_extent)
+            slot = self._deg_slot[gl]
+            deg = slot >= 0
+            if deg.any():
+                val[low[deg]] = np.maximum(val[low[deg]], box_ellipsoid_distance(
+                    self.means[gl[deg]], self._deg_factor[slot[deg]], centres[low[deg]], yaw[low[deg]],
+                    self.box_half, self.sigma_extent))
+            rest = low[~deg]
+            if len(rest):
+                gr = g_[rest]
+                val[rest] = exact_sign_clearance(self.means[gr], self.cov6[gr], self.sigma_min[gr],
+                                                 centres[rest], yaw[rest], self.box_half, self.sigma_extent)
         return val
 
     def footprint(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -46,8 +46,9 @@ def brute_force(scene, robot, poses, sigma_extent=2.0, min_opacity=0.1, min_clea
     """
     keep = np.flatnonzero(np.asarray(scene.opacities, np.float64) >= min_opacity)
     mu = np.asarray(scene.means, np.float64)[keep]
-    cov = np.asarray(scene.covariances, np.float64)[keep]
-    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+    from foci_ros.splat import covariances_from
+    # float64 from the scales (as the checker): the float32 covariances lose thin axes
+    cov = covariances_from(np.asarray(scene.scales, np.float64), np.asarray(scene.rotations, np.float64))[keep]
     sig_min = np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, 0], 0))
     half = np.asarray(robot.box_size, np.float64) / 2
     out, arg = np.full(len(poses), np.inf), np.full(len(poses), -1)
@@ -321,3 +322,93 @@ def test_flat_gaussian_beside_the_box_is_not_a_false_wall():
     assert rep.collision_free and rep.min_clearance_m == pytest.approx(0.03 - 2e-3, abs=2e-3)
     # 5 cm lower, the box cuts the plate
     assert not chk.check(np.array([[0.0, 0.0, H - 0.05, 0.0]])).collision_free
+
+
+def _primal_reference(mu, factor, centre, yaw, half, k, rng, starts=6):
+    """Independent reference: min over |z| <= 1 of the distance from mu + k L z to the box, by SLSQP
+    from several starts (a general-purpose solver, not the checker's trust-region enumeration)."""
+    from scipy.optimize import minimize
+
+    c, s = math.cos(yaw), math.sin(yaw)
+    r = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    d, g = r.T @ (mu - centre), k * r.T @ factor
+    f = lambda z: float(np.sum((d + g @ z - np.clip(d + g @ z, -half, half)) ** 2))  # noqa: E731
+    best = np.inf
+    for _ in range(starts):
+        z0 = rng.normal(size=3)
+        z0 /= max(1.0, np.linalg.norm(z0))
+        res = minimize(f, z0, method="SLSQP", constraints=[{"type": "ineq", "fun": lambda z: 1 - z @ z}],
+                       options={"ftol": 1e-16, "maxiter": 500})
+        best = min(best, res.fun)
+    return math.sqrt(max(best, 0.0))
+
+
+def test_needle_beside_the_box_is_judged_exactly():
+    """A disc-shaped Gaussian as real 3DGS makes them (sigma 3.2e-8, 0.077, 0.016 m), parallel to the
+    box's +x face 1 cm beyond it and reaching past its +y edge: the separating-plane bound through
+    the nearest box point sees 2 x 0.077 m along that direction and reports about -0.07 m (a wall);
+    the checker reports the exact gap, 1 cm."""
+    from foci_ros.check import box_clearance, box_ellipsoid_distance
+    from foci_ros.splat import flat_surface_rotation, quat_to_rotmat
+
+    half = ROBOT.box_size / 2
+    centre = np.array([0.0, 0.0, H])
+    mu = centre + np.array([half[0] + 0.01, half[1] + 0.08, 0.0])
+    # local axes: x -> map y (0.077), y -> map z (0.016), z (thin) -> map x
+    q = flat_surface_rotation(np.array([[1.0, 0.0, 0.0]]), tangents=np.array([[0.0, 1.0, 0.0]]))
+    sig = np.array([0.077, 0.016, 3.2e-8])
+    scene = make_scene([mu], sig, q, [0.9])
+    chk = ClearanceChecker(scene, ROBOT)
+    pose = np.array([[0.0, 0.0, H, 0.0]])
+    old = box_clearance(chk.means, chk.cov6, chk.sigma_min, chk.box_centres(pose), pose[:, 3], chk.box_half, 2.0)
+    assert old[0] < -0.06
+    rep = chk.check(pose)
+    factor = quat_to_rotmat(q[0].astype(np.float64)) * sig
+    ref = _primal_reference(mu, factor, centre, 0.0, half, 2.0, np.random.default_rng(0))
+    assert ref == pytest.approx(0.01, abs=1e-6)
+    assert rep.collision_free and rep.min_clearance_m == pytest.approx(ref, abs=1e-7)
+    # 2 cm closer (x), the disc cuts the box: a collision
+    assert not chk.check(np.array([[0.02, 0.0, H, 0.0]])).collision_free
+    # the same from the function alone, at several yaws of the box about its centre
+    for yaw in (0.3, -1.2, 2.5):
+        d = box_ellipsoid_distance(mu[None], factor[None], centre[None], np.array([yaw]), half, 2.0)[0]
+        r = _primal_reference(mu, factor, centre, yaw, half, 2.0, np.random.default_rng(1))
+        assert d == pytest.approx(r, abs=1e-7) if r > 1e-6 else d <= 1e-9
+
+
+@pytest.mark.parametrize("shape", ["needle", "disc", "general"])
+@pytest.mark.slow
+def test_box_ellipsoid_distance_matches_an_optimisation_reference(shape):
+    """Random needles (two thin axes), discs (one) and general ellipsoids around the box: the
+    distance is the reference's on disjoint pairs, <= 0 on meeting ones, and the checker's
+    re-judged clearance is never above it (sound)."""
+    from foci_ros.check import box_ellipsoid_distance, exact_sign_clearance
+    from foci_ros.check import _sym6
+    from foci_ros.splat import quat_to_rotmat
+
+    rng = np.random.default_rng({"needle": 1, "disc": 2, "general": 3}[shape])
+    half = ROBOT.box_size / 2
+    n_disjoint = n_meet = 0
+    for _ in range(30):
+        q = rng.normal(size=4)
+        sig = np.exp(rng.normal(np.log(0.08), 0.7, 3))
+        if shape == "needle":
+            sig[:2] = rng.uniform(1e-9, 1e-6, 2)
+        elif shape == "disc":
+            sig[0] = rng.uniform(1e-9, 1e-6)
+        factor = quat_to_rotmat(q / np.linalg.norm(q)) * sig
+        mu = rng.uniform(-1.0, 1.0, 3) * (half + 0.25)
+        centre, yaw = np.zeros(3), float(rng.uniform(-3, 3))
+        d = box_ellipsoid_distance(mu[None], factor[None], centre[None], np.array([yaw]), half, 2.0)[0]
+        ref = _primal_reference(mu, factor, centre, yaw, half, 2.0, rng, starts=4)
+        cov6 = _sym6((factor @ factor.T)[None])
+        chk = exact_sign_clearance(mu[None], cov6, np.array([sig.min()]), centre[None], np.array([yaw]),
+                                   half, 2.0, factor=factor[None])[0]
+        if ref > 1e-6:
+            n_disjoint += 1
+            assert d == pytest.approx(ref, abs=1e-7)
+            assert 0 < chk <= ref + 1e-9
+        else:
+            n_meet += 1
+            assert d <= 1e-9 and chk <= 1e-9
+    assert n_disjoint >= 8 and n_meet >= 3
