@@ -28,8 +28,8 @@
       knn: 12
       # Point-only maps with knn > 0: floor on every std dev, metres (map frame). [0.0001, 10.0]
       min_sigma: 0.01
-      # Record layout of a .bin point map: kitti = float32 x, y, z, intensity; scannet = float32 x, y, z, r, g, b. {kitti, scannet}
-      point_layout: kitti
+      # Record layout of a .bin point map: auto = detected from the file size and the attribute columns' ranges (refused when unclear); kitti = float32 x, y, z, intensity; nuscenes = x, y, z, intensity, ring; scannet = x, y, z, r, g, b (ScanNet, SUN RGB-D); xyz = x, y, z. {auto, kitti, nuscenes, scannet, xyz}
+      point_layout: auto
     robot:
       # Robot model YAML (Gaussians + box); empty = built-in ANYmal.
       model_file: ''

@@ -52,8 +52,11 @@ class SceneConfig:
                      "nearest neighbours (flat along surfaces); 0 = isotropic default_sigma.", lo=0, hi=200)
     min_sigma: float = param(0.01, "Point-only maps with knn > 0: floor on every std dev, metres (map frame).",
                              lo=1e-4, hi=10.0)
-    point_layout: str = param("kitti", "Record layout of a .bin point map: kitti = float32 x, y, z, intensity; "
-                              "scannet = float32 x, y, z, r, g, b.", choices=("kitti", "scannet"))
+    point_layout: str = param("auto", "Record layout of a .bin point map: auto = detected from the file size "
+                              "and the attribute columns' ranges (refused when unclear); kitti = float32 x, y, "
+                              "z, intensity; nuscenes = x, y, z, intensity, ring; scannet = x, y, z, r, g, b "
+                              "(ScanNet, SUN RGB-D); xyz = x, y, z.",
+                              choices=("auto", "kitti", "nuscenes", "scannet", "xyz"))
 
 
 @dataclass

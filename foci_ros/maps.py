@@ -13,10 +13,15 @@ import numpy as np
 from . import scenes
 from .splat import GaussianScene, SplatError, load_ply, read_ply_header, rotmat_to_quat
 
-__all__ = ["load_configured", "load_point_map", "knn_gaussians", "is_point_map", "POINT_EXTENSIONS"]
+__all__ = ["load_configured", "load_point_map", "knn_gaussians", "is_point_map", "check_map_format",
+           "POINT_EXTENSIONS", "MAP_FORMATS"]
 
 #: Point-map file types (a ``.ply`` counts when its vertices have no Gaussian fields).
-POINT_EXTENSIONS: tuple[str, ...] = (".pcd", ".bin", ".npy")
+POINT_EXTENSIONS: tuple[str, ...] = (".pcd", ".bin", ".npy", ".npz", ".vtk")
+#: What :func:`load_configured` reads, for messages that name the formats.
+MAP_FORMATS: str = (".ply (3DGS, or x y z points), .pcd, .bin (float32 records: kitti 4, nuscenes 5, "
+                    "scannet 6 values per point; scene.point_layout), .npy / .npz ((N, >=3) array), "
+                    ".vtk (legacy POINTS), or a built-in scene name")
 
 
 def load_configured(scene_config, name_or_path: str | None = None
@@ -36,13 +41,33 @@ def load_configured(scene_config, name_or_path: str | None = None
         built = scenes.build(src, seed=sc.seed)
         return built.scene, built
     transform = np.asarray(sc.transform, dtype=np.float64).reshape(4, 4)
-    if is_point_map(src) and sc.knn > 0:
+    check_map_format(src)
+    if is_point_map(src) and (sc.knn > 0 or Path(src).suffix.lower() != ".ply"):
         return load_point_map(src, sc), None
     scene = load_ply(src, min_opacity=sc.min_opacity, max_scale=sc.max_scale,
                      crop_min=np.asarray(sc.crop_min), crop_max=np.asarray(sc.crop_max),
                      transform=transform, scale=sc.scale, default_sigma=sc.default_sigma,
                      max_gaussians=sc.max_gaussians)
     return scene, None
+
+
+def check_map_format(path: str | os.PathLike[str]) -> None:
+    """Refuse a file that no reader here takes, naming the formats that are read.
+
+    A file that starts with the ``ply`` magic is a PLY whatever its name. Missing files pass (the
+    reader reports them). Raises SplatError.
+    """
+    p = Path(path)
+    ext = p.suffix.lower()
+    if ext == ".ply" or ext in POINT_EXTENSIONS or not p.is_file():
+        return
+    try:
+        with open(p, "rb") as fh:
+            if fh.read(3) == b"ply":
+                return
+    except OSError:
+        return
+    raise SplatError(f"{p}: unknown map format '{ext or p.name}' (read are {MAP_FORMATS})")
 
 
 def is_point_map(path: str | os.PathLike[str]) -> bool:
@@ -105,7 +130,8 @@ def load_point_map(path: str | os.PathLike[str], scene_config) -> GaussianScene:
     Reads the points (:func:`foci_ros.scans.load_scan`, ``.bin`` records in
     ``scene_config.point_layout``), applies ``scene.scale`` and ``scene.transform``, crops to
     ``scene.crop_min`` / ``crop_max``, then fits ``scene.knn``-neighbour covariances with the
-    ``scene.min_sigma`` floor (metres, map frame) and drops Gaussians whose largest sigma exceeds
+    ``scene.min_sigma`` floor (metres, map frame; ``scene.knn: 0``: isotropic
+    ``scene.default_sigma`` spheres) and drops Gaussians whose largest sigma exceeds
     ``scene.max_scale``. Opacity 1.
 
     Raises:
@@ -129,7 +155,11 @@ def load_point_map(path: str | os.PathLike[str], scene_config) -> GaussianScene:
     pts = pts[keep]
     if len(pts) < 2:
         raise SplatError(f"{path}: {len(pts)} of {n} points left after the crop box")
-    sig, quat = knn_gaussians(pts, sc.knn, sc.min_sigma)
+    if sc.knn > 0:
+        sig, quat = knn_gaussians(pts, sc.knn, sc.min_sigma)
+    else:  # isotropic spheres, as load_ply gives a point-only PLY (default_sigma in file units)
+        sig = np.full((len(pts), 3), float(sc.default_sigma) * c * sc.scale)
+        quat = np.tile([1.0, 0.0, 0.0, 0.0], (len(pts), 1))
     ok = sig.max(axis=1) <= sc.max_scale
     if not ok.any():
         raise SplatError(f"{path}: no points left after max_scale={sc.max_scale:g}")

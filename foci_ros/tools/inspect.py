@@ -173,9 +173,10 @@ def inspect(path: str, cfg, *, up: str = "auto", scale: float | None = None,
     Returns:
         (report, usable): the JSON-ready report and whether a ground plane was found.
     """
-    from ..maps import is_point_map, load_point_map
+    from ..maps import check_map_format, is_point_map, load_point_map
     from ..splat import load_ply
 
+    check_map_format(path)
     if is_point_map(path):  # a point map: kNN Gaussians (scene.knn, scene.point_layout), file frame
         file_cfg = cfg.updated({"scene.scale": 1.0, "scene.transform": np.eye(4).reshape(-1).tolist()})
         sc = load_point_map(path, file_cfg.scene)
