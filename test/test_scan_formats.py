@@ -12,7 +12,9 @@ from foci_ros.maps import is_point_map, load_configured
 from foci_ros.scans import detect_bin_layout, load_scan
 from foci_ros.splat import SplatError
 
-REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+# ../shared beside the checkout (the main one), else the machine's shared data (worktrees)
+REAL = next((p for p in (Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real",
+                         Path("/work/shared/data/real")) if p.is_dir()), Path("/nonexistent"))
 EXTRA = Path("/work/data_extra")
 N = 600  # a multiple of 60: N records of 4, 5 or 6 float32 fill a size divisible by 16, 20 AND 24
 
