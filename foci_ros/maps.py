@@ -13,7 +13,8 @@ import numpy as np
 from . import scenes
 from .splat import GaussianScene, SplatError, load_ply, read_ply_header, rotmat_to_quat
 
-__all__ = ["load_configured", "load_point_map", "knn_gaussians", "is_point_map", "check_map_format",
+__all__ = ["load_configured", "load_point_map", "point_map_points", "gaussians_from_points", "knn_gaussians",
+           "is_point_map", "check_map_format",
            "POINT_EXTENSIONS", "MAP_FORMATS"]
 
 #: Point-map file types (a ``.ply`` counts when its vertices have no Gaussian fields).
@@ -129,14 +130,21 @@ def load_point_map(path: str | os.PathLike[str], scene_config) -> GaussianScene:
 
     Reads the points (:func:`foci_ros.scans.load_scan`, ``.bin`` records in
     ``scene_config.point_layout``), applies ``scene.scale`` and ``scene.transform``, crops to
-    ``scene.crop_min`` / ``crop_max``, then fits ``scene.knn``-neighbour covariances with the
-    ``scene.min_sigma`` floor (metres, map frame; ``scene.knn: 0``: isotropic
+    ``scene.crop_min`` / ``crop_max`` (:func:`point_map_points`), then fits ``scene.knn``-neighbour
+    covariances with the ``scene.min_sigma`` floor (metres, map frame; ``scene.knn: 0``: isotropic
     ``scene.default_sigma`` spheres) and drops Gaussians whose largest sigma exceeds
-    ``scene.max_scale``. Opacity 1.
+    ``scene.max_scale`` (:func:`gaussians_from_points`). Opacity 1.
 
     Raises:
         SplatError: unreadable file, too many points, or nothing left.
     """
+    pts = point_map_points(path, scene_config)
+    return gaussians_from_points(pts, scene_config, name=Path(path).stem, source=str(path))
+
+
+def point_map_points(path: str | os.PathLike[str], scene_config) -> np.ndarray:
+    """The points of a point map in the map frame: (N, 3) float64, metres, after ``scene.scale``,
+    ``scene.transform`` and the crop box. Raises SplatError (unreadable, too many, none left)."""
     from .scans import load_scan
     from .splat import _check_transform
 
@@ -155,12 +163,27 @@ def load_point_map(path: str | os.PathLike[str], scene_config) -> GaussianScene:
     pts = pts[keep]
     if len(pts) < 2:
         raise SplatError(f"{path}: {len(pts)} of {n} points left after the crop box")
+    return pts
+
+
+def gaussians_from_points(pts: np.ndarray, scene_config, name: str = "", source: str = "points"
+                          ) -> GaussianScene:
+    """Gaussians of map-frame points (N, 3), metres: ``scene.knn``-neighbour covariances with the
+    ``scene.min_sigma`` floor (``scene.knn: 0``: isotropic ``scene.default_sigma`` spheres, in the
+    file's units times ``scene.scale``), opacity 1, those whose largest sigma exceeds
+    ``scene.max_scale`` dropped. The one place point maps become Gaussians (the loader and
+    ``foci prepare`` both call it, so a prepared map and its raw file agree). Raises SplatError."""
+    from .splat import _check_transform
+
+    sc = scene_config
     if sc.knn > 0:
         sig, quat = knn_gaussians(pts, sc.knn, sc.min_sigma)
     else:  # isotropic spheres, as load_ply gives a point-only PLY (default_sigma in file units)
+        sim = _check_transform(np.asarray(sc.transform, dtype=np.float64).reshape(4, 4))
+        c = sim[1] if sim is not None else 1.0
         sig = np.full((len(pts), 3), float(sc.default_sigma) * c * sc.scale)
         quat = np.tile([1.0, 0.0, 0.0, 0.0], (len(pts), 1))
     ok = sig.max(axis=1) <= sc.max_scale
     if not ok.any():
-        raise SplatError(f"{path}: no points left after max_scale={sc.max_scale:g}")
-    return GaussianScene(pts[ok], sig[ok], quat[ok], np.ones(int(ok.sum())), name=Path(path).stem)
+        raise SplatError(f"{source}: no points left after max_scale={sc.max_scale:g}")
+    return GaussianScene(pts[ok], sig[ok], quat[ok], np.ones(int(ok.sum())), name=name)

@@ -10,7 +10,9 @@ from foci_ros.config import load_config
 from foci_ros.maps import is_point_map, knn_gaussians, load_configured
 from foci_ros.splat import SplatError, quat_to_rotmat
 
-REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+# ../shared beside the checkout (the main one), else the machine's shared data (worktrees)
+REAL = next((p for p in (Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real",
+                         Path("/work/shared/data/real")) if p.is_dir()), Path("/nonexistent"))
 
 
 def _plane(n=4000, noise=0.001, seed=0):

@@ -14,7 +14,9 @@ from foci_ros.splat import GaussianScene, load_ply, save_ply
 from foci_ros.tools import prepare as prep
 from foci_ros.tools.capture import CaptureError
 
-REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+# ../shared beside the checkout (the main one), else the machine's shared data (worktrees)
+REAL = next((p for p in (Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real",
+                         Path("/work/shared/data/real")) if p.is_dir()), Path("/nonexistent"))
 
 
 @pytest.fixture(scope="module")

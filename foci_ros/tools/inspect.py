@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .capture import (AXES, CaptureError, apply_transform, estimate_ground, join_up_argument, map_transform,
-                      scale_from_points)
+from .capture import (AXES, CaptureError, apply_transform, estimate_ground, gather_evidence, join_up_argument,
+                      map_transform, metric_check, scale_from_points)
 
 __all__ = ["inspect", "free_poses", "plot_slab", "main"]
 
@@ -175,9 +175,11 @@ def inspect(path: str, cfg, *, up: str = "auto", scale: float | None = None,
     """
     from ..maps import check_map_format, is_point_map, load_point_map
     from ..splat import load_ply
+    from .prepare import prepared_reason
 
     check_map_format(path)
-    if is_point_map(path):  # a point map: kNN Gaussians (scene.knn, scene.point_layout), file frame
+    point_map = is_point_map(path)
+    if point_map:  # a point map: kNN Gaussians (scene.knn, scene.point_layout), file frame
         file_cfg = cfg.updated({"scene.scale": 1.0, "scene.transform": np.eye(4).reshape(-1).tolist()})
         sc = load_point_map(path, file_cfg.scene)
     else:
@@ -200,31 +202,73 @@ def inspect(path: str, cfg, *, up: str = "auto", scale: float | None = None,
         + f"; {rep['n_opacity_below_0.1']} below 0.1, {rep['n_opacity_below_0.3']} below 0.3")
     log("  largest sigma " + ", ".join(f"{k} {v:.4g}" for k, v in rep["max_sigma"].items()))
     log("  smallest sigma " + ", ".join(f"{k} {v:.3g}" for k, v in rep["min_sigma"].items()))
-    try:
-        est = estimate_ground(sc.means, sc.opacities, up=up)
-    except CaptureError as exc:
-        rep["error"] = str(exc)
-        log(f"  {exc}")
-        return rep, False
     if scale_from is not None:
         s = scale_from_points(scale_from[:3], scale_from[3:6], scale_from[6])
     else:
         s = 1.0 if scale is None else float(scale)
-    t = map_transform(est, s, level=level)
-    rep["ground"] = est.to_dict()
-    rep["suggested"] = {"scene.scale": s, "scene.transform": [float(v) for v in t.reshape(-1)]}
-    log(f"  up axis       {est.up_axis} ({'estimated' if est.up_auto else 'given'}); ground plane "
-        f"normal {np.round(est.normal, 4).tolist()} at {est.height:.4g} units, tilt {est.tilt_deg:.2f} deg, "
-        f"{est.inliers} of {est.n_opaque} opaque Gaussians on it")
-    for note in est.notes:
-        log(f"  note          {note}")
-    log(f"  suggested     scene.scale: {s:.6g}" + ("" if scale or scale_from else
-                                                   "  (file units taken as metres: pass --scale or --scale-from)"))
-    log(f"                scene.transform: {[round(float(v), 6) for v in t.reshape(-1)]}")
-    args = f"--up={est.up_axis}" + (" --level" if est.tilt_deg > 0.5 else "")  # '=': argparse and '-y' 
-    s_arg = f"--scale {s:.6g}" if scale or scale_from else "--scale S (metres per unit)"
-    log(f"  prepare with  foci prepare {path} OUT.ply {args} {s_arg}")
-    mapped = apply_transform(sc, t, s)
+    scale_given = scale is not None or scale_from is not None
+    prepared = prepared_reason(path) if up in ("auto", "+z") and not scale_given else None
+    if prepared:
+        # a map foci prepare wrote is in the map frame already: no estimate, no flip
+        rep["prepared"] = prepared
+        up_axis = "+z"
+        t = np.eye(4)
+        rep["suggested"] = {"scene.scale": 1.0, "scene.transform": [float(v) for v in t.reshape(-1)]}
+        k = sc.opacities >= 0.3
+        near = float(np.mean(np.abs(sc.means[k, 2]) < 0.05)) if k.any() else 0.0
+        rep["ground"] = {"up_axis": "+z", "up_auto": False, "prepared": True,
+                         "fraction_within_5cm_of_z0": near}
+        log(f"  prepared map  {prepared}: taken as it is (map frame: z up, ground at z = 0, metres); "
+            f"{100 * near:.1f} % of the opaque Gaussians lie within 5 cm of z = 0")
+        log(f"  use it with   foci plan {path} --config {Path(path).with_suffix('.yaml')} --start X Y "
+            f"{cfg.robot.planning_height:g} YAW --goal X Y {cfg.robot.planning_height:g} YAW")
+        mapped = sc
+    else:
+        opaque = sc.means[sc.opacities >= 0.3]
+        ev = gather_evidence(path, opaque if len(opaque) else sc.means, point_map=point_map,
+                             metres_per_unit=s if scale_given else None)
+        try:
+            est = estimate_ground(sc.means, sc.opacities, up=up, sensors=ev.sensors, camera_up=ev.camera_up,
+                                  metres_per_unit=ev.metres_per_unit)
+        except CaptureError as exc:
+            rep["error"] = str(exc)
+            for note in ev.notes:
+                log(f"  evidence      {note}")
+            log(f"  {exc}")
+            return rep, False
+        up_axis = est.up_axis
+        t = map_transform(est, s, level=level)
+        rep["ground"] = est.to_dict()
+        rep["evidence"] = list(ev.notes)
+        rep["suggested"] = {"scene.scale": s, "scene.transform": [float(v) for v in t.reshape(-1)]}
+        ru = est.runner_up
+        how = "given" if not est.up_auto else "by evidence"
+        log(f"  up axis       {est.up_axis} ({how}); ground plane normal {np.round(est.normal, 4).tolist()} at "
+            f"{est.height:.4g} units, tilt {est.tilt_deg:.2f} deg, {est.inliers} of {est.n_opaque} opaque "
+            f"Gaussians on it")
+        for note in ev.notes:
+            log(f"  evidence      {note}")
+        chosen = next((c for c in est.candidates if c.axis == est.up_axis), None)
+        if chosen is not None:
+            log(f"  chosen        {chosen.describe()}")
+        if ru is not None:
+            gap = (chosen.score - ru.score) if chosen is not None and chosen.valid and ru.valid else math.inf
+            log(f"  runner-up     {ru.describe()}" + (f", {gap:.2f} lower" if math.isfinite(gap) else ""))
+        for note in est.notes:
+            if not note.startswith(("up axis ", "runner-up ")):
+                log(f"  note          {note}")
+        why = metric_check(est, s)
+        if why:
+            rep["scale_warning"] = why
+            log(f"  scale         does not look metric at {s:.6g} m per unit: {why}; the free poses below "
+                f"are in those units: pass --scale S or --scale-from X1 Y1 Z1 X2 Y2 Z2 METRES")
+        log(f"  suggested     scene.scale: {s:.6g}" + ("" if scale_given else
+                                                       "  (file units taken as metres: pass --scale or --scale-from)"))
+        log(f"                scene.transform: {[round(float(v), 6) for v in t.reshape(-1)]}")
+        args = f"--up={est.up_axis}" + (" --level" if est.tilt_deg > 0.5 else "")  # '=': argparse and '-y'
+        s_arg = f"--scale {s:.6g}" if scale_given else "--scale S (metres per unit)"
+        log(f"  prepare with  foci prepare {path} OUT.ply {args} {s_arg}")
+        mapped = apply_transform(sc, t, s)
     lo, hi = mapped.bounds()
     rep["map_bbox_min"], rep["map_bbox_max"] = lo.tolist(), hi.tolist()
     log(f"  map frame     bbox {np.round(lo, 2).tolist()} - {np.round(hi, 2).tolist()} m")
@@ -247,7 +291,7 @@ def inspect(path: str, cfg, *, up: str = "auto", scale: float | None = None,
             f"{math.degrees(fp['best_yaw'][best]):.0f} deg)")
     if plot:
         plot_slab(plot, mapped, cfg, fp, title=f"{Path(path).name}: body-height slab, "
-                  f"{int(some.sum())} free poses (scale {s:.3g}, up {est.up_axis})")
+                  f"{int(some.sum())} free poses (scale {s:.3g}, up {up_axis})")
         log(f"wrote {plot}")
     return rep, True
 
