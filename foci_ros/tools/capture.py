@@ -619,6 +619,10 @@ def estimate_ground(means: np.ndarray, opacities: np.ndarray, *, up: str = "auto
         notes.append(f"runner-up {second.describe()}, {margin:.2f} lower; pass --up to override")
     else:
         up_vec = axis_vector(up)
+        given = next((c for c in cands if c.axis == up), None)
+        if valid and valid[0].axis != up:
+            sc = "no ground plane" if given is None or not given.valid else f"{given.score:+.2f}"
+            notes.append(f"the evidence ranks {valid[0].describe()} above the given {up} ({sc})")
     need = max(20, int(MIN_GROUND_FRACTION * len(pts)))
     ground = _end_plane(pts, up_vec, True, thr, rng, need)
     hint = ""
