@@ -117,3 +117,68 @@ def test_plan_without_poses_points_to_inspect(corridor_ply, capsys):
     assert plan_main([str(corridor_ply)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--start and --goal" in err[0] and "foci inspect" in err[0]
+
+
+@pytest.fixture(scope="module")
+def prepared_corridor(tmp_path_factory, builtin_scene):
+    """The corridor as a y-down, tilted, x0.2 capture, prepared into the map frame."""
+    from foci_ros.artifacts import add_artifacts
+    from foci_ros.tools import prepare as prep
+
+    art = add_artifacts(builtin_scene("corridor"), seed=1, tilt_deg=3.0, scale=0.2)
+    d = tmp_path_factory.mktemp("prep")
+    raw = d / "raw.ply"
+    save_ply(art.file_scene, raw)
+    rep = prep.prepare(str(raw), str(d / "map.ply"), level=True, scale=5.0, log=lambda s: None)
+    return rep
+
+
+@pytest.mark.slow
+def test_inspect_takes_a_prepared_map_as_it_is(prepared_corridor, capsys):
+    """No re-estimate, no flip: the free poses are in the map frame the planner loads (OUT.yaml)."""
+    from foci_ros.config import load_config
+    from foci_ros.maps import load_configured
+
+    out = prepared_corridor["output"]
+    rep, ok = ins.inspect(out, FociConfig())
+    assert ok and rep["prepared"].startswith("its PLY header") and rep["ground"]["up_axis"] == "+z"
+    np.testing.assert_array_equal(np.asarray(rep["suggested"]["scene.transform"]).reshape(4, 4), np.eye(4))
+    text = capsys.readouterr().out
+    assert "prepared map" in text and "prepare with" not in text
+    cfg = load_config(prepared_corridor["yaml"])
+    scene, _ = load_configured(cfg.scene)
+    poses = np.asarray(rep["free_poses"]["poses"])
+    assert len(poses) > 10
+    chk = ClearanceChecker(scene, anymal(), min_opacity=ins.obstacle_opacity(cfg))
+    assert chk.check(poses).clearances.min() > -2e-3      # free for the planner's own check
+    # the same with only OUT.yaml beside it (the PLY rewritten without its header mark)
+    from foci_ros.splat import load_ply
+    from foci_ros.tools.prepare import prepared_reason
+    bare = load_ply(out)
+    save_ply(bare, out)
+    assert prepared_reason(out).startswith("map.yaml beside it")
+    rep2, ok2 = ins.inspect(out, FociConfig(), log=lambda s: None)
+    assert ok2 and rep2["prepared"] and rep2["free_poses"]["n_free_some_yaw"] == rep["free_poses"]["n_free_some_yaw"]
+
+
+@pytest.mark.slow
+def test_non_metric_capture_is_named(tmp_path, capsys):
+    """A room captured in file units of 1/10 m (ceiling 0.26 units up): the free poses would be in
+    file units taken as metres: inspect says the scale does not look metric, and why."""
+    import sys
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from rooms import room, to_file
+
+    pts = to_file(room(seed=5, density=120.0)[0], "-y", scale=0.1)
+    n = len(pts)
+    p = tmp_path / "small.ply"
+    save_ply(GaussianScene(pts, np.full((n, 3), 0.001), np.tile([1.0, 0, 0, 0], (n, 1)), np.full(n, 0.9)), p)
+    js = tmp_path / "s.json"
+    assert ins.main([str(p), "--json", str(js)]) == 0
+    out = capsys.readouterr().out
+    assert "does not look metric" in out
+    warn = json.loads(js.read_text())["scale_warning"]
+    assert "floor to ceiling is 0.26 m" in warn
+    # at the right scale the same capture passes
+    assert ins.main([str(p), "--json", str(js), "--scale", "10"]) == 0
+    assert "scale_warning" not in json.loads(js.read_text())

@@ -184,3 +184,67 @@ def test_json_report_and_unwritable_json(corridor_capture, tmp_path, capsys):
     capsys.readouterr()
     assert prep.main([str(raw), str(tmp_path / "b.ply"), "--json", str(tmp_path / "no" / "r.json")]) == 2
     assert "r.json" in capsys.readouterr().err
+
+
+def _point_ply(path: Path, pts: np.ndarray) -> Path:
+    """A point-only PLY (x, y, z float32), as phone-LiDAR apps export."""
+    import plyfile
+
+    arr = np.zeros(len(pts), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])
+    arr["x"], arr["y"], arr["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
+    plyfile.PlyData([plyfile.PlyElement.describe(arr, "vertex")]).write(str(path))
+    return path
+
+
+@pytest.fixture(scope="module")
+def phone_scan(tmp_path_factory):
+    """A furnished room as a phone-LiDAR point PLY: y up (ARKit), metres, a crop-worthy stray point."""
+    import sys
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from rooms import room, to_file
+
+    pts = to_file(room(seed=4, density=120.0)[0], "+y")
+    return _point_ply(tmp_path_factory.mktemp("phone") / "scan.ply", pts)
+
+
+def test_point_ply_prepared_map_is_the_raw_map(phone_scan, tmp_path):
+    """OUT.yaml (the written PLY) and OUT.raw.yaml (the raw points + transform) load the SAME
+    Gaussians, and they are the kNN Gaussians the planner uses (not 0.05 m spheres)."""
+    out = tmp_path / "room.ply"
+    rep = prep.prepare(str(phone_scan), str(out), level=True, outliers="none",
+                       crop=[-100, -100, -0.5, 100, 100, 2.0], log=lambda s: None)
+    assert rep["point_map"] and rep["ground"]["up_axis"] == "+y"
+    prepared, _ = load_configured(load_config(rep["yaml"]).scene)
+    from_raw, _ = load_configured(load_config(rep["raw_yaml"]).scene)
+    assert len(prepared) == len(from_raw) == rep["n_output"]
+    np.testing.assert_allclose(prepared.means, from_raw.means, atol=2e-5)
+    np.testing.assert_allclose(prepared.covariances, from_raw.covariances, atol=1e-6)
+    # kNN Gaussians: flat along the surfaces, floored at scene.min_sigma (0.01 m)
+    smin, smax = prepared.scales.min(axis=1), prepared.scales.max(axis=1)
+    assert np.all(smin >= 0.01 - 1e-6) and np.median(smax / smin) > 2.0
+    assert not np.allclose(prepared.scales, 0.05)
+    # the floor is at z = 0 and its Gaussians' thin axis is vertical
+    floor = np.abs(prepared.means[:, 2]) < 0.03
+    assert floor.sum() > 500 and np.median(np.abs(prepared.normals()[floor, 2])) > 0.9
+    raw = Path(rep["raw_yaml"]).read_text()
+    assert "knn: 12" in raw and "min_sigma: 0.01" in raw and "point_layout:" in raw
+
+
+def test_point_map_outliers_are_the_only_difference(phone_scan, tmp_path):
+    rep = prep.prepare(str(phone_scan), str(tmp_path / "o.ply"), log=lambda s: None)
+    prepared, _ = load_configured(load_config(rep["yaml"]).scene)
+    from_raw, _ = load_configured(load_config(rep["raw_yaml"]).scene)
+    removed = next(s["removed"] for s in rep["steps"] if s["step"] == "outliers")
+    assert len(from_raw) == len(prepared) + removed
+    # every prepared Gaussian is one of the raw file's, unchanged (kNN fitted before the outlier step)
+    from scipy.spatial import cKDTree
+    d, j = cKDTree(from_raw.means).query(prepared.means)
+    assert d.max() < 2e-5
+    np.testing.assert_allclose(prepared.covariances, from_raw.covariances[j], atol=1e-6)
+
+
+def test_prepared_ply_is_marked(phone_scan, tmp_path):
+    rep = prep.prepare(str(phone_scan), str(tmp_path / "m.ply"), outliers="none", log=lambda s: None)
+    assert prep.prepared_reason(rep["output"]).startswith("its PLY header")
+    assert len(load_ply(rep["output"])) == rep["n_output"]          # still a valid 3DGS PLY
+    assert prep.prepared_reason(phone_scan) is None

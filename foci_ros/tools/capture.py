@@ -553,7 +553,7 @@ def metric_check(est: "GroundEstimate", metres_per_unit: float) -> str | None:
     best = next((c for c in est.candidates if c.axis == est.up_axis), None)
     if best is not None and best.valid and best.ceiling:
         room = best.span * metres_per_unit
-        if not 1.9 <= room <= 6.0 and ext >= 1.0:
+        if not 1.9 <= room <= 6.0:
             why.append(f"floor to ceiling is {room:.3g} m (a room is 2.2-4 m high)")
     return "; ".join(why) or None
 
