@@ -180,7 +180,10 @@ def inspect(path: str, cfg, *, up: str = "auto", scale: float | None = None,
     check_map_format(path)
     point_map = is_point_map(path)
     if point_map:  # a point map: kNN Gaussians (scene.knn, scene.point_layout), file frame
-        file_cfg = cfg.updated({"scene.scale": 1.0, "scene.transform": np.eye(4).reshape(-1).tolist()})
+        # the file frame and its units as they are: no crop box or size filter (both are map-frame metres)
+        file_cfg = cfg.updated({"scene.scale": 1.0, "scene.transform": np.eye(4).reshape(-1).tolist(),
+                                "scene.crop_min": [-1e30] * 3, "scene.crop_max": [1e30] * 3,
+                                "scene.max_scale": 1e4})
         sc = load_point_map(path, file_cfg.scene)
     else:
         sc = load_ply(path)
@@ -266,7 +269,8 @@ def inspect(path: str, cfg, *, up: str = "auto", scale: float | None = None,
                                                        "  (file units taken as metres: pass --scale or --scale-from)"))
         log(f"                scene.transform: {[round(float(v), 6) for v in t.reshape(-1)]}")
         args = f"--up={est.up_axis}" + (" --level" if est.tilt_deg > 0.5 else "")  # '=': argparse and '-y'
-        s_arg = f"--scale {s:.6g}" if scale_given else "--scale S (metres per unit)"
+        s_arg = (f"--scale {s:.6g}" if scale_given else
+                 "(a sensor's point cloud: metres)" if ev.metres_per_unit else "--scale S (metres per unit)")
         log(f"  prepare with  foci prepare {path} OUT.ply {args} {s_arg}")
         mapped = apply_transform(sc, t, s)
     lo, hi = mapped.bounds()
