@@ -2,12 +2,15 @@
 robot can stand in it.
 
 Prints the Gaussian count, bounding box (full and 2nd-98th percentile), opacity and scale
-percentiles, the estimated up axis and ground plane (:mod:`foci_ros.tools.capture`), the
-suggested ``scene.*`` transform, and the free poses: a grid of poses at the planning height whose
-body box clears every 2-sigma ellipsoid (the planner's own :class:`foci_ros.check.ClearanceChecker`
-on the planner's obstacles: opacity >= max(scene.min_opacity, check.min_opacity)) at 4 yaws, with
-mapped ground under it. ``--plot`` draws the body-height slab top-down in the suggested map frame with a metric grid and the free poses marked, so a start and
-a goal can be read off it. Exit codes: 0, 1 when the capture is not a usable map (the statistics
+percentiles, the up axis by evidence with its runner-up and the ground plane
+(:mod:`foci_ros.tools.capture`), whether the capture looks metric, the suggested ``scene.*``
+transform, and the free poses. A map ``foci prepare`` wrote (its header mark, or its ``.yaml``
+beside it) is taken as it is: no estimate, no flip. The free poses are a grid of poses at the
+planning height whose body box clears every 2-sigma ellipsoid (the planner's own
+:class:`foci_ros.check.ClearanceChecker` on the planner's obstacles: opacity >=
+max(scene.min_opacity, check.min_opacity)) at 4 yaws, with mapped ground under it. ``--plot``
+draws the body-height slab top-down in the suggested map frame with a metric grid and the free
+poses marked, so a start and a goal can be read off it. Exit codes: 0, 1 when the capture is not a usable map (the statistics
 are still printed), 2 bad input.
 """
 from __future__ import annotations
@@ -305,7 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="foci inspect", description=(
         "Statistics, up axis, ground plane, suggested transform and free poses of a 3DGS capture."))
     p.add_argument("splat", help="3DGS PLY (raw or prepared), or a point map (.ply x y z, .pcd, .bin, "
-                   ".npy; kNN Gaussians per scene.knn / scene.point_layout of --config)")
+                   ".npy, .npz, .vtk; kNN Gaussians per scene.knn / scene.point_layout of --config)")
     p.add_argument("--plot", help="top-down PNG of the body-height slab with the free poses")
     p.add_argument("--json", help="write the report as JSON")
     p.add_argument("--up", default="auto", choices=("auto",) + AXES, help="file axis that points up")
