@@ -423,8 +423,8 @@ class ClearanceChecker:
             factor = quat_to_rotmat(np.asarray(rots, dtype=np.float64)[keep]) * sig[:, None, :] \
                 if len(keep) else np.zeros((0, 3, 3))
         else:
-            factor = factor_from_covariance(np.asarray(scene.covariances, dtype=np.float64).reshape(-1, 3, 3)[keep]) \
-                if len(keep) else np.zeros((0, 3, 3))
+            cov = np.asarray(scene.covariances, dtype=np.float64).reshape(-1, 3, 3)[keep]
+            factor = factor_from_covariance(cov) if len(keep) else np.zeros((0, 3, 3))
             sig = np.linalg.norm(factor, axis=1)
         cov = np.einsum("kab,kcb->kac", factor, factor)
         self.index = keep                         # filtered -> scene index

@@ -14,10 +14,10 @@ it is fitted at each end of the height distribution (the lowest and the highest 
 
 * axis evidence: the vertical extent is usually the smallest one (``extent``); the ground is
   among the largest planes (``ground plane``); an enclosing plane (nothing beyond it) at one end
-  only is a ground under open space, not one of a pair of parallel walls (``open above``); where the scale is known (a point cloud from a
-  sensor, or ``--scale``) and both ends are enclosing planes, their distance must be a room's
-  height (``room height``, :data:`ROOM_HEIGHT_M`: a corridor's walls 1.4 m apart are no floor and
-  ceiling, an 11 m hall length is unlikely); camera
+  only is a ground under open space, not one of a pair of parallel walls (``open above``); where
+  the scale is known (a point cloud from a sensor, or ``--scale``) and both ends are enclosing
+  planes, their distance must be a room's height (``room height``, :data:`ROOM_HEIGHT_M`: a
+  corridor's walls 1.4 m apart are no floor and ceiling, an 11 m hall length is unlikely); camera
   paths keep a nearly constant height (``camera path``);
 * sign evidence: an end plane with nothing beyond it while the other end has none is the ground of
   an open scene (``one-sided ground``); the larger end plane is more often the floor (``floor
@@ -532,7 +532,8 @@ def gather_evidence(path: str, means: np.ndarray, *, point_map: bool,
         cams = read_cameras(path)
         if cams is not None:
             ev.sensors, ev.camera_up = cams
-            ev.notes.append(f"{len(cams[0])} cameras of the cameras.json beside the capture: positions and up direction")
+            ev.notes.append(f"{len(cams[0])} cameras of the cameras.json beside the capture: positions and "
+                            "up direction")
     if metres_per_unit is not None:
         ev.metres_per_unit = float(metres_per_unit)
     return ev
@@ -601,12 +602,13 @@ def estimate_ground(means: np.ndarray, opacities: np.ndarray, *, up: str = "auto
     valid = [c for c in cands if c.valid]
     if up == "auto":
         if not valid:
-            tries = sorted(cands, key=lambda c: -max(c.floor_inliers, c.top_inliers))
+            big = max(cands, key=lambda c: max(c.floor_inliers, c.top_inliers))
             raise CaptureError(f"not a usable map: no ground plane (no plane within {MAX_GROUND_TILT_DEG:g} deg "
-                               f"of any axis holds >= {MIN_GROUND_FRACTION * 100:g} % of the opaque Gaussians "
-                               f"and is planar at its end); the largest end planes lie across "
-                               f"{tries[0].axis[1]} and {tries[2].axis[1] if tries[2].axis[1] != tries[0].axis[1] else tries[1].axis[1]}: "
-                               f"try --up={tries[0].axis} or --up={_opposite(tries[0].axis)}")
+                               f"of an axis at the end of the opaque Gaussians holds >= "
+                               f"{MIN_GROUND_FRACTION * 100:g} % of them, is planar and spans "
+                               f"{MIN_GROUND_COVERAGE * 100:g} % of the footprint); the largest end plane lies "
+                               f"across {big.axis[1]} ({max(big.floor_inliers, big.top_inliers)} Gaussians): try "
+                               f"--up={big.axis} or --up={_opposite(big.axis)}")
         best = valid[0]
         second = next(c for c in cands if c.axis != best.axis)
         margin = best.score - second.score

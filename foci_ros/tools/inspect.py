@@ -10,8 +10,8 @@ planning height whose body box clears every 2-sigma ellipsoid (the planner's own
 :class:`foci_ros.check.ClearanceChecker` on the planner's obstacles: opacity >=
 max(scene.min_opacity, check.min_opacity)) at 4 yaws, with mapped ground under it. ``--plot``
 draws the body-height slab top-down in the suggested map frame with a metric grid and the free
-poses marked, so a start and a goal can be read off it. Exit codes: 0, 1 when the capture is not a usable map (the statistics
-are still printed), 2 bad input.
+poses marked, so a start and a goal can be read off it. Exit codes: 0, 1 when the capture is not a
+usable map (the statistics are still printed), 2 bad input.
 """
 from __future__ import annotations
 

@@ -233,7 +233,8 @@ def prepare(src: str, dst: str, *, up: str = "auto", level: bool = False, scale:
         cur = gaussians_from_points(mp, pcfg, name=dst_p.stem, source=str(src))
         what = (f"{pcfg.knn} neighbours, sigma >= {pcfg.min_sigma:g} m" if pcfg.knn > 0
                 else f"isotropic sigma {pcfg.default_sigma:g} (scene.knn 0)")
-        record("gaussians", len(mp) - len(cur), len(cur), f"kNN covariances: {what}; largest sigma <= {max_scale:g} m")
+        record("gaussians", len(mp) - len(cur), len(cur),
+               f"kNN covariances: {what}; largest sigma <= {max_scale:g} m")
     else:
         cur = raw
         step("opacity", raw.opacities >= min_opacity, f"opacity >= {min_opacity:g}")
