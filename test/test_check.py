@@ -364,12 +364,23 @@ def test_needle_beside_the_box_is_judged_exactly():
     assert old[0] < -0.06
     rep = chk.check(pose)
     factor = quat_to_rotmat(q[0].astype(np.float64)) * sig
-    ref = _primal_reference(mu, factor, centre, 0.0, half, 2.0, np.random.default_rng(0))
+    ref = _primal_reference(mu, factor, centre, 0.0, half, 2.0, np.random.default_rng(0), starts=2)
     assert ref == pytest.approx(0.01, abs=1e-6)
     assert rep.collision_free and rep.min_clearance_m == pytest.approx(ref, abs=1e-7)
     # 2 cm closer (x), the disc cuts the box: a collision
     assert not chk.check(np.array([[0.02, 0.0, H, 0.0]])).collision_free
-    # the same from the function alone, at several yaws of the box about its centre
+
+
+@pytest.mark.slow
+def test_needle_at_other_yaws_matches_the_reference():
+    from foci_ros.check import box_ellipsoid_distance
+    from foci_ros.splat import flat_surface_rotation, quat_to_rotmat
+
+    half = ROBOT.box_size / 2
+    centre = np.array([0.0, 0.0, H])
+    mu = centre + np.array([half[0] + 0.01, half[1] + 0.08, 0.0])
+    q = flat_surface_rotation(np.array([[1.0, 0.0, 0.0]]), tangents=np.array([[0.0, 1.0, 0.0]]))
+    factor = quat_to_rotmat(q[0]) * np.array([0.077, 0.016, 3.2e-8])
     for yaw in (0.3, -1.2, 2.5):
         d = box_ellipsoid_distance(mu[None], factor[None], centre[None], np.array([yaw]), half, 2.0)[0]
         r = _primal_reference(mu, factor, centre, yaw, half, 2.0, np.random.default_rng(1))

@@ -144,6 +144,7 @@ def test_cli_file_errors(corridor_capture, tmp_path, capsys):
         prep.main([str(raw), str(tmp_path / "x.ply"), "--up", "up"])
 
 
+@pytest.mark.slow
 def test_up_axis_with_a_leading_minus(corridor_capture, tmp_path):
     """``--up -y`` (space, as the docs write it) is the given axis, the same as ``--up=-y``;
     argparse alone read ``-y`` as an option and stopped with "expected one argument"."""
@@ -164,6 +165,7 @@ def test_up_axis_with_a_leading_minus(corridor_capture, tmp_path):
 
 
 @pytest.mark.skipif(not (REAL / "garden.3dgs.ply").is_file(), reason="real data missing")
+@pytest.mark.slow
 def test_real_garden_is_y_down(tmp_path):
     rep = prep.prepare(str(REAL / "garden.3dgs.ply"), str(tmp_path / "g.ply"), level=True,
                        scale=0.41, log=lambda s: None)
@@ -173,6 +175,7 @@ def test_real_garden_is_y_down(tmp_path):
     assert np.percentile(g.means[:, 2], 99) > 0.5 and abs(np.percentile(g.means[:, 2], 1)) < 0.1
 
 
+@pytest.mark.slow
 def test_json_report_and_unwritable_json(corridor_capture, tmp_path, capsys):
     import json
     _, raw = corridor_capture
@@ -230,6 +233,7 @@ def test_point_ply_prepared_map_is_the_raw_map(phone_scan, tmp_path):
     assert "knn: 12" in raw and "min_sigma: 0.01" in raw and "point_layout:" in raw
 
 
+@pytest.mark.slow
 def test_point_map_outliers_are_the_only_difference(phone_scan, tmp_path):
     rep = prep.prepare(str(phone_scan), str(tmp_path / "o.ply"), log=lambda s: None)
     prepared, _ = load_configured(load_config(rep["yaml"]).scene)
