@@ -202,12 +202,14 @@ def exact_sign_clearance(mu: np.ndarray, cov6: np.ndarray, sigma_min: np.ndarray
     cov = np.empty((len(mu), 3, 3))
     for (a, b), col in zip(((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)), range(6)):
         cov[:, a, b] = cov[:, b, a] = cov6[:, col]
-    if factor is None:
-        factor = factor_from_covariance(cov)
-    sig = np.linalg.norm(factor, axis=1)                     # (K, 3) column norms: the std devs
-    deg = sig.min(axis=1) < DEGENERATE_RATIO * sig.max(axis=1)
+    if factor is not None:
+        sig = np.linalg.norm(factor, axis=1)                 # (K, 3) column norms: the std devs
+        deg = sig.min(axis=1) < DEGENERATE_RATIO * sig.max(axis=1)
+    else:  # sigma_max^2 >= the largest diagonal variance: no eigen-decomposition for most pairs
+        deg = sigma_min < DEGENERATE_RATIO * np.sqrt(np.max(cov6[:, :3], axis=1))
     if deg.any():
-        out[deg] = np.maximum(out[deg], box_ellipsoid_distance(mu[deg], factor[deg], centre[deg], yaw[deg],
+        f = factor[deg] if factor is not None else factor_from_covariance(cov[deg])
+        out[deg] = np.maximum(out[deg], box_ellipsoid_distance(mu[deg], f, centre[deg], yaw[deg],
                                                                half, sigma_extent))
     if deg.all():
         return out
@@ -514,10 +516,13 @@ class ClearanceChecker:
                     self.means[gl[deg]], self._deg_factor[slot[deg]], centres[low[deg]], yaw[low[deg]],
                     self.box_half, self.sigma_extent))
             rest = low[~deg]
-            if len(rest):
+            if len(rest):  # well-conditioned: the Mahalanobis plane (val holds the first bound)
                 gr = g_[rest]
-                val[rest] = exact_sign_clearance(self.means[gr], self.cov6[gr], self.sigma_min[gr],
-                                                 centres[rest], yaw[rest], self.box_half, self.sigma_extent)
+                cov = np.empty((len(gr), 3, 3))
+                for (a, b), col in zip(((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)), range(6)):
+                    cov[:, a, b] = cov[:, b, a] = self.cov6[gr, col]
+                val[rest] = np.maximum(val[rest], _mahalanobis_gap(self.means[gr], self.cov6[gr], cov, centres[rest],
+                                                                   yaw[rest], self.box_half, self.sigma_extent))
         return val
 
     def footprint(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
