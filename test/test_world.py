@@ -76,9 +76,9 @@ def test_a_layer_is_seen_like_the_same_gaussians_in_the_scene(worlds):
         assert np.abs(got["path"][:, 1] + 1.5).max() > 0.2 > np.abs(before["path"][:, 1] + 1.5).max()
         # check: exact where it matters (below the search margin), the worst Gaussian by world index
         assert before["free"] and not got["free"]
-        assert got["min_clearance"] == want["min_clearance"] and got["worst"] == want["worst"] >= n
+        assert got["min_clearance"] == pytest.approx(want["min_clearance"], abs=1e-9) and got["worst"] == want["worst"] >= n
         low = want["clearances"] < want["margin"]
-        np.testing.assert_array_equal(got["clearances"][low], want["clearances"][low])
+        np.testing.assert_allclose(got["clearances"][low], want["clearances"][low], rtol=0, atol=1e-8)  # covariances: float64 from scales vs given
         assert np.all(got["clearances"][~low] >= want["margin"])
         # footprint (world indices), the grid without cleared Gaussians, the cleared cost
         pose = np.array([3.0, -1.5, 0.55, 0.0])
