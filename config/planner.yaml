@@ -30,6 +30,16 @@
       min_sigma: 0.01
       # Record layout of a .bin point map: kitti = float32 x, y, z, intensity; scannet = float32 x, y, z, r, g, b. {kitti, scannet}
       point_layout: kitti
+      # Legged robots: Gaussians of the walkable surface (mean at or below the ground, flat, normal near up; however large) are terrain, no obstacle for the cost, the A* grid or the check (foci_ros/terrain.py).
+      terrain: true
+      # Terrain: a ground Gaussian's normal (its smallest axis) is within this many degrees of up. [0.0, 90.0]
+      terrain_max_tilt: 30.0
+      # Terrain: a ground Gaussian is flat, its smallest sigma at most this times its middle one. [0.0, 1.0]
+      terrain_flatness: 0.3
+      # Terrain: a ground Gaussian's mean lies at most this far above the surface (a height map of the flat, up-facing opaque Gaussians within collision.step_height of z = 0), metres. [0.0, 10.0]
+      terrain_tolerance: 0.05
+      # Terrain: edge of the height map's columns, metres. [0.05, 100.0]
+      terrain_cell: 1.0
     robot:
       # Robot model YAML (Gaussians + box); empty = built-in ANYmal.
       model_file: ''
@@ -82,6 +92,10 @@
       tolerance: 1.0e-08
       # Legged robots: Gaussians entirely below this height above z = 0 (z + 3 sigma_z) are terrain for the legs, left out of the overlap cost (the clearance check still sees them); negative = keep all. [-1000.0, 1000.0]
       step_height: 0.2
+      # The cost's robot Gaussians are grown so that their 2-sigma surfaces lie this much farther out, metres (the optimiser keeps this margin before the check asks for it); negative = check.min_clearance. [-1.0, 5.0]
+      robot_padding: -1.0
+      # The cost (peak measures) merges the opaque Gaussians smaller than this (largest sigma) in each cube of this edge into one, moment-matched and counting as many: dense captures need far fewer pairs per evaluation for a value about 1 % off (foci_ros/merge.py); metres, 0 = off. The check judges every Gaussian. [0.0, 10.0]
+      merge_size: 0.1
       # Keep yaw constant at the start yaw (fixed-orientation ablation).
       freeze_yaw: false
       # Collision measure per robot/environment Gaussian pair: 'integral' = the paper's overlap integral N(d; 0, Sigma_i + Sigma_j); 'peak' = exp(-d^T (Sigma_i + Sigma_j)^-1 d / 2) / ((2 pi)^1.5 sqrt(det Sigma_j)), which does not fade with the environment Gaussian's size (every kept Gaussian a wall, as the clearance check sees it); 'peak_opacity' = the same times the opacity (what rendering sees). {integral, peak, peak_opacity}

@@ -286,8 +286,11 @@ class ClearanceChecker:
             if pose_tree is None:
                 pose_tree = cKDTree(centres)
             m = pose_tree.sparse_distance_matrix(tree, r, output_type="ndarray")
-            si.append(m["i"].astype(np.int64))
-            gi.append(sel[m["j"]])
+            g = sel[m["j"]]
+            # the bucket's radius is its largest sigma's; each Gaussian needs only its own
+            near = m["v"] <= self.box_radius + self.sigma_extent * self.sigma_max[g] + self.search_margin
+            si.append(m["i"][near].astype(np.int64))
+            gi.append(g[near])
         if not si:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
         return np.concatenate(si), np.concatenate(gi)

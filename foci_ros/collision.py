@@ -59,7 +59,7 @@ MEASURES = {"integral": 0, "peak": 1, "peak_opacity": 1}
 def overlap_reference(points: np.ndarray, robot: RobotModel, means: np.ndarray,
                       covariances: np.ndarray, *, measure: str = "integral",
                       opacities: np.ndarray | None = None, cleared: np.ndarray | None = None,
-                      n_near: int = 0) -> tuple[float, np.ndarray]:
+                      n_near: int = 0, weights: np.ndarray | None = None) -> tuple[float, np.ndarray]:
     """Brute-force collision cost and per-point value, plain numpy, float64 (the test oracle).
 
     Args:
@@ -69,6 +69,8 @@ def overlap_reference(points: np.ndarray, robot: RobotModel, means: np.ndarray,
         covariances: (N, 3, 3) environment covariances, m^2.
         measure: ``integral``, ``peak`` or ``peak_opacity`` (see the module doc).
         opacities: (N,) in [0, 1], the weights of ``peak_opacity`` (None = all 1).
+        weights: (N,) >= 0 multiplicities of the peak measures (a Gaussian standing for merged
+            ones counts as many; None = all 1; not for ``integral``).
         cleared: (N,) bool: Gaussians left out for the first ``n_near`` points (None = none).
         n_near: number of leading points that ignore the cleared Gaussians.
     Returns:
@@ -80,6 +82,12 @@ def overlap_reference(points: np.ndarray, robot: RobotModel, means: np.ndarray,
     means = np.asarray(means, dtype=np.float64)
     covariances = np.asarray(covariances, dtype=np.float64)
     opac = np.ones(len(means)) if opacities is None else np.asarray(opacities, dtype=np.float64)
+    if measure == "peak":
+        opac = np.ones(len(means))
+    if weights is not None:
+        if measure == "integral":
+            raise ValueError("weights apply to the peak measures only")
+        opac = opac * np.asarray(weights, dtype=np.float64)
     rmeans, rcovs = robot.world_gaussians(points)  # (K, M, 3), (K, M, 3, 3)
     per_point = np.zeros(len(points))
     for k in range(len(points)):
@@ -93,7 +101,7 @@ def overlap_reference(points: np.ndarray, robot: RobotModel, means: np.ndarray,
             if measure == "integral":
                 w = NORM_3D / np.sqrt(np.linalg.det(s))
             else:
-                o = opac[use] if measure == "peak_opacity" else 1.0
+                o = opac[use]
                 w = o * NORM_3D / math.sqrt(np.linalg.det(robot.covariances[j]))
             per_point[k] += np.sum(w * np.exp(-0.5 * q))
     return float(per_point.sum()), per_point
@@ -351,7 +359,8 @@ class OverlapField:
     def __init__(self, means: np.ndarray, covariances: np.ndarray, robot: RobotModel, *,
                  tolerance: float = 1e-7, device: str = "auto", brute_force: bool = False,
                  cell_size: float | None = None, chunk: int | None = None,
-                 measure: str = "integral", opacities: np.ndarray | None = None) -> None:
+                 measure: str = "integral", opacities: np.ndarray | None = None,
+                 weights: np.ndarray | None = None) -> None:
         """
         Args:
             means: (N, 3) environment means, metres, map frame.
@@ -359,6 +368,8 @@ class OverlapField:
             robot: the robot model (base frame Gaussians).
             measure: ``integral`` (the paper's), ``peak`` or ``peak_opacity`` (see the module doc).
             opacities: (N,) in [0, 1], the weights of ``peak_opacity`` (None = all 1).
+            weights: (N,) >= 0 multiplicities of the peak measures: a Gaussian that stands for
+                merged ones counts as many (None = all 1; not for ``integral``).
             tolerance: relative cut (see module doc); ignored when ``brute_force``.
             device: ``auto``, ``cpu``, ``cuda`` or a Warp device name.
             brute_force: evaluate every pair (the exact sum).
@@ -395,6 +406,13 @@ class OverlapField:
             raise ValueError(f"{len(means)} means but opacities of shape {opac.shape}")
         if measure != "peak_opacity":
             opac = np.ones(len(means))
+        if weights is not None:
+            w = np.asarray(weights, dtype=np.float64).reshape(-1)
+            if measure == "integral":
+                raise ValueError("weights apply to the peak measures only")
+            if w.shape != (len(means),) or np.any(~np.isfinite(w)) or np.any(w < 0):
+                raise ValueError(f"{len(means)} means need finite non-negative weights (N,), got {w.shape}")
+            opac = opac * w
         self._weight = wp.array(opac, dtype=wp.float64, device=dev)
         rnorm = NORM_3D / np.sqrt(np.linalg.det(np.asarray(robot.covariances, dtype=np.float64)))
         self._rnorm = wp.array(rnorm, dtype=wp.float64, device=dev)

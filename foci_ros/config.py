@@ -54,6 +54,17 @@ class SceneConfig:
                              lo=1e-4, hi=10.0)
     point_layout: str = param("kitti", "Record layout of a .bin point map: kitti = float32 x, y, z, intensity; "
                               "scannet = float32 x, y, z, r, g, b.", choices=("kitti", "scannet"))
+    terrain: bool = param(True, "Legged robots: Gaussians of the walkable surface (mean at or below the ground, "
+                          "flat, normal near up; however large) are terrain, no obstacle for the cost, the A* "
+                          "grid or the check (foci_ros/terrain.py).")
+    terrain_max_tilt: float = param(30.0, "Terrain: a ground Gaussian's normal (its smallest axis) is within this "
+                                    "many degrees of up.", lo=0.0, hi=90.0)
+    terrain_flatness: float = param(0.3, "Terrain: a ground Gaussian is flat, its smallest sigma at most this "
+                                    "times its middle one.", lo=0.0, hi=1.0)
+    terrain_tolerance: float = param(0.05, "Terrain: a ground Gaussian's mean lies at most this far above the "
+                                     "surface (a height map of the flat, up-facing opaque Gaussians within "
+                                     "collision.step_height of z = 0), metres.", lo=0.0, hi=10.0)
+    terrain_cell: float = param(1.0, "Terrain: edge of the height map's columns, metres.", lo=0.05, hi=100.0)
 
 
 @dataclass
@@ -120,6 +131,14 @@ class CollisionConfig:
     step_height: float = param(0.2, "Legged robots: Gaussians entirely below this height above z = 0 "
                                "(z + 3 sigma_z) are terrain for the legs, left out of the overlap cost "
                                "(the clearance check still sees them); negative = keep all.", lo=-1e3, hi=1e3)
+    robot_padding: float = param(-1.0, "The cost's robot Gaussians are grown so that their 2-sigma surfaces lie "
+                                 "this much farther out, metres (the optimiser keeps this margin before the "
+                                 "check asks for it); negative = check.min_clearance.", lo=-1.0, hi=5.0)
+    merge_size: float = param(0.1, "The cost (peak measures) merges the opaque Gaussians smaller than this "
+                              "(largest sigma) in each cube of this edge into one, moment-matched and counting "
+                              "as many: dense captures need far fewer pairs per evaluation for a value about "
+                              "1 % off (foci_ros/merge.py); metres, 0 = off. The check judges every Gaussian.",
+                              lo=0.0, hi=10.0)
     freeze_yaw: bool = param(False, "Keep yaw constant at the start yaw (fixed-orientation ablation).")
     measure: str = param("peak", "Collision measure per robot/environment Gaussian pair: 'integral' = "
                          "the paper's overlap integral N(d; 0, Sigma_i + Sigma_j); 'peak' = "

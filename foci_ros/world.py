@@ -10,6 +10,16 @@ Three consumers read the world, and :class:`World` owns what each reads:
   :class:`~foci_ros.check.ClearanceChecker` plus one over the layer Gaussians, the smaller
   clearance of the two per sample.
 
+What counts as an obstacle is decided here once, the same for the three consumers: Gaussians
+at least ``max(scene.min_opacity, check.min_opacity)`` opaque that are not terrain. For a legged
+robot the terrain is the walkable surface (:mod:`foci_ros.terrain`: flat, up-facing Gaussians at
+or below the ground, however large); the cost also leaves out what the legs step over
+(``collision.step_height``) and what the robot's Gaussians, which stay at the planning height,
+never reach within the cull tolerance; it merges the small opaque Gaussians of each
+``collision.merge_size`` cube (:mod:`foci_ros.merge`) and grows the robot's Gaussians by the
+margin the check asks for (``check.min_clearance``, :func:`padded_robot`). The check gathers
+only the Gaussians that can come within its search margin of the body band.
+
 The static structures are built once in the constructor. :meth:`World.set_layer` (and
 :meth:`World.remove_layer`) change a layer without touching them:
 
@@ -46,11 +56,13 @@ from .check import ClearanceChecker, ClearanceReport
 from .collision import EvalStats, OverlapField
 from .config import FociConfig
 from .guess import OccupancyGrid, build_occupancy, overlay_occupancy
+from .merge import merge_gaussians
 from .optimizer import position_dims
 from .robot import RobotModel
 from .splat import GaussianScene
+from .terrain import HeightMap, classify_terrain, ground_candidates, surface_height_map
 
-__all__ = ["World", "LayeredCost"]
+__all__ = ["World", "LayeredCost", "CheckTimeout", "padded_robot"]
 
 #: config groups whose values the world's structures are built from
 STRUCTURE_GROUPS = ("scene", "robot", "collision", "guess", "check")
@@ -66,6 +78,23 @@ class _Gaussians:
 
     def __len__(self) -> int:
         return len(self.means)
+
+
+class CheckTimeout(RuntimeError):
+    """A clearance check ran past its deadline before it reached a verdict."""
+
+
+def padded_robot(robot: RobotModel, padding: float) -> RobotModel:
+    """The robot with every Gaussian grown so that its 2-sigma ellipsoid lies ``padding`` metres
+    farther out along each of its axes (sigma + padding / 2; the same box). The robot's
+    Gaussians span its body with their 2-sigma ellipsoids, so the padded ones span the body plus
+    the margin: the cost reacts where the check's margin begins."""
+    if padding <= 0:
+        return robot
+    ev, vec = np.linalg.eigh(robot.covariances)
+    sig = np.sqrt(np.maximum(ev, 0.0)) + 0.5 * padding
+    covs = np.einsum("mab,mb,mcb->mac", vec, sig ** 2, vec)
+    return RobotModel(robot.means, covs, robot.box_size, robot.box_offset, name=f"{robot.name}+{padding:g}m")
 
 
 class LayeredCost:
@@ -134,32 +163,61 @@ class World:
         #: Gaussians fainter than this are no obstacles for the cost, the A* grid or the check
         self.obstacle_opacity = max(cfg.scene.min_opacity, cfg.check.min_opacity)
         covs = self.scene.covariances
+        #: the margin the check asks for (``check.min_clearance``) and the cost's robot padding
+        self.margin = cfg.check.min_clearance
+        self.padding = self.margin if cfg.collision.robot_padding < 0 else cfg.collision.robot_padding
+        #: the robot whose Gaussians the cost evaluates (the robot padded by ``padding``)
+        self.cost_robot = padded_robot(robot, self.padding)
+        h = cfg.robot.planning_height
+        #: (z_lo, z_hi) metres: the body box's height band (legged robots; None otherwise)
+        self.body_band = None
+        if cfg.robot.legged:
+            self.body_band = (h + robot.box_offset[2] - robot.box_size[2] / 2,
+                              h + robot.box_offset[2] + robot.box_size[2] / 2)
+        #: the walkable surface (legged robots with ``scene.terrain``; None otherwise)
+        self.surface: HeightMap | None = None
+        if cfg.robot.legged and cfg.scene.terrain:
+            cand = ground_candidates(self.scene.means, covs, self.scene.opacities,
+                                     min_opacity=self.obstacle_opacity, flatness=cfg.scene.terrain_flatness,
+                                     max_tilt_deg=cfg.scene.terrain_max_tilt,
+                                     max_offset=max(cfg.collision.step_height, 0.0))
+            self.surface = surface_height_map(self.scene.means, cand, cell=cfg.scene.terrain_cell, min_count=5)
+        #: (N,) bool: the static Gaussians that belong to the walkable surface (no obstacles)
+        self.terrain_mask = self._terrain(self.scene.means, covs)
+        #: (N,) float32: the opacities the cost and the check see (terrain 0: never an obstacle)
+        self.obstacle_opacities = np.where(self.terrain_mask, np.float32(0), self.scene.opacities)
         #: the static Gaussians in the overlap cost (all but the terrain under a legged robot)
-        self.field_mask = self._in_field(self.scene.means, covs, self.scene.opacities)
-        fm = self.field_mask
-        #: the static overlap field
-        self.overlap = self._field(self.scene.means[fm], covs[fm], self.scene.opacities[fm])
+        self.field_mask = self._in_field(self.scene.means, covs, self.obstacle_opacities)
+        #: the static overlap field (small opaque Gaussians merged, see :mod:`foci_ros.merge`)
+        self.overlap, self._field_pos = self._static_field(covs)
         #: what the optimiser evaluates: the static field plus the layers'
         self.cost = LayeredCost(self.overlap)
-        h = cfg.robot.planning_height
-        z_lo = h + robot.box_offset[2] - robot.box_size[2] / 2
-        z_hi = h + robot.box_offset[2] + robot.box_size[2] / 2
         self._extent = cfg.guess.occupancy == "extent"
+        band = self.body_band
         self._grid_kw = dict(
             voxel_size=cfg.guess.voxel_size,
             inflation_radius=robot.half_width + cfg.guess.inflation,
             min_opacity=self.obstacle_opacity,
             planar_height=h if cfg.robot.legged else None,
-            z_band=(z_lo - 0.05, z_hi + 0.05) if cfg.robot.legged else None,
+            z_band=(band[0] - 0.05, band[1] + 0.05) if band is not None else None,
             max_cells=cfg.guess.max_cells, sigma_extent=cfg.check.sigma_extent,
             covariances=covs if self._extent else None)
         #: the static A* occupancy grid
-        self.static_grid = build_occupancy(self.scene.means, self.scene.opacities, **self._grid_kw)
+        self._terrain_idx = np.flatnonzero(self.terrain_mask)
+        self.static_grid = build_occupancy(self.scene.means, self.scene.opacities,
+                                           exclude=self._terrain_idx if len(self._terrain_idx) else None,
+                                           **self._grid_kw)
         self._grid = self.static_grid
-        #: the static scene's clearance checker (what :meth:`check` adds the layers to)
-        self.checker = ClearanceChecker(self.scene, robot, sigma_extent=cfg.check.sigma_extent,
-                                        min_opacity=self.obstacle_opacity,
-                                        min_clearance=cfg.check.min_clearance)
+        #: the smallest clearance of a :meth:`check` is exact below this (the checker's search
+        #: margin); every per-pose clearance below :attr:`first_margin`
+        self.search_margin = max(0.5, self.margin + 0.05)
+        self.first_margin = min(self.margin + 0.1, self.search_margin)
+        #: the static scene's clearance checker (what :meth:`check` adds the layers to): the
+        #: Gaussians that can come within the search margin of the body
+        self.checker = ClearanceChecker(self._checked(self.scene.means, covs, self.obstacle_opacities),
+                                        robot, sigma_extent=cfg.check.sigma_extent,
+                                        min_opacity=self.obstacle_opacity, min_clearance=self.margin,
+                                        search_margin=self.search_margin)
         lo, hi = self.scene.bounds()
         #: (lo (3,), hi (3,)) metres, map frame: the static scene's bounding box (the map)
         self.bounds = (np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64))
@@ -167,6 +225,7 @@ class World:
         self._layers: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._layer = _Gaussians(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0))
         self._layer_mask = np.zeros(0, dtype=bool)       # layer Gaussians in the layer field
+        self._layer_obstacle = np.zeros(0)               # layer opacities as obstacles (terrain 0)
         self._layer_checker: ClearanceChecker | None = None
         self._opacities = self.scene.opacities
         self._static_cleared: tuple = ((), self.static_grid)  # (static indices, grid without them)
@@ -176,20 +235,96 @@ class World:
         self.update_time_s = 0.0
 
     # ------------------------------------------------------------------ construction helpers
-    def _in_field(self, means: np.ndarray, covs: np.ndarray, opacities: np.ndarray) -> np.ndarray:
-        """(N,) bool: the Gaussians that enter the overlap cost (obstacle opacity and, for a
-        legged robot, a top above ``collision.step_height``: terrain it walks on is no cost)."""
-        cfg = self.config
-        mask = np.ones(len(means), dtype=bool)
-        if cfg.robot.legged and cfg.collision.step_height >= 0:
-            top = means[:, 2] + 3.0 * np.sqrt(np.maximum(covs[:, 2, 2], 0.0))
-            mask = top >= cfg.collision.step_height
-        return mask & (opacities >= self.obstacle_opacity)
+    def _terrain(self, means: np.ndarray, covs: np.ndarray) -> np.ndarray:
+        """(N,) bool: the Gaussians of the walkable surface (none without a surface)."""
+        if self.surface is None:
+            return np.zeros(len(means), dtype=bool)
+        sc = self.config.scene
+        return classify_terrain(means, covs, self.surface, flatness=sc.terrain_flatness,
+                                max_tilt_deg=sc.terrain_max_tilt, tolerance=sc.terrain_tolerance)
 
-    def _field(self, means: np.ndarray, covs: np.ndarray, opacities: np.ndarray) -> OverlapField:
+    def _checked(self, means: np.ndarray, covs: np.ndarray, opacities: np.ndarray) -> _Gaussians:
+        """The Gaussians as the checker gets them: for a legged robot, those whose
+        ``check.sigma_extent`` ellipsoid stays farther than the search margin below or above the
+        body band get opacity 0 (their gap to the box exceeds the margin in z alone, so their
+        clearance is above it: not a pair the checker needs to judge)."""
+        opac = np.asarray(opacities, dtype=np.float64)
+        band = self.body_band
+        if band is not None and len(means):
+            k = self.config.check.sigma_extent
+            ext = k * np.sqrt(np.maximum(covs[:, 2, 2], 0.0))
+            z = means[:, 2]
+            far = (z + ext < band[0] - self.search_margin) | (z - ext > band[1] + self.search_margin)
+            opac = np.where(far, 0.0, opac)
+        return _Gaussians(means, covs, opac)
+
+    def _in_field(self, means: np.ndarray, covs: np.ndarray, opacities: np.ndarray) -> np.ndarray:
+        """(N,) bool: the Gaussians that enter the overlap cost: obstacle opacity (``opacities``
+        are 0 for terrain) and, for a legged robot, a top above ``collision.step_height`` (the
+        legs step over what is lower) and a cull box that reaches the planning height (a legged
+        robot's Gaussians never leave it: the kernel would cull every pair of the others)."""
+        cfg = self.config
+        mask = np.asarray(opacities) >= self.obstacle_opacity
+        if not cfg.robot.legged:
+            return mask
+        var_z = np.maximum(covs[:, 2, 2], 0.0)
+        if cfg.collision.step_height >= 0:
+            mask &= means[:, 2] + 3.0 * np.sqrt(var_z) >= cfg.collision.step_height
+        tol = cfg.collision.tolerance
+        if 0.0 < tol < 1.0:
+            rob = self.cost_robot
+            # the cull box's z half extent, as collision.CullGrid.build computes it
+            half_z = np.sqrt(2.0 * math.log(1.0 / tol) * (var_z + float(np.max(rob.covariances[:, 2, 2]))))
+            zs = cfg.robot.planning_height + rob.means[:, 2]
+            mask &= np.any(np.abs(means[:, 2, None] - zs[None, :]) <= half_z[:, None] * (1 + 1e-9), axis=1)
+        return mask
+
+    def _field(self, means: np.ndarray, covs: np.ndarray, opacities: np.ndarray,
+               weights: np.ndarray | None = None) -> OverlapField:
         cc = self.config.collision
-        return OverlapField(means, covs, self.robot, tolerance=cc.tolerance, device=cc.device,
-                            measure=cc.measure, opacities=opacities)
+        return OverlapField(means, covs, self.cost_robot, tolerance=cc.tolerance, device=cc.device,
+                            measure=cc.measure, opacities=opacities, weights=weights,
+                            cell_size=self._cull_cell(covs))
+
+    def _static_field(self, covs: np.ndarray) -> tuple[OverlapField, np.ndarray]:
+        """The static field and (N,) int64: each static Gaussian's field index (-1: not in it).
+
+        The peak measures merge small Gaussians; those fainter than ``check.footprint_max_opacity``
+        (the only ones footprint clearing clears) only with each other, so clearing a Gaussian
+        clears its merged one: a few faint neighbours within ``collision.merge_size`` go with it,
+        in the cost only (the check judges each Gaussian as it is)."""
+        cfg = self.config
+        fm = np.flatnonzero(self.field_mask)
+        means, covs_f = self.scene.means[fm], covs[fm]
+        opac = self.scene.opacities[fm].astype(np.float64)
+        pos = np.full(len(self.scene), -1, dtype=np.int64)
+        if cfg.collision.measure == "integral" or cfg.collision.merge_size <= 0:
+            pos[fm] = np.arange(len(fm))
+            return self._field(means, covs_f, opac), pos
+        # peak: every member counts 1; peak_opacity: its opacity (a merged one has opacity 1)
+        member = opac if cfg.collision.measure == "peak_opacity" else np.ones(len(fm))
+        m, c, w, owner = merge_gaussians(means, covs_f, member, cfg.collision.merge_size,
+                                         classes=opac >= cfg.check.footprint_max_opacity)
+        pos[fm] = owner
+        single = np.bincount(owner, minlength=len(m)) == 1
+        o = np.ones(len(m))
+        first = np.full(len(m), -1, dtype=np.int64)
+        first[owner[::-1]] = np.arange(len(fm))[::-1]          # a member of each output
+        o[single] = opac[first[single]]
+        w[single] = 1.0
+        return self._field(m, c, o, w), pos
+
+    def _cull_cell(self, covs: np.ndarray) -> float | None:
+        """Cull-grid cell edge, metres: half the median cut-box half extent (x, y) of the field's
+        Gaussians (the grid's own default is the whole median: shorter cell lists to scan for
+        about four times the registrations); None for a brute-force field."""
+        tol = self.config.collision.tolerance
+        if not 0.0 < tol < 1.0 or len(covs) == 0:
+            return None
+        rc = self.cost_robot.covariances
+        robot_xy = float(np.max(np.linalg.eigvalsh(rc[:, :2, :2])))
+        var = np.concatenate([covs[:, 0, 0], covs[:, 1, 1]])
+        return 0.5 * float(np.median(np.sqrt(2.0 * math.log(1.0 / tol) * (var + robot_xy))))
 
     def compatible(self, config: FociConfig) -> bool:
         """Whether ``config`` has the values this world was built from (its structure groups)."""
@@ -229,18 +364,83 @@ class World:
         n = self.n_static
         return idx[idx < n], idx[idx >= n] - n
 
-    def check(self, poses: np.ndarray, ignore: np.ndarray | None = None,
-              ignore_distance: float = 0.0) -> ClearanceReport:
+    def check(self, poses: np.ndarray, ignore: np.ndarray | None = None, ignore_distance: float = 0.0, *,
+              deadline: float | None = None) -> ClearanceReport:
         """:meth:`ClearanceChecker.check` against the static scene and every layer.
+
+        The decision and every clearance below :attr:`first_margin` (``check.min_clearance``
+        + 0.1 m) come from a check that only gathers the Gaussians within that margin (most of
+        a dense capture's pairs are farther); a trajectory that keeps more than that margin is
+        checked again with twice the margin, and so on up to :attr:`search_margin`, so the
+        reported smallest clearance is exact below :attr:`search_margin` as with one check.
 
         Args:
             poses: (S, 4) [x, y, z, yaw] metres / rad, map frame, densely sampled.
             ignore: world indices of Gaussians ignored near ``poses[0]`` (footprint clearing).
             ignore_distance: metres, see :meth:`ClearanceChecker.check`.
+            deadline: ``time.perf_counter()`` seconds; None = no limit.
         Returns:
             The report; ``worst_gaussian`` is a world index. The collision decision uses the
-            static checker's ``min_clearance``.
+            static checker's ``min_clearance``. When the deadline passes after the decision, the
+            smallest clearance is reported as the margin it is known to exceed.
+        Raises:
+            CheckTimeout: the deadline passed before the decision.
         """
+        poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4)
+        margin = self.first_margin
+        with self.lock:
+            while True:
+                rep = self._check_within(poses, ignore, ignore_distance, margin, deadline)
+                if rep.min_clearance_m < margin or margin >= self.search_margin:
+                    return rep
+                if deadline is not None and time.perf_counter() > deadline:
+                    rep.min_clearance_m = margin
+                    return rep
+                margin = min(2.0 * margin, self.search_margin)
+
+    #: poses per checker call (bounds the work between two deadline tests)
+    CHECK_CHUNK = 128
+
+    def _check_within(self, poses: np.ndarray, ignore: np.ndarray | None, ignore_distance: float,
+                      margin: float, deadline: float | None) -> ClearanceReport:
+        """One check with search margin ``margin``, in chunks of poses (the leading run within
+        ``ignore_distance`` of the start, where the footprint clearing applies, stays whole)."""
+        n = len(poses)
+        lead = n
+        use_ignore = ignore is not None and len(ignore) > 0 and ignore_distance > 0
+        if use_ignore and n:
+            c = self.checker.box_centres(poses)
+            far = np.flatnonzero(np.linalg.norm(c[:, :2] - c[0, :2], axis=1) > ignore_distance)
+            lead = int(far[0]) if len(far) else n
+        elif n:
+            lead = min(n, self.CHECK_CHUNK)
+        bounds = [0, lead] + list(range(lead + self.CHECK_CHUNK, n, self.CHECK_CHUNK)) + [n]
+        bounds = sorted(set(b for b in bounds if 0 <= b <= n))
+        parts = []
+        saved = self.checker.search_margin
+        try:
+            self.checker.search_margin = margin
+            for a, b in zip(bounds[:-1], bounds[1:]):
+                if deadline is not None and time.perf_counter() > deadline:
+                    raise CheckTimeout(f"the check of {n} poses did not finish in time ({a} done)")
+                first = a == 0 and use_ignore
+                parts.append((a, self._check_chunk(poses[a:b], ignore if first else None,
+                                                   ignore_distance if first else 0.0)))
+        finally:
+            self.checker.search_margin = saved
+        if not parts:
+            return self._check_chunk(poses, None, 0.0)
+        clear = np.concatenate([p.clearances for _, p in parts])
+        off, worst = min(parts, key=lambda ap: ap[1].min_clearance_m)
+        min_c = float(clear.min())
+        return ClearanceReport(collision_free=bool(min_c > self.checker.min_clearance), min_clearance_m=min_c,
+                               worst_sample=worst.worst_sample + off if worst.worst_sample >= 0 else -1,
+                               worst_pose=worst.worst_pose, worst_gaussian=worst.worst_gaussian,
+                               clearances=clear, n_samples=n, n_ignored=parts[0][1].n_ignored)
+
+    def _check_chunk(self, poses: np.ndarray, ignore: np.ndarray | None,
+                     ignore_distance: float) -> ClearanceReport:
+        """The static and the layer checker on the same poses (the static one's search margin)."""
         lc = self._layer_checker
         if lc is None:
             return self.checker.check(poses, ignore, ignore_distance)
@@ -287,7 +487,8 @@ class World:
                 skey = tuple(st.tolist())
                 if self._static_cleared[0] != skey:
                     self._static_cleared = (skey, build_occupancy(self.scene.means, self.scene.opacities,
-                                                                  exclude=st, **self._grid_kw))
+                                                                  exclude=np.union1d(st, self._terrain_idx),
+                                                                  **self._grid_kw))
                 base = self._static_cleared[1]
             self._cleared_grid = (key, self._overlay(base, exclude=ly))
         return self._cleared_grid[1]
@@ -301,12 +502,11 @@ class World:
                 self.cost.layer.set_cleared(None)
             return
         st, ly = self._split(cleared)
-        for field, mask, idx in ((self.overlap, self.field_mask, st),
-                                 (self.cost.layer, self._layer_mask, ly)):
-            if field is None:
-                continue
-            pos = np.cumsum(mask) - 1              # index -> field index
-            field.set_cleared(pos[idx[mask[idx]]], n_near)
+        sp = self._field_pos[st]
+        self.overlap.set_cleared(sp[sp >= 0], n_near)
+        if self.cost.layer is not None:
+            pos = np.cumsum(self._layer_mask) - 1      # layer index -> layer field index
+            self.cost.layer.set_cleared(pos[ly[self._layer_mask[ly]]], n_near)
 
     # ------------------------------------------------------------------ free poses
     def start_footprint(self, start: np.ndarray) -> tuple[np.ndarray | None, str]:
@@ -440,15 +640,19 @@ class World:
         else:
             lay = _Gaussians(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0))
         self._layer = lay
-        self._layer_mask = mask = self._in_field(lay.means, lay.covariances, lay.opacities)
+        # what the A* grid and the check see of the layer (terrain: opacity 0)
+        self._layer_obstacle = np.where(self._terrain(lay.means, lay.covariances), 0.0, lay.opacities)
+        self._layer_mask = mask = self._in_field(lay.means, lay.covariances, self._layer_obstacle)
         self.cost.layer = (self._field(lay.means[mask], lay.covariances[mask], lay.opacities[mask])
                            if mask.any() else None)
         cc = self.config.check
         checker = None
         if len(lay):
-            checker = ClearanceChecker(lay, self.robot, sigma_extent=cc.sigma_extent,
+            checker = ClearanceChecker(self._checked(lay.means, lay.covariances, self._layer_obstacle),
+                                       self.robot, sigma_extent=cc.sigma_extent,
                                        min_opacity=self.obstacle_opacity,
-                                       min_clearance=self.checker.min_clearance)
+                                       min_clearance=self.checker.min_clearance,
+                                       search_margin=self.search_margin)
         self._layer_checker = checker if checker is not None and checker.n_gaussians else None
         self._opacities = np.r_[self.scene.opacities, lay.opacities.astype(np.float32)]
         self._grid = self._overlay(self.static_grid)
@@ -459,7 +663,10 @@ class World:
         lay = self._layer
         if len(lay) == 0:
             return base
+        ex = np.flatnonzero(self._layer_obstacle < self.obstacle_opacity)  # faint or terrain
+        if exclude is not None and len(exclude):
+            ex = np.union1d(ex, np.asarray(exclude, dtype=np.int64))
         return overlay_occupancy(base, lay.means, lay.opacities, min_opacity=self.obstacle_opacity,
                                  covariances=lay.covariances if self._extent else None,
                                  sigma_extent=self.config.check.sigma_extent,
-                                 exclude=None if exclude is None or len(exclude) == 0 else exclude)
+                                 exclude=ex if len(ex) else None)

@@ -327,7 +327,15 @@ def test_gaussians_below_check_min_opacity_are_no_obstacles():
     assert planner.config.check.min_opacity == 0.3
     r = planner.plan(start, goal)
     assert r.success and r.footprint_cleared == 0, r.message
-    assert planner.checker.n_gaussians == int(np.sum(scene.opacities >= 0.3))
+    # the checker holds the Gaussians >= 0.3 opaque that are no terrain and can come within the
+    # search margin of the body band
+    w = planner.world
+    sz = 2.0 * np.sqrt(scene.covariances[:, 2, 2].astype(np.float64))
+    lo, hi = w.body_band
+    near = (scene.means[:, 2] + sz >= lo - w.search_margin) & (scene.means[:, 2] - sz <= hi + w.search_margin)
+    want = np.flatnonzero((scene.opacities >= 0.3) & ~w.terrain_mask & near)
+    np.testing.assert_array_equal(planner.checker.index, want)
+    assert w.terrain_mask.any()                        # the floor
     cfg = FociConfig()
     cfg.check.min_opacity = 0.1                       # judged as before: cleared from the footprint
     r = Planner(scene, cfg).plan(start, goal)

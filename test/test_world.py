@@ -13,6 +13,12 @@ from foci_ros.world import World
 from test_planner import _wall_scene
 
 
+def _cfg() -> FociConfig:
+    """The defaults without merging in the cost (merging is an approximation that depends on which
+    Gaussians share a cube: a layer is compared with the same Gaussians in the static scene)."""
+    return FociConfig().updated({"collision.merge_size": 0.0})
+
+
 def _blob(centre, n=40, seed=3, spread=0.15, scale=0.04):
     """n small Gaussians around ``centre`` (float32-exact, as a GaussianScene stores them); the
     last 5 are fainter than check.min_opacity (no obstacles)."""
@@ -30,7 +36,7 @@ def _merged(scene, extra):
 
 @pytest.fixture(scope="module")
 def worlds():
-    cfg = FociConfig()
+    cfg = _cfg()
     robot = load_robot(cfg.robot.model_file)
     static = _wall_scene(faint_at_start=False)
     blob = _blob([3.0, -1.5, 0.55])
@@ -54,7 +60,7 @@ def _probe(world):
     return {"per_point": world.cost.per_point(pts), "value": value, "grad": grad,
             "occupied": world.grid.occupied.copy(), "blocked": world.grid.blocked.copy(), "path": path,
             "clearances": rep.clearances, "min_clearance": rep.min_clearance_m,
-            "worst": rep.worst_gaussian, "free": rep.collision_free, "margin": world.checker.search_margin}
+            "worst": rep.worst_gaussian, "free": rep.collision_free, "margin": world.first_margin}
 
 
 def test_a_layer_is_seen_like_the_same_gaussians_in_the_scene(worlds):
@@ -74,7 +80,7 @@ def test_a_layer_is_seen_like_the_same_gaussians_in_the_scene(worlds):
         np.testing.assert_array_equal(got["blocked"], want["blocked"])
         np.testing.assert_array_equal(got["path"], want["path"])
         assert np.abs(got["path"][:, 1] + 1.5).max() > 0.2 > np.abs(before["path"][:, 1] + 1.5).max()
-        # check: exact where it matters (below the search margin), the worst Gaussian by world index
+        # check: exact where it matters (below the first search margin), the worst Gaussian by world index
         assert before["free"] and not got["free"]
         assert got["min_clearance"] == want["min_clearance"] and got["worst"] == want["worst"] >= n
         low = want["clearances"] < want["margin"]
@@ -144,7 +150,7 @@ def test_a_bad_layer_is_refused_and_changes_nothing(worlds, bad, why):
 @pytest.mark.slow
 def test_the_planner_plans_around_a_layer_and_back(worlds):
     static, blob, _, merged = worlds
-    planner = Planner(static, FociConfig())
+    planner = Planner(static, _cfg())
     start, goal = np.array([1.9, -1.5, 0.55, 0.0]), np.array([4.3, -1.5, 0.55, 0.0])
     r0 = planner.plan(start, goal)
     assert r0.success, r0.message
@@ -163,7 +169,7 @@ def test_a_planner_takes_a_world_built_for_its_config(worlds):
     static, _, world, _ = worlds
     p = Planner(world)
     assert p.world is world and p.grid is world.grid and p.config is world.config
-    other = FociConfig()
+    other = _cfg()
     other.guess.voxel_size = 0.3
     with pytest.raises(ValueError, match="other scene"):
         Planner(world, other)
@@ -171,7 +177,7 @@ def test_a_planner_takes_a_world_built_for_its_config(worlds):
         Planner(world, robot=load_robot(world.config.robot.model_file))
     with pytest.raises(ValueError, match="new Planner"):
         p.update_config(other)
-    faster = FociConfig()
+    faster = _cfg()
     faster.limits.max_velocity = 0.5
     p.update_config(faster)
     assert p.config is faster and p.optimizer.config is faster
