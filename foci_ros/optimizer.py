@@ -11,6 +11,7 @@ Decision variables: control points ``Q: (H, 4)`` of a uniform cubic B-spline ove
          |p_K - p_goal|_inf <= position_tolerance / sqrt(dims), |psi_K - psi_goal| <= yaw_tolerance
          |m v_l|  <= v_max,   |m^2 a_l| <= a_max          (MINVO vertices of every segment)
          |m psi'_l| <= w_max, |m^2 psi''_l| <= alpha_max  (MINVO vertices, linear)
+                                            (each 0.5 % inside the limit, as a unitless row)
 
 The start and end-state constraints only act on the free dimensions (x, y; z unless legged; yaw
 unless frozen). ``overlap`` is a :class:`casadi.Callback` backed by
@@ -39,6 +40,11 @@ from . import spline
 from .callbacks import CollisionCallback, StopCallback
 from .collision import OverlapField
 from .config import FociConfig
+
+#: the NLP's dynamic limits are this fraction inside the configured ones (the rows are unitless,
+#: squared norms and rates divided by their limit, so IPOPT's constr_viol_tol of 1e-3 on them is
+#: well inside this margin)
+LIMIT_TIGHTENING = 0.005
 
 #: NLP parameter vector layout: name -> (offset, length)
 PARAM_LAYOUT = {"start": (0, 4), "start_vel": (4, 4), "start_acc": (8, 4), "goal": (12, 4),
@@ -133,6 +139,34 @@ def shift_multipliers(lam_g: np.ndarray, lam_x: np.ndarray, old: ConstraintLayou
     head = np.asarray(lam_g[:new.head]).copy() if old.head == new.head else np.zeros(new.head)
     segs = lam_g[old.head + drop * old.per_segment: old.size]
     return np.concatenate([head, segs]), np.asarray(lam_x)[drop:].copy()
+
+
+def limit_ratio(control: np.ndarray, time_scale: float, config: FociConfig, *, legged: bool | None = None,
+                freeze_yaw: bool | None = None) -> float:
+    """How far a spline exceeds the dynamic limits: the largest of ``|v| / v_max``,
+    ``sqrt(|a| / a_max)``, ``|yaw rate| / w_max`` and ``sqrt(|yaw acc| / alpha_max)`` over the MINVO
+    hull vertices of every segment (the whole curve lies in the hulls, so <= 1 means every point
+    of the spline meets the limits). Slowing the spline down by this factor (time scale / ratio)
+    brings it to the limits exactly.
+
+    Args:
+        control: (H, 4) control points, map frame. time_scale: m = ds/dt, 1/s.
+        legged / freeze_yaw: override the config (which dimensions move).
+    """
+    legged = config.robot.legged if legged is None else legged
+    freeze_yaw = config.collision.freeze_yaw if freeze_yaw is None else freeze_yaw
+    q = np.asarray(control, dtype=np.float64)
+    segs = np.stack([q[i:i + 4] for i in range(q.shape[0] - 3)])          # (S, 4, 4)
+    vel = np.einsum("rc,scd->srd", spline.minvo_vertex_matrix(1), segs) * time_scale
+    acc = np.einsum("rc,scd->srd", spline.minvo_vertex_matrix(2), segs) * time_scale ** 2
+    dims = position_dims(legged)
+    lim = config.limits
+    ratio = max(float(np.linalg.norm(vel[..., dims], axis=-1).max()) / lim.max_velocity,
+                float(np.sqrt(np.linalg.norm(acc[..., dims], axis=-1).max() / lim.max_acceleration)))
+    if not freeze_yaw:
+        ratio = max(ratio, float(np.abs(vel[..., 3]).max()) / lim.max_yaw_rate,
+                    float(np.sqrt(np.abs(acc[..., 3]).max() / lim.max_yaw_acceleration)))
+    return ratio
 
 
 def _never() -> bool:
@@ -250,17 +284,20 @@ class TrajectoryOptimizer:
             add(x_end[3] - x_goal[3], -cfg.goal.yaw_tolerance, cfg.goal.yaw_tolerance)
         head = len(lbg)
         lim = cfg.limits
+        # relative to each limit, a little inside it: an iterate IPOPT accepts (constr_viol_tol
+        # on these unitless rows) still meets the configured limit itself
+        inner = 1.0 - LIMIT_TIGHTENING
         for sg in range(h - 3):
             qs = q[sg:sg + 4, :]
             vel = ca.mtimes(ca.DM(v_mat), qs) * m  # (3, 4) velocity vertices
             acc = ca.mtimes(ca.DM(a_mat), qs) * m ** 2  # (2, 4)
             for r in range(3):
-                add(ca.sumsqr(vel[r, pos_dims]), -ca.inf, lim.max_velocity ** 2)
+                add(ca.sumsqr(vel[r, pos_dims]) / lim.max_velocity ** 2, -ca.inf, inner ** 2)
             for r in range(2):
-                add(ca.sumsqr(acc[r, pos_dims]), -ca.inf, lim.max_acceleration ** 2)
+                add(ca.sumsqr(acc[r, pos_dims]) / lim.max_acceleration ** 2, -ca.inf, inner ** 2)
             if not shape.freeze_yaw:
-                add(vel[:, 3], -lim.max_yaw_rate, lim.max_yaw_rate)
-                add(acc[:, 3], -lim.max_yaw_acceleration, lim.max_yaw_acceleration)
+                add(vel[:, 3] / lim.max_yaw_rate, -inner, inner)
+                add(acc[:, 3] / lim.max_yaw_acceleration, -inner, inner)
         per_seg = (len(lbg) - head) // (h - 3)
         layout = ConstraintLayout(head, per_seg, h - 3)
         return x, jerk_cost, goal_cost, ca.vertcat(*g), lbg, ubg, layout

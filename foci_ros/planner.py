@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable
 
 import numpy as np
@@ -28,16 +28,22 @@ from .collision import OverlapField
 from .config import FociConfig
 from .geometry import wrap_angle
 from .guess import GuessError, OccupancyGrid, path_length, path_yaw, plan_path
-from .optimizer import SolveResult, TrajectoryOptimizer, position_dims
+from .optimizer import SolveResult, TrajectoryOptimizer, limit_ratio, position_dims
 from .robot import RobotModel, load_robot
 from .splat import GaussianScene
-from .world import World
+from .world import CheckTimeout, World
 
 #: Nav2 ComputePathToPose result codes.
 RESULT_CODES = {"NONE": 0, "UNKNOWN": 200, "INVALID_PLANNER": 201, "TF_ERROR": 202,
                 "START_OUTSIDE_MAP": 203, "GOAL_OUTSIDE_MAP": 204, "START_OCCUPIED": 205,
                 "GOAL_OCCUPIED": 206, "TIMEOUT": 207, "NO_VALID_PATH": 208, "CANCELED": 209,
                 "INVALID_INPUT": 210}
+
+#: the final check may run this long past ``planning.time_budget`` (sampling and the verdict's
+#: bookkeeping fit in the rest of the 0.2 s a plan may overrun its budget by)
+CHECK_OVERRUN_S = 0.1
+#: another attempt starts only with at least this long (or a tenth of the budget) left for it
+MIN_ATTEMPT_S = 0.3
 
 
 @dataclass
@@ -362,14 +368,18 @@ class Planner:
         guess_control = self.fit_guess(path, yaw, n_control, start, goal_u, v0 * duration / (n_control - 3))
         guess_time = time.perf_counter() - t0
 
-        # -- optimise, check, retry
+        # -- optimise, check, retry, within the budget: each solve stops early enough for its
+        # check (estimated from this world's recent checks), the check itself stops at the end
+        budget = cfg.planning.time_budget
+        deadline = t_total + budget
+        n_check = int(1.3 * (length / cfg.check.sample_spacing + yaw_change / math.radians(3.0))) + 2
+        reserve = min(0.5 * budget, self.world.check_time(n_check) + 0.02)
+        solve_deadline = deadline - reserve
+        should_stop = lambda: canceled() or time.perf_counter() > solve_deadline  # noqa: E731
         result: PlanResult | None = None
         weight = cfg.weights.collision
         total_iters = total_evals = 0
         solve_time = eval_time = 0.0
-        deadline = t_total + cfg.planning.time_budget
-        # the budget bounds every IPOPT solve too
-        should_stop = lambda: canceled() or time.perf_counter() > deadline  # noqa: E731
         attempt = 0
         for attempt in range(1, cfg.planning.max_attempts + 1):
             if attempt > 1:
@@ -391,9 +401,16 @@ class Planner:
             solve_time += sol.solve_time_s
             eval_time += sol.eval_time_s
             self.last_solve = sol
-            result = self._evaluate(sol, start, goal, duration, v0, cleared)
+            try:
+                result = self._evaluate(sol, start, goal, duration, v0, cleared,
+                                        deadline=deadline + CHECK_OVERRUN_S)
+            except CheckTimeout as exc:
+                result = PlanResult(False, "TIMEOUT", f"time budget {budget} s spent before the check of the "
+                                    f"trajectory finished ({exc}); the trajectory is not returned", start, goal)
             self.attempt_log.append((n_control, n_samples, weight, sol.status, sol.iterations, result.message))
-            if result.success or time.perf_counter() > deadline:
+            # another attempt needs time for a solver build, some iterations and its check
+            if result.success or result.code == "TIMEOUT" or \
+                    solve_deadline - time.perf_counter() < max(0.1 * budget, MIN_ATTEMPT_S):
                 break
             weight *= cfg.planning.weight_escalation
         assert result is not None
@@ -409,24 +426,70 @@ class Planner:
         result.cost_evaluations = total_evals
         result.eval_time_s = eval_time
         result.total_time_s = time.perf_counter() - t_total
-        if not result.success and time.perf_counter() > deadline and result.code == "NO_VALID_PATH":
+        if not result.success and result.code == "NO_VALID_PATH" and \
+                time.perf_counter() > solve_deadline - max(0.1 * budget, MIN_ATTEMPT_S):
             result.code = "TIMEOUT"
             result.message = f"time budget {cfg.planning.time_budget} s spent: " + result.message
         return result
 
     # ------------------------------------------------------------------ the verdict
     def _evaluate(self, sol: SolveResult, start: np.ndarray, goal: np.ndarray, duration: float,
-                  start_velocity: np.ndarray, cleared: np.ndarray) -> PlanResult:
+                  start_velocity: np.ndarray, cleared: np.ndarray, *,
+                  deadline: float | None = None) -> PlanResult:
         """The verdict on one full-plan solve (``duration`` from ``sol.start_progress`` to the
-        end, seconds): samples at 20 Hz, checked densified with the start's footprint clearing."""
+        end, seconds): retimed to the limits if needed, samples at 20 Hz, checked densified with
+        the start's footprint clearing (until ``deadline``, perf_counter seconds: CheckTimeout)."""
         cfg = self.config
+        planned = duration
+        control, duration = self.retime(sol.control, duration, start_velocity)
+        if control is not sol.control:
+            sol = replace(sol, control=control)
         dense = self.sample(sol.control, duration, start_progress=sol.start_progress)
         check_poses = densify(dense["pose"], cfg.check.sample_spacing)
-        rep = self.world.check(check_poses, ignore=cleared, ignore_distance=cfg.check.footprint_distance)
+        rep = self.world.check(check_poses, ignore=cleared, ignore_distance=cfg.check.footprint_distance,
+                               deadline=deadline)
         verdict = Clearance(rep.collision_free, rep.min_clearance_m,
                             rep.worst_sample / max(len(check_poses) - 1, 1) * duration)
-        return self.judge(sol, dense, verdict, start=start, start_velocity=start_velocity, goal=goal,
-                          duration=duration, cleared=cleared)
+        r = self.judge(sol, dense, verdict, start=start, start_velocity=start_velocity, goal=goal,
+                       duration=duration, cleared=cleared)
+        if duration > planned * 1.0005:
+            r.message += f"; slowed down by {100 * (duration / planned - 1):.1f} % to meet the dynamic limits"
+        return r
+
+    def retime(self, control: np.ndarray, duration: float,
+               start_velocity: np.ndarray) -> tuple[np.ndarray, float]:
+        """A full plan's spline slowed down just enough to meet the dynamic limits exactly.
+
+        IPOPT's answer meets them (the NLP's limits lie 0.5 % inside) unless it was stopped early
+        (the time budget) on an iterate that still violates them by a little. Such a spline is
+        slowed down by :func:`~foci_ros.optimizer.limit_ratio` (over its MINVO hulls, so the
+        whole curve meets the limits): the same poses, later, ending at rest at the goal as
+        before. A moving start keeps its velocity: the first and third control points move
+        apart along it (position and acceleration at the start stay), and the check judges the
+        result as any trajectory.
+
+        Args:
+            control: (H, 4) control points, map frame. duration: seconds (s = 0 to H - 3).
+            start_velocity: (4,) m/s, rad/s at t = 0, map frame.
+        Returns:
+            (control, duration): the inputs themselves when the limits hold.
+        """
+        n_seg = control.shape[0] - 3
+        ratio = limit_ratio(control, n_seg / duration, self.config)
+        moving = bool(np.any(np.asarray(start_velocity) != 0.0))
+        for _ in range(4):
+            if ratio <= 1.0:
+                break
+            duration *= ratio * (1.0 + 1e-9)
+            m = n_seg / duration
+            if moving:
+                v_now = spline.evaluate(control, np.zeros(1), 1)[0] * m
+                delta = (np.asarray(start_velocity, dtype=np.float64) - v_now) / m
+                control = control.copy()
+                control[0] -= delta                  # v(0) = m (q2 - q0) / 2; x(0), a(0) unchanged
+                control[2] += delta
+            ratio = limit_ratio(control, m, self.config)
+        return control, duration
 
     def judge(self, sol: SolveResult, samples: dict[str, np.ndarray], clearance: "Clearance", *,
               start: np.ndarray, start_velocity: np.ndarray, goal: np.ndarray, duration: float,
@@ -434,8 +497,8 @@ class Planner:
         """The one verdict on a trajectory, for full plans and replans alike.
 
         A trajectory is valid (``success``) when it is collision free by the independent check
-        (``clearance``, computed by the caller on its samples), within the dynamic limits (2 %
-        slack: IPOPT's ``constr_viol_tol`` on squared norms), at the goal (position and yaw within
+        (``clearance``, computed by the caller on its samples), within the dynamic limits (the
+        configured ones, no slack), at the goal (position and yaw within
         1.05 x the tolerances; any yaw with ``collision.freeze_yaw``), starts at ``start`` (1 mm)
         with ``start_velocity`` (1e-2) and ends at rest (1e-3). IPOPT's convergence flag is
         reported, not judged: an iterate that passes every check is a valid plan even when IPOPT
@@ -456,7 +519,7 @@ class Planner:
         speed = np.linalg.norm(vel[:, dims], axis=1)
         accel = np.linalg.norm(acc[:, dims], axis=1)
         lim = cfg.limits
-        slack = 1.02  # IPOPT's constr_viol_tol on squared norms
+        slack = 1.0 + 1e-9  # the limits themselves (rounding aside): the NLP's lie inside them
         limits_ok = bool(speed.max() <= lim.max_velocity * slack
                          and accel.max() <= lim.max_acceleration * slack
                          and np.abs(vel[:, 3]).max() <= lim.max_yaw_rate * slack

@@ -230,6 +230,7 @@ class World:
         self._opacities = self.scene.opacities
         self._static_cleared: tuple = ((), self.static_grid)  # (static indices, grid without them)
         self._cleared_grid: tuple = (None, self.static_grid)  # ((version, indices), grid)
+        self._check_rates: list[float] = []            # seconds per pose of recent checks
         #: seconds the constructor took; seconds the last layer change took
         self.setup_time_s = time.perf_counter() - t0
         self.update_time_s = 0.0
@@ -388,15 +389,26 @@ class World:
         """
         poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4)
         margin = self.first_margin
+        t0 = time.perf_counter()
         with self.lock:
             while True:
                 rep = self._check_within(poses, ignore, ignore_distance, margin, deadline)
                 if rep.min_clearance_m < margin or margin >= self.search_margin:
-                    return rep
+                    break
                 if deadline is not None and time.perf_counter() > deadline:
                     rep.min_clearance_m = margin
-                    return rep
+                    break
                 margin = min(2.0 * margin, self.search_margin)
+            if len(poses) >= 32:
+                self._check_rates.append((time.perf_counter() - t0) / len(poses))
+                del self._check_rates[:-16]
+        return rep
+
+    def check_time(self, n_poses: int) -> float:
+        """Seconds a :meth:`check` of ``n_poses`` poses is expected to take here: the slowest
+        per-pose time of the last 16 checks of at least 32 poses (1 ms per pose before any)."""
+        rate = max(self._check_rates) if self._check_rates else 1e-3
+        return rate * max(int(n_poses), 0)
 
     #: poses per checker call (bounds the work between two deadline tests)
     CHECK_CHUNK = 128
