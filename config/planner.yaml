@@ -33,7 +33,7 @@
       # Legged robots: Gaussians of the walkable surface (mean at or below the ground, flat, normal near up; however large) are terrain, no obstacle for the cost, the A* grid or the check (foci_ros/terrain.py).
       terrain: true
       # Terrain: a ground Gaussian's normal (its smallest axis) is within this many degrees of up. [0.0, 90.0]
-      terrain_max_tilt: 30.0
+      terrain_max_tilt: 45.0
       # Terrain: a ground Gaussian is flat, its smallest sigma at most this times its middle one. [0.0, 1.0]
       terrain_flatness: 0.3
       # Terrain: a ground Gaussian's mean lies at most this far above the surface (a height map of the flat, up-facing opaque Gaussians within collision.step_height of z = 0), metres. [0.0, 10.0]
@@ -94,8 +94,10 @@
       step_height: 0.2
       # The cost's robot Gaussians are grown so that their 2-sigma surfaces lie this much farther out, metres (the optimiser keeps this margin before the check asks for it); negative = check.min_clearance. [-1.0, 5.0]
       robot_padding: -1.0
-      # The cost (peak measures) merges the opaque Gaussians smaller than this (largest sigma) in each cube of this edge into one, moment-matched and counting as many: dense captures need far fewer pairs per evaluation for a value about 1 % off (foci_ros/merge.py); metres, 0 = off. The check judges every Gaussian. [0.0, 10.0]
+      # The cost (peak measures) merges the Gaussians smaller than this (largest sigma) in each cube of this edge into one, moment-matched: dense captures need far fewer pairs per evaluation (foci_ros/merge.py); metres, 0 = off. The check judges every Gaussian. [0.0, 10.0]
       merge_size: 0.1
+      # A merged Gaussian counts as its members (true) or once (false: the cost sees occupied cubes, however densely a capture covers a surface, so a thin rail weighs like the wall beside it).
+      merge_counts: false
       # Keep yaw constant at the start yaw (fixed-orientation ablation).
       freeze_yaw: false
       # Collision measure per robot/environment Gaussian pair: 'integral' = the paper's overlap integral N(d; 0, Sigma_i + Sigma_j); 'peak' = exp(-d^T (Sigma_i + Sigma_j)^-1 d / 2) / ((2 pi)^1.5 sqrt(det Sigma_j)), which does not fade with the environment Gaussian's size (every kept Gaussian a wall, as the clearance check sees it); 'peak_opacity' = the same times the opacity (what rendering sees). {integral, peak, peak_opacity}
@@ -151,8 +153,8 @@
       sigma_extent: 2.0
       # Gaussians fainter than this (or than scene.min_opacity) are no obstacles: not in the check, the A* grid or the collision cost (the faint floaters of real captures; docs/evaluation.md says why 0.3). [0.0, 1.0]
       min_opacity: 0.3
-      # Required clearance between the box and the ellipsoids, metres. [-1.0, 10.0]
-      min_clearance: 0.0
+      # Required clearance between the box and the ellipsoids, metres: the margin a robot tracking its path needs (the cost keeps it too, see collision.robot_padding; docs/evaluation.md has what it costs). [-1.0, 10.0]
+      min_clearance: 0.05
       # Check the box every this many metres (and 3 degrees) along the path. [0.005, 1.0]
       sample_spacing: 0.05
       # Footprint clearing: Gaussians fainter than footprint_max_opacity that overlap the box at the start pose are ignored (cost, check, A*) while the robot leaves them: on the leading poses within this distance of the start that are not deeper in them; metres, 0 = off. [0.0, 10.0]
@@ -162,8 +164,8 @@
     planning:
       # Wall-clock budget for one goal, seconds; bounds every IPOPT solve too (its stop callback and max_wall_time). [0.1, 3600.0]
       time_budget: 5.0
-      # Optimisation attempts per goal (escalating collision weight). [1, 20]
-      max_attempts: 3
+      # Optimisation attempts per goal: after a trajectory the check finds too close, the next attempt weighs the Gaussians it named more (planning.weight_escalation), then re-routes the guess around them; after any other failure, more control points and a heavier collision weight. [1, 20]
+      max_attempts: 4
       # Collision weight factor between attempts. [1.0, 1000.0]
       weight_escalation: 5.0
       # Receding-horizon replanning while a goal is active, Hz; 0 = off (plan once per goal). [0.0, 100.0]

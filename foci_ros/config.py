@@ -57,7 +57,7 @@ class SceneConfig:
     terrain: bool = param(True, "Legged robots: Gaussians of the walkable surface (mean at or below the ground, "
                           "flat, normal near up; however large) are terrain, no obstacle for the cost, the A* "
                           "grid or the check (foci_ros/terrain.py).")
-    terrain_max_tilt: float = param(30.0, "Terrain: a ground Gaussian's normal (its smallest axis) is within this "
+    terrain_max_tilt: float = param(45.0, "Terrain: a ground Gaussian's normal (its smallest axis) is within this "
                                     "many degrees of up.", lo=0.0, hi=90.0)
     terrain_flatness: float = param(0.3, "Terrain: a ground Gaussian is flat, its smallest sigma at most this "
                                     "times its middle one.", lo=0.0, hi=1.0)
@@ -134,11 +134,14 @@ class CollisionConfig:
     robot_padding: float = param(-1.0, "The cost's robot Gaussians are grown so that their 2-sigma surfaces lie "
                                  "this much farther out, metres (the optimiser keeps this margin before the "
                                  "check asks for it); negative = check.min_clearance.", lo=-1.0, hi=5.0)
-    merge_size: float = param(0.1, "The cost (peak measures) merges the opaque Gaussians smaller than this "
-                              "(largest sigma) in each cube of this edge into one, moment-matched and counting "
-                              "as many: dense captures need far fewer pairs per evaluation for a value about "
-                              "1 % off (foci_ros/merge.py); metres, 0 = off. The check judges every Gaussian.",
+    merge_size: float = param(0.1, "The cost (peak measures) merges the Gaussians smaller than this (largest "
+                              "sigma) in each cube of this edge into one, moment-matched: dense captures need far "
+                              "fewer pairs per evaluation (foci_ros/merge.py); metres, 0 = off. The check judges "
+                              "every Gaussian.",
                               lo=0.0, hi=10.0)
+    merge_counts: bool = param(False, "A merged Gaussian counts as its members (true) or once (false: the cost "
+                               "sees occupied cubes, however densely a capture covers a surface, so a thin rail "
+                               "weighs like the wall beside it).")
     freeze_yaw: bool = param(False, "Keep yaw constant at the start yaw (fixed-orientation ablation).")
     measure: str = param("peak", "Collision measure per robot/environment Gaussian pair: 'integral' = "
                          "the paper's overlap integral N(d; 0, Sigma_i + Sigma_j); 'peak' = "
@@ -203,7 +206,9 @@ class CheckConfig:
     min_opacity: float = param(0.3, "Gaussians fainter than this (or than scene.min_opacity) are no obstacles: "
                                "not in the check, the A* grid or the collision cost (the faint floaters of "
                                "real captures; docs/evaluation.md says why 0.3).", lo=0.0, hi=1.0)
-    min_clearance: float = param(0.0, "Required clearance between the box and the ellipsoids, metres.",
+    min_clearance: float = param(0.05, "Required clearance between the box and the ellipsoids, metres: the "
+                                 "margin a robot tracking its path needs (the cost keeps it too, see "
+                                 "collision.robot_padding; docs/evaluation.md has what it costs).",
                                  lo=-1.0, hi=10.0)
     sample_spacing: float = param(0.05, "Check the box every this many metres (and 3 degrees) along the path.",
                                   lo=0.005, hi=1.0)
@@ -222,7 +227,10 @@ class PlanningConfig:
     """Retry policy and budgets."""
     time_budget: float = param(5.0, "Wall-clock budget for one goal, seconds; bounds every IPOPT solve too "
                                "(its stop callback and max_wall_time).", lo=0.1, hi=3600.0)
-    max_attempts: int = param(3, "Optimisation attempts per goal (escalating collision weight).", lo=1, hi=20)
+    max_attempts: int = param(4, "Optimisation attempts per goal: after a trajectory the check finds too close, the "
+                              "next attempt weighs the Gaussians it named more (planning.weight_escalation), "
+                              "then re-routes the guess around them; after any other failure, more control points "
+                              "and a heavier collision weight.", lo=1, hi=20)
     weight_escalation: float = param(5.0, "Collision weight factor between attempts.", lo=1.0, hi=1000.0)
     replan_rate: float = param(0.0, "Receding-horizon replanning while a goal is active, Hz; 0 = off (plan "
                                "once per goal).", lo=0.0, hi=100.0)

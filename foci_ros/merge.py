@@ -1,4 +1,4 @@
-"""Merging small Gaussians for the overlap cost: one Gaussian per cube of a dense surface.
+"""The overlap cost's Gaussians at one resolution: small ones merged, big ones split.
 
 A real capture covers its surfaces with many tiny Gaussians (the truck yard: a largest sigma
 of 0.02-0.03 m, tens of thousands within a metre of a path), while the robot's Gaussians are
@@ -9,13 +9,21 @@ with the cluster's weight, mean and second moment (moment matching). So the cost
 Gaussian per cube instead of dozens, and its value changes by about 1 % (``collision.merge_size``
 0.1 m on the truck yard: median per-point change 0.9 %, gradients within 2.6 degrees).
 
+A big Gaussian is the opposite case: the check judges its whole k-sigma ellipsoid as solid, but
+against a robot Gaussian its peak measure barely grows towards the ellipsoid's ends (its length
+adds to the summed covariance) and it counts once, like one tiny Gaussian of a wall. So the
+optimiser pushes through a big flat ground Gaussian or a thin rail that reaches into the body
+band while it keeps away from the densely covered truck next to it. :func:`split_gaussians`
+replaces it by pieces of the resolution's size that fill its k-sigma ellipsoid: a big Gaussian
+then weighs as much as the small ones that would cover the same space.
+
 Only the cost is approximated this way; the clearance check judges every Gaussian as it is.
 """
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["merge_gaussians"]
+__all__ = ["merge_gaussians", "split_gaussians"]
 
 
 def merge_gaussians(means: np.ndarray, covariances: np.ndarray, weights: np.ndarray, size: float,
@@ -67,3 +75,47 @@ def merge_gaussians(means: np.ndarray, covariances: np.ndarray, weights: np.ndar
     owner[keep] = np.arange(len(keep))
     owner[multi] = len(keep) + group
     return (np.r_[m[keep], mu], np.r_[c[keep], cov], np.r_[w[keep], total], owner)
+
+
+def split_gaussians(means: np.ndarray, covariances: np.ndarray, size: float,
+                    sigma_extent: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Split every Gaussian with a sigma above ``size`` into pieces that fill its ellipsoid.
+
+    Along each axis whose sigma ``s`` exceeds ``size``, the pieces have sigma ``size`` and lie
+    ``sigma_extent * size`` apart within ``+-sigma_extent (s - size)`` of the mean (the pieces'
+    ``sigma_extent`` ellipsoids overlap by half and reach the original's ends); pieces outside the
+    original's ellipsoid (shrunk by the piece size) are dropped. Axes with a sigma up to ``size``
+    keep it.
+
+    Args:
+        means: (N, 3) metres. covariances: (N, 3, 3) m^2. size: the pieces' largest sigma,
+            metres (> 0). sigma_extent: k of the ellipsoids.
+    Returns:
+        (means (M, 3), covariances (M, 3, 3), owner (M,) int64: the input each output came
+        from); a Gaussian with no sigma above ``size`` comes back unchanged (one output).
+    """
+    m = np.asarray(means, dtype=np.float64).reshape(-1, 3)
+    c = np.asarray(covariances, dtype=np.float64).reshape(-1, 3, 3)
+    if len(m) == 0 or size <= 0:
+        return m.copy(), c.copy(), np.arange(len(m), dtype=np.int64)
+    ev, vec = np.linalg.eigh(0.5 * (c + c.transpose(0, 2, 1)))
+    sig = np.sqrt(np.maximum(ev, 0.0))
+    big = np.flatnonzero(sig.max(axis=1) > size)
+    out_m, out_c, out_o = [m], [c], [np.arange(len(m), dtype=np.int64)]
+    keep = np.ones(len(m), dtype=bool)
+    keep[big] = False
+    step = sigma_extent * size
+    for i in big:
+        s = sig[i]
+        piece = np.minimum(s, size)
+        half = sigma_extent * np.maximum(s - size, 0.0)              # centres within +-half
+        axes = [np.arange(-np.floor(h / step), np.floor(h / step) + 1) * step if h > 0 else np.zeros(1)
+                for h in half]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        inside = np.sum(np.where(half > 0, grid / np.where(half > 0, half, 1.0), 0.0) ** 2, axis=1) <= 1.0 + 1e-9
+        grid = grid[inside]
+        out_m.append(m[i] + grid @ vec[i].T)
+        out_c.append(np.broadcast_to(vec[i] @ np.diag(piece ** 2) @ vec[i].T, (len(grid), 3, 3)))
+        out_o.append(np.full(len(grid), i, dtype=np.int64))
+    out_m[0], out_c[0], out_o[0] = m[keep], c[keep], out_o[0][keep]
+    return np.vstack(out_m), np.concatenate(out_c), np.concatenate(out_o)

@@ -42,6 +42,11 @@ RESULT_CODES = {"NONE": 0, "UNKNOWN": 200, "INVALID_PLANNER": 201, "TF_ERROR": 2
 #: the final check may run this long past ``planning.time_budget`` (sampling and the verdict's
 #: bookkeeping fit in the rest of the 0.2 s a plan may overrun its budget by)
 CHECK_OVERRUN_S = 0.1
+#: the weight of the Gaussians a failed check names, in the attempt after it (times
+#: planning.weight_escalation for every further attempt)
+EMPHASIS = 20.0
+#: a re-routed guess keeps this much (plus the margin) farther from the named Gaussians, metres
+AVOID_RADIUS_M = 0.15
 #: another attempt starts only with at least this long (or a tenth of the budget) left for it
 MIN_ATTEMPT_S = 0.3
 
@@ -270,17 +275,20 @@ class Planner:
         return self.world.in_bounds(xyz, margin)
 
     # ------------------------------------------------------------------ the initial guess
-    def guess_path(self, start: np.ndarray, goal: np.ndarray,
-                   cleared: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def guess_path(self, start: np.ndarray, goal: np.ndarray, cleared: np.ndarray, *,
+                   avoid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The A* guess from ``start`` to ``goal`` ((4,) map frame) on the world's grid without
         the footprint-cleared Gaussians ``cleared`` (world indices): (path (P, 3) metres, yaw
         (P,) rad, unwrapped, ending on the branch of the goal yaw nearest the final heading).
+        ``avoid``: world indices of Gaussians the guess keeps an extra
+        :data:`AVOID_RADIUS_M` from (:meth:`World.guess_grid_avoiding`).
 
         Raises:
             GuessError: START_/GOAL_OUTSIDE_MAP, START_/GOAL_OCCUPIED, NO_VALID_PATH.
         """
-        path = plan_path(self.world.guess_grid(cleared), start[:3], goal[:3],
-                         occupied_radius=self.robot.circumradius_xy)
+        grid = (self.world.guess_grid(cleared) if avoid is None or len(avoid) == 0 else
+                self.world.guess_grid_avoiding(cleared, avoid, AVOID_RADIUS_M + self.world.margin))
+        path = plan_path(grid, start[:3], goal[:3], occupied_radius=self.robot.circumradius_xy)
         if len(path) < 2:  # moving start next to the goal: a straight guess, stopping and coming back
             path = np.vstack([start[:3], goal[:3]])
         return path, path_yaw(path, start[3], goal[3])
@@ -309,12 +317,16 @@ class Planner:
         the plan ends CANCELED. ``planning.time_budget`` bounds the call as well.
         """
         with self.world.lock:
-            return self._plan(start, goal, start_velocity, cancel or _never)
+            try:
+                return self._plan(start, goal, start_velocity, cancel or _never)
+            finally:
+                self.world.set_emphasis(None)
 
     def _plan(self, start: np.ndarray, goal: np.ndarray, start_velocity: np.ndarray | None,
               canceled: Callable[[], bool]) -> PlanResult:
         self.attempt_log = []
         self.last_solve = None
+        self._last_check = None
         t_total = time.perf_counter()
         cfg = self.config
         start = np.asarray(start, dtype=np.float64).reshape(-1)
@@ -381,15 +393,42 @@ class Planner:
         total_iters = total_evals = 0
         solve_time = eval_time = 0.0
         attempt = 0
+        emphasis = np.zeros(0, dtype=np.int64)
+        initial = guess_control
         for attempt in range(1, cfg.planning.max_attempts + 1):
             if attempt > 1:
-                n_control = min(int(n_control * 1.5), 120)
-                n_samples = max(n_samples, 4 * (n_control - 3))
-                guess_control = self.fit_guess(path, yaw, n_control, start, goal_u,
-                                               v0 * duration / (n_control - 3))
+                near = self._offenders(result, cleared)
+                if len(near) and attempt > 2:
+                    # still too close: a guess that keeps away from everything named so far
+                    # (another way round where the gap is too narrow for the margin)
+                    emphasis = np.union1d(emphasis, near)
+                    self.world.set_emphasis(emphasis, EMPHASIS * cfg.planning.weight_escalation ** (attempt - 2))
+                    try:
+                        path, yaw = self.guess_path(start, goal, cleared, avoid=emphasis)
+                    except GuessError:
+                        break                                # no other way: the last verdict stands
+                    goal_u[3] = yaw[-1]
+                    length = path_length(path)
+                    yaw_change = float(np.sum(np.abs(np.diff(yaw))))
+                    n_control, n_samples = self._shape(length, yaw_change)
+                    duration = self._duration(length, yaw_change)
+                    guess_control = initial = self.fit_guess(path, yaw, n_control, start, goal_u,
+                                                             v0 * duration / (n_control - 3))
+                elif len(near):
+                    # the check names what the trajectory came too close to: weigh those more
+                    # and start from the trajectory itself (same shape: no solver build)
+                    emphasis = np.union1d(emphasis, near)
+                    self.world.set_emphasis(emphasis, EMPHASIS * cfg.planning.weight_escalation ** (attempt - 2))
+                    initial = sol.control
+                else:
+                    n_control = min(int(n_control * 1.5), 120)
+                    n_samples = max(n_samples, 4 * (n_control - 3))
+                    guess_control = initial = self.fit_guess(path, yaw, n_control, start, goal_u,
+                                                             v0 * duration / (n_control - 3))
+                    weight *= cfg.planning.weight_escalation
             self.world.set_cost_clearing(cleared, self.near_samples(n_samples, length))
             try:
-                sol = self.optimizer.solve(guess_control, start, goal_u, duration, n_samples=n_samples,
+                sol = self.optimizer.solve(initial, start, goal_u, duration, n_samples=n_samples,
                                            start_velocity=v0, collision_weight=weight,
                                            should_stop=should_stop)
             except RuntimeError as exc:  # CasADi wraps any error raised inside a callback
@@ -412,7 +451,6 @@ class Planner:
             if result.success or result.code == "TIMEOUT" or \
                     solve_deadline - time.perf_counter() < max(0.1 * budget, MIN_ATTEMPT_S):
                 break
-            weight *= cfg.planning.weight_escalation
         assert result is not None
         result.attempts = attempt
         result.goal_shift_m = goal_shift
@@ -448,6 +486,7 @@ class Planner:
         check_poses = densify(dense["pose"], cfg.check.sample_spacing)
         rep = self.world.check(check_poses, ignore=cleared, ignore_distance=cfg.check.footprint_distance,
                                deadline=deadline)
+        self._last_check = (check_poses, rep)
         verdict = Clearance(rep.collision_free, rep.min_clearance_m,
                             rep.worst_sample / max(len(check_poses) - 1, 1) * duration)
         r = self.judge(sol, dense, verdict, start=start, start_velocity=start_velocity, goal=goal,
@@ -455,6 +494,16 @@ class Planner:
         if duration > planned * 1.0005:
             r.message += f"; slowed down by {100 * (duration / planned - 1):.1f} % to meet the dynamic limits"
         return r
+
+    def _offenders(self, result: PlanResult | None, cleared: np.ndarray) -> np.ndarray:
+        """World indices of the Gaussians the last checked trajectory came closer to than the
+        margin (+ 2 cm), when it failed the check but reached the goal; else empty."""
+        last = getattr(self, "_last_check", None)
+        if result is None or result.collision_free or last is None or \
+                not result.goal_error_m <= self.config.goal.position_tolerance * 1.05:
+            return np.zeros(0, dtype=np.int64)
+        poses, rep = last
+        return self.world.offenders(poses, rep.clearances, self.world.margin + 0.02, ignore=cleared)
 
     def retime(self, control: np.ndarray, duration: float,
                start_velocity: np.ndarray) -> tuple[np.ndarray, float]:

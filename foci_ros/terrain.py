@@ -13,7 +13,9 @@ candidates takes the plane's height 0. A Gaussian is **terrain** when
 
 * its mean lies at or below the surface under it (plus ``tolerance``), and
 * it is flat (smallest sigma <= ``flatness`` x middle sigma) with its normal (the axis of the
-  smallest sigma) within ``max_tilt`` of up.
+  smallest sigma) within ``max_tilt`` of up, or, whatever its shape, its ``sigma_extent``
+  ellipsoid stays below the body's underside (a legged robot's body never touches it; the
+  ground of the truck yard is mostly such tilted plates and blobs).
 
 Everything else stays what it was: a vertical plate or a needle standing on the ground, a blob
 below the ground that reaches up, anything whose mean is above the surface. The classification
@@ -132,7 +134,8 @@ def surface_height_map(means: np.ndarray, candidates: np.ndarray, *, cell: float
 
 
 def classify_terrain(means: np.ndarray, covariances: np.ndarray, surface: HeightMap, *,
-                     flatness: float, max_tilt_deg: float, tolerance: float) -> np.ndarray:
+                     flatness: float, max_tilt_deg: float, tolerance: float,
+                     body_bottom: float | None = None, sigma_extent: float = 2.0) -> np.ndarray:
     """(N,) bool: the Gaussians that belong to the walkable surface (see the module doc).
 
     Args:
@@ -141,11 +144,20 @@ def classify_terrain(means: np.ndarray, covariances: np.ndarray, surface: Height
         flatness: smallest / middle sigma at most this.
         max_tilt_deg: normal within this many degrees of up.
         tolerance: a mean may lie this far above the surface, metres.
+        body_bottom: metres, map frame: a Gaussian with its mean at the surface whose
+            ``sigma_extent`` ellipsoid stays below this (the body's underside) is terrain too,
+            whatever its shape: the ground of a real capture is also modelled by tilted plates
+            and blobs, which the body never touches and the legs walk on. None: flat ones only.
+        sigma_extent: k of that ellipsoid.
     """
     means = np.asarray(means, dtype=np.float64).reshape(-1, 3)
     out = np.zeros(len(means), dtype=bool)
     if len(means) == 0:
         return out
+    cov = np.asarray(covariances)
     low = np.flatnonzero(means[:, 2] <= surface.height_at(means[:, :2]) + tolerance)
-    out[low] = _flat_and_up(np.asarray(covariances)[low], flatness, max_tilt_deg)
+    out[low] = _flat_and_up(cov[low], flatness, max_tilt_deg)
+    if body_bottom is not None:
+        top = means[low, 2] + sigma_extent * np.sqrt(np.maximum(cov[low, 2, 2].astype(np.float64), 0.0))
+        out[low] |= top < body_bottom
     return out

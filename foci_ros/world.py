@@ -56,7 +56,7 @@ from .check import ClearanceChecker, ClearanceReport
 from .collision import EvalStats, OverlapField
 from .config import FociConfig
 from .guess import OccupancyGrid, build_occupancy, overlay_occupancy
-from .merge import merge_gaussians
+from .merge import merge_gaussians, split_gaussians
 from .optimizer import position_dims
 from .robot import RobotModel
 from .splat import GaussianScene
@@ -98,27 +98,33 @@ def padded_robot(robot: RobotModel, padding: float) -> RobotModel:
 
 
 class LayeredCost:
-    """The overlap cost of the static field plus an optional layer field (the interface of
-    :class:`~foci_ros.collision.OverlapField` the optimiser uses: ``evaluate``, ``per_point``,
-    ``stats``, ``device``)."""
+    """The overlap cost of the static field plus optional layer and emphasis fields (the
+    interface of :class:`~foci_ros.collision.OverlapField` the optimiser uses: ``evaluate``,
+    ``per_point``, ``stats``, ``device``)."""
 
     def __init__(self, static: OverlapField) -> None:
         self.static = static
         #: the field over the layer Gaussians (None: no layer Gaussian is an obstacle)
         self.layer: OverlapField | None = None
+        #: extra weight on the Gaussians a check found too close (None: none; see
+        #: :meth:`World.set_emphasis`)
+        self.emphasis: OverlapField | None = None
         self.stats = EvalStats()
 
     @property
     def device(self) -> str:
         return self.static.device
 
+    def _fields(self) -> list[OverlapField]:
+        return [f for f in (self.static, self.layer, self.emphasis) if f is not None]
+
     def evaluate(self, points: np.ndarray, gradient: bool = True) -> tuple[float, np.ndarray | None]:
         """Cost of the robot at ``points`` (K, 4) [x, y, z, yaw] (map frame) and its (K, 4)
-        gradient (None unless ``gradient``): the sum of both fields."""
+        gradient (None unless ``gradient``): the sum of the fields."""
         t0 = time.perf_counter()
         value, grad = self.static.evaluate(points, gradient)
-        if self.layer is not None:
-            v2, g2 = self.layer.evaluate(points, gradient)
+        for f in self._fields()[1:]:
+            v2, g2 = f.evaluate(points, gradient)
             value += v2
             if gradient:
                 grad = grad + g2
@@ -130,8 +136,8 @@ class LayeredCost:
     def per_point(self, points: np.ndarray) -> np.ndarray:
         """(K,) cost of each point separately."""
         out = self.static.per_point(points)
-        if self.layer is not None:
-            out = out + self.layer.per_point(points)
+        for f in self._fields()[1:]:
+            out = out + f.per_point(points)
         return out
 
 
@@ -189,7 +195,7 @@ class World:
         #: the static Gaussians in the overlap cost (all but the terrain under a legged robot)
         self.field_mask = self._in_field(self.scene.means, covs, self.obstacle_opacities)
         #: the static overlap field (small opaque Gaussians merged, see :mod:`foci_ros.merge`)
-        self.overlap, self._field_pos = self._static_field(covs)
+        self.overlap, self._field_members = self._static_field(covs)
         #: what the optimiser evaluates: the static field plus the layers'
         self.cost = LayeredCost(self.overlap)
         self._extent = cfg.guess.occupancy == "extent"
@@ -242,7 +248,8 @@ class World:
             return np.zeros(len(means), dtype=bool)
         sc = self.config.scene
         return classify_terrain(means, covs, self.surface, flatness=sc.terrain_flatness,
-                                max_tilt_deg=sc.terrain_max_tilt, tolerance=sc.terrain_tolerance)
+                                max_tilt_deg=sc.terrain_max_tilt, tolerance=sc.terrain_tolerance,
+                                body_bottom=self.body_band[0], sigma_extent=self.config.check.sigma_extent)
 
     def _checked(self, means: np.ndarray, covs: np.ndarray, opacities: np.ndarray) -> _Gaussians:
         """The Gaussians as the checker gets them: for a legged robot, those whose
@@ -284,48 +291,41 @@ class World:
                weights: np.ndarray | None = None) -> OverlapField:
         cc = self.config.collision
         return OverlapField(means, covs, self.cost_robot, tolerance=cc.tolerance, device=cc.device,
-                            measure=cc.measure, opacities=opacities, weights=weights,
-                            cell_size=self._cull_cell(covs))
+                            measure=cc.measure, opacities=opacities, weights=weights)
 
-    def _static_field(self, covs: np.ndarray) -> tuple[OverlapField, np.ndarray]:
-        """The static field and (N,) int64: each static Gaussian's field index (-1: not in it).
+    def _static_field(self, covs: np.ndarray) -> tuple[OverlapField, tuple[np.ndarray, np.ndarray]]:
+        """The static field and its members: (static indices (P,), field indices (P,)), the
+        field Gaussians each static Gaussian went into.
 
-        The peak measures merge small Gaussians; those fainter than ``check.footprint_max_opacity``
-        (the only ones footprint clearing clears) only with each other, so clearing a Gaussian
-        clears its merged one: a few faint neighbours within ``collision.merge_size`` go with it,
-        in the cost only (the check judges each Gaussian as it is)."""
+        The peak measures see the Gaussians at the resolution ``collision.merge_size``
+        (:mod:`foci_ros.merge`): bigger ones are split into pieces that fill their check
+        ellipsoid, smaller ones merged per cube; Gaussians fainter than
+        ``check.footprint_max_opacity`` (the only ones footprint clearing clears) only with each
+        other, so clearing a Gaussian clears the field Gaussians it went into: a few faint
+        neighbours within ``collision.merge_size`` go with it, in the cost only (the check
+        judges each Gaussian as it is)."""
         cfg = self.config
+        cc = cfg.collision
         fm = np.flatnonzero(self.field_mask)
         means, covs_f = self.scene.means[fm], covs[fm]
         opac = self.scene.opacities[fm].astype(np.float64)
-        pos = np.full(len(self.scene), -1, dtype=np.int64)
-        if cfg.collision.measure == "integral" or cfg.collision.merge_size <= 0:
-            pos[fm] = np.arange(len(fm))
-            return self._field(means, covs_f, opac), pos
+        if cc.measure == "integral" or cc.merge_size <= 0:
+            return self._field(means, covs_f, opac), (fm, np.arange(len(fm)))
+        pm, pc, src = split_gaussians(means, covs_f, cc.merge_size, cfg.check.sigma_extent)
+        popac = opac[src]
         # peak: every member counts 1; peak_opacity: its opacity (a merged one has opacity 1)
-        member = opac if cfg.collision.measure == "peak_opacity" else np.ones(len(fm))
-        m, c, w, owner = merge_gaussians(means, covs_f, member, cfg.collision.merge_size,
-                                         classes=opac >= cfg.check.footprint_max_opacity)
-        pos[fm] = owner
+        member = popac if cc.measure == "peak_opacity" else np.ones(len(pm))
+        m, c, w, owner = merge_gaussians(pm, pc, member, cc.merge_size,
+                                         classes=popac >= cfg.check.footprint_max_opacity)
         single = np.bincount(owner, minlength=len(m)) == 1
         o = np.ones(len(m))
         first = np.full(len(m), -1, dtype=np.int64)
-        first[owner[::-1]] = np.arange(len(fm))[::-1]          # a member of each output
-        o[single] = opac[first[single]]
+        first[owner[::-1]] = np.arange(len(pm))[::-1]           # a member of each output
+        o[single] = popac[first[single]]
         w[single] = 1.0
-        return self._field(m, c, o, w), pos
-
-    def _cull_cell(self, covs: np.ndarray) -> float | None:
-        """Cull-grid cell edge, metres: half the median cut-box half extent (x, y) of the field's
-        Gaussians (the grid's own default is the whole median: shorter cell lists to scan for
-        about four times the registrations); None for a brute-force field."""
-        tol = self.config.collision.tolerance
-        if not 0.0 < tol < 1.0 or len(covs) == 0:
-            return None
-        rc = self.cost_robot.covariances
-        robot_xy = float(np.max(np.linalg.eigvalsh(rc[:, :2, :2])))
-        var = np.concatenate([covs[:, 0, 0], covs[:, 1, 1]])
-        return 0.5 * float(np.median(np.sqrt(2.0 * math.log(1.0 / tol) * (var + robot_xy))))
+        if not cc.merge_counts:
+            w = np.minimum(w, 1.0)
+        return self._field(m, c, o, w), (fm[src], owner)
 
     def compatible(self, config: FociConfig) -> bool:
         """Whether ``config`` has the values this world was built from (its structure groups)."""
@@ -505,6 +505,25 @@ class World:
             self._cleared_grid = (key, self._overlay(base, exclude=ly))
         return self._cleared_grid[1]
 
+    def guess_grid_avoiding(self, cleared: np.ndarray, avoid: np.ndarray, radius: float) -> OccupancyGrid:
+        """:meth:`guess_grid` with the Gaussians ``avoid`` (world indices) grown by ``radius``
+        metres along each axis of their ``check.sigma_extent`` ellipsoid: a guess that keeps
+        farther from what a trajectory came too close to (in a gap too narrow for the margin
+        it takes another way)."""
+        grid = self.guess_grid(cleared)
+        idx = np.unique(np.asarray(avoid, dtype=np.int64).reshape(-1))
+        if len(idx) == 0 or radius <= 0:
+            return grid
+        st, ly = self._split(idx)
+        means = np.r_[self.scene.means[st].astype(np.float64), self._layer.means[ly]]
+        covs = np.r_[self.scene.covariances[st].astype(np.float64), self._layer.covariances[ly]]
+        k = self.config.check.sigma_extent
+        ev, vec = np.linalg.eigh(covs)
+        grown = (k * np.sqrt(np.maximum(ev, 0.0)) + radius) / k
+        covs = np.einsum("nab,nb,ncb->nac", vec, grown ** 2, vec)
+        return overlay_occupancy(grid, means, np.ones(len(means)), covariances=covs if self._extent else None,
+                                 sigma_extent=k)
+
     def set_cost_clearing(self, cleared: np.ndarray | None, n_near: int = 0) -> None:
         """Footprint clearing in the cost: the Gaussians ``cleared`` (world indices) do not count
         for the first ``n_near`` collision samples of every later evaluation (None: none)."""
@@ -514,11 +533,61 @@ class World:
                 self.cost.layer.set_cleared(None)
             return
         st, ly = self._split(cleared)
-        sp = self._field_pos[st]
-        self.overlap.set_cleared(sp[sp >= 0], n_near)
+        src, out = self._field_members
+        self.overlap.set_cleared(np.unique(out[np.isin(src, st)]), n_near)
         if self.cost.layer is not None:
             pos = np.cumsum(self._layer_mask) - 1      # layer index -> layer field index
             self.cost.layer.set_cleared(pos[ly[self._layer_mask[ly]]], n_near)
+
+    def set_emphasis(self, indices: np.ndarray | None, weight: float = 0.0) -> None:
+        """Weigh the Gaussians ``indices`` (world indices) ``weight`` times more in the cost, on
+        top of their share in the static or layer field (None or empty: no emphasis). The planner
+        emphasises the Gaussians a trajectory's check found too close, so the next attempt keeps
+        away from exactly those: one thin needle next to a densely covered wall weighs as much in
+        the check as the wall, far less in the cost. A peak-measure field (the integral measure
+        has no weights)."""
+        idx = np.unique(np.asarray(indices if indices is not None else [], dtype=np.int64).reshape(-1))
+        if len(idx) == 0 or weight <= 0:
+            self.cost.emphasis = None
+            return
+        st, ly = self._split(idx)
+        means = np.r_[self.scene.means[st].astype(np.float64), self._layer.means[ly]]
+        covs = np.r_[self.scene.covariances[st].astype(np.float64), self._layer.covariances[ly]]
+        cc = self.config.collision
+        if cc.merge_size > 0:
+            means, covs, _ = split_gaussians(means, covs, cc.merge_size, self.config.check.sigma_extent)
+        self.cost.emphasis = OverlapField(means, covs, self.cost_robot, tolerance=cc.tolerance, device=cc.device,
+                                          measure="peak", weights=np.full(len(means), float(weight)))
+
+    def offenders(self, poses: np.ndarray, clearances: np.ndarray, limit: float,
+                  ignore: np.ndarray | None = None, every: int = 4) -> np.ndarray:
+        """World indices of the Gaussians within ``limit`` metres of the box at the poses whose
+        clearance is below ``limit`` (every ``every``-th of them, and the worst one), without
+        ``ignore``: what a trajectory came too close to.
+
+        Args:
+            poses: (S, 4) the checked poses; clearances: (S,) their clearances, metres.
+        """
+        low = np.flatnonzero(np.asarray(clearances) < limit)
+        if len(low) == 0:
+            return np.zeros(0, dtype=np.int64)
+        pick = np.union1d(low[::max(1, every)], [low[np.argmin(np.asarray(clearances)[low])]])
+        saved = self.checker.min_clearance
+        found = []
+        try:
+            self.checker.min_clearance = limit
+            if self._layer_checker is not None:
+                self._layer_checker.min_clearance = limit
+            for i in pick:
+                found.append(self.footprint(poses[i])[0])
+        finally:
+            self.checker.min_clearance = saved
+            if self._layer_checker is not None:
+                self._layer_checker.min_clearance = saved
+        out = np.unique(np.concatenate(found)) if found else np.zeros(0, dtype=np.int64)
+        if ignore is not None and len(ignore):
+            out = np.setdiff1d(out, ignore)
+        return out
 
     # ------------------------------------------------------------------ free poses
     def start_footprint(self, start: np.ndarray) -> tuple[np.ndarray | None, str]:
