@@ -7,7 +7,9 @@ about ``c_j exp(-|mu_i - mu_j|^2_{C_j} / 2)``: the robot's density sampled at ``
 of such samples in a cube much smaller than the robot's sigmas is, to second order, one Gaussian
 with the cluster's weight, mean and second moment (moment matching). So the cost reads one
 Gaussian per cube instead of dozens, and its value changes by about 1 % (``collision.merge_size``
-0.1 m on the truck yard: median per-point change 0.9 %, gradients within 2.6 degrees).
+0.1 m on the truck yard, counting members: median per-point change 0.9 %, gradients within 2.6
+degrees; a cube densely full of Gaussians comes out ~6 % higher: the merged amplitude is the
+count, its covariance the cube's spread).
 
 A big Gaussian is the opposite case: the check judges its whole k-sigma ellipsoid as solid, but
 against a robot Gaussian its peak measure barely grows towards the ellipsoid's ends (its length

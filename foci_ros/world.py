@@ -53,10 +53,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .check import ClearanceChecker, ClearanceReport
-from .collision import EvalStats, OverlapField
+from .collision import OverlapField
 from .config import FociConfig
 from .guess import OccupancyGrid, build_occupancy, overlay_occupancy
-from .merge import merge_gaussians, split_gaussians
+from .cost import LayeredCost, cost_gaussians, in_cost, padded_robot
+from .merge import split_gaussians
 from .optimizer import position_dims
 from .robot import RobotModel
 from .splat import GaussianScene
@@ -82,63 +83,6 @@ class _Gaussians:
 
 class CheckTimeout(RuntimeError):
     """A clearance check ran past its deadline before it reached a verdict."""
-
-
-def padded_robot(robot: RobotModel, padding: float) -> RobotModel:
-    """The robot with every Gaussian grown so that its 2-sigma ellipsoid lies ``padding`` metres
-    farther out along each of its axes (sigma + padding / 2; the same box). The robot's
-    Gaussians span its body with their 2-sigma ellipsoids, so the padded ones span the body plus
-    the margin: the cost reacts where the check's margin begins."""
-    if padding <= 0:
-        return robot
-    ev, vec = np.linalg.eigh(robot.covariances)
-    sig = np.sqrt(np.maximum(ev, 0.0)) + 0.5 * padding
-    covs = np.einsum("mab,mb,mcb->mac", vec, sig ** 2, vec)
-    return RobotModel(robot.means, covs, robot.box_size, robot.box_offset, name=f"{robot.name}+{padding:g}m")
-
-
-class LayeredCost:
-    """The overlap cost of the static field plus optional layer and emphasis fields (the
-    interface of :class:`~foci_ros.collision.OverlapField` the optimiser uses: ``evaluate``,
-    ``per_point``, ``stats``, ``device``)."""
-
-    def __init__(self, static: OverlapField) -> None:
-        self.static = static
-        #: the field over the layer Gaussians (None: no layer Gaussian is an obstacle)
-        self.layer: OverlapField | None = None
-        #: extra weight on the Gaussians a check found too close (None: none; see
-        #: :meth:`World.set_emphasis`)
-        self.emphasis: OverlapField | None = None
-        self.stats = EvalStats()
-
-    @property
-    def device(self) -> str:
-        return self.static.device
-
-    def _fields(self) -> list[OverlapField]:
-        return [f for f in (self.static, self.layer, self.emphasis) if f is not None]
-
-    def evaluate(self, points: np.ndarray, gradient: bool = True) -> tuple[float, np.ndarray | None]:
-        """Cost of the robot at ``points`` (K, 4) [x, y, z, yaw] (map frame) and its (K, 4)
-        gradient (None unless ``gradient``): the sum of the fields."""
-        t0 = time.perf_counter()
-        value, grad = self.static.evaluate(points, gradient)
-        for f in self._fields()[1:]:
-            v2, g2 = f.evaluate(points, gradient)
-            value += v2
-            if gradient:
-                grad = grad + g2
-        self.stats.evaluations += 1
-        self.stats.gradient_evaluations += int(gradient)
-        self.stats.time_s += time.perf_counter() - t0
-        return value, grad
-
-    def per_point(self, points: np.ndarray) -> np.ndarray:
-        """(K,) cost of each point separately."""
-        out = self.static.per_point(points)
-        for f in self._fields()[1:]:
-            out = out + f.per_point(points)
-        return out
 
 
 class World:
@@ -267,25 +211,13 @@ class World:
         return _Gaussians(means, covs, opac)
 
     def _in_field(self, means: np.ndarray, covs: np.ndarray, opacities: np.ndarray) -> np.ndarray:
-        """(N,) bool: the Gaussians that enter the overlap cost: obstacle opacity (``opacities``
-        are 0 for terrain) and, for a legged robot, a top above ``collision.step_height`` (the
-        legs step over what is lower) and a cull box that reaches the planning height (a legged
-        robot's Gaussians never leave it: the kernel would cull every pair of the others)."""
+        """(N,) bool: the Gaussians that enter the overlap cost (:func:`~foci_ros.cost.in_cost`;
+        ``opacities`` are 0 for terrain)."""
         cfg = self.config
-        mask = np.asarray(opacities) >= self.obstacle_opacity
-        if not cfg.robot.legged:
-            return mask
-        var_z = np.maximum(covs[:, 2, 2], 0.0)
-        if cfg.collision.step_height >= 0:
-            mask &= means[:, 2] + 3.0 * np.sqrt(var_z) >= cfg.collision.step_height
-        tol = cfg.collision.tolerance
-        if 0.0 < tol < 1.0:
-            rob = self.cost_robot
-            # the cull box's z half extent, as collision.CullGrid.build computes it
-            half_z = np.sqrt(2.0 * math.log(1.0 / tol) * (var_z + float(np.max(rob.covariances[:, 2, 2]))))
-            zs = cfg.robot.planning_height + rob.means[:, 2]
-            mask &= np.any(np.abs(means[:, 2, None] - zs[None, :]) <= half_z[:, None] * (1 + 1e-9), axis=1)
-        return mask
+        return in_cost(means, covs, opacities, obstacle_opacity=self.obstacle_opacity,
+                       legged=cfg.robot.legged, step_height=cfg.collision.step_height,
+                       tolerance=cfg.collision.tolerance, planning_height=cfg.robot.planning_height,
+                       robot=self.cost_robot)
 
     def _field(self, means: np.ndarray, covs: np.ndarray, opacities: np.ndarray,
                weights: np.ndarray | None = None) -> OverlapField:
@@ -295,37 +227,17 @@ class World:
 
     def _static_field(self, covs: np.ndarray) -> tuple[OverlapField, tuple[np.ndarray, np.ndarray]]:
         """The static field and its members: (static indices (P,), field indices (P,)), the
-        field Gaussians each static Gaussian went into.
-
-        The peak measures see the Gaussians at the resolution ``collision.merge_size``
-        (:mod:`foci_ros.merge`): bigger ones are split into pieces that fill their check
-        ellipsoid, smaller ones merged per cube; Gaussians fainter than
-        ``check.footprint_max_opacity`` (the only ones footprint clearing clears) only with each
-        other, so clearing a Gaussian clears the field Gaussians it went into: a few faint
-        neighbours within ``collision.merge_size`` go with it, in the cost only (the check
-        judges each Gaussian as it is)."""
+        field Gaussians each static Gaussian went into (:func:`~foci_ros.cost.cost_gaussians`)."""
         cfg = self.config
-        cc = cfg.collision
         fm = np.flatnonzero(self.field_mask)
-        means, covs_f = self.scene.means[fm], covs[fm]
-        opac = self.scene.opacities[fm].astype(np.float64)
-        if cc.measure == "integral" or cc.merge_size <= 0:
-            return self._field(means, covs_f, opac), (fm, np.arange(len(fm)))
-        pm, pc, src = split_gaussians(means, covs_f, cc.merge_size, cfg.check.sigma_extent)
-        popac = opac[src]
-        # peak: every member counts 1; peak_opacity: its opacity (a merged one has opacity 1)
-        member = popac if cc.measure == "peak_opacity" else np.ones(len(pm))
-        m, c, w, owner = merge_gaussians(pm, pc, member, cc.merge_size,
-                                         classes=popac >= cfg.check.footprint_max_opacity)
-        single = np.bincount(owner, minlength=len(m)) == 1
-        o = np.ones(len(m))
-        first = np.full(len(m), -1, dtype=np.int64)
-        first[owner[::-1]] = np.arange(len(pm))[::-1]           # a member of each output
-        o[single] = popac[first[single]]
-        w[single] = 1.0
-        if not cc.merge_counts:
-            w = np.minimum(w, 1.0)
-        return self._field(m, c, o, w), (fm[src], owner)
+        m, c, o, w, (src, out) = cost_gaussians(
+            self.scene.means[fm], covs[fm], self.scene.opacities[fm], measure=cfg.collision.measure,
+            merge_size=cfg.collision.merge_size, merge_counts=cfg.collision.merge_counts,
+            sigma_extent=cfg.check.sigma_extent, faint_below=cfg.check.footprint_max_opacity)
+        #: the static field's own Gaussians (means (M, 3), covariances (M, 3, 3), opacities (M,),
+        #: weights (M,) or None): what a brute-force reference of the cost sums over
+        self.field_gaussians = (np.asarray(m), np.asarray(c), np.asarray(o), w)
+        return self._field(m, c, o, w), (fm[src], out)
 
     def compatible(self, config: FociConfig) -> bool:
         """Whether ``config`` has the values this world was built from (its structure groups)."""

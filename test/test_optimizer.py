@@ -85,3 +85,40 @@ def test_gauss_newton_hessian_reaches_casadi(corridor):
     j = int(np.argmax(per))
     g = grad[j]
     assert g @ blocks[j] @ g == pytest.approx((g @ g) ** 2 / (2 * per[j]), rel=1e-12)
+
+
+def test_limit_ratio_bounds_the_whole_spline_and_the_nlp_keeps_inside():
+    # the MINVO hulls bound every point of the spline (dense sampling never exceeds the ratio);
+    # a converged solve keeps LIMIT_TIGHTENING inside the configured limits
+    from foci_ros.optimizer import limit_ratio
+    rng = np.random.default_rng(2)
+    cfg = FociConfig()
+    lim = cfg.limits
+    for _ in range(5):
+        q = np.cumsum(rng.normal(0, 0.3, (12, 4)), axis=0)
+        q[:, 2] = 0.55
+        m = rng.uniform(0.5, 2.0)
+        s = np.linspace(0, 9, 2000)
+        vel, acc = spline.evaluate(q, s, 1) * m, spline.evaluate(q, s, 2) * m ** 2
+        sampled = max(np.linalg.norm(vel[:, :2], axis=1).max() / lim.max_velocity,
+                      np.sqrt(np.linalg.norm(acc[:, :2], axis=1).max() / lim.max_acceleration),
+                      np.abs(vel[:, 3]).max() / lim.max_yaw_rate,
+                      np.sqrt(np.abs(acc[:, 3]).max() / lim.max_yaw_acceleration))
+        r = limit_ratio(q, m, cfg)
+        assert sampled <= r + 1e-12 and r < 1.5 * sampled
+        # slowed down by the ratio, the spline meets the limits: the ratio scales as 1 / factor
+        assert limit_ratio(q, m / r, cfg) == pytest.approx(1.0)
+
+
+@pytest.mark.slow
+def test_a_converged_solve_keeps_inside_the_limits(corridor):
+    from foci_ros.optimizer import LIMIT_TIGHTENING, limit_ratio
+    built, planner = corridor
+    r = planner.plan(built.start, built.goal)
+    sol = planner.last_solve
+    assert r.success and sol.success
+    ratio = limit_ratio(sol.control, sol.time_scale, planner.config)
+    # the limits are active (the doorway) and met with room to spare: accelerations enter the
+    # ratio as a square root (the time-scaling factor that brings them to the limit)
+    assert 0.9 < ratio <= np.sqrt(1.0 - LIMIT_TIGHTENING + 1e-3) < 1.0
+    assert r.duration_s == pytest.approx((sol.control.shape[0] - 3) / sol.time_scale)  # not retimed

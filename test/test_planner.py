@@ -32,7 +32,7 @@ def independent_check(planner, result):
 def assert_limits_hold(planner, result):
     dense = planner.sample(result.control, result.duration_s, rate_hz=200.0)
     lim = planner.config.limits
-    slack = 1.02
+    slack = 1.0 + 1e-9                       # the limits themselves: the NLP's lie inside them
     assert np.linalg.norm(dense["vel"][:, :2], axis=1).max() <= lim.max_velocity * slack
     assert np.linalg.norm(dense["acc"][:, :2], axis=1).max() <= lim.max_acceleration * slack
     assert np.abs(dense["vel"][:, 3]).max() <= lim.max_yaw_rate * slack
@@ -349,3 +349,104 @@ def test_goal_at_the_start_inside_a_faint_gaussian_is_not_occupied():
     r = planner.plan(start, start.copy())
     assert r.success and r.code == "NONE", r.message
     assert np.linalg.norm(r.poses[:, 1:3] - start[:2], axis=1).max() < 1e-3
+
+
+# ---------------------------------------------------------------------- margin, limits, budget
+@pytest.mark.slow
+def test_the_margin_is_held_by_the_check():
+    # the box 0.03 m from the wall (x = 1.0, 2-sigma extent 0.01 m): free at a 0.02 m margin,
+    # rejected at the default 0.05 m
+    scene = _wall_scene(faint_at_start=False)
+    poses = np.array([[0.46, y, 0.55, 0.0] for y in np.linspace(-2.0, -1.0, 11)])
+    world = Planner(scene, FociConfig()).world
+    assert world.margin == FociConfig().check.min_clearance == 0.05
+    rep = world.check(poses)
+    assert rep.min_clearance_m == pytest.approx(0.03, abs=2e-3)
+    assert not rep.collision_free
+    loose = Planner(scene, FociConfig().updated({"check.min_clearance": 0.02})).world
+    assert loose.check(poses).collision_free
+    # the sampled free goal keeps the margin too: a goal there is moved away from the wall
+    p = Planner(scene, FociConfig())
+    r = p.plan(np.array([-1.0, -1.5, 0.55, 0.0]), poses[5].copy())
+    assert r.success and r.goal_shift_m > 0 and r.min_clearance_m > 0.05, r.message
+
+
+@pytest.mark.slow
+def test_plans_keep_the_margin_and_report_their_clearance():
+    scene = _wall_scene(faint_at_start=False)
+    planner = Planner(scene, FociConfig())
+    r = planner.plan(np.array([0.0, 0.0, 0.55, 0.0]), np.array([2.5, -1.0, 0.55, 0.0]))
+    assert r.success, r.message
+    rep = independent_check(planner, r)
+    assert r.min_clearance_m > 0.05 and rep.min_clearance_m > 0.05
+    assert r.min_clearance_m == pytest.approx(rep.min_clearance_m, abs=0.01)  # 0.05 vs 0.02 m densification
+
+
+@pytest.mark.slow
+def test_limits_are_met_exactly_by_an_iterate_that_overshoots():
+    # IPOPT stopped after a few iterations: its iterate exceeds the limits (by a few %); the plan
+    # is slowed down to meet them exactly instead of failing or publishing the overshoot
+    from foci_ros.optimizer import limit_ratio
+    scene = _wall_scene(faint_at_start=False)
+    over = 0
+    for max_iter in (8, 9, 10):
+        cfg = FociConfig().updated({"ipopt.max_iter": max_iter, "planning.max_attempts": 1})
+        p = Planner(scene, cfg)
+        r = p.plan(np.array([0.0, 0.0, 0.55, 0.0]), np.array([2.5, -1.0, 0.55, 1.0]))
+        raw = limit_ratio(p.last_solve.control, p.last_solve.time_scale, cfg)
+        if raw > 1.0:
+            over += 1
+            assert r.success and r.limits_ok, r.message
+            assert "slowed down" in r.message
+            assert r.duration_s == pytest.approx((r.control.shape[0] - 3) / p.last_solve.time_scale * raw, rel=1e-6)
+        lim = cfg.limits
+        assert r.max_speed_mps <= lim.max_velocity and r.max_accel_mps2 <= lim.max_acceleration
+        assert r.max_yaw_rate_rps <= lim.max_yaw_rate and r.max_yaw_accel_rps2 <= lim.max_yaw_acceleration
+        assert_limits_hold(p, r)
+    assert over >= 2                                  # the case exists (it failed or overshot before)
+
+
+@pytest.mark.slow
+def test_retime_keeps_a_moving_start():
+    from foci_ros.optimizer import limit_ratio
+    from foci_ros import spline
+    planner = Planner(_wall_scene(faint_at_start=False), FociConfig())
+    r = planner.plan(np.array([0.0, 0.0, 0.55, 0.0]), np.array([-1.5, 2.0, 0.55, 1.0]),
+                     start_velocity=np.array([-0.5, 0.3, 0.0, 0.2]))
+    assert r.success, r.message
+    m = (r.control.shape[0] - 3) / r.duration_s
+    ratio = limit_ratio(r.control, m, planner.config)
+    fast = r.duration_s * ratio / 1.04                # 4 % over the limits
+    v0 = spline.evaluate(r.control, np.zeros(1), 1)[0] * (r.control.shape[0] - 3) / fast
+    control, duration = planner.retime(r.control, fast, v0)
+    m2 = (control.shape[0] - 3) / duration
+    assert limit_ratio(control, m2, planner.config) <= 1.0
+    np.testing.assert_allclose(spline.evaluate(control, np.zeros(1), 0)[0], r.control[0] / 6 + 4 * r.control[1] / 6
+                               + r.control[2] / 6, atol=1e-12)                      # start position
+    np.testing.assert_allclose(spline.evaluate(control, np.zeros(1), 1)[0] * m2, v0, atol=1e-9)  # start velocity
+    np.testing.assert_array_equal(control[3:], r.control[3:])
+    same, d = planner.retime(r.control, r.duration_s, v0)
+    assert same is r.control and d == r.duration_s   # within the limits: untouched
+
+
+def test_a_check_past_its_deadline_times_out():
+    import time
+
+    from foci_ros.world import CheckTimeout
+    world = Planner(_wall_scene(faint_at_start=False), FociConfig()).world
+    poses = densify(np.array([[0.0, 0.0, 0.55, 0.0], [0.0, 2.0, 0.55, 0.0]]), 0.01)
+    with pytest.raises(CheckTimeout):
+        world.check(poses, deadline=time.perf_counter() - 1.0)
+    assert world.check(poses, deadline=time.perf_counter() + 60.0).n_samples == len(poses)
+
+
+@pytest.mark.slow
+def test_a_tiny_budget_on_a_big_scene_is_held(builtin_scene):
+    built = builtin_scene("hall")                    # 240k Gaussians
+    cfg = FociConfig().updated({"planning.time_budget": 0.3})
+    planner = Planner(built.scene, cfg)
+    planner.plan(built.start, built.goal)            # builds the solver (not interruptible)
+    for _ in range(2):
+        r = planner.plan(built.start, built.goal)
+        assert r.total_time_s <= cfg.planning.time_budget + 0.2, (r.total_time_s, r.code, r.message)
+        assert r.success or r.code == "TIMEOUT", r.message

@@ -150,7 +150,8 @@ def test_a_bad_layer_is_refused_and_changes_nothing(worlds, bad, why):
 @pytest.mark.slow
 def test_the_planner_plans_around_a_layer_and_back(worlds):
     static, blob, _, merged = worlds
-    planner = Planner(static, _cfg())
+    # IPOPT ends by its iteration count, not by the clock: the same plan before and after
+    planner = Planner(static, _cfg().updated({"planning.time_budget": 120.0}))
     start, goal = np.array([1.9, -1.5, 0.55, 0.0]), np.array([4.3, -1.5, 0.55, 0.0])
     r0 = planner.plan(start, goal)
     assert r0.success, r0.message
@@ -181,3 +182,67 @@ def test_a_planner_takes_a_world_built_for_its_config(worlds):
     faster.limits.max_velocity = 0.5
     p.update_config(faster)
     assert p.config is faster and p.optimizer.config is faster
+
+
+def test_emphasis_weighs_the_named_gaussians_more(worlds):
+    static, blob, world, _ = worlds
+    pts = np.array([[3.0 + dx, -1.5, 0.55, 0.0] for dx in (-0.6, -0.3, 0.0)])
+    _set(world, blob)
+    try:
+        base = world.cost.per_point(pts)
+        named = np.arange(world.n_static, world.n_static + 10)       # ten layer Gaussians
+        world.set_emphasis(named, 20.0)
+        more = world.cost.per_point(pts)
+        assert np.all(more > base) and more.max() > 2 * base.max()
+        world.set_emphasis(None)
+        np.testing.assert_array_equal(world.cost.per_point(pts), base)
+    finally:
+        world.remove_layer("live")
+
+
+def test_offenders_are_the_gaussians_within_the_limit(worlds):
+    static, blob, world, _ = worlds
+    poses = np.c_[np.linspace(1.8, 4.4, 60), np.full(60, -1.5), np.full(60, 0.55), np.zeros(60)]
+    _set(world, blob)
+    try:
+        rep = world.check(poses)
+        found = world.offenders(poses, rep.clearances, 0.07, every=1)
+        assert len(found) and found.min() >= world.n_static            # the blob's
+        # each of them is within 0.07 m of the box at one of the poses, and the worst is there
+        assert rep.worst_gaussian in found
+        # the grid around them keeps a guess farther away
+        grid = world.guess_grid_avoiding(np.zeros(0, np.int64), found, 0.3)
+        assert grid.blocked.sum() > world.grid.blocked.sum()
+        assert world.offenders(poses, np.full(60, 1.0), 0.07).size == 0
+    finally:
+        world.remove_layer("live")
+
+
+def test_the_cost_merges_and_splits_but_the_check_sees_every_gaussian():
+    # defaults (merging on): a wall of tiny Gaussians and a big plate; the field holds fewer,
+    # the check all of them, and clearing a faint Gaussian clears its merged field Gaussian
+    rng = np.random.default_rng(7)
+    floor = _wall_scene(faint_at_start=False, wall_y_max=-3.0)
+    wall = np.c_[np.full(2000, 2.0), rng.uniform(-1, 1, 2000), rng.uniform(0.3, 0.9, 2000)]
+    plate = np.array([[3.0, 1.5, 0.55]])
+    means = np.r_[floor.means, wall, plate]
+    scales = np.r_[floor.scales, np.tile([0.003, 0.02, 0.02], (2000, 1)), [[0.6, 0.02, 0.2]]]
+    opac = np.r_[floor.opacities, np.r_[np.full(1990, 0.9), np.full(10, 0.4)], [0.9]]
+    scene = GaussianScene(means, scales, np.tile([1.0, 0, 0, 0], (len(means), 1)), opac)
+    cfg = FociConfig()
+    world = World(scene, load_robot(cfg.robot.model_file), cfg)
+    n_floor = len(floor.means)
+    assert world.field_mask[n_floor:].all()
+    assert world.overlap.n_gaussians < 0.5 * world.field_mask.sum()      # merged
+    assert set(range(n_floor, len(means))) <= set(world.checker.index.tolist())
+    src, out = world._field_members
+    assert np.sum(src == len(means) - 1) > 5                              # the plate in pieces
+    faint = n_floor + 1990
+    cleared = np.unique(out[src == faint])
+    assert len(cleared) == 1 and set(src[out == cleared[0]]) <= set(range(n_floor + 1990, n_floor + 2000))
+    pts = np.tile([1.7, 0.0, 0.55, 0.0], (4, 1))
+    before = world.cost.per_point(pts)
+    world.set_cost_clearing(np.arange(n_floor + 1990, n_floor + 2000), 2)
+    after = world.cost.per_point(pts)
+    world.set_cost_clearing(None)
+    assert np.all(after[:2] < before[:2]) and np.allclose(after[2:], before[2:])

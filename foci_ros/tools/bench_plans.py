@@ -110,16 +110,15 @@ def bench_plan(label: str, gscene, start: np.ndarray, goal: np.ndarray, *, devic
         rec["eval_fraction"] = rec["eval_total_s"] / rec["solve_time_s"]
     if rec["solve_time_s"] and rec["ipopt_iterations"]:
         rec["solve_time_per_iter_s"] = rec["solve_time_s"] / rec["ipopt_iterations"]
-    # brute force over exactly the Gaussians of the culled field (legged robots leave the
-    # terrain below collision.step_height out of the cost): this measures the cut alone
-    mask = planner.field_mask
-    pairs = len(pts) * planner.robot.n_gaussians * int(mask.sum())
+    # brute force over exactly the Gaussians of the culled field (the world's cost Gaussians,
+    # its padded robot): this measures the cut alone
+    means, covs, opac, weights = planner.world.field_gaussians
+    pairs = len(pts) * planner.robot.n_gaussians * len(means)
     if brute_check is None:
         brute_check = device != "cpu" or pairs <= BRUTE_PAIR_BUDGET_CPU
     if brute_check:
-        brute = OverlapField(planner.scene.means[mask], planner.scene.covariances[mask], planner.robot,
-                             brute_force=True, device=device, measure=planner.overlap.measure,
-                             opacities=planner.scene.opacities[mask])
+        brute = OverlapField(means, covs, planner.world.cost_robot, brute_force=True, device=device,
+                             measure=planner.overlap.measure, opacities=opac, weights=weights)
         err = relative_error(planner.overlap, brute, pts)
         rec.update(rel_err_vs_brute=err["max"], rel_err_value=err["value"],
                    rel_err_grad=err["gradient"], brute_eval_time_s=err["brute_time_s"],
