@@ -41,7 +41,7 @@ RESULT_CODES = {"NONE": 0, "UNKNOWN": 200, "INVALID_PLANNER": 201, "TF_ERROR": 2
 
 #: the final check may run this long past ``planning.time_budget`` (sampling and the verdict's
 #: bookkeeping fit in the rest of the 0.2 s a plan may overrun its budget by)
-CHECK_OVERRUN_S = 0.1
+CHECK_OVERRUN_S = 0.05
 #: the weight of the Gaussians a failed check names, in the attempt after it (times
 #: planning.weight_escalation for every further attempt)
 EMPHASIS = 20.0

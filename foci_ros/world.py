@@ -323,7 +323,7 @@ class World:
         return rate * max(int(n_poses), 0)
 
     #: poses per checker call (bounds the work between two deadline tests)
-    CHECK_CHUNK = 128
+    CHECK_CHUNK = 64
 
     def _check_within(self, poses: np.ndarray, ignore: np.ndarray | None, ignore_distance: float,
                       margin: float, deadline: float | None) -> ClearanceReport:
