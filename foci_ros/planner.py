@@ -427,6 +427,8 @@ class Planner:
                                                              v0 * duration / (n_control - 3))
                     weight *= cfg.planning.weight_escalation
             self.world.set_cost_clearing(cleared, self.near_samples(n_samples, length))
+            if canceled():               # before a solver build, which no cancel can interrupt
+                return fail("CANCELED", "canceled by the caller")
             try:
                 sol = self.optimizer.solve(initial, start, goal_u, duration, n_samples=n_samples,
                                            start_velocity=v0, collision_weight=weight,
@@ -521,10 +523,14 @@ class Planner:
             control: (H, 4) control points, map frame. duration: seconds (s = 0 to H - 3).
             start_velocity: (4,) m/s, rad/s at t = 0, map frame.
         Returns:
-            (control, duration): the inputs themselves when the limits hold.
+            (control, duration): the inputs themselves when the limits hold, or when they cannot
+            be met this way (a violation at a moving start).
         """
         n_seg = control.shape[0] - 3
         ratio = limit_ratio(control, n_seg / duration, self.config)
+        if ratio <= 1.0:
+            return control, duration
+        original = (control, duration)
         moving = bool(np.any(np.asarray(start_velocity) != 0.0))
         for _ in range(4):
             if ratio <= 1.0:
@@ -538,7 +544,8 @@ class Planner:
                 control[0] -= delta                  # v(0) = m (q2 - q0) / 2; x(0), a(0) unchanged
                 control[2] += delta
             ratio = limit_ratio(control, m, self.config)
-        return control, duration
+        # a violation at a moving start that slowing down cannot remove: the solve's own answer
+        return (control, duration) if ratio <= 1.0 else original
 
     def judge(self, sol: SolveResult, samples: dict[str, np.ndarray], clearance: "Clearance", *,
               start: np.ndarray, start_velocity: np.ndarray, goal: np.ndarray, duration: float,

@@ -14,6 +14,7 @@ from foci_ros.tools.eval_queries import MIN_QUERY_DISTANCE_M, POSE_MARGIN_M, sam
 from foci_ros.check import ClearanceChecker, densify
 from foci_ros.config import FociConfig
 from foci_ros.robot import anymal
+from foci_ros.world import World
 
 ROW_KEYS = {"scene", "method", "query", "start", "goal", "success", "solve_time_s",
             "path_length_m", "min_clearance_m", "max_yaw_rate_rps", "code", "message", "poses",
@@ -65,12 +66,16 @@ def test_successes_pass_an_independent_recheck(quick_run, builtin_scene):
     """Re-check every successful path with a fresh checker built here, not the evaluation's."""
     _, _, rows, _ = quick_run
     cfg = FociConfig()
-    checkers = {}
+    checkers, obstacles = {}, {}
     for name in ("corridor", "pillars"):
         sc = builtin_scene(name).scene
         checkers[name] = ClearanceChecker(sc, anymal(), sigma_extent=cfg.check.sigma_extent,
                                           min_opacity=cfg.scene.min_opacity,
                                           min_clearance=cfg.check.min_clearance)
+        world = World(sc, anymal(), cfg)                # its kept Gaussians, terrain marked
+        obstacles[name] = ClearanceChecker(world.scene.subset(~world.terrain_mask), anymal(), sigma_extent=cfg.check.sigma_extent,
+                                           min_opacity=max(cfg.scene.min_opacity, cfg.check.min_opacity),
+                                           min_clearance=cfg.check.min_clearance)
     n_checked = 0
     for r in rows:
         if not r["success"]:
@@ -80,9 +85,12 @@ def test_successes_pass_an_independent_recheck(quick_run, builtin_scene):
         np.testing.assert_allclose(poses[0, :2], r["start"][:2], atol=1e-3)
         assert np.hypot(*(poses[-1, :2] - np.asarray(r["goal"][:2]))) <= GOAL_TOLERANCE_M
         assert np.allclose(poses[:, 2], cfg.robot.planning_height)
-        rep = checkers[r["scene"]].check(densify(poses, 0.05, math.radians(3)))
+        dense = densify(poses, 0.05, math.radians(3))
+        rep = checkers[r["scene"]].check(dense)              # every Gaussian, the floor included
         assert rep.collision_free, (r["scene"], r["query"], r["method"], rep.min_clearance_m)
-        assert rep.min_clearance_m == pytest.approx(r["min_clearance_m"], abs=2e-3)
+        # the judge leaves the floor out (terrain): over the same obstacles the same clearance
+        assert rep.min_clearance_m <= r["min_clearance_m"] + 2e-3
+        assert obstacles[r["scene"]].check(dense).min_clearance_m == pytest.approx(r["min_clearance_m"], abs=2e-3)
         n_checked += 1
     assert n_checked >= 4
 
