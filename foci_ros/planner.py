@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable
 
 import numpy as np
@@ -28,16 +28,27 @@ from .collision import OverlapField
 from .config import FociConfig
 from .geometry import wrap_angle
 from .guess import GuessError, OccupancyGrid, path_length, path_yaw, plan_path
-from .optimizer import SolveResult, TrajectoryOptimizer, position_dims
+from .optimizer import SolveResult, TrajectoryOptimizer, limit_ratio, position_dims
 from .robot import RobotModel, load_robot
 from .splat import GaussianScene
-from .world import World
+from .world import CheckTimeout, World
 
 #: Nav2 ComputePathToPose result codes.
 RESULT_CODES = {"NONE": 0, "UNKNOWN": 200, "INVALID_PLANNER": 201, "TF_ERROR": 202,
                 "START_OUTSIDE_MAP": 203, "GOAL_OUTSIDE_MAP": 204, "START_OCCUPIED": 205,
                 "GOAL_OCCUPIED": 206, "TIMEOUT": 207, "NO_VALID_PATH": 208, "CANCELED": 209,
                 "INVALID_INPUT": 210}
+
+#: the final check may run this long past ``planning.time_budget`` (sampling and the verdict's
+#: bookkeeping fit in the rest of the 0.2 s a plan may overrun its budget by)
+CHECK_OVERRUN_S = 0.05
+#: the weight of the Gaussians a failed check names, in the attempt after it (times
+#: planning.weight_escalation for every further attempt)
+EMPHASIS = 20.0
+#: a re-routed guess keeps this much (plus the margin) farther from the named Gaussians, metres
+AVOID_RADIUS_M = 0.15
+#: another attempt starts only with at least this long (or a tenth of the budget) left for it
+MIN_ATTEMPT_S = 0.3
 
 
 @dataclass
@@ -264,17 +275,20 @@ class Planner:
         return self.world.in_bounds(xyz, margin)
 
     # ------------------------------------------------------------------ the initial guess
-    def guess_path(self, start: np.ndarray, goal: np.ndarray,
-                   cleared: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def guess_path(self, start: np.ndarray, goal: np.ndarray, cleared: np.ndarray, *,
+                   avoid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The A* guess from ``start`` to ``goal`` ((4,) map frame) on the world's grid without
         the footprint-cleared Gaussians ``cleared`` (world indices): (path (P, 3) metres, yaw
         (P,) rad, unwrapped, ending on the branch of the goal yaw nearest the final heading).
+        ``avoid``: world indices of Gaussians the guess keeps an extra
+        :data:`AVOID_RADIUS_M` from (:meth:`World.guess_grid_avoiding`).
 
         Raises:
             GuessError: START_/GOAL_OUTSIDE_MAP, START_/GOAL_OCCUPIED, NO_VALID_PATH.
         """
-        path = plan_path(self.world.guess_grid(cleared), start[:3], goal[:3],
-                         occupied_radius=self.robot.circumradius_xy)
+        grid = (self.world.guess_grid(cleared) if avoid is None or len(avoid) == 0 else
+                self.world.guess_grid_avoiding(cleared, avoid, AVOID_RADIUS_M + self.world.margin))
+        path = plan_path(grid, start[:3], goal[:3], occupied_radius=self.robot.circumradius_xy)
         if len(path) < 2:  # moving start next to the goal: a straight guess, stopping and coming back
             path = np.vstack([start[:3], goal[:3]])
         return path, path_yaw(path, start[3], goal[3])
@@ -303,12 +317,16 @@ class Planner:
         the plan ends CANCELED. ``planning.time_budget`` bounds the call as well.
         """
         with self.world.lock:
-            return self._plan(start, goal, start_velocity, cancel or _never)
+            try:
+                return self._plan(start, goal, start_velocity, cancel or _never)
+            finally:
+                self.world.set_emphasis(None)
 
     def _plan(self, start: np.ndarray, goal: np.ndarray, start_velocity: np.ndarray | None,
               canceled: Callable[[], bool]) -> PlanResult:
         self.attempt_log = []
         self.last_solve = None
+        self._last_check = None
         t_total = time.perf_counter()
         cfg = self.config
         start = np.asarray(start, dtype=np.float64).reshape(-1)
@@ -362,24 +380,57 @@ class Planner:
         guess_control = self.fit_guess(path, yaw, n_control, start, goal_u, v0 * duration / (n_control - 3))
         guess_time = time.perf_counter() - t0
 
-        # -- optimise, check, retry
+        # -- optimise, check, retry, within the budget: each solve stops early enough for its
+        # check (estimated from this world's recent checks), the check itself stops at the end
+        budget = cfg.planning.time_budget
+        deadline = t_total + budget
+        n_check = int(1.3 * (length / cfg.check.sample_spacing + yaw_change / math.radians(3.0))) + 2
+        reserve = min(0.5 * budget, self.world.check_time(n_check) + 0.02)
+        solve_deadline = deadline - reserve
+        should_stop = lambda: canceled() or time.perf_counter() > solve_deadline  # noqa: E731
         result: PlanResult | None = None
         weight = cfg.weights.collision
         total_iters = total_evals = 0
         solve_time = eval_time = 0.0
-        deadline = t_total + cfg.planning.time_budget
-        # the budget bounds every IPOPT solve too
-        should_stop = lambda: canceled() or time.perf_counter() > deadline  # noqa: E731
         attempt = 0
+        emphasis = np.zeros(0, dtype=np.int64)
+        initial = guess_control
         for attempt in range(1, cfg.planning.max_attempts + 1):
             if attempt > 1:
-                n_control = min(int(n_control * 1.5), 120)
-                n_samples = max(n_samples, 4 * (n_control - 3))
-                guess_control = self.fit_guess(path, yaw, n_control, start, goal_u,
-                                               v0 * duration / (n_control - 3))
+                near = self._offenders(result, cleared)
+                if len(near) and attempt > 2:
+                    # still too close: a guess that keeps away from everything named so far
+                    # (another way round where the gap is too narrow for the margin)
+                    emphasis = np.union1d(emphasis, near)
+                    self.world.set_emphasis(emphasis, EMPHASIS * cfg.planning.weight_escalation ** (attempt - 2))
+                    try:
+                        path, yaw = self.guess_path(start, goal, cleared, avoid=emphasis)
+                    except GuessError:
+                        break                                # no other way: the last verdict stands
+                    goal_u[3] = yaw[-1]
+                    length = path_length(path)
+                    yaw_change = float(np.sum(np.abs(np.diff(yaw))))
+                    n_control, n_samples = self._shape(length, yaw_change)
+                    duration = self._duration(length, yaw_change)
+                    guess_control = initial = self.fit_guess(path, yaw, n_control, start, goal_u,
+                                                             v0 * duration / (n_control - 3))
+                elif len(near):
+                    # the check names what the trajectory came too close to: weigh those more
+                    # and start from the trajectory itself (same shape: no solver build)
+                    emphasis = np.union1d(emphasis, near)
+                    self.world.set_emphasis(emphasis, EMPHASIS * cfg.planning.weight_escalation ** (attempt - 2))
+                    initial = sol.control
+                else:
+                    n_control = min(int(n_control * 1.5), 120)
+                    n_samples = max(n_samples, 4 * (n_control - 3))
+                    guess_control = initial = self.fit_guess(path, yaw, n_control, start, goal_u,
+                                                             v0 * duration / (n_control - 3))
+                    weight *= cfg.planning.weight_escalation
             self.world.set_cost_clearing(cleared, self.near_samples(n_samples, length))
+            if canceled():               # before a solver build, which no cancel can interrupt
+                return fail("CANCELED", "canceled by the caller")
             try:
-                sol = self.optimizer.solve(guess_control, start, goal_u, duration, n_samples=n_samples,
+                sol = self.optimizer.solve(initial, start, goal_u, duration, n_samples=n_samples,
                                            start_velocity=v0, collision_weight=weight,
                                            should_stop=should_stop)
             except RuntimeError as exc:  # CasADi wraps any error raised inside a callback
@@ -391,11 +442,17 @@ class Planner:
             solve_time += sol.solve_time_s
             eval_time += sol.eval_time_s
             self.last_solve = sol
-            result = self._evaluate(sol, start, goal, duration, v0, cleared)
+            try:
+                result = self._evaluate(sol, start, goal, duration, v0, cleared,
+                                        deadline=deadline + CHECK_OVERRUN_S)
+            except CheckTimeout as exc:
+                result = PlanResult(False, "TIMEOUT", f"time budget {budget} s spent before the check of the "
+                                    f"trajectory finished ({exc}); the trajectory is not returned", start, goal)
             self.attempt_log.append((n_control, n_samples, weight, sol.status, sol.iterations, result.message))
-            if result.success or time.perf_counter() > deadline:
+            # another attempt needs time for a solver build, some iterations and its check
+            if result.success or result.code == "TIMEOUT" or \
+                    solve_deadline - time.perf_counter() < max(0.1 * budget, MIN_ATTEMPT_S):
                 break
-            weight *= cfg.planning.weight_escalation
         assert result is not None
         result.attempts = attempt
         result.goal_shift_m = goal_shift
@@ -409,24 +466,86 @@ class Planner:
         result.cost_evaluations = total_evals
         result.eval_time_s = eval_time
         result.total_time_s = time.perf_counter() - t_total
-        if not result.success and time.perf_counter() > deadline and result.code == "NO_VALID_PATH":
+        if not result.success and result.code == "NO_VALID_PATH" and \
+                time.perf_counter() > solve_deadline - max(0.1 * budget, MIN_ATTEMPT_S):
             result.code = "TIMEOUT"
             result.message = f"time budget {cfg.planning.time_budget} s spent: " + result.message
         return result
 
     # ------------------------------------------------------------------ the verdict
     def _evaluate(self, sol: SolveResult, start: np.ndarray, goal: np.ndarray, duration: float,
-                  start_velocity: np.ndarray, cleared: np.ndarray) -> PlanResult:
+                  start_velocity: np.ndarray, cleared: np.ndarray, *,
+                  deadline: float | None = None) -> PlanResult:
         """The verdict on one full-plan solve (``duration`` from ``sol.start_progress`` to the
-        end, seconds): samples at 20 Hz, checked densified with the start's footprint clearing."""
+        end, seconds): retimed to the limits if needed, samples at 20 Hz, checked densified with
+        the start's footprint clearing (until ``deadline``, perf_counter seconds: CheckTimeout)."""
         cfg = self.config
+        planned = duration
+        control, duration = self.retime(sol.control, duration, start_velocity)
+        if control is not sol.control:
+            sol = replace(sol, control=control)
         dense = self.sample(sol.control, duration, start_progress=sol.start_progress)
         check_poses = densify(dense["pose"], cfg.check.sample_spacing)
-        rep = self.world.check(check_poses, ignore=cleared, ignore_distance=cfg.check.footprint_distance)
+        rep = self.world.check(check_poses, ignore=cleared, ignore_distance=cfg.check.footprint_distance,
+                               deadline=deadline)
+        self._last_check = (check_poses, rep)
         verdict = Clearance(rep.collision_free, rep.min_clearance_m,
                             rep.worst_sample / max(len(check_poses) - 1, 1) * duration)
-        return self.judge(sol, dense, verdict, start=start, start_velocity=start_velocity, goal=goal,
-                          duration=duration, cleared=cleared)
+        r = self.judge(sol, dense, verdict, start=start, start_velocity=start_velocity, goal=goal,
+                       duration=duration, cleared=cleared)
+        if duration > planned * 1.0005:
+            r.message += f"; slowed down by {100 * (duration / planned - 1):.1f} % to meet the dynamic limits"
+        return r
+
+    def _offenders(self, result: PlanResult | None, cleared: np.ndarray) -> np.ndarray:
+        """World indices of the Gaussians the last checked trajectory came closer to than the
+        margin (+ 2 cm), when it failed the check but reached the goal; else empty."""
+        last = getattr(self, "_last_check", None)
+        if result is None or result.collision_free or last is None or \
+                not result.goal_error_m <= self.config.goal.position_tolerance * 1.05:
+            return np.zeros(0, dtype=np.int64)
+        poses, rep = last
+        return self.world.offenders(poses, rep.clearances, self.world.margin + 0.02, ignore=cleared)
+
+    def retime(self, control: np.ndarray, duration: float,
+               start_velocity: np.ndarray) -> tuple[np.ndarray, float]:
+        """A full plan's spline slowed down just enough to meet the dynamic limits exactly.
+
+        IPOPT's answer meets them (the NLP's limits lie 0.5 % inside) unless it was stopped early
+        (the time budget) on an iterate that still violates them by a little. Such a spline is
+        slowed down by :func:`~foci_ros.optimizer.limit_ratio` (over its MINVO hulls, so the
+        whole curve meets the limits): the same poses, later, ending at rest at the goal as
+        before. A moving start keeps its velocity: the first and third control points move
+        apart along it (position and acceleration at the start stay), and the check judges the
+        result as any trajectory.
+
+        Args:
+            control: (H, 4) control points, map frame. duration: seconds (s = 0 to H - 3).
+            start_velocity: (4,) m/s, rad/s at t = 0, map frame.
+        Returns:
+            (control, duration): the inputs themselves when the limits hold, or when they cannot
+            be met this way (a violation at a moving start).
+        """
+        n_seg = control.shape[0] - 3
+        ratio = limit_ratio(control, n_seg / duration, self.config)
+        if ratio <= 1.0:
+            return control, duration
+        original = (control, duration)
+        moving = bool(np.any(np.asarray(start_velocity) != 0.0))
+        for _ in range(4):
+            if ratio <= 1.0:
+                break
+            duration *= ratio * (1.0 + 1e-9)
+            m = n_seg / duration
+            if moving:
+                v_now = spline.evaluate(control, np.zeros(1), 1)[0] * m
+                delta = (np.asarray(start_velocity, dtype=np.float64) - v_now) / m
+                control = control.copy()
+                control[0] -= delta                  # v(0) = m (q2 - q0) / 2; x(0), a(0) unchanged
+                control[2] += delta
+            ratio = limit_ratio(control, m, self.config)
+        # a violation at a moving start that slowing down cannot remove: the solve's own answer
+        return (control, duration) if ratio <= 1.0 else original
 
     def judge(self, sol: SolveResult, samples: dict[str, np.ndarray], clearance: "Clearance", *,
               start: np.ndarray, start_velocity: np.ndarray, goal: np.ndarray, duration: float,
@@ -434,8 +553,8 @@ class Planner:
         """The one verdict on a trajectory, for full plans and replans alike.
 
         A trajectory is valid (``success``) when it is collision free by the independent check
-        (``clearance``, computed by the caller on its samples), within the dynamic limits (2 %
-        slack: IPOPT's ``constr_viol_tol`` on squared norms), at the goal (position and yaw within
+        (``clearance``, computed by the caller on its samples), within the dynamic limits (the
+        configured ones, no slack), at the goal (position and yaw within
         1.05 x the tolerances; any yaw with ``collision.freeze_yaw``), starts at ``start`` (1 mm)
         with ``start_velocity`` (1e-2) and ends at rest (1e-3). IPOPT's convergence flag is
         reported, not judged: an iterate that passes every check is a valid plan even when IPOPT
@@ -456,7 +575,7 @@ class Planner:
         speed = np.linalg.norm(vel[:, dims], axis=1)
         accel = np.linalg.norm(acc[:, dims], axis=1)
         lim = cfg.limits
-        slack = 1.02  # IPOPT's constr_viol_tol on squared norms
+        slack = 1.0 + 1e-9  # the limits themselves (rounding aside): the NLP's lie inside them
         limits_ok = bool(speed.max() <= lim.max_velocity * slack
                          and accel.max() <= lim.max_acceleration * slack
                          and np.abs(vel[:, 3]).max() <= lim.max_yaw_rate * slack
