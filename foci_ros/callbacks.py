@@ -5,11 +5,18 @@ iteration callback that cancels a solve.
 Jacobian (:class:`CollisionJacobian`) comes from the same kernel launch as the value: the result of
 the last launch is cached by the bytes of ``X``, so IPOPT's gradient request at the point it just
 evaluated costs nothing.
+
+Cancellation is fast by design: once the solve's stop check is true, the overlap callbacks answer
+with the last evaluated value and gradient without launching the kernel (an evaluation can take
+a large part of a second on a loaded CPU), and :class:`StopCallback` ends the solve at the next
+IPOPT iteration. Nothing raises from a callback: CasADi would print the traceback and IPOPT retry.
 """
 from __future__ import annotations
 
 import casadi as ca
 import numpy as np
+
+from typing import Callable
 
 from .collision import OverlapField
 
@@ -17,10 +24,16 @@ from .collision import OverlapField
 class CollisionCallback(ca.Callback):
     """CasADi function X (K x 4) -> overlap cost (1 x 1), with an exact Jacobian."""
 
-    def __init__(self, name: str, overlap: OverlapField, n_points: int, gauss_newton: bool = False):
+    def __init__(self, name: str, overlap: OverlapField, n_points: int, gauss_newton: bool = False,
+                 should_stop: Callable[[], bool] | None = None):
+        """``should_stop``: the running solve's stop check (polled before every kernel launch);
+        once true, evaluations return the last result (zero before the first) unevaluated."""
         ca.Callback.__init__(self)
         self.overlap = overlap
         self.n_points = n_points
+        self.should_stop = should_stop
+        #: evaluations answered unevaluated because the solve was being stopped
+        self.skipped = 0
         #: provide a Hessian (exact-Hessian IPOPT): per-point Gauss-Newton blocks, see
         #: :class:`CollisionHessian`
         self.gauss_newton = gauss_newton
@@ -44,17 +57,26 @@ class CollisionCallback(ca.Callback):
     def get_sparsity_out(self, i):
         return ca.Sparsity.dense(1, 1)
 
+    def _stopping(self) -> bool:
+        if self.should_stop is not None and self.should_stop():
+            self.skipped += 1
+            return True
+        return False
+
     def value_and_grad(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """Overlap cost and its (K, 4) gradient at ``x`` (K, 4); the last result, unevaluated,
+        while the solve is being stopped (the iterate is dropped or judged independently)."""
         key = x.tobytes()
-        if key != self._key:
+        if key != self._key and not self._stopping():
             self._value, self._grad = self.overlap.evaluate(x, gradient=True)
             self._key = key
         return self._value, self._grad
 
     def per_point(self, x: np.ndarray) -> np.ndarray:
-        """(K,) overlap of each point at ``x`` (cached like the value)."""
+        """(K,) overlap of each point at ``x`` (cached like the value; the last result while the
+        solve is being stopped)."""
         key = x.tobytes()
-        if key != self._per_point_key:
+        if key != self._per_point_key and not self._stopping():
             self._per_point = self.overlap.per_point(x)
             self._per_point_key = key
         return self._per_point

@@ -282,7 +282,8 @@ class TrajectoryOptimizer:
         else:
             x, jerk_cost, goal_cost, g_all, lbg, ubg, layout = self._expressions(ca.MX, shape, q, p)
         cb = CollisionCallback("overlap", self.overlap, k,
-                               gauss_newton=ip.hessian_approximation == "exact")
+                               gauss_newton=ip.hessian_approximation == "exact",
+                               should_stop=lambda: self._should_stop())
         collision = cb(x)
         w_c, w_j, w_g = p[17], p[18], p[19]
         objective = w_c * collision + w_j * jerk_cost + w_g * goal_cost

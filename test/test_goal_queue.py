@@ -85,3 +85,18 @@ def test_each_request_has_its_own_cancel_check():
     check_c = q.cancel_check(c)
     q.stop()                                # shutting down stops every solve
     assert check_c()
+
+
+def test_a_worker_of_an_older_generation_takes_no_more_requests():
+    # a worker still busy when its node was cleaned up must not plan the next configure's goals
+    q = GoalQueue()
+    old = q.restart()
+    got = []
+    t = threading.Thread(target=lambda: got.append(q.take(old)))
+    t.start()
+    new = q.restart()                       # configure again: a new worker, a new generation
+    t.join(timeout=5.0)
+    assert not t.is_alive() and got == [None] and new == old + 1
+    a, _, _ = _push(q, 1.0)
+    assert q.take(old) is None and q.queued is a  # the old one gets nothing, even when one waits
+    assert q.take(new) is a

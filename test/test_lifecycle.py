@@ -202,3 +202,48 @@ def test_process_stops_on_request_with_sim_time_and_no_clock(tmp_path, how):
     if how == "lifecycle shutdown":
         assert "refused in state 'active'" in text and "finalized" in text, text
 
+
+
+# ---------------------------------------------------------------------------- a busy worker
+
+@pytest.mark.slow
+def test_a_busy_planner_thread_is_not_waited_for_and_its_goal_is_answered():
+    """A stop request while the planner thread is in a step no cancel check reaches (a CasADi
+    solver build): the goal is answered "canceled by shutdown" by the stopping thread within
+    the join timeout, exactly once, and the thread's own late answer is dropped."""
+    import threading
+    lc = NodeHarness(namespace="/busy_worker")
+    release, entered = threading.Event(), threading.Event()
+
+    def uninterruptible(start, goal, **kwargs):  # ignores its cancel check, like a build
+        entered.set()
+        release.wait(60.0)
+        return real_plan(start, goal, **kwargs)
+
+    real_plan = lc.node.planner.plan
+    lc.node.planner.plan = uninterruptible
+    sent = []  # every answer the node publishes, recorded on the publishing thread
+    real_diag = lc.node._publish_diagnostics
+
+    def recording(extra=None):
+        if extra and "goal_code" in extra:
+            sent.append((extra["goal_stamp"], extra["goal_code"]))
+        real_diag(extra)
+
+    lc.node._publish_diagnostics = recording
+    try:
+        key = lc.send(1.5, 0.0, math.pi / 2)
+        assert entered.wait(60.0), "the goal never reached the planner"
+        t0 = time.monotonic()
+        assert lc.node.stop_worker("canceled by shutdown", timeout=0.3) is False
+        assert time.monotonic() - t0 < 0.3 + 5.0  # bounded by the join timeout, not the step
+        answer = lc.wait_answer(key, 30.0)
+        assert answer is not None and answer["goal_code"] == "CANCELED", answer
+        assert "canceled by shutdown" in answer["goal_message"] and "not waited for" in answer["goal_message"]
+        release.set()
+        assert lc.wait_until(lambda: lc.node.goals.running is None, 60.0)  # the thread ended its goal
+        assert [c for k, c in sent if k == key] == ["CANCELED"]
+        assert not [p for p in lc.paths if p.poses]  # its late result was never published
+    finally:
+        release.set()
+        lc.close()

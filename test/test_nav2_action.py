@@ -335,12 +335,6 @@ def test_namespaced_node_reads_the_shipped_yaml(tmp_path):
         ctx.try_shutdown()
 
 
-def client_answers(client):
-    """The per-goal /diagnostics answers a PlanClient's node has collected."""
-    time.sleep(0.3)
-    return list(client.answers.values())
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_ctrl_c_during_a_solve_is_clean(tmp_path, sig):
@@ -357,14 +351,21 @@ def test_ctrl_c_during_a_solve_is_clean(tmp_path, sig):
     client = PlanClient(ros_domain_id(), namespace="/ctrl_c")  # not the module's in-process planner
     try:
         assert client.wait_for_planner(90.0), log.read_text()
-        client.send_goal(np.array([1.5, 0.0, 0.55, math.pi / 2]))
-        deadline = time.time() + 30
+        # the planner's /diagnostics is matched too: its answer can reach us before it exits
+        deadline = time.time() + 60
+        while client.node.count_publishers("/diagnostics") == 0 and time.time() < deadline:
+            time.sleep(0.05)
+        key = client.send_goal(np.array([1.5, 0.0, 0.55, math.pi / 2]))
+        deadline = time.time() + 60
         while "goal #1 from goal_pose" not in log.read_text() and time.time() < deadline:
             time.sleep(0.05)
-        time.sleep(0.3)  # inside the (multi-second) solve
+        assert "goal #1 from goal_pose" in log.read_text(), log.read_text()
+        # planning now (the solver build or the solve of a multi-second problem): both must end
+        # in a clean exit with the goal answered
         proc.send_signal(sig)
         rc = proc.wait(timeout=30)
-        answer = client_answers(client)
+        assert client.wait_answers([key], 10.0), log.read_text()
+        answer = client.answers[key]
     finally:
         client.close()
         if proc.poll() is None:
@@ -374,8 +375,7 @@ def test_ctrl_c_during_a_solve_is_clean(tmp_path, sig):
     assert "Traceback" not in text and "context is invalid" not in text, text
     assert "goal #1" in text and "canceled by shutdown" in text, text
     assert "preempted" not in text, text
-    assert any(a.get("goal_code") == "CANCELED" and "canceled by shutdown" in a.get("goal_message", "")
-               for a in answer), answer
+    assert answer["goal_code"] == "CANCELED" and "canceled by shutdown" in answer["goal_message"], answer
 
 
 def test_the_action_type_has_nav2s_jazzy_definition():

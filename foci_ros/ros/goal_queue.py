@@ -64,6 +64,9 @@ class GoalQueue:
         self.running: GoalRequest | None = None
         self.seq = 0  # sequence number of the newest planning request
         self.stopped = False
+        #: incremented by :meth:`restart`: a worker of an older generation gets no more requests
+        #: (a worker still busy in an uninterruptible step when its node was cleaned up)
+        self.generation = 0
 
     def push(self, goal: np.ndarray, received: float, stamp: str, source: str, *,
              start: np.ndarray | None = None, done=None) -> tuple[GoalRequest, GoalRequest | None,
@@ -83,12 +86,16 @@ class GoalQueue:
             self._wake.notify()
         return req, dropped, running
 
-    def take(self) -> GoalRequest | None:
-        """Block until a request is queued and make it the running one; None once stopped."""
+    def take(self, generation: int | None = None) -> GoalRequest | None:
+        """Block until a request is queued and make it the running one; None once stopped, or
+        once ``generation`` (the worker's, from :meth:`restart`) is no longer the current one."""
+        def retired() -> bool:
+            return self.stopped or (generation is not None and generation != self.generation)
+
         with self._wake:
-            while self.queued is None and not self.stopped:
+            while self.queued is None and not retired():
                 self._wake.wait()
-            if self.stopped:
+            if retired():
                 return None
             self.running, self.queued = self.queued, None
             return self.running
@@ -146,7 +153,11 @@ class GoalQueue:
             self.stopped = True
             self._wake.notify_all()
 
-    def restart(self) -> None:
-        """Accept requests again after :meth:`stop` (lifecycle configure after cleanup)."""
-        with self._lock:
+    def restart(self) -> int:
+        """Accept requests again after :meth:`stop` (lifecycle configure after cleanup); returns
+        the new generation, the one the new worker passes to :meth:`take`."""
+        with self._wake:
             self.stopped = False
+            self.generation += 1
+            self._wake.notify_all()
+            return self.generation

@@ -89,6 +89,8 @@ class PlannerNode(LifecycleNode):
         self.goals = GoalQueue()
         self._active = False
         self._worker: threading.Thread | None = None
+        #: planner threads that were still busy when stopped (not waited for; see stop_worker)
+        self.abandoned_workers: list[threading.Thread] = []
         self._last_result = None
         self._last_result_msg = "no goal yet"
         self._last_code = "NONE"
@@ -144,8 +146,9 @@ class PlannerNode(LifecycleNode):
             self.get_logger().info(self.action_status)
         else:
             self.get_logger().warn(self.action_status)
-        self.goals.restart()
-        self._worker = threading.Thread(target=self._work, name="foci-planner", daemon=True)
+        generation = self.goals.restart()
+        self._worker = threading.Thread(target=self._work, args=(generation,), name="foci-planner",
+                                        daemon=True)
         self._worker.start()
         self.get_logger().info(f"configured: {self._scene_msg}")
         return TransitionCallbackReturn.SUCCESS
@@ -230,16 +233,34 @@ class PlannerNode(LifecycleNode):
             self.robot_state.close()
         self.robot_state = None
 
-    def stop_worker(self, reason: str = "canceled by shutdown", timeout: float = 30.0) -> None:
-        """Cancel the queued and running goals with ``reason`` and join the worker thread
-        (at most ``timeout`` seconds; the thread is a daemon and cannot keep the process)."""
+    def stop_worker(self, reason: str = "canceled by shutdown", timeout: float | None = None) -> bool:
+        """Cancel the queued and running goals with ``reason`` and join the worker thread for at
+        most ``timeout`` seconds (default :data:`WORKER_JOIN_TIMEOUT_S`). Returns whether it ended.
+
+        A cancelled solve stops at its next IPOPT iteration and skips the cost evaluations in
+        between, but a solver build (CasADi, seconds on a loaded CPU) cannot be interrupted: a
+        worker still busy after ``timeout`` is not waited for. Its running goal is answered
+        CANCELED with ``reason`` from this thread (the answer is claimed once, so the worker's
+        own later answer is dropped); the thread is a daemon of a retired generation and takes
+        no more goals.
+        """
+        timeout = WORKER_JOIN_TIMEOUT_S if timeout is None else timeout
         self.goals.stop()
         self._cancel_all(reason)
         worker, self._worker = self._worker, None
-        if worker is not None and worker is not threading.current_thread():
-            worker.join(timeout=timeout)
-            if worker.is_alive():
-                self.get_logger().error(f"the planner thread did not stop within {timeout} s")
+        if worker is None or worker is threading.current_thread():
+            return True
+        worker.join(timeout=timeout)
+        if not worker.is_alive():
+            return True
+        running = self.goals.running
+        if running is not None:
+            self._finish(running, _CANCELED, f"goal #{running.seq} {reason} (the planner thread was "
+                                             f"busy, e.g. building a solver, and not waited for)")
+        self.abandoned_workers.append(worker)
+        self.get_logger().warn(f"the planner thread was still busy {timeout} s after the stop "
+                               f"request; not waiting for it")
+        return False
 
     @property
     def serving(self) -> bool:
@@ -449,9 +470,9 @@ class PlannerNode(LifecycleNode):
             raise
 
     # ------------------------------------------------------------------ worker
-    def _work(self) -> None:
+    def _work(self, generation: int) -> None:
         while True:
-            req = self.goals.take()
+            req = self.goals.take(generation)
             if req is None:
                 return
             try:
@@ -604,6 +625,8 @@ class PlannerNode(LifecycleNode):
 
 #: the longest a shutdown may take (signal, lifecycle shutdown) before the process exits anyway
 SHUTDOWN_TIMEOUT_S = 2.5
+#: how long a stop request waits for the planner thread before answering its goal itself
+WORKER_JOIN_TIMEOUT_S = 1.0
 
 
 def _spin(executor, stop: threading.Event) -> None:
@@ -633,8 +656,10 @@ def main(args: list[str] | None = None) -> int:
     started from a script's background job inherits SIGINT *ignored*; rclpy's own handlers
     override that too). rclpy's handlers themselves stay off, so the context stays valid until
     the running goal has been answered "canceled by shutdown". The clean-up (cancel the solve,
-    join the worker, shut the executor down, destroy the node) runs under a watchdog that ends the
-    process after :data:`SHUTDOWN_TIMEOUT_S` whatever blocks (a callback, DDS, a solve).
+    join the worker for :data:`WORKER_JOIN_TIMEOUT_S`, answering its goal from here when it is
+    busy in an uninterruptible step such as a solver build, shut the executor down, destroy the
+    node) runs under a watchdog that ends the process after :data:`SHUTDOWN_TIMEOUT_S` whatever
+    blocks (a callback, DDS).
     Nothing waits on ROS time, so ``use_sim_time`` without ``/clock`` changes nothing.
     """
     from rclpy.signals import SignalHandlerOptions
@@ -673,16 +698,23 @@ def main(args: list[str] | None = None) -> int:
         watchdog = threading.Timer(SHUTDOWN_TIMEOUT_S, _force_exit, args=(code,))
         watchdog.daemon = True
         watchdog.start()
-        if node is not None:
-            node.stop_worker("canceled by shutdown", timeout=SHUTDOWN_TIMEOUT_S)
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
+        if node is not None:  # the running goal is answered here if the worker is busy
+            node.stop_worker("canceled by shutdown")
+        if executor is not None:  # callbacks in flight (an action's result) get a moment
+            executor.shutdown(timeout_sec=0.5)
         if spinner is not None:
-            spinner.join(timeout=1.0)  # a thread still in rcl_wait at exit can abort the process
+            spinner.join(timeout=0.5)  # a thread still in rcl_wait at exit can abort the process
         if node is not None:
             node.destroy_node()
-        rclpy.try_shutdown()
+        rclpy.try_shutdown()  # also finalizes ROS logging
         watchdog.cancel()
+        if node is not None and any(t.is_alive() for t in node.abandoned_workers):
+            # a planner thread still inside native code (a solver build) when the libraries'
+            # static destructors run at exit aborts the process ("terminate called ..."):
+            # everything is answered and released, so leave without running them
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(code)
     return code
 
 
