@@ -49,6 +49,26 @@ class WalkHarness(NodeHarness):
         self.client.create_subscription(DiagnosticArray, "/diagnostics", self._on_replan_diag, 50)
         self.track = None
         self.start = np.asarray(self.node.builtin.start, dtype=np.float64)
+        # what the node publishes, in the order its worker thread does it: ("plan", end xy) and
+        # ("diag", key/values); tests judge the order here, where it is exact (the client's
+        # callbacks of two topics may run in either order)
+        self.events = []
+        real_plan, real_diag = self.node._publish_plan, self.node._publish_diagnostics
+
+        def plan(result, planner, t_start=None):
+            with self.cv:
+                self.events.append(("plan", np.asarray(result.poses[-1, 1:3], dtype=float)))
+                self.cv.notify_all()
+            return real_plan(result, planner, t_start)
+
+        def diag(extra=None):
+            if extra and "replans_rejected" in extra:
+                with self.cv:
+                    self.events.append(("diag", dict(extra)))
+                    self.cv.notify_all()
+            real_diag(extra)
+
+        self.node._publish_plan, self.node._publish_diagnostics = plan, diag
         self._stop = threading.Event()
         self._odom_thread = threading.Thread(target=self._odometry, daemon=True)
         self._odom_thread.start()
@@ -58,6 +78,22 @@ class WalkHarness(NodeHarness):
             kv = {v.key: v.value for v in s.values}
             if "replans_published" in kv:
                 self.diags.append(kv)
+
+    def wait_events(self, predicate, timeout):
+        """Wait until ``predicate(events)`` is true; returns its last value."""
+        with self.cv:
+            self.cv.wait_for(lambda: predicate(self.events), timeout)
+            return predicate(self.events)
+
+    def wait_odometry(self, timeout=60.0):
+        """Until the node has the robot's state from the walk's odometry."""
+        def have():
+            try:
+                self.node.start_state()
+                return True
+            except Exception:  # noqa: BLE001 - NoStateError until odometry arrives
+                return False
+        assert self.wait_until(have, timeout), "no odometry reached the node"
 
     def now(self):
         return self.client.get_clock().now().nanoseconds * 1e-9
@@ -100,10 +136,11 @@ def walk():
 def test_replans_follow_the_walk_and_stay_continuous(walk):
     node = walk.node
     built = node.builtin
-    time.sleep(0.5)  # odometry flowing
+    walk.wait_odometry()
     walk.send(*built.goal[:2], built.goal[3])
+    assert walk.wait_events(lambda ev: len(_plans(ev)) >= 7, 180.0), "not 1 plan + 6 replans"
     paths = walk.wait_paths(7, timeout=60.0, nonempty=True)
-    assert len(paths) >= 7, f"{len(paths)} paths (1 plan + replans) within 60 s"
+    assert len(paths) >= 7
     checker = ClearanceChecker(node.planner.scene, node.planner.robot, sigma_extent=2.0, min_opacity=0.1)
     tracks = [stamped(p) for p in paths]
     for prev, new in zip(tracks, tracks[1:]):
@@ -115,40 +152,52 @@ def test_replans_follow_the_walk_and_stay_continuous(walk):
         assert new[0, 0] > prev[0, 0]  # each starts later than the one before
         # the same goal, reached at rest
         assert np.linalg.norm(new[-1, 1:3] - built.goal[:2]) < 0.05
-    assert walk.wait_until(lambda: walk.diags and int(walk.diags[-1]["replans_published"]) >= 6, 5.0)
+    assert walk.wait_until(lambda: walk.diags and int(walk.diags[-1]["replans_published"]) >= 6, 30.0)
+
+
+def _plans(events):
+    return [e[1] for e in events if e[0] == "plan"]
 
 
 @pytest.mark.slow
 def test_replan_failing_the_check_is_not_published(walk):
     node = walk.node
     built = node.builtin
-    time.sleep(0.5)
+    walk.wait_odometry()
     walk.send(*built.goal[:2], built.goal[3])
-    assert len(walk.wait_paths(3, timeout=60.0, nonempty=True)) >= 3
+    assert walk.wait_events(lambda ev: len(_plans(ev)) >= 3, 120.0), "no plan and two replans"
     # from now on every candidate fails the independent check (a clearance no path can have)
     node.planner.checker.min_clearance = 100.0
-    time.sleep(0.3)  # a replan already past its check may still come out
-    n = len([p for p in walk.paths if p.poses])
-    assert walk.wait_until(lambda: walk.diags and int(walk.diags[-1]["replans_rejected"]) >= 3, 10.0), \
-        walk.diags[-1:]
-    assert len([p for p in walk.paths if p.poses]) == n  # nothing published after the rejections
-    assert any("clearance" in d["replan_last"] for d in walk.diags)  # rejected by the check
+
+    def rejections(ev):  # the worker's diagnostics after the first rejection by the check
+        first = next((i for i, e in enumerate(ev) if e[0] == "diag" and "clearance" in e[1]["replan_last"]), None)
+        return None if first is None else ev[first:]
+
+    assert walk.wait_events(lambda ev: (r := rejections(ev)) is not None
+                            and int(r[-1][1]["replans_rejected"]) >= int(r[0][1]["replans_rejected"]) + 2, 120.0), \
+        walk.events[-3:]
+    # a replan already past its check when the clearance changed may come out before the first
+    # rejection; after it, nothing is published
+    assert not _plans(rejections(walk.events))
 
 
 @pytest.mark.slow
 def test_newer_goal_preempts_the_replanning(walk):
     built = walk.node.builtin
-    time.sleep(0.5)
-    walk.send(*built.goal[:2], built.goal[3])
-    assert len(walk.wait_paths(3, timeout=60.0, nonempty=True)) >= 3
-    other = np.array([2.5, -1.5])  # through the same doorway, another corner
-    walk.send(*other, 0.0)
+    walk.wait_odometry()
+    key = walk.send(*built.goal[:2], built.goal[3])
+    assert walk.wait_events(lambda ev: len(_plans(ev)) >= 3, 120.0), "no plan and two replans"
+    other = np.array([2.5, -1.5])  # through the same doorway, another corner: from a moving robot
+    key2 = walk.send(*other, 0.0)
+    answer = walk.wait_answer(key2, 120.0)
+    assert answer is not None and answer["goal_code"] == "NONE", answer
 
-    def ends_at_other():
-        return [p for p in walk.paths if p.poses and np.linalg.norm(path_array(p)[-1, :2] - other) < 0.05]
-    assert walk.wait_until(ends_at_other, 60.0), "no plan for the newer goal"
-    first_new = walk.paths.index(ends_at_other()[0])
-    time.sleep(1.0)
-    later = [p for p in walk.paths[first_new:] if p.poses]
+    def to_other(ev):
+        return [np.linalg.norm(p - other) < 0.05 for p in _plans(ev)]
+    # the plan for the newer goal and two of its replans
+    assert walk.wait_events(lambda ev: sum(to_other(ev)) >= 3, 120.0), walk.diags[-1:]
+    flags = to_other(walk.events)
+    first_new = flags.index(True)
     # after the preemption every published path (the plan and its replans) goes to the new goal
-    assert all(np.linalg.norm(path_array(p)[-1, :2] - other) < 0.05 for p in later)
+    assert all(flags[first_new:]), flags
+    assert walk.wait_answer(key, 1.0)["goal_code"] == "NONE"  # the first goal's answer stays
