@@ -234,8 +234,8 @@
       base_frame: base
       # Start [x, y, z, yaw] with start_source = fixed (and the localizer's first seed without any other pose).
       start_pose: [0.0, 0.0, 0.55, 0.0]
-      # For a built-in scene, use its default start as the fallback.
-      use_scene_start: true
+      # For a built-in scene, plan from its default start (and seed the localizer there) when there is no robot state (the demo turns this on); off, such goals are answered TF_ERROR with the reason.
+      use_scene_start: false
       # Publish plan_markers (robot Gaussians along the path, A* guess).
       publish_markers: true
       # Robot Gaussians drawn every this many seconds. [0.01, 100.0]

@@ -327,7 +327,9 @@ class NodeParams:
     base_frame: str = param("base", "Robot base frame (ANYmal stacks call it 'base').", read_only=True)
     start_pose: list = param([0.0, 0.0, 0.55, 0.0], "Start [x, y, z, yaw] with start_source = fixed (and "
                              "the localizer's first seed without any other pose).", length=4)
-    use_scene_start: bool = param(True, "For a built-in scene, use its default start as the fallback.")
+    use_scene_start: bool = param(False, "For a built-in scene, plan from its default start (and seed the "
+                                  "localizer there) when there is no robot state (the demo turns this on); "
+                                  "off, such goals are answered TF_ERROR with the reason.")
     publish_markers: bool = param(True, "Publish plan_markers (robot Gaussians along the path, A* guess).")
     marker_every_s: float = param(0.5, "Robot Gaussians drawn every this many seconds.", lo=0.01, hi=100.0)
     autostart: bool = param(True, "Configure and activate the lifecycle node at start-up (no lifecycle manager "

@@ -93,7 +93,8 @@ class NodeHarness:
 
         from foci_ros.ros.planner_node import PlannerNode
 
-        params = {"localization.enabled": False}
+        # the built-in scene's default start stands in for a robot (as in the demo)
+        params = {"localization.enabled": False, "node.use_scene_start": True}
         params.update(parameters or {})
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=ros_domain_id())

@@ -48,7 +48,8 @@ def test_colcon_build_run_goal_path_sigint(tmp_path):
     params = ws / "install" / "share" / "foci_ros" / "config" / "planner.yaml"
     assert exe.exists() and params.exists()
     log = tmp_path / "planner.log"
-    proc = start_planner(exe, params, ["-p", "localization.enabled:=false"], log_path=log,
+    proc = start_planner(exe, params, ["-p", "localization.enabled:=false", "-p", "node.use_scene_start:=true"],
+                         log_path=log,
                          setup_script=ws / "install" / "setup.bash")
     client = PlanClient(ros_domain_id())
     try:

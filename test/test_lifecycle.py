@@ -140,7 +140,8 @@ def test_shutdown_transition_from_each_state(state):
 def _start(tmp_path, ns: str, extra: dict | None = None) -> tuple[subprocess.Popen, Path]:
     """The installed planner in ``ns`` with sim time and no /clock, SIGINT inherited ignored."""
     assert EXE.exists(), "make test builds install/ first"
-    params = {"localization.enabled": "false", "use_sim_time": "true", **(extra or {})}
+    params = {"localization.enabled": "false", "node.use_scene_start": "true", "use_sim_time": "true",
+              **(extra or {})}
     args = [str(EXE), "--ros-args", "-r", f"__ns:={ns}"]
     args += [a for k, v in params.items() for a in ("-p", f"{k}:={v}")]
     log = tmp_path / "planner.log"

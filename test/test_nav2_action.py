@@ -344,7 +344,7 @@ def test_ctrl_c_during_a_solve_is_clean(tmp_path, sig):
     log = tmp_path / "planner.log"
     env = dict(os.environ, PYTHONPATH=f"{ROOT}:{os.environ.get('PYTHONPATH', '')}")
     args = [sys.executable, "-m", "foci_ros.ros.planner_node", "--ros-args", "-r", "__ns:=/ctrl_c",
-            "-p", "localization.enabled:=false"]
+            "-p", "localization.enabled:=false", "-p", "node.use_scene_start:=true"]
     args += [a for k, v in SLOW.items() for a in ("-p", f"{k}:={v}")]
     with open(log, "w") as out:
         proc = subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT, env=env, cwd=ROOT)

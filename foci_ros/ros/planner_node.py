@@ -464,9 +464,12 @@ class PlannerNode(LifecycleNode):
             return rs.start_for_plan()
         except NoStateError as exc:
             cfg = self.config.node
-            if cfg.start_source == "auto" and cfg.use_scene_start and self.builtin is not None:
-                return None, np.asarray(self.builtin.start, dtype=np.float64).copy(), None, \
-                    f"the built-in scene's start ({exc})"
+            if cfg.start_source == "auto" and self.builtin is not None:
+                if cfg.use_scene_start:
+                    return None, np.asarray(self.builtin.start, dtype=np.float64).copy(), None, \
+                        f"the built-in scene's start ({exc})"
+                raise NoStateError(f"{exc} (node.use_scene_start is off: the built-in scene's "
+                                   f"default start is not used)") from None
             raise
 
     # ------------------------------------------------------------------ worker

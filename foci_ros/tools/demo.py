@@ -52,7 +52,9 @@ def main(argv: list[str] | None = None) -> int:
     log = Path(os.environ.get("ROS_LOG_DIR", "/tmp")) / "planner_demo.log"
     print(f"demo: starting {exe} --ros-args --params-file {params}  (log: {log})")
     t0 = time.time()
-    proc = start_planner(exe, params, log_path=log, setup_script=installed_setup_script())
+    # no robot here: the built-in scene's default start stands in for its state
+    proc = start_planner(exe, params, ["-p", "node.use_scene_start:=true"], log_path=log,
+                         setup_script=installed_setup_script())
     client = PlanClient()
     use_action = client.action_client() is not None
     code = 1

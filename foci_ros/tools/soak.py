@@ -57,7 +57,8 @@ def run_soak(n_goals: int, scene: str = "pillars", seed: int = 0, start_node: bo
     log = log_dir / "planner_soak.log"
     if start_node:
         proc = start_planner(installed_executable(), Path(default_config_path()),
-                             ["-p", f"scene.splat_path:={scene}", "-p", "localization.enabled:=false"],
+                             ["-p", f"scene.splat_path:={scene}", "-p", "localization.enabled:=false",
+                              "-p", "node.use_scene_start:=true"],  # no robot: the scene's start
                              log_path=log, setup_script=installed_setup_script())
     client = PlanClient()
     answers = client.answers  # goal stamp -> the planner's /diagnostics answer
