@@ -35,10 +35,11 @@ from typing import Callable
 
 import numpy as np
 
-from . import spline
+from . import spline, threads
 from .callbacks import CollisionCallback, StopCallback
 from .collision import OverlapField
 from .config import FociConfig
+from .geometry import position_dims
 
 #: NLP parameter vector layout: name -> (offset, length)
 PARAM_LAYOUT = {"start": (0, 4), "start_vel": (4, 4), "start_acc": (8, 4), "goal": (12, 4),
@@ -140,12 +141,6 @@ def _never() -> bool:
     return False
 
 
-def position_dims(legged: bool) -> list[int]:
-    """State indices of the position a robot moves in: x, y for a legged robot (z is fixed at
-    the planning height), x, y, z otherwise."""
-    return [0, 1] if legged else [0, 1, 2]
-
-
 def _start_rows(s0, derivative: int, n_segments: int = 1):
     """Weights of q_0 .. q_{B+2} for the n-th progress derivative at progress ``s0`` in
     ``[0, B)`` (B = ``n_segments``: the start may lie in any of the first B segments).
@@ -181,6 +176,7 @@ class TrajectoryOptimizer:
     def __init__(self, overlap: OverlapField, config: FociConfig) -> None:
         self.overlap = overlap
         self.config = config
+        threads.limit(config.planning.cpu_threads)  # numpy's / SciPy's pools, before the first guess
         #: built solvers by shape key, least recently used first (bounded: each holds IPOPT + CasADi)
         self._solvers: "OrderedDict[tuple, tuple]" = OrderedDict()
         #: the running solve's stop predicate (see :meth:`solve`); polled after every IPOPT iteration
@@ -314,6 +310,7 @@ class TrajectoryOptimizer:
         opts["iteration_callback"] = stop
         nlp = {"x": ca.vec(q), "p": p, "f": objective, "g": g_all}
         solver = ca.nlpsol("foci", "ipopt", nlp, opts)
+        threads.limit(cfg.planning.cpu_threads)  # after nlpsol: IPOPT's OpenBLAS is loaded by now
         terms = ca.Function("terms", [ca.vec(q), p], [collision, jerk_cost, goal_cost])
         self.build_time_s += time.perf_counter() - t_build
         return solver, (cb, stop), terms, np.array(lbg), np.array(ubg), layout
