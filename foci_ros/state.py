@@ -210,6 +210,20 @@ class RobotState:
         c = self._correction
         return None if c is None else (c.stamp, c.pose.copy(), c.source)
 
+    def map_from_odom(self, now: float) -> np.ndarray:
+        """``T_map_odom`` (4, 4) valid at ``now`` (seconds): the correction (a localization one
+        expires after ``max_age``); with ``start_source = "odometry"`` and none, the identity
+        (odom taken as map, as for the plan's start). Raises :class:`NoStateError` otherwise."""
+        corr = self._correction
+        if corr is not None and not (corr.source == "localization" and now - corr.stamp > self.max_age):
+            return corr.pose.copy()
+        if self.start_source == "odometry":
+            return np.eye(4)
+        if corr is not None:
+            raise NoStateError(f"the map->odom correction is {now - corr.stamp:.1f} s old "
+                               f"(> localization.max_age {self.max_age} s)")
+        raise NoStateError(self._invalid_reason or "no map->odom correction yet (no accepted scan, no initialpose)")
+
     def estimate_age(self, t: float) -> float | None:
         """Seconds since the newest localization / operator estimate at ``t`` (None: none)."""
         stamps = [p.stamp for p in self._localized]

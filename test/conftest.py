@@ -172,6 +172,30 @@ class NodeHarness:
             self.cv.wait_for(lambda: find() is not None, timeout)
             return find()
 
+    def record_publishes(self):
+        """Context manager: a list that collects ``(topic name, message)`` of everything the
+        node publishes through its guarded publish, in the order and on the thread it does it
+        (exact, unlike the order in which a client's callbacks of two topics run)."""
+        import contextlib
+
+        @contextlib.contextmanager
+        def recording():
+            rec = []
+            real = self.node._publish
+
+            def wrapped(pub, msg):
+                ok = real(pub, msg)
+                with self.cv:
+                    rec.append((pub.topic_name.rsplit("/", 1)[-1], msg))
+                    self.cv.notify_all()
+                return ok
+            self.node._publish = wrapped
+            try:
+                yield rec
+            finally:
+                del self.node._publish  # the class's method again
+        return recording()
+
     def wait_until(self, predicate, timeout=10.0, step=0.05):
         """Poll ``predicate()`` until true; returns its last value."""
         import time

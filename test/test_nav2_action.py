@@ -115,8 +115,11 @@ def test_action_use_start(h):
     assert abs(arr[0, 3] - start[3]) < 1e-3
 
 
-@pytest.mark.parametrize("case", ["nan_goal", "zero_quaternion", "odom_frame", "nan_start", "planner_id"])
+@pytest.mark.parametrize("case", ["nan_goal", "zero_quaternion", "pitched", "unknown_frame", "odom_frame",
+                                  "nan_start", "planner_id"])
 def test_action_invalid_goals_are_aborted_with_a_reason(h, case):
+    """Refused before planning: aborted with the code and reason, nothing preempted, nothing
+    published (the executing plan stays)."""
     from action_msgs.msg import GoalStatus
     g = goal_msg(h, 1.5, 0.0, 0.0)
     want, text = ComputePathToPose.Result.UNKNOWN, ""
@@ -124,8 +127,14 @@ def test_action_invalid_goals_are_aborted_with_a_reason(h, case):
         g.goal.pose.position.x, want, text = math.nan, 210, "non-finite"
     elif case == "zero_quaternion":
         g.goal.pose.orientation.w, g.goal.pose.orientation.z, want, text = 0.0, 0.0, 210, "quaternion"
-    elif case == "odom_frame":
-        g.goal.header.frame_id, want, text = "odom", 210, "odom"
+    elif case == "pitched":  # 90 degrees of pitch: not a planar goal
+        o = g.goal.pose.orientation
+        o.x, o.y, o.z, o.w = 0.0, math.sqrt(0.5), 0.0, math.sqrt(0.5)
+        want, text = 210, "not planar"
+    elif case == "unknown_frame":
+        g.goal.header.frame_id, want, text = "camera", 210, "'camera'"
+    elif case == "odom_frame":  # a frame the node knows, but no map->odom correction yet
+        g.goal.header.frame_id, want, text = "odom", ComputePathToPose.Result.TF_ERROR, "map->odom"
     elif case == "nan_start":
         g.use_start = True
         g.start = make_pose_stamped(0.0, 0.0, 0.0, 0.0, "map", h.client.get_clock().now().to_msg())
@@ -133,16 +142,16 @@ def test_action_invalid_goals_are_aborted_with_a_reason(h, case):
     else:
         g.planner_id, want, text = "NavfnPlanner", ComputePathToPose.Result.INVALID_PLANNER, "NavfnPlanner"
     seq = h.node.goals.seq
-    h.paths.clear()
-    res = wait(send(h, g)[1], 10.0)
-    assert res.status == GoalStatus.STATUS_ABORTED
-    assert res.result.error_code == want and text in res.result.error_msg, res.result
-    assert not res.result.path.poses and res.result.path.header.frame_id == "map"
-    assert h.node.goals.seq == seq  # never became a planning request
-    key = f"{g.goal.header.stamp.sec}.{g.goal.header.stamp.nanosec:09d}"
-    answer = h.wait_answer(key, 5.0)
-    assert answer is not None and int(answer["goal_code_value"]) == want
-    assert all(not p.poses for p in h.wait_paths(1, 5.0))  # an empty plan replaced the latched one
+    with h.record_publishes() as published:
+        res = wait(send(h, g)[1], 30.0)
+        assert res.status == GoalStatus.STATUS_ABORTED
+        assert res.result.error_code == want and text in res.result.error_msg, res.result
+        assert not res.result.path.poses and res.result.path.header.frame_id == "map"
+        assert h.node.goals.seq == seq  # never became a planning request
+        key = f"{g.goal.header.stamp.sec}.{g.goal.header.stamp.nanosec:09d}"
+        answer = h.wait_answer(key, 30.0)
+        assert answer is not None and int(answer["goal_code_value"]) == want
+    assert not [t for t, _ in published if t in ("plan", "plan_markers")]  # the executing plan stays
 
 
 @pytest.mark.slow
@@ -150,17 +159,18 @@ def test_action_cancel(h):
     from action_msgs.msg import GoalStatus
     set_params(h, SLOW)
     try:
-        h.paths.clear()
-        handle, fut = send(h, goal_msg(h, 1.5, 0.0, math.pi / 2))
-        wait_running(h)
-        cancel = wait(handle.cancel_goal_async(), 10.0)
-        assert len(cancel.goals_canceling) == 1
-        res = wait(fut, 60.0)
-        assert res.status == GoalStatus.STATUS_CANCELED
-        assert res.result.error_code == 209 and "canceled by the action client" in res.result.error_msg
-        assert not res.result.path.poses
-        time.sleep(0.5)
-        assert not [p for p in h.paths if p.poses], "a canceled goal published a path"
+        with h.record_publishes() as published:
+            handle, fut = send(h, goal_msg(h, 1.5, 0.0, math.pi / 2))
+            wait_running(h, 60.0)
+            cancel = wait(handle.cancel_goal_async(), 30.0)
+            assert len(cancel.goals_canceling) == 1
+            res = wait(fut, 60.0)
+            assert res.status == GoalStatus.STATUS_CANCELED
+            assert res.result.error_code == 209 and "canceled by the action client" in res.result.error_msg
+            assert not res.result.path.poses
+            # the worker answered it: it has published whatever it would have by now
+            assert h.wait_until(lambda: h.node.goals.running is None, 60.0)
+        assert not [t for t, _ in published if t == "plan"], "a canceled goal published a path"
     finally:
         set_params(h, FAST)
 
@@ -200,21 +210,63 @@ def test_topic_goal_preempts_action_goal(h):
         set_params(h, FAST)
 
 
-def test_late_subscriber_after_failure_gets_an_empty_path(h):
+@pytest.mark.slow
+def test_a_moved_goal_is_reported_and_search_radius_0_turns_the_move_off(h, capfd):
+    """An occupied goal (inside the cross wall) is moved to the nearest free pose: the result is
+    NONE, and error_msg, the log and /diagnostics give the requested and the planned pose and
+    the distance; the Path ends at the planned pose. goal.search_radius 0: GOAL_OCCUPIED."""
+    from action_msgs.msg import GoalStatus
+    g = goal_msg(h, 0.0, 1.5, math.pi / 2)
+    res = wait(send(h, g)[1], 120.0)
+    assert res.status == GoalStatus.STATUS_SUCCEEDED and res.result.error_code == 0, res.result
+    msg = res.result.error_msg
+    assert "goal moved" in msg and "[0.0, 1.5, 0.55, 1.571]" in msg, msg
+    key = f"{g.goal.header.stamp.sec}.{g.goal.header.stamp.nanosec:09d}"
+    answer = h.wait_answer(key, 30.0)
+    planned = np.array(yaml.safe_load(answer["goal_planned"]))
+    assert yaml.safe_load(answer["goal_requested"]) == [0.0, 1.5, 0.55, 1.571]
+    shift = float(answer["goal_moved_m"])
+    assert 0.05 < shift <= h.node.config.goal.search_radius + 1e-9
+    assert np.linalg.norm(planned[:2] - [0.0, 1.5]) == pytest.approx(shift, abs=2e-3)
+    assert f"{shift:.3f} m away" in msg and str(planned.tolist()) in msg
+    end = path_array(res.result.path)[-1]
+    assert np.linalg.norm(end[:2] - planned[:2]) <= h.node.config.goal.position_tolerance * 1.05
+    assert "goal moved" in capfd.readouterr().err  # a warning line of its own in the log
+    set_params(h, {"goal.search_radius": 0.0})
+    try:
+        res = wait(send(h, goal_msg(h, 0.0, 1.5, math.pi / 2))[1], 120.0)
+        assert res.result.error_code == ComputePathToPose.Result.GOAL_OCCUPIED, res.result
+        assert "collides" in res.result.error_msg
+    finally:
+        set_params(h, {"goal.search_radius": 0.5})
+
+
+def test_late_subscriber_after_failure_gets_the_stop_or_an_empty_path(h):
+    """After a failed goal the latched plan is what the failure published: the stop trajectory
+    along the executing path (the robot was on its way) or an empty Path, never the old plan."""
     import rclpy
     from nav_msgs.msg import Path
-    h.paths.clear()
     ok = wait(send(h, goal_msg(h, 1.5, 0.0, math.pi / 2))[1])
     assert ok.result.error_code == 0
-    bad = wait(send(h, goal_msg(h, 80.0, 80.0, 0.0))[1])  # far outside the map
-    assert bad.result.error_code not in (0, 209), bad.result
+    with h.record_publishes() as published:
+        bad = wait(send(h, goal_msg(h, 80.0, 80.0, 0.0))[1])  # far outside the map
+        assert bad.result.error_code == ComputePathToPose.Result.GOAL_OUTSIDE_MAP, bad.result
+        assert not bad.result.path.poses  # the action's result path is empty on failure
+    plans = [m for t, m in published if t == "plan"]
+    assert len(plans) == 1
+    if plans[0].poses:
+        assert "brought to rest" in bad.result.error_msg
+        assert len(plans[0].poses) < len(ok.result.path.poses)
+    else:
+        assert "empty Path" in bad.result.error_msg
     late = rclpy.create_node("late_subscriber", context=h.ctx)
     got = []
     late.create_subscription(Path, "plan", got.append, h.latched)
     h.executor.add_node(late)
     try:
-        assert h.wait_until(lambda: got, 10.0), "the late subscriber received nothing"
-        assert len(got) == 1 and not got[0].poses and got[0].header.frame_id == "map"
+        assert h.wait_until(lambda: got, 30.0), "the late subscriber received nothing"
+        assert len(got) == 1 and len(got[0].poses) == len(plans[0].poses)
+        assert got[0].header.frame_id == "map" and got[0].header.stamp == plans[0].header.stamp
         assert got[0].header.stamp.sec > 0
     finally:
         h.executor.remove_node(late)
@@ -269,8 +321,18 @@ def test_lifecycle_transitions():
         assert state() == State.PRIMARY_STATE_INACTIVE and lc.node.planner is not None
         assert lc.wait_until(lambda: lc.goal_pub.get_subscription_count() > 0)
         key = lc.send(1.5, 0.0, 0.0)  # inactive: answered, not planned
-        answer = lc.wait_answer(key, 5.0)
+        answer = lc.wait_answer(key, 30.0)
         assert answer is not None and "not active" in answer["goal_message"], answer
+        # an action goal too: accepted, then aborted with UNKNOWN (200) and the reason
+        from action_msgs.msg import GoalStatus
+        from rclpy.action import ActionClient
+        action = ActionClient(lc.client, ComputePathToPose, "compute_path_to_pose")
+        assert action.wait_for_server(timeout_sec=30.0)
+        handle = wait(action.send_goal_async(goal_msg(lc, 1.5, 0.0, 0.0)), 30.0)
+        assert handle.accepted
+        res = wait(handle.get_result_async(), 30.0)
+        assert res.status == GoalStatus.STATUS_ABORTED
+        assert res.result.error_code == ComputePathToPose.Result.UNKNOWN and "not active" in res.result.error_msg
         assert transition(Transition.TRANSITION_ACTIVATE)
         assert state() == State.PRIMARY_STATE_ACTIVE
         lc.paths.clear()

@@ -54,15 +54,17 @@ def test_goal_in_path_out(harness):
 
 @pytest.mark.slow
 def test_newer_goal_preempts_older(harness):
-    harness.paths.clear()
-    harness.send(2.5, 1.5, 0.0)      # first goal
-    time.sleep(0.05)
-    harness.send(2.5, -1.5, 0.0)     # second goal 50 ms later
-    paths = harness.wait_paths(1)
-    assert paths, "no path"
-    time.sleep(3.0)                  # a stale first result would arrive by now
-    assert len(harness.paths) == 1, f"{len(harness.paths)} paths published"
-    end = path_array(harness.paths[0])[-1]
+    with harness.record_publishes() as published:
+        first = harness.send(2.5, 1.5, 0.0)
+        time.sleep(0.05)
+        second = harness.send(2.5, -1.5, 0.0)     # 50 ms later: the first is queued or solving
+        a1, a2 = harness.wait_answer(first, 120.0), harness.wait_answer(second, 120.0)
+        assert a1["goal_code"] == "CANCELED" and "preempted" in a1["goal_message"], a1
+        assert a2["goal_code"] == "NONE", a2
+        # both are decided: whatever either published is in the record by now
+        plans = [m for t, m in published if t == "plan"]
+    assert len(plans) == 1, f"{len(plans)} paths published"
+    end = path_array(plans[0])[-1]
     assert np.linalg.norm(end[:2] - [2.5, -1.5]) < 0.1
 
 
@@ -84,46 +86,117 @@ def test_out_of_range_parameter_is_rejected(harness):
     assert fut.result().results[0].successful and harness.node.config.weights.jerk == 0.2
 
 
-def test_nan_zero_quaternion_and_wrong_frame_goals_answered_invalid_input(harness):
-    """Each bad goal gets one INVALID_INPUT (210) answer with its reason within 1 s, an empty
-    Path (stamped, map frame) replaces the latched plan, and the next good goal is planned."""
-    harness.paths.clear()
-    seq = harness.node.goals.seq
-    nan_goal = PoseStamped()
-    nan_goal.header.frame_id = "map"
-    nan_goal.pose.position.x = math.nan
-    nan_goal.pose.orientation.w = 1.0
-    zero_quat = PoseStamped()
-    zero_quat.header.frame_id = "map"
-    zero_quat.pose.position.x = 1.5
-    zero_quat.pose.orientation.w = 0.0  # all zeros (ROS defaults w to 1): no yaw can be read
-    inf_goal = PoseStamped()
-    inf_goal.header.frame_id = "map"
-    inf_goal.pose.position.y = math.inf
-    reasons = {}
-    for name, msg in (("nan", nan_goal), ("zero_quat", zero_quat), ("inf", inf_goal)):
-        key = harness.publish_goal(msg)
-        reasons[name] = (harness.wait_answer(key, 5.0), key)
-        time.sleep(0.01)  # distinct stamps
-    key = harness.send(1.5, 0.0, 0.0, frame="odom")
-    reasons["frame"] = (harness.wait_answer(key, 5.0), key)
-    for name, (answer, _) in reasons.items():
-        assert answer is not None, f"{name}: no answer on /diagnostics"
-        assert answer["goal_code"] == "INVALID_INPUT" and answer["goal_code_value"] == "210", answer
-        # (the answer is published from the goal callback itself; the 1 Hz status never has goal_*)
-    assert "non-finite" in reasons["nan"][0]["goal_message"]
-    assert "non-finite" in reasons["inf"][0]["goal_message"]
-    assert "quaternion" in reasons["zero_quat"][0]["goal_message"]
-    assert "odom" in reasons["frame"][0]["goal_message"]
-    assert harness.node.goals.seq == seq  # none of them became a planning request
-    paths = harness.wait_paths(4, 5.0)
-    assert len(paths) == 4 and all(not p.poses and p.header.frame_id == "map" for p in paths)
-    assert all(p.header.stamp.sec > 0 for p in paths)
-    harness.paths.clear()
-    harness.send(1.5, 0.5, math.pi / 2)
-    paths = harness.wait_paths(1, nonempty=True)
-    assert len(paths) == 1
-    assert np.linalg.norm(path_array(paths[0])[-1, :2] - [1.5, 0.5]) < 0.1
+def _pose(x=1.5, y=0.0, frame="map", quat=(0.0, 0.0, 0.0, 1.0)):
+    """A goal PoseStamped at (x, y) with quaternion ``quat`` (x, y, z, w)."""
+    msg = PoseStamped()
+    msg.header.frame_id = frame
+    msg.pose.position.x, msg.pose.position.y = x, y
+    o = msg.pose.orientation
+    o.x, o.y, o.z, o.w = (float(v) for v in quat)
+    return msg
+
+
+def test_goals_refused_before_planning_leave_the_executing_plan(harness):
+    """Each bad goal gets one answer with its reason (INVALID_INPUT 210 for the message, TF_ERROR
+    for a frame without a transform now); none preempts the running goal or publishes anything:
+    the executing plan stays latched; the next good goal is planned."""
+    node = harness.node
+    key = harness.send(1.5, 0.0, math.pi / 2)
+    assert harness.wait_answer(key, 120.0)["goal_code"] == "NONE"
+    executing = node.execution.current()
+    assert executing is not None
+    seq = node.goals.seq
+    bad = {"nan": _pose(math.nan), "inf": _pose(y=math.inf), "zero_quat": _pose(quat=(0, 0, 0, 0)),
+           "pitch": _pose(quat=(0, math.sin(0.75), 0, math.cos(0.75))),  # pitch 1.5 rad
+           "roll": _pose(quat=(math.sin(0.1), 0, 0, math.cos(0.1))),      # roll 0.2 rad
+           "camera_frame": _pose(frame="camera"), "odom_frame": _pose(frame="odom")}
+    answers = {}
+    with harness.record_publishes() as published:
+        for name, msg in bad.items():
+            key = harness.publish_goal(msg)
+            answers[name] = harness.wait_answer(key, 10.0)
+            assert answers[name] is not None, f"{name}: no answer on /diagnostics"
+            time.sleep(0.01)  # distinct stamps
+        for name, answer in answers.items():
+            want = "TF_ERROR" if name == "odom_frame" else "INVALID_INPUT"
+            assert answer["goal_code"] == want, (name, answer)
+        m = {k: a["goal_message"] for k, a in answers.items()}
+        assert "non-finite" in m["nan"] and "non-finite" in m["inf"] and "quaternion" in m["zero_quat"]
+        assert "not planar" in m["pitch"] and "pitch 1.500 rad" in m["pitch"], m["pitch"]
+        assert "not planar" in m["roll"] and "roll 0.200 rad" in m["roll"], m["roll"]  # 0.2 > 0.1
+        assert "'camera'" in m["camera_frame"] and "odom" in m["camera_frame"]  # what it resolves
+        assert "'odom'" in m["odom_frame"] and "map->odom" in m["odom_frame"]
+        assert node.goals.seq == seq  # none of them became a planning request (nothing preempted)
+        assert not [t for t, _ in published if t in ("plan", "plan_markers")], published
+        assert node.execution.current() is executing
+    key = harness.send(1.5, 0.5, math.pi / 2)
+    assert harness.wait_answer(key, 120.0)["goal_code"] == "NONE"
+    assert np.linalg.norm(path_array(harness.wait_paths(1, nonempty=True)[-1])[-1, :2] - [1.5, 0.5]) < 0.1
+
+
+def test_a_slightly_tilted_goal_is_planned_with_its_yaw(harness):
+    # within 0.1 rad of planar (a 0.05 rad roll): accepted, the yaw is the ZYX yaw
+    from scipy.spatial.transform import Rotation
+    q = Rotation.from_euler("ZYX", [0.4, 0.0, 0.05]).as_quat()  # x, y, z, w
+    key = harness.publish_goal(_pose(1.5, 0.5, quat=q))
+    answer = harness.wait_answer(key, 120.0)
+    assert answer["goal_code"] == "NONE", answer
+    assert abs(path_array(harness.wait_paths(1, nonempty=True)[-1])[-1, 3] - 0.4) < 0.06
+
+
+@pytest.mark.slow
+def test_a_failing_newer_goal_brings_the_robot_to_rest_along_its_path(harness):
+    """A valid goal that fails after it preempted the executing one: the failure is answered and
+    the robot is brought to rest along its current path (a stop trajectory, markers cleared),
+    not stopped by an empty Path; with nothing on its way, an empty Path (markers cleared)."""
+    from visualization_msgs.msg import Marker
+    from foci_ros import spline
+    node = harness.node
+    key = harness.send(2.5, 1.5, 0.0)  # a long plan (through the doorway): seconds of motion
+    with harness.record_publishes() as published:
+        assert harness.wait_answer(key, 120.0)["goal_code"] == "NONE"
+        executing = node.execution.current()
+        plan_msg = [m for t, m in published if t == "plan"][-1]
+        key = harness.send(80.0, 80.0, 0.0)  # valid, but outside the map: fails in the planner
+        answer = harness.wait_answer(key, 120.0)
+        assert answer["goal_code"] == "GOAL_OUTSIDE_MAP", answer
+        t_fail = node._now_s()
+    if t_fail >= executing.end_time:
+        pytest.skip("the first plan ended before the second goal failed (a very slow machine)")
+    assert "brought to rest along its current path" in answer["goal_message"], answer
+    after = published[published.index(("plan", plan_msg)) + 1:]
+    stops = [m for t, m in after if t == "plan"]
+    assert len(stops) == 1 and stops[0].poses, "no stop trajectory on 'plan'"
+    stop = stops[0]
+    arr = path_array(stop)
+    t = np.array([p.header.stamp.sec + 1e-9 * p.header.stamp.nanosec for p in stop.poses])
+    # on the executing path: every pose is the executing spline at some progress
+    s = np.linspace(executing.start_progress, executing.control.shape[0] - 3, 20000)
+    curve = spline.evaluate(executing.control, s, 0)
+    d = np.linalg.norm(arr[:, None, :2] - curve[None, :, :2], axis=2).min(axis=1)
+    assert d.max() < 2e-3, d.max()
+    # it starts where the executing trajectory is at its stamp, and ends at rest, within limits
+    s0 = executing.start_progress + (t[0] - executing.t0) * executing.time_scale
+    here = spline.evaluate(executing.control, np.array([s0]), 0)[0]
+    assert np.linalg.norm(arr[0, :2] - here[:2]) < 1e-3
+    v = np.linalg.norm(np.diff(arr[:, :2], axis=0), axis=1) / np.maximum(np.diff(t), 1e-9)
+    a_max = node.config.limits.max_acceleration
+    assert v[-1] <= a_max * (t[-1] - t[-2]) + 1e-3  # at rest at its end
+    assert v.max() <= node.config.limits.max_velocity * 1.02
+    markers = [m for tp, m in after if tp == "plan_markers"]
+    assert markers and markers[-1].markers[0].action == Marker.DELETEALL
+    # once the robot has come to rest, a failure publishes an empty Path (markers cleared)
+    cur = node.execution.current()
+    assert cur.kind == "stop"
+    assert harness.wait_until(lambda: node._now_s() > cur.end_time, 60.0)
+    with harness.record_publishes() as published:
+        key = harness.send(80.0, 80.0, 0.0)
+        answer = harness.wait_answer(key, 120.0)
+        assert answer["goal_code"] == "GOAL_OUTSIDE_MAP" and "empty Path" in answer["goal_message"], answer
+        plans = [m for t, m in published if t == "plan"]
+        assert len(plans) == 1 and not plans[0].poses and plans[0].header.frame_id == "map"
+        markers = [m for t, m in published if t == "plan_markers"]
+        assert len(markers) == 1 and [m.action for m in markers[0].markers] == [Marker.DELETEALL]
 
 
 def _set(harness, name, value):
@@ -156,34 +229,24 @@ def test_failed_scene_reload_keeps_the_last_good_scene(harness, tmp_path):
 @pytest.mark.slow
 def test_planted_colliding_trajectory_is_never_published(harness):
     # collision weight 0: the optimiser ignores the walls; the independent check must stop it
-    from diagnostic_msgs.msg import DiagnosticArray
-
-    answers = []
-    sub = harness.client.create_subscription(
-        DiagnosticArray, "/diagnostics",
-        lambda m: answers.extend({v.key: v.value for v in s.values} for s in m.status), 50)
     try:
         assert _set(harness, "weights.collision", 0.0).successful
-        harness.paths.clear()
-        key = harness.send(1.5, 0.0, math.pi / 2)
-        deadline = time.time() + 90
-        while not any(a.get("goal_stamp") == key for a in answers) and time.time() < deadline:
-            time.sleep(0.1)
-        answer = [a for a in answers if a.get("goal_stamp") == key][-1]
-        published = harness.wait_paths(1, 10.0)
-        assert published, "neither a path nor an empty path was published"
-        if published[-1].poses:  # the retry may only publish a path that passes the check
-            arr = path_array(published[-1])
-            checker = ClearanceChecker(harness.node.planner.scene, harness.node.planner.robot)
-            assert checker.check(densify(arr, 0.02)).collision_free
-            assert answer["goal_code"] == "NONE"
-        else:  # failure: an empty Path replaced the latched plan
-            assert published[-1].header.frame_id == "map"
+        with harness.record_publishes() as published:
+            key = harness.send(1.5, 0.0, math.pi / 2)
+            answer = harness.wait_answer(key, 120.0)
+            assert answer is not None
+            plans = [m for t, m in published if t == "plan"]
+        assert plans, "neither a path, a stop nor an empty path was published"
+        checker = ClearanceChecker(harness.node.planner.scene, harness.node.planner.robot)
+        for msg in plans:  # whatever came out (the plan, or a stop along the previous one)
+            if msg.poses:
+                assert checker.check(densify(path_array(msg), 0.02)).collision_free
+        if answer["goal_code"] != "NONE":  # the retry may only publish a path that passes the check
             assert answer["goal_code"] in ("NO_VALID_PATH", "TIMEOUT"), answer
             assert "clearance" in answer["goal_message"]
+            assert "brought to rest" in answer["goal_message"] or "empty Path" in answer["goal_message"]
     finally:
         assert _set(harness, "weights.collision", 40.0).successful
-        harness.client.destroy_subscription(sub)
 
 
 def test_markers_and_initialpose_start(harness):
@@ -215,24 +278,22 @@ def test_markers_and_initialpose_start(harness):
         while start_source() != "initialpose" and time.time() < deadline:  # the robot state has it
             time.sleep(0.05)
         assert start_source() == "initialpose"
-        harness.paths.clear()
-        markers.clear()
-        harness.send(2.0, 1.0, 0.0)
-        paths = harness.wait_paths(1)
-        assert paths
-        arr = path_array(paths[0])
+        with harness.record_publishes() as published:
+            key = harness.send(2.0, 1.0, 0.0)
+            assert harness.wait_answer(key, 120.0)["goal_code"] == "NONE"
+        arr = path_array([m for t, m in published if t == "plan"][-1])
         np.testing.assert_allclose(arr[0, :2], start[:2], atol=1e-3)
         assert abs(arr[0, 3] - start[3]) < 1e-3
-        deadline = time.time() + 5
-        while not markers and time.time() < deadline:
-            time.sleep(0.05)
-        assert markers, "no plan_markers"
+        sent = [m for t, m in published if t == "plan_markers"]
+        assert sent, "no plan_markers"
         by_ns = {}
-        for m in markers[-1].markers:
+        for m in sent[-1].markers:
             by_ns.setdefault(m.ns, []).append(m)
         assert {"robot", "plan", "astar_guess"} <= set(by_ns), set(by_ns)
         assert len(by_ns["robot"]) % harness.node.planner.robot.n_gaussians == 0
-        assert all(m.header.frame_id == "map" for m in markers[-1].markers)
+        assert all(m.header.frame_id == "map" for m in sent[-1].markers)
+        # and a late subscriber of the latched topic gets them
+        assert harness.wait_until(lambda: markers and len(markers[-1].markers) == len(sent[-1].markers), 30.0)
     finally:  # entities are destroyed with the harness (not while the executor spins)
         harness.node.robot_state.invalidate("test done")  # later tests start from the scene default again
         assert harness.node.current_start()[1].startswith("the built-in scene's start")
@@ -278,4 +339,61 @@ def test_goal_at_the_start_gives_a_followable_path_or_a_clear_answer(harness):
         assert abs((arr[-1, 3] - (start[3] + 1.0) + math.pi) % (2 * math.pi) - math.pi) < 0.1
     else:
         assert answer["goal_code"] != "UNKNOWN" and answer["goal_message"], answer
-        assert all(not p.poses for p in harness.wait_paths(1, 5.0))
+        assert "brought to rest" in answer["goal_message"] or "empty Path" in answer["goal_message"]
+
+
+@pytest.mark.slow
+def test_goals_in_odom_and_base_are_transformed_to_the_map():
+    """The node knows map->odom (an initialpose with odometry) and odom->base (odometry): goals
+    in 'odom' and 'base' are planned to their map pose; an unknown frame is refused naming it."""
+    import threading
+    from nav_msgs.msg import Odometry
+
+    from conftest import NodeHarness
+    from foci_ros.geometry import matrix_to_xyzyaw, rigid_inverse, xyzyaw_to_matrix
+    from foci_ros.ros.conversions import make_odometry, make_pose_with_cov
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    h = NodeHarness({"node.use_scene_start": False}, namespace="/frames")
+    stop = threading.Event()
+    odom_base = np.array([1.0, -0.5, 0.55, 0.3])        # the robot standing, in odom
+    map_base = np.array([-2.0, -1.0, 0.55, 0.5])        # ... and in the map (the initialpose)
+    odom_pub = h.client.create_publisher(Odometry, "odom", 50)
+    init_pub = h.client.create_publisher(PoseWithCovarianceStamped, "initialpose", 5)
+
+    def odometry():
+        while not stop.is_set():
+            try:
+                odom_pub.publish(make_odometry(*[float(v) for v in odom_base], None, "odom",
+                                               h.client.get_clock().now().to_msg(), "base"))
+            except Exception:  # noqa: BLE001 - shutting down
+                return
+            time.sleep(0.02)
+    th = threading.Thread(target=odometry, daemon=True)
+    th.start()
+    try:
+        assert h.wait_until(lambda: h.node.robot_state.state.has_odometry, 30.0)
+        assert h.wait_until(lambda: init_pub.get_subscription_count() > 0, 30.0)
+        init_pub.publish(make_pose_with_cov(*[float(v) for v in map_base], np.eye(6) * 0.01, "map",
+                                            h.client.get_clock().now().to_msg()))
+        assert h.wait_until(lambda: h.node.robot_state.state.correction is not None, 30.0)
+        T_map_odom = xyzyaw_to_matrix(map_base) @ rigid_inverse(xyzyaw_to_matrix(odom_base))
+        map_goal = np.array([2.0, 1.0, 0.55, 0.0])  # a goal known to plan from here
+        odom_goal = matrix_to_xyzyaw(rigid_inverse(T_map_odom) @ xyzyaw_to_matrix(map_goal))
+        assert np.linalg.norm(odom_goal[:2] - map_goal[:2]) > 1.0  # the frames differ
+        for frame, goal, expect in (
+                ("odom", odom_goal, xyzyaw_to_matrix(map_goal)),
+                ("base", [1.0, 0.0, 0.0, 0.0], xyzyaw_to_matrix(map_base) @ xyzyaw_to_matrix([1.0, 0, 0, 0]))):
+            want = matrix_to_xyzyaw(expect)
+            key = h.send(goal[0], goal[1], goal[3], frame=frame)
+            answer = h.wait_answer(key, 120.0)
+            assert answer["goal_code"] == "NONE", (frame, answer)
+            end = path_array(h.wait_paths(1, nonempty=True)[-1])[-1]
+            assert np.linalg.norm(end[:2] - want[:2]) < 0.03, (frame, end, want)
+            assert abs(math.remainder(end[3] - want[3], 2 * math.pi)) < 0.06, (frame, end, want)
+        key = h.send(1.0, 0.0, 0.0, frame="camera_link")
+        answer = h.wait_answer(key, 30.0)
+        assert answer["goal_code"] == "INVALID_INPUT" and "'camera_link'" in answer["goal_message"], answer
+    finally:
+        stop.set()
+        th.join(timeout=5)
+        h.close()

@@ -32,6 +32,35 @@ def test_goal_to_array_frames_and_reasons():
         conv.goal_to_array(msg, "map")
 
 
+def test_goal_to_matrix_frame_reasons_and_planarity():
+    from scipy.spatial.transform import Rotation
+    msg = conv.make_pose_stamped(1.0, 2.0, 0.3, 0.7, "odom", 0.0)
+    frame, T = conv.goal_to_matrix(msg)
+    assert frame == "odom"  # the caller resolves it
+    np.testing.assert_allclose(T[:3, 3], [1.0, 2.0, 0.3])
+    np.testing.assert_allclose(T[:3, :3], Rotation.from_euler("z", 0.7).as_matrix(), atol=1e-12)
+    for roll, pitch, ok in ((0.09, 0.0, True), (0.0, -0.09, True), (0.11, 0.0, False), (0.0, 0.11, False),
+                            (0.0, math.pi / 2, False), (math.pi, 0.0, False)):
+        q = Rotation.from_euler("ZYX", [1.0, pitch, roll]).as_quat()
+        o = msg.pose.orientation
+        o.x, o.y, o.z, o.w = (float(v) for v in q)
+        if ok:
+            _, T = conv.goal_to_matrix(msg)
+            assert math.atan2(T[1, 0], T[0, 0]) == pytest.approx(1.0)
+        else:
+            with pytest.raises(conv.ConversionError, match="goal orientation is not planar"):
+                conv.goal_to_matrix(msg)
+    msg.pose.orientation.w, msg.pose.orientation.x = 1.0, 0.0
+    msg.pose.orientation.y = msg.pose.orientation.z = 0.0
+    msg.pose.position.x = math.inf
+    with pytest.raises(conv.ConversionError, match="start: .*non-finite"):
+        conv.goal_to_matrix(msg, "start")
+    msg.pose.position.x = 0.0
+    msg.pose.orientation.w = 0.0
+    with pytest.raises(conv.ConversionError, match="quaternion"):
+        conv.goal_to_matrix(msg)
+
+
 def test_empty_path_is_stamped_in_the_frame():
     p = conv.make_empty_path("map", 3.25)
     assert not p.poses and p.header.frame_id == "map"

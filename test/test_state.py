@@ -123,3 +123,23 @@ def test_bad_inputs_rejected():
     with pytest.raises(NoStateError, match="no odometry as old"):
         rs.odometry_at(0.3)
     np.testing.assert_allclose(rs.odometry_at(3.0)[0][0, 3], 3.0)
+
+
+def test_map_from_odom_for_goals_in_the_odom_frame():
+    """The transform a goal in 'odom' goes through: the correction while valid, the identity when
+    odometry is taken as map, else NoStateError saying why."""
+    rs = RobotState(max_age=2.0, odom_timeout=1.0)
+    with pytest.raises(NoStateError, match="no map->odom correction yet"):
+        rs.map_from_odom(1.0)
+    T = xyzyaw_to_matrix([3.0, -1.0, 0.0, 0.4])
+    rs.set_correction(10.0, T)                                   # from localization: expires
+    np.testing.assert_allclose(rs.map_from_odom(11.9), T)
+    with pytest.raises(NoStateError, match="correction is 2.5 s old"):
+        rs.map_from_odom(12.5)
+    rs.set_correction(10.0, T, source="initialpose")             # an operator's: does not expire
+    np.testing.assert_allclose(rs.map_from_odom(100.0), T)
+    rs.invalidate("scene changed to 'x'")
+    with pytest.raises(NoStateError, match="scene changed"):
+        rs.map_from_odom(100.0)
+    rs.start_source = "odometry"                                 # odom taken as map
+    np.testing.assert_allclose(rs.map_from_odom(100.0), np.eye(4))

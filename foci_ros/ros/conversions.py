@@ -71,6 +71,8 @@ __all__ = [
     'path_to_array',
     'stamp_key',
     'goal_to_array',
+    'goal_to_matrix',
+    'MAX_GOAL_TILT_RAD',
     'make_empty_path',
     'seconds_to_duration',
 ]
@@ -424,20 +426,44 @@ def stamp_key(stamp: StampLike) -> str:
 
 
 def goal_to_array(msg: PoseStamped, global_frame: str, what: str = 'goal') -> np.ndarray:
-    """A goal (or start) ``PoseStamped`` -> ``(4,)`` ``[x, y, z, yaw]``, metres / rad, map frame.
+    """A pose estimate (``initialpose``) ``PoseStamped`` -> ``(4,)`` ``[x, y, z, yaw]``, metres /
+    rad, map frame (roll and pitch dropped; goals go through :func:`goal_to_matrix`).
 
-    The frame must be ``global_frame`` or empty (read as ``global_frame``): the planner has no
-    tf2 here. Raises :class:`ConversionError` naming ``what`` and the reason (wrong frame,
-    non-finite position, zero quaternion), which the node reports as INVALID_INPUT.
+    The frame must be ``global_frame`` or empty (read as ``global_frame``). Raises
+    :class:`ConversionError` naming ``what`` and the reason (wrong frame, non-finite position,
+    zero quaternion).
     """
     frame = msg.header.frame_id
     if frame not in ('', global_frame):
-        raise ConversionError(f"{what} in frame '{frame}': only '{global_frame}' is supported "
-                              f'(no tf2 here; transform it before sending)')
+        raise ConversionError(f"{what} in frame '{frame}': only '{global_frame}' is supported")
     try:
         return pose_stamped_to_array(msg)
     except ConversionError as exc:
         raise ConversionError(f'{what}: {exc}') from None
+
+
+#: goals are planar: |roll| and |pitch| (ZYX Euler angles) at most this, rad
+MAX_GOAL_TILT_RAD = 0.1
+
+
+def goal_to_matrix(msg: PoseStamped, what: str = 'goal',
+                   max_tilt: float = MAX_GOAL_TILT_RAD) -> Tuple[str, np.ndarray]:
+    """A goal (or start) ``PoseStamped`` -> ``(frame_id, T_frame_goal (4, 4))``, metres.
+
+    The planner plans position and yaw: a goal whose orientation has ``|roll|`` or ``|pitch|``
+    (ZYX Euler angles) above ``max_tilt`` rad is refused rather than silently flattened. Raises
+    :class:`ConversionError` naming ``what`` and the reason (non-finite position, zero
+    quaternion, not planar), which the node reports as INVALID_INPUT. The frame is the caller's
+    to resolve (the node knows map, odom and base).
+    """
+    T = _pose_to_matrix(msg.pose.position, msg.pose.orientation, what)
+    R = T[:3, :3]
+    pitch = math.asin(float(np.clip(-R[2, 0], -1.0, 1.0)))
+    roll = math.atan2(R[2, 1], R[2, 2])
+    if abs(roll) > max_tilt or abs(pitch) > max_tilt:
+        raise ConversionError(f'{what} orientation is not planar: roll {roll:.3f} rad, pitch {pitch:.3f} rad '
+                              f'(at most {max_tilt} rad each: the planner plans yaw only)')
+    return msg.header.frame_id, T
 
 
 def make_empty_path(frame_id: str, stamp: StampLike) -> Path:

@@ -76,10 +76,9 @@ class ComputePathToPoseServer:
 
     # rclpy callbacks ----------------------------------------------------------------------
     def _on_goal(self, goal_request):
+        # every goal is accepted and answered with a result code, also while the node is
+        # inactive (UNKNOWN, "not active"): a client then learns why, not just "rejected"
         from rclpy.action import GoalResponse
-        if not self._node.serving:
-            self._node.get_logger().warn(f"{ACTION_NAME}: goal rejected, the planner is not active")
-            return GoalResponse.REJECT
         return GoalResponse.ACCEPT
 
     def _on_cancel(self, goal_handle):
@@ -123,14 +122,8 @@ class ComputePathToPoseServer:
                         f"unknown planner_id '{request.planner_id}' (this node serves '' and "
                         f"'{cfg.planner_id}'; parameter node.planner_id)", finished)
             return 0
-        try:
-            goal = conv.goal_to_array(request.goal, cfg.global_frame, "goal")
-            start = (conv.goal_to_array(request.start, cfg.global_frame, "start")
-                     if request.use_start else None)
-        except conv.ConversionError as exc:
-            node.reject(stamp, SOURCE, "INVALID_INPUT", f"rejected goal: {exc}", finished)
-            return 0
-        return node.submit(goal, stamp, SOURCE, start=start, done=finished)
+        return node.receive(request.goal, SOURCE, start_msg=request.start if request.use_start else None,
+                            done=finished)
 
     def _result(self, outcome: "Outcome"):
         result = self._type.Result()

@@ -13,11 +13,18 @@ Interface (Nav2 conventions; frames from parameters): the topics, the action, th
 QoS are listed once, in the README's "ROS interface" table.
 
 Every goal (topic or action) gets exactly one answer: a /diagnostics message with its stamp,
-sequence number, result code and message, and one log line, as soon as it is decided; rejected
-goals (non-finite, zero quaternion, another frame) are answered INVALID_INPUT (210). A failed
-goal publishes an empty Path on ``plan`` so nothing stale stays latched. Planning runs on a
-worker thread: a newer goal (topic or action) preempts the running one, whose answer is
-CANCELED (209) and whose result is never published.
+sequence number, result code and message, and one log line, as soon as it is decided. Planning
+runs on a worker thread: a newer goal (topic or action) preempts the running one, whose answer
+is CANCELED (209) and whose result is never published.
+
+What a failure does to the executing plan (docs/nav2.md, "Failures and the executing plan"):
+a goal refused before planning (not active; non-finite, zero-quaternion or non-planar pose, a
+frame the node cannot resolve: INVALID_INPUT 210; no transform or robot state now: TF_ERROR)
+preempts nothing and publishes nothing. A goal that was queued (it preempted the running one)
+and then fails brings the robot to rest along the path it is executing: a stop trajectory on
+``plan`` (:mod:`foci_ros.ros.execution`), or an empty Path when nothing is on its way; the
+markers are cleared with it. A goal moved off an obstacle (``goal.search_radius``) succeeds
+and says so in its answer (requested and planned pose, distance).
 
 The node only translates messages and parameters; planning is :class:`foci_ros.planner.Planner`,
 localization :class:`foci_ros.localization.MapLocalizer`, message building
@@ -50,7 +57,8 @@ from visualization_msgs.msg import MarkerArray
 from ..config import ConfigError, FociConfig, parameter_specs
 from . import conversions as conv
 from .diagnostics import make_diagnostic_array
-from .markers import plan_markers
+from .execution import Execution
+from .markers import make_marker_array, plan_markers
 from .pointcloud import make_map_cloud
 from .parameters import declare_all
 from .goal_queue import GoalQueue, GoalRequest, Outcome
@@ -61,6 +69,14 @@ __all__ = ["PlannerNode", "Outcome", "main"]
 _REBUILD_GROUPS = ("scene", "robot", "collision", "guess", "check")
 #: result codes (Nav2's ComputePathToPose codes plus CANCELED 209 and INVALID_INPUT 210)
 _CANCELED, _INVALID = "CANCELED", "INVALID_INPUT"
+
+
+class _Refused(Exception):
+    """A goal refused before planning: ``code`` (a result code name) and the reason."""
+
+    def __init__(self, code: str, reason: str) -> None:
+        super().__init__(reason)
+        self.code = code
 
 
 class PlannerNode(LifecycleNode):
@@ -87,6 +103,8 @@ class PlannerNode(LifecycleNode):
             raise
         self._lock = threading.RLock()
         self.goals = GoalQueue()
+        #: the trajectory the robot is executing (the last published plan, replan or stop)
+        self.execution = Execution()
         self._active = False
         self._worker: threading.Thread | None = None
         #: planner threads that were still busy when stopped (not waited for; see stop_worker)
@@ -229,6 +247,7 @@ class PlannerNode(LifecycleNode):
         self._entities.clear()
         with self._lock:
             self.planner = self.builtin = self.localizer = None
+        self.execution.clear()
         if self.robot_state is not None:
             self.robot_state.close()
         self.robot_state = None
@@ -356,6 +375,60 @@ class PlannerNode(LifecycleNode):
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ goals
+    def receive(self, goal_msg: PoseStamped, source: str, *, start_msg: PoseStamped | None = None,
+                done: Callable[[Outcome], None] | None = None) -> int:
+        """A goal message (and a start with the action's ``use_start``): checked, resolved to the
+        map frame and queued (:meth:`submit`), or refused at once.
+
+        Refused before planning (answered here; the running goal and the executing plan are not
+        touched): the node is not active (UNKNOWN); a non-finite position, a zero quaternion, a
+        non-planar orientation or a frame the node cannot resolve (INVALID_INPUT); a known frame
+        without a transform now, or no robot state to start from (TF_ERROR). Goals in
+        ``node.odom_frame`` are transformed with the map->odom correction, goals in
+        ``node.base_frame`` with the robot's state at the goal's stamp. Returns the sequence
+        number, or 0 when refused.
+        """
+        from ..state import NoStateError
+        stamp = conv.stamp_key(goal_msg.header.stamp)
+        if not self.serving:
+            self.reject(stamp, source, "UNKNOWN", f"rejected {source} goal: the planner is not active", done)
+            return 0
+        try:
+            goal = self._to_map(goal_msg, "goal")
+            start = self._to_map(start_msg, "start") if start_msg is not None else None
+            if start is None:  # a start must exist now (the worker reads it again when it plans)
+                self.start_state()
+        except _Refused as exc:
+            self.reject(stamp, source, exc.code, f"rejected goal: {exc}", done)
+            return 0
+        except NoStateError as exc:
+            self.reject(stamp, source, "TF_ERROR", f"rejected goal: {exc}", done)
+            return 0
+        return self.submit(goal, stamp, source, start=start, done=done)
+
+    def _to_map(self, msg: PoseStamped, what: str) -> np.ndarray:
+        """(4,) map-frame ``[x, y, z, yaw]`` of a goal / start message; raises :class:`_Refused`."""
+        from ..geometry import matrix_to_xyzyaw
+        from ..state import NoStateError
+        from .robot_state import UnknownFrameError
+        try:
+            frame, T = conv.goal_to_matrix(msg, what)
+        except conv.ConversionError as exc:
+            raise _Refused(_INVALID, str(exc)) from None
+        if frame in ("", self.config.node.global_frame):
+            return matrix_to_xyzyaw(T)
+        rs = self.robot_state
+        try:
+            if rs is None:
+                raise NoStateError("the node is not configured")
+            T_map = rs.frame_to_map(frame, conv.time_to_seconds(msg.header.stamp))
+        except UnknownFrameError as exc:
+            raise _Refused(_INVALID, f"{what} in frame '{frame}': {exc}") from None
+        except NoStateError as exc:
+            raise _Refused("TF_ERROR", f"{what} in frame '{frame}' cannot be transformed to "
+                                       f"'{self.config.node.global_frame}' now: {exc}") from None
+        return matrix_to_xyzyaw(T_map @ T)
+
     def submit(self, goal: np.ndarray, stamp: str, source: str, *, start: np.ndarray | None = None,
                done: Callable[[Outcome], None] | None = None) -> int:
         """Queue a planning request; it preempts the queued and the running one.
@@ -367,8 +440,7 @@ class PlannerNode(LifecycleNode):
         """
         received = time.monotonic()
         if not self.serving:
-            self._finish(GoalRequest(0, None, received, stamp, source, done=done), "UNKNOWN",
-                         f"rejected {source} goal: the planner is not active")
+            self.reject(stamp, source, "UNKNOWN", f"rejected {source} goal: the planner is not active", done)
             return 0
         goal = np.asarray(goal, dtype=np.float64).copy()
         if start is not None:
@@ -404,13 +476,7 @@ class PlannerNode(LifecycleNode):
             self._finish(queued, _CANCELED, reason)
 
     def _on_goal(self, msg: PoseStamped) -> None:
-        stamp = conv.stamp_key(msg.header.stamp)
-        try:
-            goal = conv.goal_to_array(msg, self.config.node.global_frame)
-        except conv.ConversionError as exc:
-            self.reject(stamp, "goal_pose", _INVALID, f"rejected goal: {exc}")
-            return
-        self.submit(goal, stamp, "goal_pose")
+        self.receive(msg, "goal_pose")
 
     def _on_initialpose(self, msg: PoseWithCovarianceStamped) -> None:
         try:
@@ -511,7 +577,11 @@ class PlannerNode(LifecycleNode):
                 self.robot_state.record_plan_time(time.monotonic() - t_read)
             msg = (f"goal #{req.seq}: path of {result.path_length_m:.2f} m, clearance "
                    f"{result.min_clearance_m:.3f} m, {result.total_time_s:.2f} s (start from {source})")
-            self._finish(req, result.code, msg, result=result, path=path)
+            moved = self._moved_goal(req, result)
+            if moved:
+                msg += f"; {moved['goal_moved']}"
+                self.get_logger().warn(f"goal #{req.seq}: {moved['goal_moved']}")
+            self._finish(req, result.code, msg, result=result, path=path, extra=moved)
             if self.config.planning.replan_rate > 0 and req.done is None:  # topic goals only
                 self._replan(req, planner, result, t_start)
         else:
@@ -535,15 +605,38 @@ class PlannerNode(LifecycleNode):
             should_exit=should_exit, logger=self.get_logger())
         replan_loop(ports, req.seq, planner, result, t_start)
 
-    def _finish(self, req: GoalRequest, code: str, message: str, *, result=None, path: Path | None = None) -> None:
-        """Answer ``req`` exactly once: log line, /diagnostics, empty Path on failure, ``done``."""
+    def _moved_goal(self, req: GoalRequest, result) -> dict:
+        """Diagnostics of a goal the planner moved (occupied: the nearest free pose within
+        ``goal.search_radius``): the requested and the planned pose and the distance; {} if not."""
+        from ..optimizer import position_dims
+        dims = position_dims(self.config.robot.legged)
+        planned = np.asarray(result.goal, dtype=np.float64)
+        shift = float(np.linalg.norm(planned[dims] - req.goal[dims]))
+        if shift < 1e-6:
+            return {}
+        fmt = lambda p: np.round(p, 3).tolist()  # noqa: E731
+        return {"goal_moved": (f"goal moved: the requested goal {fmt(req.goal)} is occupied, planned to the "
+                               f"nearest free pose {fmt(planned)}, {shift:.3f} m away (goal.search_radius "
+                               f"{self.config.goal.search_radius} m; 0 answers GOAL_OCCUPIED instead)"),
+                "goal_requested": fmt(req.goal), "goal_planned": fmt(planned), "goal_moved_m": round(shift, 4)}
+
+    def _finish(self, req: GoalRequest, code: str, message: str, *, result=None, path: Path | None = None,
+                extra: dict | None = None) -> None:
+        """Answer ``req`` exactly once: log line, /diagnostics, ``done``.
+
+        A planning request (``seq`` > 0) that failed had preempted the running goal: the robot is
+        brought to rest along the path it is executing (:meth:`_bring_to_rest`), and the answer
+        says so. A goal refused before planning (``seq`` 0) publishes nothing.
+        """
         from ..planner import RESULT_CODES
         if not self.goals.claim_answer(req):
             return
         value = RESULT_CODES.get(code, 200)
         failed = code not in ("NONE", _CANCELED)
         if failed:
-            path = self._publish_empty_plan()
+            path = None  # the action's result path is empty on failure
+            if req.seq > 0:
+                message += f"; {self._bring_to_rest()}"
         log = self.get_logger()
         line = f"{req.source} goal #{req.seq} (stamp {req.stamp}): {code} ({value}): {message}"
         if code == "NONE":  # one call site per severity (rclpy refuses to mix them)
@@ -557,7 +650,7 @@ class PlannerNode(LifecycleNode):
         self._publish_diagnostics(extra={
             "goal_stamp": req.stamp, "goal_seq": req.seq, "goal_source": req.source, "goal_code": code,
             "goal_code_value": value, "goal_message": message,
-            "goal_time_s": result.total_time_s if result is not None else 0.0})
+            "goal_time_s": result.total_time_s if result is not None else 0.0, **(extra or {})})
         if req.done is not None:
             try:
                 req.done(outcome)
@@ -575,11 +668,36 @@ class PlannerNode(LifecycleNode):
         except Exception:  # noqa: BLE001 - the context went away between the check and publish
             return False
 
-    def _publish_empty_plan(self) -> Path | None:
+    def _now_s(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _bring_to_rest(self) -> str:
+        """After a failed goal: a stop trajectory along the executing path (the same poses,
+        re-timed to decelerate within the limits, :func:`foci_ros.stop.stop_along`) when the
+        robot is on its way, else an empty Path; markers cleared with it. Returns what was done."""
         if not self._entities:
-            return None
-        msg = conv.make_empty_path(self.config.node.global_frame, self.get_clock().now().to_msg())
-        return msg if self._publish(self.plan_pub, msg) else None
+            return "nothing published (the node is released)"
+        cfg = self.config
+        now = self._now_s()
+        what, stop = self.execution.stop(now, cfg.limits, legged=cfg.robot.legged)
+        if what == "stopping":
+            return "the robot keeps coming to rest on the stop trajectory already published"
+        frame = cfg.node.global_frame
+        stamp = conv.ns_to_time(int(round(now * 1e9)))
+        if what == "idle":
+            self.execution.clear()
+            self._publish(self.plan_pub, conv.make_empty_path(frame, stamp))
+            self._publish(self.marker_pub, make_marker_array(frame, stamp))  # DELETEALL only
+            return "nothing was executing: an empty Path on 'plan'"
+        self._publish(self.plan_pub, conv.make_path(stop.poses, frame, stamp))
+        planner = self.planner
+        if cfg.node.publish_markers and planner is not None:
+            self._publish(self.marker_pub, plan_markers(stop.poses, planner.robot, np.zeros((0, 3)), frame,
+                                                        stamp, every_s=cfg.node.marker_every_s))
+        else:
+            self._publish(self.marker_pub, make_marker_array(frame, stamp))
+        return (f"the robot is brought to rest along its current path: a stop trajectory of "
+                f"{stop.stop_distance_m:.2f} m, {stop.stop_time_s:.2f} s on 'plan'")
 
     def _publish_plan(self, result, planner, t_start: float | None = None) -> Path:
         """Path (stamped ``t_start``, node-clock seconds, the time its first pose refers to; None:
@@ -589,6 +707,8 @@ class PlannerNode(LifecycleNode):
                  else conv.ns_to_time(int(round(t_start * 1e9))))
         path = conv.make_path(result.poses, frame, stamp)
         self._publish(self.plan_pub, path)
+        self.execution.record_plan(result.control, result.duration_s, result.start_progress,
+                                   conv.time_to_seconds(stamp))
         if not self.config.node.publish_markers:
             return path
         self._publish(self.marker_pub, plan_markers(result.poses, planner.robot, result.guess_path, frame, stamp,

@@ -35,7 +35,11 @@ from ..state import NoStateError, RobotState
 from . import conversions as conv
 from .pointcloud import pointcloud2_to_xyz
 
-__all__ = ["RobotStateBridge", "NoStateError"]
+__all__ = ["RobotStateBridge", "NoStateError", "UnknownFrameError"]
+
+
+class UnknownFrameError(ValueError):
+    """A frame the node cannot resolve to the map frame at all (not a missing estimate)."""
 
 #: planning time assumed before any plan was timed (node.start_lead_time < 0), seconds
 _FIRST_LEAD_S = 0.5
@@ -120,6 +124,37 @@ class RobotStateBridge:
         now = self.now()
         with self._lock:
             return self.state.state_at(t, now)
+
+    def frame_to_map(self, frame: str, t: float | None = None) -> np.ndarray:
+        """``T_map_frame`` (4, 4) for a pose given in ``frame`` at node-clock time ``t`` (None or
+        <= 0: now): ``node.odom_frame`` through the map->odom correction
+        (:meth:`foci_ros.state.RobotState.map_from_odom`), ``node.base_frame`` through the robot's
+        state at ``t``, any other frame through TF where tf2_ros imports.
+
+        Raises:
+            UnknownFrameError: a frame this node cannot resolve (no TF here).
+            NoStateError: a known frame without a valid transform now (the reason says why).
+        """
+        n = self.config.node
+        now = self.now()
+        t = now if t is None or t <= 0 else t
+        if frame in ("", n.global_frame):
+            return np.eye(4)
+        with self._lock:
+            if frame == n.odom_frame:
+                return self.state.map_from_odom(now)
+            if frame == n.base_frame:
+                return xyzyaw_to_matrix(self.state.state_at(t, now)[0])
+        if self.tf_buffer is None:
+            raise UnknownFrameError(f"frame '{frame}' is not one this node resolves ('{n.global_frame}', "
+                                    f"'{n.odom_frame}' through map->odom, '{n.base_frame}' through the robot's "
+                                    f"state; other frames need tf2_ros, which does not import here)")
+        try:
+            from rclpy.time import Time
+            tf = self.tf_buffer.lookup_transform(n.global_frame, frame, Time())
+        except Exception as exc:  # noqa: BLE001 - any TF failure: no transform now, with its text
+            raise NoStateError(f"no TF from '{frame}' to '{n.global_frame}' ({exc})") from None
+        return conv.transform_to_matrix(tf)
 
     def lead_time(self) -> float:
         """Seconds between reading the state and publishing the plan (``node.start_lead_time``,
