@@ -397,3 +397,19 @@ def test_goals_in_odom_and_base_are_transformed_to_the_map():
         stop.set()
         th.join(timeout=5)
         h.close()
+
+
+@pytest.mark.slow
+def test_a_goal_burst_ends_with_the_latest_goal_planned(harness):
+    """goal_pose is depth 5: in a burst the latest goal wins. Goals the node sees are answered
+    (preempted ones CANCELED); the last one is always received and planned."""
+    keys = []
+    for i in range(40):
+        keys.append(harness.send(1.5, -0.5 + 0.02 * (i % 10), math.pi / 2))
+    last = harness.wait_answer(keys[-1], 120.0)
+    assert last is not None and last["goal_code"] == "NONE", last
+    end = path_array(harness.wait_paths(1, nonempty=True)[-1])[-1]
+    assert np.linalg.norm(end[:2] - [1.5, -0.5 + 0.02 * 9]) < 0.05
+    with harness.cv:
+        seen = {a["goal_stamp"]: a for a in harness.answers if a.get("goal_stamp") in keys[:-1]}
+    assert all(a["goal_code"] == "CANCELED" and "preempted" in a["goal_message"] for a in seen.values()), seen

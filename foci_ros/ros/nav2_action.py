@@ -9,7 +9,10 @@ planner_server.
 * ``nav2_msgs`` is imported lazily: without it (it is not on PyPI) the action is off, the node
   logs why, and the topic interface works as before.
 * Error codes: Nav2's (NONE 0, UNKNOWN 200 ... NO_VALID_PATH 208) plus the node's CANCELED 209
-  and INVALID_INPUT 210 (non-finite or zero-quaternion poses, another frame).
+  and INVALID_INPUT 210 (non-finite, zero-quaternion or non-planar poses, a frame the node cannot
+  resolve; goals in odom and base are transformed: :meth:`PlannerNode.receive`).
+* Every goal is accepted, also while the node is inactive: it is then aborted with UNKNOWN 200
+  ("the planner is not active"), so the client learns why.
 * ``planner_id`` must be empty or ``node.planner_id`` (default ``GridBased``, what Nav2's default
   behaviour trees send); anything else is aborted with INVALID_PLANNER 201.
 * ``use_start`` true plans from ``start``; false from the robot's current start (localization,
