@@ -197,6 +197,18 @@
       max_seed_translation: 3.0
       # Same, for the rotation, degrees. [0.0, 180.0]
       max_seed_rotation: 45.0
+      # While the pose is uncertain, relocalization hypotheses are also searched this far from the seed, at every yaw (a correlative search of the scan's walls, then ICP from the best distinct ones), metres; 0 = the seed and the last accepted pose only. [0.0, 1000.0]
+      search_radius: 5.0
+      # Distinct search results refined by ICP per uncertain scan. [1, 64]
+      hypotheses: 4
+      # An uncertain pose is accepted only when its score (fitness - rmse_ratio) beats every other distinct plausible hypothesis's by this much (see seed_sigmas) and no implausible one scores this much more; else the scan is 'ambiguous' and rejected. [0.0, 2.0]
+      min_margin: 0.1
+      # Hypotheses farther apart than this are distinct, metres. [0.01, 100.0]
+      distinct_translation: 0.5
+      # Or farther apart than this, degrees. [0.1, 180.0]
+      distinct_rotation: 20.0
+      # A hypothesis is plausible when within this many standard deviations (x, y, yaw) of a seed given with a covariance (initialpose); a seed without one is trusted within max_seed_translation / _rotation. [0.1, 100.0]
+      seed_sigmas: 3.0
       # Map ICP uses at most this many of the voxel-subsampled scan points (a fixed random subset); bounds the time per scan. [100, 10000000]
       max_icp_points: 5000
       # KISS-ICP's voxel size, metres; 0 = voxel_size. Outdoor LiDAR (KITTI): 1.0 (kiss-icp's own default for 100 m range). [0.0, 10.0]

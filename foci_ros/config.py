@@ -274,6 +274,22 @@ class LocalizationConfig:
                                         "it started from, metres (the coarse stages can slide into a "
                                         "symmetric twin of the scene).", lo=0.0, hi=1e4)
     max_seed_rotation: float = param(45.0, "Same, for the rotation, degrees.", lo=0.0, hi=180.0)
+    search_radius: float = param(5.0, "While the pose is uncertain, relocalization hypotheses are also "
+                                 "searched this far from the seed, at every yaw (a correlative search of "
+                                 "the scan's walls, then ICP from the best distinct ones), metres; 0 = "
+                                 "the seed and the last accepted pose only.", lo=0.0, hi=1e3)
+    hypotheses: int = param(4, "Distinct search results refined by ICP per uncertain scan.", lo=1, hi=64)
+    min_margin: float = param(0.1, "An uncertain pose is accepted only when its score (fitness - rmse_ratio) "
+                              "beats every other distinct plausible hypothesis's by this much (see "
+                              "seed_sigmas) and no implausible one scores this much more; else the scan "
+                              "is 'ambiguous' and rejected.", lo=0.0, hi=2.0)
+    distinct_translation: float = param(0.5, "Hypotheses farther apart than this are distinct, metres.",
+                                        lo=0.01, hi=100.0)
+    distinct_rotation: float = param(20.0, "Or farther apart than this, degrees.", lo=0.1, hi=180.0)
+    seed_sigmas: float = param(3.0, "A hypothesis is plausible when within this many standard deviations "
+                               "(x, y, yaw) of a seed given with a covariance (initialpose); a seed "
+                               "without one is trusted within max_seed_translation / _rotation.",
+                               lo=0.1, hi=100.0)
     max_icp_points: int = param(5000, "Map ICP uses at most this many of the voxel-subsampled scan points "
                                 "(a fixed random subset); bounds the time per scan.", lo=100, hi=10**7)
     odom_voxel_size: float = param(0.0, "KISS-ICP's voxel size, metres; 0 = voxel_size. Outdoor LiDAR (KITTI): "

@@ -34,6 +34,17 @@ One :meth:`MapLocalizer.update`:
    >= ``min_conditioning`` (KITTI 0.13; a single wall ~0); and agreement with the prediction
    (``max_prediction_*``) while tracking, with the seed (``max_seed_*``) while uncertain.
 
+While the pose is uncertain, ``search_radius > 0`` turns step 3 into relocalization with
+hypotheses (:meth:`MapLocalizer._relocalize`): ICP also starts from the best distinct poses of a
+correlative search of the scan's walls within ``search_radius`` of the seed (every yaw), and the
+distinct converged poses are ranked by score = fitness - rmse_ratio. The best one *plausible*
+under the seed (within ``seed_sigmas`` of an initialpose's covariance, else within
+``max_seed_*``) is accepted only when it beats every other plausible one by ``min_margin`` and
+no implausible one scores ``min_margin`` more; otherwise the scan is rejected as *ambiguous*
+(a symmetric twin, or a seed the scan contradicts), and every hypothesis is reported
+(:attr:`LocalizationResult.hypotheses`, ``margin``). A seed with a huge covariance (a fallback
+start) makes every hypothesis plausible.
+
 The prediction's odometry is the robot's own (``update(odom_pose=T_odom_base)``, REP 105 ``odom``;
 ``map_to_odom`` is then the correction between the map pose and it), else KISS-ICP's, else a
 constant-velocity model.
@@ -78,7 +89,7 @@ import numpy as np
 
 from .config import LocalizationConfig
 from .registration import MapTarget, voxel_subsample
-from .geometry import matrix_to_xyzyaw, rigid_inverse, xyzyaw_to_matrix
+from .geometry import matrix_to_xyzyaw, rigid_inverse, wrap_angle, xyzyaw_to_matrix
 
 __all__ = [
     "LocalizationConfig",
@@ -127,6 +138,16 @@ class LocalizationResult:
     stamp: float | None = None
     odom_pose: np.ndarray | None = None
     conditioning: float = float("nan")
+    #: relocalization only (the pose was uncertain and hypotheses were searched): every distinct
+    #: hypothesis, best score first, as dicts ``pose`` ([x, y, yaw] metres / rad, map frame),
+    #: ``score`` (fitness - rmse_ratio), ``fitness``, ``rmse_ratio``, ``valid`` (passes the
+    #: quality gate), ``plausible`` (near the seed), ``from_seed_m``, ``from_seed_deg``; the
+    #: score margin of the best plausible valid one over the next distinct one (NaN without a
+    #: search); ``ambiguous``: rejected because another hypothesis fits as well (plausible) or
+    #: better (implausible)
+    hypotheses: list = dataclasses.field(default_factory=list)
+    margin: float = float("nan")
+    ambiguous: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly dict (arrays as nested lists; non-finite numbers as None)."""
@@ -233,7 +254,8 @@ class MapLocalizer:
         """(M, 3) float64 map target points (map frame, metres), e.g. for visualisation."""
         return self._map.points.copy()
 
-    def set_pose(self, pose: np.ndarray | Sequence[float], odom_pose: np.ndarray | None = None) -> None:
+    def set_pose(self, pose: np.ndarray | Sequence[float], odom_pose: np.ndarray | None = None,
+                 covariance: np.ndarray | None = None) -> None:
         """Seed the localizer (e.g. from RViz ``initialpose``).
 
         Args:
@@ -241,6 +263,12 @@ class MapLocalizer:
             odom_pose: optional (4, 4) ``T_odom_base`` of the robot's own odometry at the time
                 ``pose`` refers to: ``T_map_odom = pose @ inv(odom_pose)`` and the next scans are
                 expected with ``update(odom_pose=...)``.
+            covariance: optional (6, 6) pose covariance of the seed (ROS order x, y, z, roll,
+                pitch, yaw; m^2, rad^2), e.g. the initialpose's: relocalization hypotheses within
+                ``seed_sigmas`` standard deviations (x, y, yaw) of the seed are plausible. None:
+                the seed is trusted within ``max_seed_translation / _rotation``. A huge one says
+                the seed carries no information (every hypothesis within ``search_radius``
+                competes, e.g. a fallback start).
 
         Without ``odom_pose``: with KISS-ICP odometry, ``T_map_odom`` is set so that the current
         odometry pose maps to ``pose`` (odometry itself keeps running); without odometry the pose
@@ -248,6 +276,11 @@ class MapLocalizer:
         """
         T = _as_pose(pose)
         self._seed_pose = T
+        self._seed_cov = None
+        if covariance is not None:
+            cov = np.asarray(covariance, dtype=np.float64).reshape(6, 6)[np.ix_([0, 1, 5], [0, 1, 5])]
+            if np.all(np.isfinite(cov)) and np.all(np.linalg.eigvalsh(0.5 * (cov + cov.T)) > 1e-12):
+                self._seed_cov = 0.5 * (cov + cov.T)
         if odom_pose is not None:
             ext = _as_pose(odom_pose)
             self._odom_source = "external"
@@ -276,6 +309,7 @@ class MapLocalizer:
         self._last_good: LocalizationResult | None = None
         self._odom_source: str | None = None   # "external", "kiss_icp", "none"; None before a scan
         self._seed_pose: np.ndarray | None = None
+        self._seed_cov: np.ndarray | None = None   # (3, 3) x, y, yaw of the seed, or None
         self.last_evaluation: dict[str, Any] = {}
         self.n_odometry_resets = 0
 
@@ -365,6 +399,8 @@ class MapLocalizer:
             # integrating a bogus motion): also try the last accepted pose.
             seeds.append(self._last_good.pose)
         uncertain = self._uncertain or relocalizing
+        if uncertain and c.search_radius > 0:
+            return self._relocalize(src_pts, seeds, pred, pts, t0, stamp, ext, relocalizing)
         best: tuple | None = None
         for seed in seeds:
             T = seed
@@ -389,15 +425,24 @@ class MapLocalizer:
         if problems:
             return self._rejected(pred, "; ".join(problems), t0, stamp, len(src_pts),
                                   fitness=fitness, rmse=rmse, conditioning=ev["conditioning"])
+        return self._accept(T, ev, src_pts, pred, pts, t0, stamp, ext, relocalizing)
+
+    def _accept(self, T: np.ndarray, ev: dict[str, Any], src_pts: np.ndarray, pred: np.ndarray,
+                pts: np.ndarray, t0: float, stamp: float | None, ext: np.ndarray | None,
+                relocalizing: bool, hypotheses: list | None = None,
+                margin: float = float("nan")) -> LocalizationResult:
+        """Accept pose ``T`` (gate passed): re-anchor ``map_to_odom`` (restarting KISS-ICP when
+        relocalizing put the pose far from its prediction) and return the result."""
+        c = self.config
+        fitness, rmse, corr = ev["fitness"], ev["inlier_rmse"], ev["correspondences"]
         T = _as_pose(T)
         cov = self._map.covariance(src_pts, corr, T)
         self._uncertain = False
         self._n_rejected = 0
         if self._odom_source in ("kiss_icp", "external"):
-            dev = rigid_inverse(pred) @ T
-            ang = math.degrees(math.acos(float(np.clip((np.trace(dev[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))
+            dt, ang = _pose_distance(pred, T)
             if self._kiss is not None and ext is None and relocalizing and (
-                    np.linalg.norm(dev[:3, 3]) > c.odom_reset_translation or ang > c.odom_reset_rotation):
+                    dt > c.odom_reset_translation or ang > c.odom_reset_rotation):
                 # The odometry was far off: its local map is polluted; restart it from this scan.
                 self._kiss = self._make_kiss()
                 self._kiss.register_frame(np.ascontiguousarray(pts), np.zeros(0))
@@ -411,9 +456,129 @@ class MapLocalizer:
             self._T_odom_base = T
         out = LocalizationResult(True, T, matrix_to_xyzyaw(T), fitness, rmse, "ok", cov,
                                  time.perf_counter() - t0, len(src_pts), stamp, self._odom_or_none(),
-                                 conditioning=ev["conditioning"])
+                                 conditioning=ev["conditioning"], hypotheses=hypotheses or [], margin=margin)
         self._last_good = out
+        self._seed_cov = None
         return out
+
+    # ---------------------------------------------------------------- relocalization
+    def _relocalize(self, src_pts: np.ndarray, refs: list[np.ndarray], pred: np.ndarray, pts: np.ndarray,
+                    t0: float, stamp: float | None, ext: np.ndarray | None,
+                    relocalizing: bool) -> LocalizationResult:
+        """The uncertain pose's hypotheses and their verdict.
+
+        ICP (coarse stages, then fine) from each reference seed (``refs``: the prediction, the
+        last accepted pose while relocalizing) and from the best distinct poses of the
+        correlative search within ``search_radius`` of the first (:meth:`MapTarget.planar_candidates`);
+        the converged poses are merged into distinct hypotheses (``distinct_translation /
+        _rotation``). The best *plausible* (near a seed, see :meth:`_plausible`) hypothesis that
+        passes the quality gate is accepted only if no other valid hypothesis fits as well
+        (plausible: score within ``min_margin``) or clearly better (implausible: by ``min_margin``
+        or more, the seed is then inconsistent with the scan); else the scan is rejected as
+        ambiguous, with the hypotheses reported. Score: fitness - rmse_ratio (:func:`_score`).
+        """
+        c = self.config
+        starts = list(refs) + self._map.planar_candidates(
+            src_pts, refs[0], c.search_radius, c.hypotheses, c.distinct_translation, c.distinct_rotation)
+        hyps: list[dict[str, Any]] = []
+        coarse = [float(d) for d in c.coarse_correspondences if d > c.max_correspondence]
+        for n, T in enumerate(starts):
+            # the seeds get every coarse stage; a search result lies within a grid step of its
+            # optimum and gets the last one
+            for d in (coarse if n < len(refs) else coarse[-1:]):
+                T = self.align(src_pts, T, max_correspondence=d, stats=False)[0]
+            T = self.align(src_pts, T, stats=False)[0]
+            ev = self._map.evaluate(src_pts, T, reuse_last_query=True)
+            ok, dist_m, dist_deg = self._plausible(T, refs)
+            h = {"T": T, "ev": ev, "problems": self._quality(ev), "plausible": ok,
+                 "score": _score(ev), "from_seed_m": dist_m, "from_seed_deg": dist_deg}
+            same = next((i for i, o in enumerate(hyps) if self._same(o["T"], T)), None)
+            if same is None:
+                hyps.append(h)
+            elif (h["plausible"], h["score"]) > (hyps[same]["plausible"], hyps[same]["score"]):
+                hyps[same] = h
+        hyps.sort(key=lambda h: -h["score"])
+        report = [self._describe(h) for h in hyps]
+        cands = [h for h in hyps if h["plausible"] and not h["problems"]]
+        if not cands:  # nothing acceptable near the seed: the best near one's problems, as before
+            near = [h for h in hyps if h["plausible"]] or hyps
+            h = max(near, key=lambda x: (not x["problems"], x["score"]))
+            problems = list(h["problems"])
+            if not h["plausible"]:
+                problems.append(f"disagrees with the seed (pose uncertain) by {h['from_seed_m']:.2f} m / "
+                                f"{h['from_seed_deg']:.1f} deg (> {self._trust_text()})")
+            self.last_evaluation = {k: v for k, v in h["ev"].items() if k != "correspondences"}
+            better = [o for o in hyps if o is not h and not o["problems"] and o["score"] >= h["score"] + c.min_margin]
+            ambiguous = bool(better)
+            if better:
+                problems.append(f"ambiguous: the scan fits better at {self._where(better[0])} than near the seed")
+            return self._rejected(pred, "; ".join(problems), t0, stamp, len(src_pts), fitness=h["ev"]["fitness"],
+                                  rmse=h["ev"]["inlier_rmse"], conditioning=h["ev"]["conditioning"],
+                                  hypotheses=report, ambiguous=ambiguous)
+        best = cands[0]
+        f = best["score"]
+        others = [h for h in hyps if h is not best]
+        margin = f - (others[0]["score"] if others else 0.0)
+        self.last_evaluation = {k: v for k, v in best["ev"].items() if k != "correspondences"}
+        rivals = [h for h in others if not h["problems"] and (
+            (h["plausible"] and h["score"] > f - c.min_margin)
+            or (not h["plausible"] and h["score"] >= f + c.min_margin))]
+        if rivals:
+            r = rivals[0]
+            if r["plausible"]:
+                why = (f"ambiguous: {self._where(best)} and {self._where(r)} fit alike (score margin "
+                       f"{f - r['score']:.3f} < localization.min_margin {c.min_margin})")
+            else:
+                why = (f"ambiguous: the scan fits better at {self._where(r)} than near the seed at "
+                       f"{self._where(best)} (score by {r['score'] - f:.3f} >= localization.min_margin "
+                       f"{c.min_margin}): the seed is inconsistent with the scan")
+            return self._rejected(pred, why, t0, stamp, len(src_pts), fitness=best["ev"]["fitness"],
+                                  rmse=best["ev"]["inlier_rmse"],
+                                  conditioning=best["ev"]["conditioning"], hypotheses=report,
+                                  margin=margin, ambiguous=True)
+        return self._accept(best["T"], best["ev"], src_pts, pred, pts, t0, stamp, ext, relocalizing,
+                            hypotheses=report, margin=margin)
+
+    def _same(self, A: np.ndarray, B: np.ndarray) -> bool:
+        """Whether two poses are one hypothesis (within ``distinct_translation / _rotation``)."""
+        dt, da = _pose_distance(A, B)
+        return dt <= self.config.distinct_translation and da <= self.config.distinct_rotation
+
+    def _plausible(self, T: np.ndarray, refs: list[np.ndarray]) -> tuple[bool, float, float]:
+        """``(plausible, metres, degrees from the first seed)``: within ``seed_sigmas`` of the
+        seed's covariance (x, y, yaw) when it came with one, else within ``max_seed_translation /
+        _rotation`` of any reference seed."""
+        c = self.config
+        dt, da = _pose_distance(refs[0], T)
+        if self._seed_cov is not None:
+            d = matrix_to_xyzyaw(T)[[0, 1, 3]] - matrix_to_xyzyaw(refs[0])[[0, 1, 3]]
+            d[2] = float(wrap_angle(d[2]))
+            m2 = float(d @ np.linalg.solve(self._seed_cov, d))
+            return m2 <= c.seed_sigmas ** 2, dt, da
+        ok = any(t <= c.max_seed_translation and a <= c.max_seed_rotation
+                 for t, a in (_pose_distance(r, T) for r in refs))
+        return ok, dt, da
+
+    def _trust_text(self) -> str:
+        c = self.config
+        if self._seed_cov is not None:
+            return f"{c.seed_sigmas} sigma of the seed's covariance"
+        return f"{c.max_seed_translation} m / {c.max_seed_rotation} deg"
+
+    @staticmethod
+    def _where(h: dict[str, Any]) -> str:
+        x, y, _, yaw = matrix_to_xyzyaw(h["T"])
+        return (f"[{x:.2f}, {y:.2f}, yaw {math.degrees(yaw):.0f} deg] (score {h['score']:.3f}, "
+                f"{h['from_seed_m']:.1f} m from the seed)")
+
+    @staticmethod
+    def _describe(h: dict[str, Any]) -> dict[str, Any]:
+        x, y, _, yaw = matrix_to_xyzyaw(h["T"])
+        return {"pose": [round(float(x), 3), round(float(y), 3), round(float(yaw), 3)],
+                "score": round(float(h["score"]), 4), "fitness": round(float(h["ev"]["fitness"]), 4),
+                "rmse_ratio": round(float(h["ev"]["rmse_ratio"]), 4),
+                "valid": not h["problems"], "plausible": bool(h["plausible"]),
+                "from_seed_m": round(float(h["from_seed_m"]), 3), "from_seed_deg": round(float(h["from_seed_deg"]), 1)}
 
     def _switch_odometry(self, source: str, ext: np.ndarray | None) -> None:
         """Change the odometry the prediction uses ("external", "kiss_icp", "none"): re-anchor
@@ -461,6 +626,20 @@ class MapLocalizer:
         _rotation`` while ``uncertain``.
         """
         c = self.config
+        problems = self._quality(ev)
+        dt, ang = _pose_distance(seed, T)
+        if uncertain:
+            lim_t, lim_r, what = c.max_seed_translation, c.max_seed_rotation, "seed (pose uncertain)"
+        else:
+            lim_t, lim_r, what = c.max_prediction_translation, c.max_prediction_rotation, "prediction"
+        if dt > lim_t or ang > lim_r:
+            problems.append(f"disagrees with the {what} by {dt:.2f} m / {ang:.1f} deg "
+                            f"(> {lim_t} m / {lim_r} deg)")
+        return problems
+
+    def _quality(self, ev: dict[str, Any]) -> list[str]:
+        """The gate's quality reasons (correspondences, fitness, RMSE, conditioning); empty: good."""
+        c = self.config
         problems = []
         d = ev["gate_distance"]
         n_corr = len(ev["correspondences"])
@@ -475,16 +654,6 @@ class MapLocalizer:
         if n_corr >= 6 and not ev["conditioning"] >= c.min_conditioning:
             problems.append(f"degenerate: Hessian conditioning {ev['conditioning']:.2e} < min_conditioning "
                             f"{c.min_conditioning} (the scan does not constrain every direction)")
-        dev = rigid_inverse(seed) @ T
-        dt = float(np.linalg.norm(dev[:3, 3]))
-        ang = math.degrees(math.acos(float(np.clip((np.trace(dev[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))
-        if uncertain:
-            lim_t, lim_r, what = c.max_seed_translation, c.max_seed_rotation, "seed (pose uncertain)"
-        else:
-            lim_t, lim_r, what = c.max_prediction_translation, c.max_prediction_rotation, "prediction"
-        if dt > lim_t or ang > lim_r:
-            problems.append(f"disagrees with the {what} by {dt:.2f} m / {ang:.1f} deg "
-                            f"(> {lim_t} m / {lim_r} deg)")
         return problems
 
     def _odom_or_none(self) -> np.ndarray | None:
@@ -492,12 +661,28 @@ class MapLocalizer:
 
     def _rejected(self, pred: np.ndarray, reason: str, t0: float, stamp: float | None, n: int,
                   fitness: float = 0.0, rmse: float = float("inf"),
-                  conditioning: float = float("nan")) -> LocalizationResult:
+                  conditioning: float = float("nan"), hypotheses: list | None = None,
+                  margin: float = float("nan"), ambiguous: bool = False) -> LocalizationResult:
         """A rejected result; the state (T_map_odom, last pose, velocity) is left unchanged."""
         self._n_rejected += 1
         return LocalizationResult(False, pred.copy(), matrix_to_xyzyaw(pred), fitness, rmse, reason,
                                   np.eye(6) * 1e3, time.perf_counter() - t0, n, stamp,
-                                  self._odom_or_none(), conditioning=conditioning)
+                                  self._odom_or_none(), conditioning=conditioning,
+                                  hypotheses=hypotheses or [], margin=margin, ambiguous=ambiguous)
+
+
+def _score(ev: dict[str, Any]) -> float:
+    """An alignment's score, the localizer's ranking of alignments: fitness - rmse_ratio (both
+    unitless; 1 - ~0.1 for a right alignment of a clean scan)."""
+    r = ev["rmse_ratio"]
+    return float(ev["fitness"] - (r if math.isfinite(r) else 1.0))
+
+
+def _pose_distance(A: np.ndarray, B: np.ndarray) -> tuple[float, float]:
+    """(translation metres, rotation degrees) between two (4, 4) poses."""
+    dev = rigid_inverse(A) @ B
+    ang = math.degrees(math.acos(float(np.clip((np.trace(dev[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))
+    return float(np.linalg.norm(dev[:3, 3])), ang
 
 def localize_once(scene: Any, points: np.ndarray, init_xyzyaw: Sequence[float] | np.ndarray,
                   config: LocalizationConfig | None = None) -> LocalizationResult:

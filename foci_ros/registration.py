@@ -6,7 +6,9 @@ estimated from 12 neighbours for near-isotropic Gaussians) and one nearest-neigh
 them, built once. :meth:`MapTarget.align` runs point-to-plane ICP (a Gauss-Newton loop over that
 index, or Open3D's ``registration_icp``), :meth:`MapTarget.evaluate` the gate's noise-independent
 quantities, :meth:`MapTarget.covariance` the pose covariance. Used by
-:class:`foci_ros.localization.MapLocalizer`.
+:class:`foci_ros.localization.MapLocalizer`. :meth:`MapTarget.planar_candidates` proposes the
+relocalization hypotheses: a correlative search of the scan's wall points over a 2D distance
+field of the map's vertical surfaces (every yaw, a disc of positions), built on first use.
 
 ``T_a_b`` is a (4, 4) transform taking frame ``b`` to ``a``; points are (N, 3) float64 metres.
 Open3D is imported lazily (in :class:`MapTarget`).
@@ -18,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from .config import LocalizationConfig
-from .geometry import so3_exp
+from .geometry import so3_exp, wrap_angle
 
 __all__ = ["MapTarget", "voxel_subsample"]
 
@@ -148,6 +150,110 @@ class MapTarget:
         self._last_query: tuple | None = None
         self.n_points = len(means)
         self.n_estimated_normals = int((~flat).sum())
+        self._field: tuple | None = None     # the 2D wall distance field (planar_candidates)
+
+    # ---------------------------------------------------------------- relocalization hypotheses
+    #: resolution (m) and clip (m) of the 2D distance field; scoring width (m); scan points scored
+    #: and their largest range (m): nearby walls carry the pose, and the field is padded by it
+    FIELD_RESOLUTION, FIELD_CLIP, SCORE_SIGMA, SCORE_POINTS, SCORE_RANGE = 0.1, 1.0, 0.15, 200, 12.0
+
+    def _wall_field(self, pad: float) -> tuple[np.ndarray, np.ndarray, float]:
+        """(score field (W, H) float32: ``exp(-(d / SCORE_SIGMA)^2)`` with ``d`` the xy distance to
+        the nearest vertical-surface point; its lower corner (2,) metres; resolution metres),
+        covering the map's walls and ``pad`` metres around them; built once (again for a
+        larger pad)."""
+        if self._field is None or self._field[3] < pad:
+            from scipy import ndimage
+            walls = self.points[np.abs(self.normals[:, 2]) < 0.6]
+            if len(walls) < 100:  # no clear walls (e.g. a point map): every point
+                walls = self.points
+            res = self.FIELD_RESOLUTION
+            lo = walls[:, :2].min(axis=0) - pad
+            hi = walls[:, :2].max(axis=0) + pad
+            shape = np.ceil((hi - lo) / res).astype(int) + 1
+            occ = np.zeros(shape, dtype=bool)
+            ij = np.floor((walls[:, :2] - lo) / res).astype(int)
+            occ[ij[:, 0], ij[:, 1]] = True
+            dist = np.minimum(ndimage.distance_transform_edt(~occ) * res, self.FIELD_CLIP)
+            self._field = (np.exp(-(dist / self.SCORE_SIGMA) ** 2).astype(np.float32), lo, res, pad)
+        return self._field[:3]
+
+    def planar_candidates(self, points_base: np.ndarray, T_seed: np.ndarray, radius: float, k: int,
+                          distinct_translation: float, distinct_rotation_deg: float,
+                          xy_step: float = 0.3, yaw_step_deg: float = 10.0) -> list[np.ndarray]:
+        """Up to ``k`` distinct poses where the scan's walls fit the map's, near ``T_seed``.
+
+        A correlative search: the scan's points above its floor (levelled with the seed's roll
+        and pitch, at most SCORE_POINTS of them) are scored at every yaw (``yaw_step_deg``) and
+        every position on an ``xy_step`` grid within ``radius`` metres of the seed, by the mean
+        of ``exp(-(d / SCORE_SIGMA)^2)`` with ``d`` the distance to the map's nearest vertical
+        surface (a field looked up per point); the best scoring poses, pairwise more than
+        ``distinct_translation`` metres or ``distinct_rotation_deg`` apart, are returned best
+        first (z, roll and pitch the seed's).
+
+        Args:
+            points_base: (N, 3) float64, metres, base frame.
+            T_seed: (4, 4) ``T_map_base`` the search is centred on.
+        Returns:
+            list of (4, 4) ``T_map_base`` initial poses for ICP.
+        """
+        T_seed = np.asarray(T_seed, dtype=np.float64)
+        yaw0 = float(np.arctan2(T_seed[1, 0], T_seed[0, 0]))
+        c0, s0 = np.cos(-yaw0), np.sin(-yaw0)
+        R_tilt = np.array([[c0, -s0, 0.0], [s0, c0, 0.0], [0.0, 0.0, 1.0]]) @ T_seed[:3, :3]
+        level = np.asarray(points_base, dtype=np.float64) @ R_tilt.T
+        if len(level) < 10 or radius <= 0 or k <= 0:
+            return []
+        floor = float(np.quantile(level[:, 2], 0.05))
+        pts = level[(level[:, 2] > floor + 0.25)
+                    & (np.einsum("ij,ij->i", level[:, :2], level[:, :2]) < self.SCORE_RANGE ** 2), :2]
+        if len(pts) < 10:
+            return []
+        # a seed beyond the padded field (far off the map) is searched from its nearest edge
+        field, lo, res = self._wall_field(radius + self.SCORE_RANGE + 1.0)
+        hi = lo + (np.array(field.shape) - 1) * res
+        T_seed = T_seed.copy()
+        T_seed[:2, 3] = np.clip(T_seed[:2, 3], lo + radius + self.SCORE_RANGE, hi - radius - self.SCORE_RANGE)
+        pts = pts[np.linspace(0, len(pts) - 1, min(len(pts), self.SCORE_POINTS)).astype(int)]
+        # positions on whole field cells (xy_step rounded to cells), so a pose's lookups are the
+        # points' cell offsets added to its cell
+        step = max(1, int(round(xy_step / res)))
+        n = int(radius / (step * res))
+        g = np.arange(-n, n + 1) * step
+        gi, gj = np.meshgrid(g, g, indexing="ij")
+        inside = (gi ** 2 + gj ** 2) * res * res <= radius * radius
+        base = np.floor((T_seed[:2, 3] - lo) / res).astype(np.int64)
+        cells = np.c_[gi[inside], gj[inside]] + base                   # (P, 2)
+        H = field.shape[1]
+        flat_field = field.ravel()
+        yaws = np.radians(np.arange(0.0, 360.0, yaw_step_deg))
+        scores = np.empty((len(yaws), len(cells)), dtype=np.float32)
+        centre = (T_seed[:2, 3] - lo) / res - base                     # the seed within its cell
+        for i, th in enumerate(yaws):
+            c, s = np.cos(th), np.sin(th)
+            off = np.floor(pts @ np.array([[c, s], [-s, c]]) / res + centre).astype(np.int64)   # (M, 2)
+            flat_off = off[:, 0] * H + off[:, 1]                        # in the field: padded
+            scores[i] = flat_field[(cells[:, 0] * H + cells[:, 1])[:, None] + flat_off[None, :]].mean(axis=1)
+        order = np.argsort(scores, axis=None)[::-1]
+        pos = (cells - base) * res + T_seed[:2, 3]
+        picked: list[tuple[np.ndarray, float]] = []
+        for flat in order[:20000]:
+            i, j = np.unravel_index(flat, scores.shape)
+            xy, th = pos[j], float(yaws[i])
+            if all(np.linalg.norm(xy - q) > distinct_translation
+                   or abs(float(wrap_angle(th - t))) > np.radians(distinct_rotation_deg) for q, t in picked):
+                picked.append((xy, th))
+                if len(picked) == k:
+                    break
+        out = []
+        for xy, th in picked:
+            c, s = np.cos(th), np.sin(th)
+            T = np.eye(4)
+            T[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ R_tilt
+            T[:2, 3] = xy
+            T[2, 3] = T_seed[2, 3]
+            out.append(T)
+        return out
 
     def align(self, points_base: np.ndarray, T_init: np.ndarray,
               max_correspondence: float | None = None,

@@ -296,6 +296,83 @@ def test_hall_converges(builtin_scene):
         assert e_t < 0.05 and e_r < 1.0, (k, e_t, e_r)
 
 
+# ----------------------------------------------------------------------------- hypotheses
+#: what RViz's 2D Pose Estimate sends: 0.5 m and 15 degrees standard deviation
+RVIZ_COV = np.diag([0.25, 0.25, 0.0, 0.0, 0.0, math.radians(15.0) ** 2])
+#: a seed that says nothing of where the robot is (a fallback start)
+NO_PRIOR = np.eye(6) * 1e6
+
+
+def test_symmetric_corridor_is_ambiguous_without_a_prior_and_resolved_by_an_initialpose(corridor):
+    """The corridor is symmetric under a half turn about its centre: a scan at the default start
+    fits equally at its twin (1.5, 0, -90 deg). From a seed that says nothing, both are
+    hypotheses: rejected as ambiguous, both reported, the margin ~0. An operator's initialpose
+    near the truth makes the twin implausible: accepted, the twin reported as the runner-up."""
+    b, sim = corridor
+    truth = np.asarray(b.start, dtype=float)            # (-1.5, 0, 90 deg)
+    twin = np.array([1.5, 0.0, truth[2], -math.pi / 2])
+    loc = MapLocalizer(b.scene, LocalizationConfig(lidar_to_base=EXTRINSIC, use_odometry=False))
+    scan = scan_at(sim, truth, seed=4)
+    for seed in (np.array([0.0, 0.0, truth[2], 0.0]), twin):   # the map's centre; the twin itself
+        loc.reset()
+        loc.set_pose(seed, covariance=NO_PRIOR)
+        r = loc.update(scan)
+        assert not r.accepted and r.ambiguous, r.reason
+        assert r.reason.startswith("ambiguous") and "fit alike" in r.reason, r.reason
+        assert abs(r.margin) < 0.05
+        top = [np.array(h["pose"]) for h in r.hypotheses[:2]]
+        for want in (truth, twin):
+            assert any(np.linalg.norm(p[:2] - want[:2]) < 0.05 and abs(math.remainder(p[2] - want[3], 2 * math.pi))
+                       < 0.05 for p in top), (want, r.hypotheses[:3])
+        assert loc.last_good is None                      # nothing accepted, no map->odom change
+    loc.reset()
+    loc.set_pose(truth + np.array([0.25, -0.2, 0.0, math.radians(8)]), covariance=RVIZ_COV)
+    r = loc.update(scan)
+    assert r.accepted and not r.ambiguous, r.reason
+    assert pose_error(r.pose, xyzyaw_to_matrix(truth))[0] < 0.03
+    runner = r.hypotheses[1]
+    assert not runner["plausible"] and np.linalg.norm(np.array(runner["pose"][:2]) - twin[:2]) < 0.05
+
+
+@pytest.mark.parametrize("cov", [RVIZ_COV, None], ids=["initialpose", "no_covariance"])
+def test_a_wrong_seed_4m_away_is_not_accepted(corridor, cov):
+    """Seeded 4 m from where the scan was taken (the other half of the corridor): ICP from the
+    seed finds a fair fit near it (fitness ~0.83), but the truth fits clearly better (score
+    margin > 0.2): rejected as ambiguous, the seed inconsistent, the truth among the hypotheses."""
+    b, sim = corridor
+    truth = np.array([-2.5, -1.5, scenes.PLANNING_HEIGHT, 0.0])
+    seed = truth + np.array([4.0, 0.0, 0.0, 0.0])
+    loc = MapLocalizer(b.scene, LocalizationConfig(lidar_to_base=EXTRINSIC, use_odometry=False))
+    loc.set_pose(seed, covariance=cov)
+    r = loc.update(scan_at(sim, truth, seed=5))
+    assert not r.accepted and r.ambiguous, r.reason
+    assert "fits better" in r.reason and "inconsistent" in r.reason, r.reason
+    assert r.margin < -LocalizationConfig().min_margin
+    poses = [np.array(h["pose"]) for h in r.hypotheses if h["valid"]]
+    assert any(np.linalg.norm(p[:2] - truth[:2]) < 0.05 for p in poses), r.hypotheses
+    np.testing.assert_allclose(r.pose_xyzyaw, seed, atol=1e-9)     # the estimate stays the seed
+    # without the search (search_radius 0) the near fit was accepted: 4 m wrong
+    old = MapLocalizer(b.scene, LocalizationConfig(lidar_to_base=EXTRINSIC, use_odometry=False, search_radius=0.0))
+    old.set_pose(seed)
+    r0 = old.update(scan_at(sim, truth, seed=5))
+    assert r0.accepted and pose_error(r0.pose, xyzyaw_to_matrix(truth))[0] > 3.5
+
+
+def test_planar_search_finds_the_pose_from_far_away(corridor):
+    """The correlative search alone: from a seed 3 m and 120 degrees off, the true pose is among
+    its candidates (within a grid step and a yaw step)."""
+    b, sim = corridor
+    truth = np.array([2.2, 1.1, scenes.PLANNING_HEIGHT, 2.0])
+    loc = MapLocalizer(b.scene, LocalizationConfig(lidar_to_base=EXTRINSIC, use_odometry=False))
+    pts = scan_at(sim, truth, seed=6)
+    src = pts[voxel_subsample(pts, 0.25)] @ T_BASE_LIDAR[:3, :3].T + T_BASE_LIDAR[:3, 3]
+    seed = xyzyaw_to_matrix(truth + np.array([-3.0, 0.0, 0.0, math.radians(120)]))
+    cands = loc._map.planar_candidates(src, seed, 5.0, 6, 0.5, 20.0)
+    assert 1 <= len(cands) <= 6
+    errs = [pose_error(T, xyzyaw_to_matrix(truth)) for T in cands]
+    assert any(t < 0.3 and r < 8.0 for t, r in errs), errs
+
+
 def test_foreign_scan_rejected_without_odometry(corridor, pillars):
     bc, _ = corridor
     bp, simp = pillars

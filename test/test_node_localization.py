@@ -52,20 +52,34 @@ class LocHarness(NodeHarness):
     def now(self):
         return self.client.get_clock().now().nanoseconds * 1e-9
 
-    def scan(self, pose, frame="lidar", seed=1):
+    def scan(self, pose, frame="lidar", seed=1, wait=True):
+        """Publish a scan taken at ``pose``; with ``wait``, until the node has handled it (the
+        scan callback drops scans while busy: publish again until one is taken). Returns the
+        node's localization status."""
         pts = self.sim.scan(xyzyaw_to_matrix(pose), seed=seed)
-        self.scan_pub.publish(xyz_to_pointcloud2(pts, frame, self.client.get_clock().now().to_msg()))
+        rs = self.node.robot_state
+        k = rs.scans_processed
+        for _ in range(20):
+            self.scan_pub.publish(xyz_to_pointcloud2(pts, frame, self.client.get_clock().now().to_msg()))
+            if not wait or self.wait_until(lambda: rs.scans_processed > k, 30.0):
+                break
+        return self.node._loc_status
 
-    def initialpose(self, pose):
-        self.init_pub.publish(make_pose_with_cov(*[float(v) for v in pose], np.eye(6) * 0.1, "map",
-                                                 self.client.get_clock().now().to_msg()))
+    def initialpose(self, pose, cov=None):
+        """Publish an initialpose (covariance ``cov``, default 0.1 on the diagonal) and wait until
+        the node has taken it."""
+        rs = self.node.robot_state
+        k = rs.initialposes_processed
+        self.init_pub.publish(make_pose_with_cov(*[float(v) for v in pose], np.eye(6) * 0.1 if cov is None else cov,
+                                                 "map", self.client.get_clock().now().to_msg()))
+        assert self.wait_until(lambda: rs.initialposes_processed > k, 30.0), "initialpose not taken"
 
     def localize(self, pose, n=3):
         """Scans at ``pose`` until one is accepted; returns the localized pose."""
         k = len(self.poses)
         for i in range(n):
-            self.scan(pose, seed=i)
-            if self.wait_until(lambda: len(self.poses) > k, 3.0):
+            if self.scan(pose, seed=i).startswith("ok"):
+                assert self.wait_until(lambda: len(self.poses) > k, 30.0), "localized_pose not received"
                 return self.poses[-1]
         raise AssertionError(f"no localized_pose; status {self.node._loc_status}")
 
@@ -99,7 +113,6 @@ def test_scan_localizes_and_the_next_plan_starts_there(loc_harness):
     assert h.node.localizer is not None
     # seed 0.3 m / 6 degrees off, as RViz's 2D Pose Estimate would
     h.initialpose(TRUTH + np.array([0.25, -0.15, 0.0, math.radians(6)]))
-    time.sleep(0.3)
     est = h.localize(TRUTH)
     assert np.linalg.norm(est[:2] - TRUTH[:2]) < 0.05, (est, TRUTH)
     assert abs(math.remainder(est[3] - TRUTH[3], 2 * math.pi)) < math.radians(1)
@@ -176,7 +189,6 @@ def test_stale_estimate_and_scene_switch_are_refused(loc_harness):
     assert ans["goal_code"] == "TF_ERROR", ans
     assert "no odometry on 'odom' and no localization" in ans["goal_message"]
     h.initialpose(TRUTH + np.array([0.2, 0.1, 0.0, 0.05]))
-    time.sleep(0.3)
     h.localize(TRUTH)
     assert h.wait_until(lambda: any(d.get("localization_age_s", "none") != "none" for d in h.diags[-3:]), 3.0)
     ans = h.answer(1.5, 0.0, math.pi / 2)
@@ -193,13 +205,59 @@ def test_stale_estimate_and_scene_switch_are_refused(loc_harness):
 
 
 @pytest.mark.slow
+def test_symmetric_corridor_is_reported_ambiguous_and_not_a_start(loc_harness):
+    """A robot put down in the symmetric corridor with nothing to say where (no initialpose, no
+    odometry): its scans fit equally at the 180-degree twin. /diagnostics says 'ambiguous' with
+    both hypotheses and the margin, and a goal is answered TF_ERROR with that reason (no start
+    from it). An initialpose then resolves it: accepted, the twin named as the implausible
+    runner-up, and the next plan starts there."""
+    h = loc_harness(node__use_scene_start=False)
+    truth = np.array([1.5, 0.0, 0.55, -math.pi / 2])       # the twin of the scene's start
+    status = h.scan(truth)
+    assert status.startswith("ambiguous") and "fit alike" in status and "no start from it" in status, status
+    assert not h.poses
+    assert h.wait_until(lambda: any(d.get("localization", "").startswith("ambiguous")
+                                    and "localization_hypotheses" in d for d in h.diags), 30.0)
+    d = next(d for d in reversed(h.diags) if d.get("localization", "").startswith("ambiguous"))
+    import re
+    xs = [float(x) for x in re.findall(r"\[(-?[0-9.]+),", d["localization_hypotheses"])[:2]]
+    assert sorted(round(x, 1) for x in xs) == [-1.5, 1.5], d["localization_hypotheses"]
+    assert abs(float(d["localization_margin"])) < 0.05
+    ans = h.answer(-1.5, 1.5, 0.0)
+    assert ans["goal_code"] == "TF_ERROR" and "ambiguous" in ans["goal_message"], ans
+    h.initialpose(truth + np.array([0.2, -0.2, 0.0, 0.1]),
+                  cov=np.diag([0.25, 0.25, 0.0, 0.0, 0.0, 0.07]))          # RViz's covariance
+    est = h.localize(truth)
+    assert np.linalg.norm(est[:2] - truth[:2]) < 0.05
+    assert "implausible" in h.node.robot_state.diagnostics()["localization_hypotheses"]
+    ans = h.answer(2.5, -1.5, 0.0)
+    assert ans["goal_code"] == "NONE" and "start from localization" in ans["goal_message"], ans
+
+
+@pytest.mark.slow
+def test_an_initialpose_4m_from_the_scans_is_refused(loc_harness):
+    """An operator's initialpose 4 m from where the scans are taken: the scan fits a spot near
+    the seed fairly and the truth clearly better, so the node reports the seed inconsistent
+    ('ambiguous'), does not plan from the initialpose it contradicts (TF_ERROR), and plans
+    again once a consistent initialpose comes."""
+    h = loc_harness(node__use_scene_start=False)
+    truth = np.array([-2.5, -1.5, 0.55, 0.0])
+    h.initialpose(truth + np.array([4.0, 0.0, 0.0, 0.0]))
+    status = h.scan(truth)
+    assert status.startswith("ambiguous") and "inconsistent" in status, status
+    ans = h.answer(2.5, 1.5, 0.0)
+    assert ans["goal_code"] == "TF_ERROR" and "inconsistent" in ans["goal_message"], ans
+    h.initialpose(truth + np.array([0.2, 0.1, 0.0, 0.05]))
+    est = h.localize(truth)
+    assert np.linalg.norm(est[:2] - truth[:2]) < 0.05
+
+
+@pytest.mark.slow
 def test_scan_in_the_wrong_frame_is_rejected(loc_harness):
     h = loc_harness()
     h.initialpose(TRUTH)
-    time.sleep(0.3)
     for frame in ("map", ""):
-        h.scan(TRUTH, frame=frame)
-        assert h.wait_until(lambda: "rejected scan" in h.node._loc_status, 3.0), h.node._loc_status
+        assert "rejected scan" in h.scan(TRUTH, frame=frame), h.node._loc_status
         assert "localization.lidar_frame 'lidar'" in h.node._loc_status
         assert not h.poses
         h.node._loc_status = ""
@@ -212,14 +270,12 @@ def test_runtime_localization_parameter_takes_effect(loc_harness):
     that the default accepts, and relaxing it again accepts."""
     h = loc_harness()
     h.initialpose(TRUTH)
-    time.sleep(0.3)
     h.localize(TRUTH)
     old = h.node.localizer
     h.set(localization__max_rmse=0.02)
     assert h.node.localizer is not old and h.node.localizer.config.max_rmse == 0.02
     n = len(h.poses)
-    h.scan(TRUTH, seed=5)
-    assert h.wait_until(lambda: "max_rmse 0.02" in h.node._loc_status, 5.0), h.node._loc_status
+    assert "max_rmse 0.02" in h.scan(TRUTH, seed=5), h.node._loc_status
     assert len(h.poses) == n
     h.set(localization__max_rmse=0.5)
     h.localize(TRUTH)
@@ -237,7 +293,6 @@ def test_map_to_odom_is_the_correction_with_robot_odometry(loc_harness):
     try:
         assert h.wait_until(lambda: h.node.robot_state.state.has_odometry, 5.0)
         h.initialpose(TRUTH + np.array([0.2, 0.1, 0.0, 0.05]))
-        time.sleep(0.3)
         est = h.localize(TRUTH)
         assert h.wait_until(lambda: h.m2o, 3.0)
     finally:
@@ -300,17 +355,18 @@ def test_tf_transforms_scans_and_broadcasts_map_to_odom(loc_harness, monkeypatch
     try:
         assert h.wait_until(lambda: h.node.robot_state.state.has_odometry, 5.0)
         h.initialpose(TRUTH + np.array([0.2, 0.1, 0.0, 0.05]))
-        time.sleep(0.3)
         pts = h.sim.scan(xyzyaw_to_matrix(TRUTH), seed=2)               # LiDAR frame
         T = np.linalg.inv(T_lidar_velodyne)
         in_velodyne = pts @ T[:3, :3].T + T[:3, 3]
         k = len(h.poses)
+        rs = h.node.robot_state
         for _ in range(3):
+            n = rs.scans_processed
             h.scan_pub.publish(xyz_to_pointcloud2(in_velodyne, "velodyne", h.client.get_clock().now().to_msg()))
-            if h.wait_until(lambda: len(h.poses) > k, 3.0):
+            if h.wait_until(lambda: rs.scans_processed > n, 30.0) and h.node._loc_status.startswith("ok"):
                 break
-        assert len(h.poses) > k, h.node._loc_status
-        assert h.wait_until(lambda: tf.sent, 3.0)
+        assert h.wait_until(lambda: len(h.poses) > k, 30.0), h.node._loc_status
+        assert h.wait_until(lambda: tf.sent, 30.0)
     finally:
         stop.set()
         th.join(timeout=5)
@@ -322,8 +378,7 @@ def test_tf_transforms_scans_and_broadcasts_map_to_odom(loc_harness, monkeypatch
     np.testing.assert_allclose(matrix_to_xyzyaw(transform_to_matrix(sent))[:2], est[:2], atol=1e-3)  # odom = origin
     # a frame TF cannot resolve is still rejected, with TF's reason
     h.node._loc_status = ""
-    h.scan(TRUTH, frame="camera")
-    assert h.wait_until(lambda: "no TF to 'lidar'" in h.node._loc_status, 3.0), h.node._loc_status
+    assert "no TF to 'lidar'" in h.scan(TRUTH, frame="camera"), h.node._loc_status
 
 
 def test_cleanup_releases_the_robot_state(loc_harness, monkeypatch):

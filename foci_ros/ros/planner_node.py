@@ -485,8 +485,9 @@ class PlannerNode(LifecycleNode):
         except conv.ConversionError as exc:
             self.get_logger().error(f"rejected {exc}")
             return
+        cov = np.asarray(msg.pose.covariance, dtype=np.float64).reshape(6, 6)
         if self.robot_state is not None:  # the map->odom correction (with odometry) or the start; the seed
-            self.robot_state.on_initialpose(msg.header.stamp, pose, self.localizer)
+            self.robot_state.on_initialpose(msg.header.stamp, pose, self.localizer, covariance=cov)
         self.get_logger().info(f"initial pose {np.round(pose, 3).tolist()}")
 
     def _on_points(self, msg: PointCloud2) -> None:

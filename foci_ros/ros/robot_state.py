@@ -43,6 +43,8 @@ class UnknownFrameError(ValueError):
 
 #: planning time assumed before any plan was timed (node.start_lead_time < 0), seconds
 _FIRST_LEAD_S = 0.5
+#: the covariance of a seed that carries no information (every hypothesis competes), m^2 / rad^2
+_NO_PRIOR = np.eye(6) * 1e6
 
 
 class RobotStateBridge:
@@ -72,6 +74,11 @@ class RobotStateBridge:
         self._last_odom_msg = -1e18         # node-clock seconds of the last 'odom' message
         self.odom_status = "no odometry yet"
         self.loc_status = "no scan yet"
+        #: the last relocalization's hypotheses (LocalizationResult.hypotheses), best first
+        self.hypotheses: list = []
+        #: scans and initialposes handled so far (whatever the outcome)
+        self.scans_processed = 0
+        self.initialposes_processed = 0
         self.last_source = ""
         self.pose_pub = create_pub(PoseWithCovarianceStamped, "localized_pose", 10)
         self.odom_pub = create_pub(Odometry, "odometry", 10)
@@ -197,9 +204,17 @@ class RobotStateBridge:
                 _, _, source = self.state.state_at(t)
             except NoStateError as exc:
                 source = str(exc)
-        return {"localization_age_s": round(age, 3) if age is not None else "none",
-                "localization_max_age_s": self.config.localization.max_age,
-                "odometry": self.odom_status, "robot_state": source, "localization": self.loc_status}
+        out = {"localization_age_s": round(age, 3) if age is not None else "none",
+               "localization_max_age_s": self.config.localization.max_age,
+               "odometry": self.odom_status, "robot_state": source, "localization": self.loc_status}
+        if self.hypotheses:  # the last relocalization: best and runner-up, score margin
+            h = self.hypotheses
+            out["localization_hypotheses"] = "; ".join(
+                f"{x['pose']} score {x['score']:.3f} ({'plausible' if x['plausible'] else 'implausible'}"
+                f"{'' if x['valid'] else ', fails the gate'})" for x in h[:3])
+            if len(h) > 1:
+                out["localization_margin"] = round(h[0]["score"] - h[1]["score"], 4)
+        return out
 
     # ---------------------------------------------------------------- inputs
     def on_odometry(self, msg: Odometry) -> None:
@@ -249,9 +264,11 @@ class RobotStateBridge:
             self.state.add_odometry(stamp, T, twist)
         self.odom_status = f"ok (TF): last at {stamp:.3f} s"
 
-    def on_initialpose(self, stamp, pose: np.ndarray, localizer: Any) -> None:
-        """An operator's pose estimate (4,) map frame at ``stamp``: the correction (with odometry)
-        or the start pose, and the localizer's seed."""
+    def on_initialpose(self, stamp, pose: np.ndarray, localizer: Any,
+                       covariance: np.ndarray | None = None) -> None:
+        """An operator's pose estimate (4,) map frame at ``stamp`` with its (6, 6) covariance (or
+        None): the correction (with odometry) or the start pose, and the localizer's seed (the
+        covariance bounds which relocalization hypotheses are plausible)."""
         t = self._stamp_seconds(stamp)
         T = xyzyaw_to_matrix(pose)
         with self._lock:
@@ -261,8 +278,9 @@ class RobotStateBridge:
             except NoStateError:
                 odom = None
             if localizer is not None:
-                localizer.set_pose(T, odom_pose=odom)
+                localizer.set_pose(T, odom_pose=odom, covariance=covariance)
                 self._seeded = localizer
+            self.initialposes_processed += 1
 
     def _scan_to_lidar(self, msg) -> np.ndarray:
         """(N, 3) points in ``localization.lidar_frame``; ValueError with the reason otherwise."""
@@ -286,9 +304,18 @@ class RobotStateBridge:
     def on_scan(self, msg, localizer: Any, fallback_seed: Callable[[], np.ndarray]) -> str:
         """Localize one ``points`` message; publishes the pose, odometry and map -> odom.
 
-        ``fallback_seed()`` gives the localizer's first seed when no state exists. Returns the
-        status line (also in :attr:`loc_status`).
+        ``fallback_seed()`` gives the localizer's first seed when no state exists (it says
+        nothing of where the robot is: every relocalization hypothesis competes). An ambiguous
+        relocalization (:attr:`foci_ros.localization.LocalizationResult.ambiguous`) is no plan
+        start and invalidates the estimate it contradicts. Returns the status line (also in
+        :attr:`loc_status`).
         """
+        try:
+            return self._on_scan(msg, localizer, fallback_seed)
+        finally:
+            self.scans_processed += 1
+
+    def _on_scan(self, msg, localizer: Any, fallback_seed: Callable[[], np.ndarray]) -> str:
         try:
             pts = self._scan_to_lidar(msg)
         except ValueError as exc:
@@ -305,12 +332,20 @@ class RobotStateBridge:
                 T_odom, twist = None, None
             if self._seeded is not localizer:
                 try:
-                    seed = self.state.state_at(t)[0]
-                except NoStateError:
-                    seed = np.asarray(fallback_seed(), dtype=np.float64)
-                localizer.set_pose(seed, odom_pose=T_odom)
+                    seed, cov = self.state.state_at(t)[0], None
+                except NoStateError:  # a fallback seed says nothing of where the robot is
+                    seed, cov = np.asarray(fallback_seed(), dtype=np.float64), _NO_PRIOR
+                localizer.set_pose(seed, odom_pose=T_odom, covariance=cov)
                 self._seeded = localizer
         res = localizer.update(pts, stamp=t, odom_pose=T_odom)
+        self.hypotheses = res.hypotheses or self.hypotheses
+        if res.ambiguous:
+            # not a plan start, nor is the estimate it contradicts (an initialpose the scan does
+            # not fit, or a correction from before the robot was lost)
+            with self._lock:
+                self.state.invalidate(f"localization is {res.reason}")
+            self.loc_status = f"{res.reason}; no start from it"
+            return self.loc_status
         if not res.accepted:
             self.loc_status = f"alignment rejected ({res.reason}); kept the last map->odom"
             return self.loc_status
