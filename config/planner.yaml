@@ -193,7 +193,7 @@
       max_prediction_translation: 1.0
       # Same, for the rotation, degrees. [0.0, 180.0]
       max_prediction_rotation: 15.0
-      # Gate while the pose is uncertain (after a pose reset, or relocalizing): reject an alignment farther than this from the seed it started from, metres (the coarse stages can slide into a symmetric twin of the scene). [0.0, 10000.0]
+      # Gate while the pose is uncertain (after a pose reset, or relocalizing): no alignment farther than this from its seed is accepted, metres (a seed without a covariance: the region where hypotheses are plausible, see min_margin). [0.0, 10000.0]
       max_seed_translation: 3.0
       # Same, for the rotation, degrees. [0.0, 180.0]
       max_seed_rotation: 45.0

@@ -270,9 +270,9 @@ class LocalizationConfig:
                                               "metres.", lo=0.0, hi=1e3)
     max_prediction_rotation: float = param(15.0, "Same, for the rotation, degrees.", lo=0.0, hi=180.0)
     max_seed_translation: float = param(3.0, "Gate while the pose is uncertain (after a pose reset, or "
-                                        "relocalizing): reject an alignment farther than this from the seed "
-                                        "it started from, metres (the coarse stages can slide into a "
-                                        "symmetric twin of the scene).", lo=0.0, hi=1e4)
+                                        "relocalizing): no alignment farther than this from its seed is "
+                                        "accepted, metres (a seed without a covariance: the region where "
+                                        "hypotheses are plausible, see min_margin).", lo=0.0, hi=1e4)
     max_seed_rotation: float = param(45.0, "Same, for the rotation, degrees.", lo=0.0, hi=180.0)
     search_radius: float = param(5.0, "While the pose is uncertain, relocalization hypotheses are also "
                                  "searched this far from the seed, at every yaw (a correlative search of "
