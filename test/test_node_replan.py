@@ -159,23 +159,39 @@ def _plans(events):
     return [e[1] for e in events if e[0] == "plan"]
 
 
+@pytest.fixture
+def long_walk():
+    """The walk with a replan budget no loaded machine runs over (this test is not about time)."""
+    h = WalkHarness({"planning.replan_rate": 10.0, "node.start_source": "odometry",
+                     "planning.replan_time_budget": 5.0})
+    yield h
+    h.close()
+
+
 @pytest.mark.slow
-def test_replan_failing_the_check_is_not_published(walk):
+def test_replan_failing_the_check_is_not_published(long_walk):
+    walk = long_walk
     node = walk.node
-    built = node.builtin
     walk.wait_odometry()
-    walk.send(*built.goal[:2], built.goal[3])
+    walk.send(2.5, 1.5, 0.0)  # through the doorway to the far corner: several seconds of replans
     assert walk.wait_events(lambda ev: len(_plans(ev)) >= 3, 120.0), "no plan and two replans"
     # from now on every candidate fails the independent check (a clearance no path can have)
     node.planner.checker.min_clearance = 100.0
 
-    def rejections(ev):  # the worker's diagnostics after the first rejection by the check
-        first = next((i for i, e in enumerate(ev) if e[0] == "diag" and "clearance" in e[1]["replan_last"]), None)
+    def by_check(e):
+        last = e[1]["replan_last"] if e[0] == "diag" else ""
+        return last.startswith("kept the current trajectory") and "clearance" in last and "budget" not in last
+
+    def rejections(ev):  # the worker's events from its first rejection by the check on
+        first = next((i for i, e in enumerate(ev) if by_check(e)), None)
         return None if first is None else ev[first:]
 
-    assert walk.wait_events(lambda ev: (r := rejections(ev)) is not None
-                            and int(r[-1][1]["replans_rejected"]) >= int(r[0][1]["replans_rejected"]) + 2, 120.0), \
-        walk.events[-3:]
+    def done(ev):  # two more rejections, or the loop ended (the robot reached the goal)
+        r = rejections(ev)
+        return r is not None and (int(r[-1][1]["replans_rejected"]) >= int(r[0][1]["replans_rejected"]) + 2
+                                  or r[-1][1].get("replan_goal_reached") in (True, "True"))
+
+    assert walk.wait_events(done, 120.0), walk.events[-3:]
     # a replan already past its check when the clearance changed may come out before the first
     # rejection; after it, nothing is published
     assert not _plans(rejections(walk.events))

@@ -19,7 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import spline
 from ..config import LimitsConfig
+from ..geometry import wrap_angle
 from ..stop import StopResult, stop_along
 
 __all__ = ["ExecutingTrajectory", "Execution"]
@@ -49,6 +51,17 @@ class ExecutingTrajectory:
         """Whether the robot following it is still on its way at node-clock time ``t``."""
         return t < self.end_time
 
+    def state(self, t: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(pose (4,), velocity (4,))`` map frame (metres, rad; m/s, rad/s) of a plan at
+        node-clock time ``t`` (clamped to its span); None for a stop trajectory."""
+        if self.control is None:
+            return None
+        n = self.control.shape[0]
+        s = np.array([float(np.clip(self.start_progress + (t - self.t0) * self.time_scale,
+                                    self.start_progress, n - 3))])
+        return (spline.evaluate(self.control, s, 0)[0],
+                spline.evaluate(self.control, s, 1)[0] * self.time_scale)
+
 
 class Execution:
     """The node's record of the executing trajectory (thread-safe)."""
@@ -73,6 +86,29 @@ class Execution:
         with self._lock:
             self._current = ExecutingTrajectory(control.copy(), m, float(start_progress), float(t0),
                                                 float(t0) + float(duration_s))
+
+    def continuation(self, t_start: float, now: float, measured: np.ndarray,
+                     max_drift: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """The start of a new plan that takes over the executing one at ``t_start``: its state
+        there, when the robot follows it (the measured pose (4,) at ``now`` within ``max_drift``
+        metres and 0.2 rad of the plan's pose then) and it is still on its way; else None.
+
+        A robot tracking a plan is where the plan says, better than its odometry extrapolated
+        over the planning time (a linear extrapolation leaves a curving path: near a doorway,
+        into the jamb), and the new plan then continues the executing one smoothly."""
+        cur = self.current()
+        if cur is None or not cur.moving_at(t_start):
+            return None
+        here = cur.state(now)
+        if here is None:
+            return None
+        d = float(np.linalg.norm(np.asarray(measured[:2]) - here[0][:2]))
+        if d > max_drift or abs(float(wrap_angle(measured[3] - here[0][3]))) > 0.2:
+            return None
+        pose, vel = cur.state(t_start)
+        pose = pose.copy()
+        pose[3] = float(wrap_angle(pose[3]))
+        return pose, vel
 
     def clear(self) -> None:
         """Nothing is executing any more (an empty Path was published, the scene was released)."""

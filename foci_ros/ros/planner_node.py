@@ -561,6 +561,8 @@ class PlannerNode(LifecycleNode):
             except NoStateError as exc:
                 self._finish(req, "TF_ERROR", f"goal #{req.seq}: {exc}")
                 return
+            if t_start is not None:  # following the executing plan: continue it at t_start
+                start, velocity, source = self._continue_executing(t_start, start, velocity, source)
         try:
             result = planner.plan(start, req.goal, start_velocity=velocity,
                                   cancel=self.goals.cancel_check(req))
@@ -588,6 +590,28 @@ class PlannerNode(LifecycleNode):
         else:
             self._finish(req, result.code, f"goal #{req.seq} FAILED {result.code} ({result.code_value}): "
                                            f"{result.message}", result=result)
+
+    def _continue_executing(self, t_start: float, start: np.ndarray, velocity: np.ndarray,
+                            source: str) -> tuple[np.ndarray, np.ndarray, str]:
+        """The plan's start: the executing trajectory's state at ``t_start`` while the robot
+        follows it (:meth:`foci_ros.ros.execution.Execution.continuation`), else the measured
+        one as given."""
+        from ..state import NoStateError
+        rs = self.robot_state
+        if rs is None:
+            return start, velocity, source
+        now = rs.now()
+        try:
+            measured, _, _ = rs.state_at(now)
+        except NoStateError:
+            return start, velocity, source
+        cont = self.execution.continuation(t_start, now, measured, self.config.planning.replan_max_drift)
+        if cont is None:
+            return start, velocity, source
+        pose, vel = cont
+        if self.config.robot.legged:
+            pose[2] = self.config.robot.planning_height
+        return pose, vel, f"{source}, continuing the executing plan"
 
     def _replan(self, req: GoalRequest, planner, result, t_start: float | None) -> None:
         """Stay with topic goal ``req`` and replan it (:func:`foci_ros.ros.replanning.replan_loop`)
