@@ -166,22 +166,28 @@ def _end(proc: subprocess.Popen, log: Path, timeout: float = 30.0) -> int:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("how", ["SIGINT idle", "SIGTERM idle", "SIGINT solving", "SIGTERM solving",
-                                 "lifecycle shutdown"])
+                                 "SIGINT replanning", "lifecycle shutdown"])
 def test_process_stops_on_request_with_sim_time_and_no_clock(tmp_path, how):
     """Exit 0 and no traceback; during a solve the goal is answered canceled by shutdown."""
     from foci_ros.ros.client import PlanClient
     from lifecycle_msgs.msg import Transition as T
     ns = "/stop_" + how.replace(" ", "_").lower()
-    proc, log = _start(tmp_path, ns, SLOW if "solving" in how else None)
+    extra = SLOW if "solving" in how else ({"planning.replan_rate": "10.0"} if "replanning" in how else None)
+    proc, log = _start(tmp_path, ns, extra)
     client = PlanClient(ros_domain_id(), namespace=ns)
+
+    def wait_log(text):
+        deadline = time.time() + 120
+        while text not in log.read_text() and time.time() < deadline:
+            time.sleep(0.05)
+        assert text in log.read_text(), log.read_text()
+
     try:
         assert client.wait_for_planner(120.0), log.read_text()
-        if "solving" in how:
+        if "solving" in how or "replanning" in how:
             client.send_goal(np.array([1.5, 0.0, 0.55, math.pi / 2]))
-            deadline = time.time() + 60
-            while "goal #1 from goal_pose" not in log.read_text() and time.time() < deadline:
-                time.sleep(0.05)
-            assert "goal #1 from goal_pose" in log.read_text(), log.read_text()
+            # solving: the goal is being planned; replanning: it was answered and its replan loop runs
+            wait_log("goal #1 from goal_pose" if "solving" in how else "NONE (0): goal #1")
         if how.startswith("SIG"):
             proc.send_signal(signal.SIGINT if how.startswith("SIGINT") else signal.SIGTERM)
         else:
