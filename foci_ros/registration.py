@@ -156,6 +156,8 @@ class MapTarget:
     #: resolution (m) and clip (m) of the 2D distance field; scoring width (m); scan points scored
     #: and their largest range (m): nearby walls carry the pose, and the field is padded by it
     FIELD_RESOLUTION, FIELD_CLIP, SCORE_SIGMA, SCORE_POINTS, SCORE_RANGE = 0.1, 1.0, 0.15, 200, 12.0
+    #: candidates scoring below this fraction of the best are not returned
+    KEEP_SCORE_RATIO = 0.6
 
     def _wall_field(self, pad: float) -> tuple[np.ndarray, np.ndarray, float]:
         """(score field (W, H) float32: ``exp(-(d / SCORE_SIGMA)^2)`` with ``d`` the xy distance to
@@ -188,8 +190,8 @@ class MapTarget:
         every position on an ``xy_step`` grid within ``radius`` metres of the seed, by the mean
         of ``exp(-(d / SCORE_SIGMA)^2)`` with ``d`` the distance to the map's nearest vertical
         surface (a field looked up per point); the best scoring poses, pairwise more than
-        ``distinct_translation`` metres or ``distinct_rotation_deg`` apart, are returned best
-        first (z, roll and pitch the seed's).
+        ``distinct_translation`` metres or ``distinct_rotation_deg`` apart and scoring at least
+        KEEP_SCORE_RATIO of the best, are returned best first (z, roll and pitch the seed's).
 
         Args:
             points_base: (N, 3) float64, metres, base frame.
@@ -237,7 +239,10 @@ class MapTarget:
         order = np.argsort(scores, axis=None)[::-1]
         pos = (cells - base) * res + T_seed[:2, 3]
         picked: list[tuple[np.ndarray, float]] = []
+        floor_score = self.KEEP_SCORE_RATIO * float(scores.flat[order[0]])
         for flat in order[:20000]:
+            if scores.flat[flat] < floor_score:  # the rest fit much worse than the best: no ICP
+                break
             i, j = np.unravel_index(flat, scores.shape)
             xy, th = pos[j], float(yaws[i])
             if all(np.linalg.norm(xy - q) > distinct_translation
