@@ -270,51 +270,44 @@ class Planner:
         the footprint-cleared Gaussians ``cleared`` (world indices): (path (P, 3) metres, yaw
         (P,) rad, unwrapped, ending on the branch of the goal yaw nearest the final heading).
 
-        From a moving start (``start_velocity`` (4,) map frame, m/s) the start state is a hard
-        constraint the guess must respect: a robot at 1 m/s cannot turn on the spot. The guess
-        then first runs straight along the velocity for the braking distance (``v^2 / (2 a)``
-        at ``trajectory.speed_ratio`` of the acceleration limit, shortened where the robot's box
-        would collide), keeping the start yaw, and the A* path starts where the robot would be
-        at rest (:meth:`_braking_prefix`).
+        The start state is a hard constraint the guess must respect (a robot at 1 m/s cannot
+        turn on the spot): from a moving start (``start_velocity`` (4,) map frame, m/s) it first
+        runs straight along the velocity, holding the start yaw, to where braking brings it to
+        rest (:meth:`_braking_prefix`); A* starts there.
 
         Raises:
             GuessError: START_/GOAL_OUTSIDE_MAP, START_/GOAL_OCCUPIED, NO_VALID_PATH.
         """
         prefix = self._braking_prefix(start, start_velocity, cleared)
-        origin = start if prefix is None else prefix[-1]
+        grid, radius = self.world.guess_grid(cleared), self.robot.circumradius_xy
         try:
-            path = plan_path(self.world.guess_grid(cleared), origin[:3], goal[:3],
-                             occupied_radius=self.robot.circumradius_xy)
+            path = plan_path(grid, (start if prefix is None else prefix[-1])[:3], goal[:3], occupied_radius=radius)
         except GuessError:
             if prefix is None:
                 raise
-            prefix, origin = None, start  # the stop point is not on the grid: the plain guess
-            path = plan_path(self.world.guess_grid(cleared), start[:3], goal[:3],
-                             occupied_radius=self.robot.circumradius_xy)
+            prefix = None  # the stop point is not on the grid: the plain guess
+            path = plan_path(grid, start[:3], goal[:3], occupied_radius=radius)
         if len(path) < 2:  # moving start next to the goal: a straight guess, stopping and coming back
-            path = np.vstack([origin[:3], goal[:3]])
+            path = np.vstack([(start if prefix is None else prefix[-1])[:3], goal[:3]])
+        yaw = path_yaw(path, start[3], goal[3])  # from the start yaw (held while braking)
         if prefix is None:
-            return path, path_yaw(path, start[3], goal[3])
-        yaw = path_yaw(path, start[3], goal[3])  # from the start yaw, held while braking
+            return path, yaw
         return np.vstack([prefix[:-1, :3], path]), np.concatenate([prefix[:-1, 3], yaw])
 
     def _braking_prefix(self, start: np.ndarray, start_velocity: np.ndarray | None,
                         cleared: np.ndarray) -> np.ndarray | None:
-        """(B, 4) poses from ``start`` straight along its velocity to where braking at
-        ``speed_ratio`` of the acceleration limit brings it to rest, yaw held at the start's,
-        5 cm apart; cut before the first pose the independent check finds colliding. None when
-        standing (< 0.05 m/s) or when less than 5 cm is free."""
-        if start_velocity is None:
-            return None
-        dims = position_dims(self.config.robot.legged)
+        """(B, 4) poses 5 cm apart from ``start`` straight along its velocity for the braking
+        distance ``v^2 / (2 a)`` (``a``: ``speed_ratio`` of the acceleration limit), yaw held;
+        cut from the end until the independent check finds it free. None below 0.05 m/s."""
+        cfg = self.config
+        dims = position_dims(cfg.robot.legged)
         v = np.zeros(3)
-        v[dims] = np.asarray(start_velocity, dtype=np.float64)[dims]
+        if start_velocity is not None:
+            v[dims] = np.asarray(start_velocity, dtype=np.float64)[dims]
         speed = float(np.linalg.norm(v))
         if speed < 0.05:
             return None
-        cfg = self.config
-        a = cfg.trajectory.speed_ratio * cfg.limits.max_acceleration
-        dist = speed * speed / (2.0 * a)
+        dist = speed * speed / (2.0 * cfg.trajectory.speed_ratio * cfg.limits.max_acceleration)
         d = np.linspace(0.0, dist, max(2, int(math.ceil(dist / 0.05)) + 1))
         poses = np.c_[start[:3] + d[:, None] * (v / speed), np.full(len(d), start[3])]
         while len(poses) >= 2:  # cut before the worst colliding pose until the rest is free

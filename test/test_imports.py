@@ -122,7 +122,7 @@ def violations(rule) -> list[str]:
 def test_the_reader_sees_the_package():
     assert {"foci_ros.geometry", "foci_ros.planner", "foci_ros.ros.planner_node",
             "foci_ros.tools.cli"} <= set(MODULES)
-    assert {"rclpy", "foci_ros.ros.conversions"} <= {i.target for i in IMPORTS["foci_ros.ros.planner_node"]}
+    assert {"rclpy.lifecycle", "foci_ros.ros.conversions"} <= {i.target for i in IMPORTS["foci_ros.ros.planner_node"]}
 
 
 def test_the_reader_resolves_levels_functions_and_type_checking():

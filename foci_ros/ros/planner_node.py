@@ -34,21 +34,17 @@ localization :class:`foci_ros.localization.MapLocalizer`, message building
 from __future__ import annotations
 
 import dataclasses
-import os
-import signal
 import sys
 import threading
 import time
 from typing import Callable
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data)
 from sensor_msgs.msg import PointCloud2
@@ -58,10 +54,12 @@ from ..config import ConfigError, FociConfig, parameter_specs
 from . import conversions as conv
 from .diagnostics import make_diagnostic_array
 from .execution import Execution
-from .markers import make_marker_array, plan_markers
-from .pointcloud import make_map_cloud
-from .parameters import declare_all
+from .goal_intake import Refused, goal_in_map, moved_goal
 from .goal_queue import GoalQueue, GoalRequest, Outcome
+from .markers import make_marker_array, plan_markers
+from .parameters import declare_all
+from .pointcloud import make_map_cloud
+from .process import WORKER_JOIN_TIMEOUT_S, run
 
 __all__ = ["PlannerNode", "Outcome", "main"]
 
@@ -69,14 +67,6 @@ __all__ = ["PlannerNode", "Outcome", "main"]
 _REBUILD_GROUPS = ("scene", "robot", "collision", "guess", "check")
 #: result codes (Nav2's ComputePathToPose codes plus CANCELED 209 and INVALID_INPUT 210)
 _CANCELED, _INVALID = "CANCELED", "INVALID_INPUT"
-
-
-class _Refused(Exception):
-    """A goal refused before planning: ``code`` (a result code name) and the reason."""
-
-    def __init__(self, code: str, reason: str) -> None:
-        super().__init__(reason)
-        self.code = code
 
 
 class PlannerNode(LifecycleNode):
@@ -393,41 +383,19 @@ class PlannerNode(LifecycleNode):
         if not self.serving:
             self.reject(stamp, source, "UNKNOWN", f"rejected {source} goal: the planner is not active", done)
             return 0
+        frame, rs = self.config.node.global_frame, self.robot_state
         try:
-            goal = self._to_map(goal_msg, "goal")
-            start = self._to_map(start_msg, "start") if start_msg is not None else None
+            goal = goal_in_map(goal_msg, "goal", frame, rs)
+            start = goal_in_map(start_msg, "start", frame, rs) if start_msg is not None else None
             if start is None:  # a start must exist now (the worker reads it again when it plans)
                 self.start_state()
-        except _Refused as exc:
+        except Refused as exc:
             self.reject(stamp, source, exc.code, f"rejected goal: {exc}", done)
             return 0
         except NoStateError as exc:
             self.reject(stamp, source, "TF_ERROR", f"rejected goal: {exc}", done)
             return 0
         return self.submit(goal, stamp, source, start=start, done=done)
-
-    def _to_map(self, msg: PoseStamped, what: str) -> np.ndarray:
-        """(4,) map-frame ``[x, y, z, yaw]`` of a goal / start message; raises :class:`_Refused`."""
-        from ..geometry import matrix_to_xyzyaw
-        from ..state import NoStateError
-        from .robot_state import UnknownFrameError
-        try:
-            frame, T = conv.goal_to_matrix(msg, what)
-        except conv.ConversionError as exc:
-            raise _Refused(_INVALID, str(exc)) from None
-        if frame in ("", self.config.node.global_frame):
-            return matrix_to_xyzyaw(T)
-        rs = self.robot_state
-        try:
-            if rs is None:
-                raise NoStateError("the node is not configured")
-            T_map = rs.frame_to_map(frame, conv.time_to_seconds(msg.header.stamp))
-        except UnknownFrameError as exc:
-            raise _Refused(_INVALID, f"{what} in frame '{frame}': {exc}") from None
-        except NoStateError as exc:
-            raise _Refused("TF_ERROR", f"{what} in frame '{frame}' cannot be transformed to "
-                                       f"'{self.config.node.global_frame}' now: {exc}") from None
-        return matrix_to_xyzyaw(T_map @ T)
 
     def submit(self, goal: np.ndarray, stamp: str, source: str, *, start: np.ndarray | None = None,
                done: Callable[[Outcome], None] | None = None) -> int:
@@ -580,7 +548,8 @@ class PlannerNode(LifecycleNode):
                 self.robot_state.record_plan_time(time.monotonic() - t_read)
             msg = (f"goal #{req.seq}: path of {result.path_length_m:.2f} m, clearance "
                    f"{result.min_clearance_m:.3f} m, {result.total_time_s:.2f} s (start from {source})")
-            moved = self._moved_goal(req, result)
+            moved = moved_goal(req.goal, result.goal, legged=self.config.robot.legged,
+                               search_radius=self.config.goal.search_radius)
             if moved:
                 msg += f"; {moved['goal_moved']}"
                 self.get_logger().warn(f"goal #{req.seq}: {moved['goal_moved']}")
@@ -629,21 +598,6 @@ class PlannerNode(LifecycleNode):
             robot_state=lambda: self.robot_state, replan_rate=lambda: self.config.planning.replan_rate,
             should_exit=should_exit, logger=self.get_logger())
         replan_loop(ports, req.seq, planner, result, t_start)
-
-    def _moved_goal(self, req: GoalRequest, result) -> dict:
-        """Diagnostics of a goal the planner moved (occupied: the nearest free pose within
-        ``goal.search_radius``): the requested and the planned pose and the distance; {} if not."""
-        from ..optimizer import position_dims
-        dims = position_dims(self.config.robot.legged)
-        planned = np.asarray(result.goal, dtype=np.float64)
-        shift = float(np.linalg.norm(planned[dims] - req.goal[dims]))
-        if shift < 1e-6:
-            return {}
-        fmt = lambda p: np.round(p, 3).tolist()  # noqa: E731
-        return {"goal_moved": (f"goal moved: the requested goal {fmt(req.goal)} is occupied, planned to the "
-                               f"nearest free pose {fmt(planned)}, {shift:.3f} m away (goal.search_radius "
-                               f"{self.config.goal.search_radius} m; 0 answers GOAL_OCCUPIED instead)"),
-                "goal_requested": fmt(req.goal), "goal_planned": fmt(planned), "goal_moved_m": round(shift, 4)}
 
     def _finish(self, req: GoalRequest, code: str, message: str, *, result=None, path: Path | None = None,
                 extra: dict | None = None) -> None:
@@ -771,99 +725,10 @@ class PlannerNode(LifecycleNode):
         super().destroy_node()
 
 
-#: the longest a shutdown may take (signal, lifecycle shutdown) before the process exits anyway
-SHUTDOWN_TIMEOUT_S = 2.5
-#: how long a stop request waits for the planner thread before answering its goal itself
-WORKER_JOIN_TIMEOUT_S = 1.0
-
-
-def _spin(executor, stop: threading.Event) -> None:
-    """Spin ``executor`` until it is shut down; any end of spinning asks the process to stop."""
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception as exc:  # noqa: BLE001 - a callback raised: stop cleanly and say why
-        print(f"planner: executor stopped: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
-    finally:
-        stop.set()
-
-
-def _force_exit(code: int) -> None:
-    print(f"planner: shutdown did not finish within {SHUTDOWN_TIMEOUT_S} s; exiting",
-          file=sys.stderr, flush=True)
-    os._exit(code)
-
-
 def main(args: list[str] | None = None) -> int:
-    """Entry point of ``ros2 run foci_ros planner``; exits 0 on SIGINT / SIGTERM.
-
-    Shutdown is bounded by design: the executor spins on a daemon thread while the main thread
-    only waits for a stop request (SIGINT, SIGTERM, the lifecycle *shutdown* transition, or the
-    executor ending). The handlers are installed whatever the inherited disposition is (a node
-    started from a script's background job inherits SIGINT *ignored*; rclpy's own handlers
-    override that too). rclpy's handlers themselves stay off, so the context stays valid until
-    the running goal has been answered "canceled by shutdown". The clean-up (cancel the solve,
-    join the worker for :data:`WORKER_JOIN_TIMEOUT_S`, answering its goal from here when it is
-    busy in an uninterruptible step such as a solver build, shut the executor down, destroy the
-    node) runs under a watchdog that ends the process after :data:`SHUTDOWN_TIMEOUT_S` whatever
-    blocks (a callback, DDS).
-    Nothing waits on ROS time, so ``use_sim_time`` without ``/clock`` changes nothing.
-    """
-    from rclpy.signals import SignalHandlerOptions
-
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-
-    def interrupt(signum, frame) -> None:  # while the node is being built: abort the build
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGINT, interrupt)
-    signal.signal(signal.SIGTERM, interrupt)
-    node = None
-    executor = None
-    spinner = None
-    code = 0
-    try:
-        node = PlannerNode(on_finalized=stop.set)
-        # from here on a signal only sets the stop request; the main thread does the rest
-        signal.signal(signal.SIGINT, lambda signum, frame: stop.set())
-        signal.signal(signal.SIGTERM, lambda signum, frame: stop.set())
-        executor = MultiThreadedExecutor(num_threads=4)
-        executor.add_node(node)
-        spinner = threading.Thread(target=_spin, args=(executor, stop), name="foci-executor", daemon=True)
-        spinner.start()
-        while not stop.wait(0.2):  # short waits: a signal handler runs at once
-            pass
-    except KeyboardInterrupt:
-        pass
-    except Exception as exc:  # noqa: BLE001 - start-up failure: one clear line, non-zero exit
-        print(f"planner: {type(exc).__name__}: {exc}", file=sys.stderr)
-        code = 1
-    finally:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not interrupt cleanup
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        watchdog = threading.Timer(SHUTDOWN_TIMEOUT_S, _force_exit, args=(code,))
-        watchdog.daemon = True
-        watchdog.start()
-        if node is not None:  # the running goal is answered here if the worker is busy
-            node.stop_worker("canceled by shutdown")
-        if executor is not None:  # callbacks in flight (an action's result) get a moment
-            executor.shutdown(timeout_sec=0.5)
-        if spinner is not None:
-            spinner.join(timeout=0.5)  # a thread still in rcl_wait at exit can abort the process
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()  # also finalizes ROS logging
-        watchdog.cancel()
-        if node is not None and any(t.is_alive() for t in node.abandoned_workers):
-            # a planner thread still inside native code (a solver build) when the libraries'
-            # static destructors run at exit aborts the process ("terminate called ..."):
-            # everything is answered and released, so leave without running them
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os._exit(code)
-    return code
+    """Entry point of ``ros2 run foci_ros planner``; exits 0 on SIGINT / SIGTERM. The process's
+    life (signals, the executor thread, the bounded shutdown) is :func:`foci_ros.ros.process.run`."""
+    return run(lambda on_finalized: PlannerNode(on_finalized=on_finalized), args)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,113 @@
+"""The planner process's life: signals, the executor thread and a shutdown bounded by design.
+
+:func:`run` is what ``main`` of :mod:`foci_ros.ros.planner_node` does with the node it builds:
+the executor spins on a daemon thread while the main thread only waits for a stop request
+(SIGINT, SIGTERM, the lifecycle *shutdown* transition, or the executor ending); the clean-up
+then runs under a watchdog. Nothing waits on ROS time, so ``use_sim_time`` without ``/clock``
+changes nothing.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import threading
+from typing import Any, Callable
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+
+__all__ = ["SHUTDOWN_TIMEOUT_S", "WORKER_JOIN_TIMEOUT_S", "run"]
+
+#: the longest a shutdown may take (signal, lifecycle shutdown) before the process exits anyway
+SHUTDOWN_TIMEOUT_S = 2.5
+#: how long a stop request waits for the planner thread before answering its goal itself
+WORKER_JOIN_TIMEOUT_S = 1.0
+
+
+def _spin(executor, stop: threading.Event) -> None:
+    """Spin ``executor`` until it is shut down; any end of spinning asks the process to stop."""
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception as exc:  # noqa: BLE001 - a callback raised: stop cleanly and say why
+        print(f"planner: executor stopped: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+    finally:
+        stop.set()
+
+
+def _force_exit(code: int) -> None:
+    print(f"planner: shutdown did not finish within {SHUTDOWN_TIMEOUT_S} s; exiting",
+          file=sys.stderr, flush=True)
+    os._exit(code)
+
+
+def run(make_node: Callable[[Callable[[], None]], Any], args: list[str] | None = None) -> int:
+    """Build the node (``make_node(on_finalized)``; ``on_finalized`` asks the process to stop),
+    spin it until a stop request, shut down within :data:`SHUTDOWN_TIMEOUT_S`; returns the exit
+    code (0 on SIGINT / SIGTERM, 1 when the node could not be built).
+
+    The signal handlers are installed whatever the inherited disposition is (a node started
+    from a script's background job inherits SIGINT *ignored*; rclpy's own handlers would
+    override that too). rclpy's handlers themselves stay off, so the context stays valid until
+    the running goal has been answered "canceled by shutdown". The clean-up (the node's
+    ``stop_worker``: cancel the solve, join the planner thread for :data:`WORKER_JOIN_TIMEOUT_S`
+    and answer its goal from here when it is busy in an uninterruptible step such as a solver
+    build; shut the executor down; destroy the node) runs under a watchdog that ends the
+    process after :data:`SHUTDOWN_TIMEOUT_S` whatever blocks (a callback, DDS).
+    """
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+
+    def interrupt(signum, frame) -> None:  # while the node is being built: abort the build
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, interrupt)
+    signal.signal(signal.SIGTERM, interrupt)
+    node = None
+    executor = None
+    spinner = None
+    code = 0
+    try:
+        node = make_node(stop.set)
+        # from here on a signal only sets the stop request; the main thread does the rest
+        signal.signal(signal.SIGINT, lambda signum, frame: stop.set())
+        signal.signal(signal.SIGTERM, lambda signum, frame: stop.set())
+        executor = MultiThreadedExecutor(num_threads=4)
+        executor.add_node(node)
+        spinner = threading.Thread(target=_spin, args=(executor, stop), name="foci-executor", daemon=True)
+        spinner.start()
+        while not stop.wait(0.2):  # short waits: a signal handler runs at once
+            pass
+    except KeyboardInterrupt:
+        pass
+    except Exception as exc:  # noqa: BLE001 - start-up failure: one clear line, non-zero exit
+        print(f"planner: {type(exc).__name__}: {exc}", file=sys.stderr)
+        code = 1
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not interrupt cleanup
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        watchdog = threading.Timer(SHUTDOWN_TIMEOUT_S, _force_exit, args=(code,))
+        watchdog.daemon = True
+        watchdog.start()
+        if node is not None:  # the running goal is answered here if the worker is busy
+            node.stop_worker("canceled by shutdown")
+        if executor is not None:  # callbacks in flight (an action's result) get a moment
+            executor.shutdown(timeout_sec=0.5)
+        if spinner is not None:
+            spinner.join(timeout=0.5)  # a thread still in rcl_wait at exit can abort the process
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()  # also finalizes ROS logging
+        watchdog.cancel()
+        if node is not None and any(t.is_alive() for t in node.abandoned_workers):
+            # a planner thread still inside native code (a solver build) when the libraries'
+            # static destructors run at exit aborts the process ("terminate called ..."):
+            # everything is answered and released, so leave without running them
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(code)
+    return code
