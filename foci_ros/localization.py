@@ -88,7 +88,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from .config import LocalizationConfig
-from .registration import MapTarget, voxel_subsample
+from .registration import Hypothesis, MapTarget, pose_distance, verdict, voxel_subsample
 from .geometry import matrix_to_xyzyaw, rigid_inverse, wrap_angle, xyzyaw_to_matrix
 
 __all__ = [
@@ -440,7 +440,7 @@ class MapLocalizer:
         self._uncertain = False
         self._n_rejected = 0
         if self._odom_source in ("kiss_icp", "external"):
-            dt, ang = _pose_distance(pred, T)
+            dt, ang = pose_distance(pred, T)
             if self._kiss is not None and ext is None and relocalizing and (
                     dt > c.odom_reset_translation or ang > c.odom_reset_rotation):
                 # The odometry was far off: its local map is polluted; restart it from this scan.
@@ -475,12 +475,12 @@ class MapLocalizer:
         passes the quality gate is accepted only if no other valid hypothesis fits as well
         (plausible: score within ``min_margin``) or clearly better (implausible: by ``min_margin``
         or more, the seed is then inconsistent with the scan); else the scan is rejected as
-        ambiguous, with the hypotheses reported. Score: fitness - rmse_ratio (:func:`_score`).
+        ambiguous, with the hypotheses reported (:func:`foci_ros.registration.verdict`).
         """
         c = self.config
         starts = list(refs) + self._map.planar_candidates(
             src_pts, refs[0], c.search_radius, c.hypotheses, c.distinct_translation, c.distinct_rotation)
-        hyps: list[dict[str, Any]] = []
+        hyps: list[Hypothesis] = []
         coarse = [float(d) for d in c.coarse_correspondences if d > c.max_correspondence]
         for n, T in enumerate(starts):
             # the seeds get every coarse stage; a search result lies within a grid step of its
@@ -489,59 +489,26 @@ class MapLocalizer:
                 T = self.align(src_pts, T, max_correspondence=d, stats=False)[0]
             T = self.align(src_pts, T, stats=False)[0]
             ev = self._map.evaluate(src_pts, T, reuse_last_query=True)
-            ok, dist_m, dist_deg = self._plausible(T, refs)
-            h = {"T": T, "ev": ev, "problems": self._quality(ev), "plausible": ok,
-                 "score": _score(ev), "from_seed_m": dist_m, "from_seed_deg": dist_deg}
-            same = next((i for i, o in enumerate(hyps) if self._same(o["T"], T)), None)
+            h = Hypothesis(T, ev, self._quality(ev), *self._plausible(T, refs))
+            same = next((i for i, o in enumerate(hyps) if self._same(o.T, T)), None)
             if same is None:
                 hyps.append(h)
-            elif (h["plausible"], h["score"]) > (hyps[same]["plausible"], hyps[same]["score"]):
+            elif (h.plausible, h.score) > (hyps[same].plausible, hyps[same].score):
                 hyps[same] = h
-        hyps.sort(key=lambda h: -h["score"])
-        report = [self._describe(h) for h in hyps]
-        cands = [h for h in hyps if h["plausible"] and not h["problems"]]
-        if not cands:  # nothing acceptable near the seed: the best near one's problems, as before
-            near = [h for h in hyps if h["plausible"]] or hyps
-            h = max(near, key=lambda x: (not x["problems"], x["score"]))
-            problems = list(h["problems"])
-            if not h["plausible"]:
-                problems.append(f"disagrees with the seed (pose uncertain) by {h['from_seed_m']:.2f} m / "
-                                f"{h['from_seed_deg']:.1f} deg (> {self._trust_text()})")
-            self.last_evaluation = {k: v for k, v in h["ev"].items() if k != "correspondences"}
-            better = [o for o in hyps if o is not h and not o["problems"] and o["score"] >= h["score"] + c.min_margin]
-            ambiguous = bool(better)
-            if better:
-                problems.append(f"ambiguous: the scan fits better at {self._where(better[0])} than near the seed")
-            return self._rejected(pred, "; ".join(problems), t0, stamp, len(src_pts), fitness=h["ev"]["fitness"],
-                                  rmse=h["ev"]["inlier_rmse"], conditioning=h["ev"]["conditioning"],
-                                  hypotheses=report, ambiguous=ambiguous)
-        best = cands[0]
-        f = best["score"]
-        others = [h for h in hyps if h is not best]
-        margin = f - (others[0]["score"] if others else 0.0)
-        self.last_evaluation = {k: v for k, v in best["ev"].items() if k != "correspondences"}
-        rivals = [h for h in others if not h["problems"] and (
-            (h["plausible"] and h["score"] > f - c.min_margin)
-            or (not h["plausible"] and h["score"] >= f + c.min_margin))]
-        if rivals:
-            r = rivals[0]
-            if r["plausible"]:
-                why = (f"ambiguous: {self._where(best)} and {self._where(r)} fit alike (score margin "
-                       f"{f - r['score']:.3f} < localization.min_margin {c.min_margin})")
-            else:
-                why = (f"ambiguous: the scan fits better at {self._where(r)} than near the seed at "
-                       f"{self._where(best)} (score by {r['score'] - f:.3f} >= localization.min_margin "
-                       f"{c.min_margin}): the seed is inconsistent with the scan")
-            return self._rejected(pred, why, t0, stamp, len(src_pts), fitness=best["ev"]["fitness"],
-                                  rmse=best["ev"]["inlier_rmse"],
-                                  conditioning=best["ev"]["conditioning"], hypotheses=report,
-                                  margin=margin, ambiguous=True)
-        return self._accept(best["T"], best["ev"], src_pts, pred, pts, t0, stamp, ext, relocalizing,
-                            hypotheses=report, margin=margin)
+        hyps.sort(key=lambda h: -h.score)
+        report = [h.describe() for h in hyps]
+        h, accepted, problems, margin = verdict(hyps, c.min_margin, self._trust_text())
+        self.last_evaluation = {k: v for k, v in h.ev.items() if k != "correspondences"}
+        if accepted:
+            return self._accept(h.T, h.ev, src_pts, pred, pts, t0, stamp, ext, relocalizing,
+                                hypotheses=report, margin=margin)
+        return self._rejected(pred, "; ".join(problems), t0, stamp, len(src_pts), fitness=h.ev["fitness"],
+                              rmse=h.ev["inlier_rmse"], conditioning=h.ev["conditioning"], hypotheses=report,
+                              margin=margin, ambiguous=any(p.startswith("ambiguous") for p in problems))
 
     def _same(self, A: np.ndarray, B: np.ndarray) -> bool:
         """Whether two poses are one hypothesis (within ``distinct_translation / _rotation``)."""
-        dt, da = _pose_distance(A, B)
+        dt, da = pose_distance(A, B)
         return dt <= self.config.distinct_translation and da <= self.config.distinct_rotation
 
     def _plausible(self, T: np.ndarray, refs: list[np.ndarray]) -> tuple[bool, float, float]:
@@ -549,14 +516,14 @@ class MapLocalizer:
         seed's covariance (x, y, yaw) when it came with one, else within ``max_seed_translation /
         _rotation`` of any reference seed."""
         c = self.config
-        dt, da = _pose_distance(refs[0], T)
+        dt, da = pose_distance(refs[0], T)
         if self._seed_cov is not None:
             d = matrix_to_xyzyaw(T)[[0, 1, 3]] - matrix_to_xyzyaw(refs[0])[[0, 1, 3]]
             d[2] = float(wrap_angle(d[2]))
             m2 = float(d @ np.linalg.solve(self._seed_cov, d))
             return m2 <= c.seed_sigmas ** 2, dt, da
         ok = any(t <= c.max_seed_translation and a <= c.max_seed_rotation
-                 for t, a in (_pose_distance(r, T) for r in refs))
+                 for t, a in (pose_distance(r, T) for r in refs))
         return ok, dt, da
 
     def _trust_text(self) -> str:
@@ -564,21 +531,6 @@ class MapLocalizer:
         if self._seed_cov is not None:
             return f"{c.seed_sigmas} sigma of the seed's covariance"
         return f"{c.max_seed_translation} m / {c.max_seed_rotation} deg"
-
-    @staticmethod
-    def _where(h: dict[str, Any]) -> str:
-        x, y, _, yaw = matrix_to_xyzyaw(h["T"])
-        return (f"[{x:.2f}, {y:.2f}, yaw {math.degrees(yaw):.0f} deg] (score {h['score']:.3f}, "
-                f"{h['from_seed_m']:.1f} m from the seed)")
-
-    @staticmethod
-    def _describe(h: dict[str, Any]) -> dict[str, Any]:
-        x, y, _, yaw = matrix_to_xyzyaw(h["T"])
-        return {"pose": [round(float(x), 3), round(float(y), 3), round(float(yaw), 3)],
-                "score": round(float(h["score"]), 4), "fitness": round(float(h["ev"]["fitness"]), 4),
-                "rmse_ratio": round(float(h["ev"]["rmse_ratio"]), 4),
-                "valid": not h["problems"], "plausible": bool(h["plausible"]),
-                "from_seed_m": round(float(h["from_seed_m"]), 3), "from_seed_deg": round(float(h["from_seed_deg"]), 1)}
 
     def _switch_odometry(self, source: str, ext: np.ndarray | None) -> None:
         """Change the odometry the prediction uses ("external", "kiss_icp", "none"): re-anchor
@@ -627,7 +579,7 @@ class MapLocalizer:
         """
         c = self.config
         problems = self._quality(ev)
-        dt, ang = _pose_distance(seed, T)
+        dt, ang = pose_distance(seed, T)
         if uncertain:
             lim_t, lim_r, what = c.max_seed_translation, c.max_seed_rotation, "seed (pose uncertain)"
         else:
@@ -669,20 +621,6 @@ class MapLocalizer:
                                   np.eye(6) * 1e3, time.perf_counter() - t0, n, stamp,
                                   self._odom_or_none(), conditioning=conditioning,
                                   hypotheses=hypotheses or [], margin=margin, ambiguous=ambiguous)
-
-
-def _score(ev: dict[str, Any]) -> float:
-    """An alignment's score, the localizer's ranking of alignments: fitness - rmse_ratio (both
-    unitless; 1 - ~0.1 for a right alignment of a clean scan)."""
-    r = ev["rmse_ratio"]
-    return float(ev["fitness"] - (r if math.isfinite(r) else 1.0))
-
-
-def _pose_distance(A: np.ndarray, B: np.ndarray) -> tuple[float, float]:
-    """(translation metres, rotation degrees) between two (4, 4) poses."""
-    dev = rigid_inverse(A) @ B
-    ang = math.degrees(math.acos(float(np.clip((np.trace(dev[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))
-    return float(np.linalg.norm(dev[:3, 3])), ang
 
 def localize_once(scene: Any, points: np.ndarray, init_xyzyaw: Sequence[float] | np.ndarray,
                   config: LocalizationConfig | None = None) -> LocalizationResult:

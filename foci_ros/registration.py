@@ -8,21 +8,24 @@ index, or Open3D's ``registration_icp``), :meth:`MapTarget.evaluate` the gate's 
 quantities, :meth:`MapTarget.covariance` the pose covariance. Used by
 :class:`foci_ros.localization.MapLocalizer`. :meth:`MapTarget.planar_candidates` proposes the
 relocalization hypotheses: a correlative search of the scan's wall points over a 2D distance
-field of the map's vertical surfaces (every yaw, a disc of positions), built on first use.
+field of the map's vertical surfaces (every yaw, a disc of positions), built on first use;
+:func:`verdict` decides between the converged ones (:class:`Hypothesis`).
 
 ``T_a_b`` is a (4, 4) transform taking frame ``b`` to ``a``; points are (N, 3) float64 metres.
 Open3D is imported lazily (in :class:`MapTarget`).
 """
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from .config import LocalizationConfig
-from .geometry import so3_exp, wrap_angle
+from .geometry import matrix_to_xyzyaw, rigid_inverse, so3_exp, wrap_angle
 
-__all__ = ["MapTarget", "voxel_subsample"]
+__all__ = ["MapTarget", "voxel_subsample", "Hypothesis", "pose_distance", "verdict"]
 
 
 def _se3_exp(omega: np.ndarray, v: np.ndarray, centre: np.ndarray) -> np.ndarray:
@@ -420,3 +423,92 @@ class MapTarget:
             return np.eye(6) * 1e3
         cov = 0.5 * (cov + cov.T)
         return np.minimum(cov, 1e3) if np.all(np.isfinite(cov)) else np.eye(6) * 1e3
+
+
+# ----------------------------------------------------------------------------- hypotheses
+def pose_distance(A: np.ndarray, B: np.ndarray) -> tuple[float, float]:
+    """(translation metres, rotation degrees) between two (4, 4) poses."""
+    dev = rigid_inverse(A) @ B
+    ang = math.degrees(math.acos(float(np.clip((np.trace(dev[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))
+    return float(np.linalg.norm(dev[:3, 3])), ang
+
+
+@dataclass
+class Hypothesis:
+    """One converged relocalization hypothesis.
+
+    Attributes:
+        T: (4, 4) ``T_map_base``.
+        ev: :meth:`MapTarget.evaluate`'s quantities there.
+        problems: the quality gate's reasons (empty: valid).
+        plausible: near the seed (the caller's prior).
+        from_seed_m, from_seed_deg: distance to the seed.
+    """
+    T: np.ndarray
+    ev: dict
+    problems: list
+    plausible: bool
+    from_seed_m: float
+    from_seed_deg: float
+
+    @property
+    def score(self) -> float:
+        """fitness - rmse_ratio (the localizer's ranking of alignments; ~0.9 for a right one)."""
+        r = self.ev["rmse_ratio"]
+        return float(self.ev["fitness"] - (r if math.isfinite(r) else 1.0))
+
+    def where(self) -> str:
+        x, y, _, yaw = matrix_to_xyzyaw(self.T)
+        return (f"[{x:.2f}, {y:.2f}, yaw {math.degrees(yaw):.0f} deg] (score {self.score:.3f}, "
+                f"{self.from_seed_m:.1f} m from the seed)")
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-ready: ``pose`` [x, y, yaw], ``score``, ``fitness``, ``rmse_ratio``, ``valid``,
+        ``plausible``, ``from_seed_m``, ``from_seed_deg``."""
+        x, y, _, yaw = matrix_to_xyzyaw(self.T)
+        return {"pose": [round(float(x), 3), round(float(y), 3), round(float(yaw), 3)],
+                "score": round(self.score, 4), "fitness": round(float(self.ev["fitness"]), 4),
+                "rmse_ratio": round(float(self.ev["rmse_ratio"]), 4), "valid": not self.problems,
+                "plausible": bool(self.plausible), "from_seed_m": round(float(self.from_seed_m), 3),
+                "from_seed_deg": round(float(self.from_seed_deg), 1)}
+
+
+def verdict(hyps: list[Hypothesis], min_margin: float,
+            trust: str) -> tuple[Hypothesis, bool, list[str], float]:
+    """Which hypothesis, if any, is the pose: ``(chosen, accepted, problems, margin)``.
+
+    ``hyps`` are distinct, best score first. The best plausible valid one is accepted unless
+    another valid one scores within ``min_margin`` of it (plausible: a twin) or ``min_margin``
+    more (implausible: the seed is inconsistent with the scan); then it is *ambiguous*. Without
+    a plausible valid one, the best plausible (else any) one is rejected with its problems
+    (``trust`` names the prior for an implausible one). ``margin``: the chosen one's score minus
+    the next distinct one's (its own score without another).
+    """
+    cands = [h for h in hyps if h.plausible and not h.problems]
+    if not cands:
+        near = [h for h in hyps if h.plausible] or hyps
+        h = max(near, key=lambda x: (not x.problems, x.score))
+        problems = list(h.problems)
+        if not h.plausible:
+            problems.append(f"disagrees with the seed (pose uncertain) by {h.from_seed_m:.2f} m / "
+                            f"{h.from_seed_deg:.1f} deg (> {trust})")
+        better = [o for o in hyps if o is not h and not o.problems and o.score >= h.score + min_margin]
+        if better:
+            problems.append(f"ambiguous: the scan fits better at {better[0].where()} than near the seed")
+        return h, False, problems, float("nan")
+    best = cands[0]
+    others = [h for h in hyps if h is not best]
+    margin = best.score - (others[0].score if others else 0.0)
+    rivals = [h for h in others if not h.problems and (
+        (h.plausible and h.score > best.score - min_margin) or (not h.plausible and h.score >= best.score + min_margin))]
+    if not rivals:
+        return best, True, [], margin
+    r = rivals[0]
+    if r.plausible:
+        why = (f"ambiguous: {best.where()} and {r.where()} fit alike (score margin {best.score - r.score:.3f} "
+               f"< localization.min_margin {min_margin})")
+    else:
+        why = (f"ambiguous: the scan fits better at {r.where()} than near the seed at {best.where()} (score by "
+               f"{r.score - best.score:.3f} >= localization.min_margin {min_margin}): the seed is inconsistent "
+               f"with the scan")
+    return best, False, [why], margin
