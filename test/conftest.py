@@ -93,8 +93,9 @@ class NodeHarness:
 
         from foci_ros.ros.planner_node import PlannerNode
 
-        # the built-in scene's default start stands in for a robot (as in the demo)
-        params = {"localization.enabled": False, "node.use_scene_start": True}
+        # the built-in scene's default start stands in for a robot (as in the demo); a loaded
+        # machine must not turn a plan into TIMEOUT in tests that are not about the budget
+        params = {"localization.enabled": False, "node.use_scene_start": True, "planning.time_budget": 30.0}
         params.update(parameters or {})
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=ros_domain_id())

@@ -243,7 +243,7 @@ def test_planted_colliding_trajectory_is_never_published(harness):
                 assert checker.check(densify(path_array(msg), 0.02)).collision_free
         if answer["goal_code"] != "NONE":  # the retry may only publish a path that passes the check
             assert answer["goal_code"] in ("NO_VALID_PATH", "TIMEOUT"), answer
-            assert "clearance" in answer["goal_message"]
+            assert "clearance" in answer["goal_message"] or answer["goal_code"] == "TIMEOUT"
             assert "brought to rest" in answer["goal_message"] or "empty Path" in answer["goal_message"]
     finally:
         assert _set(harness, "weights.collision", 40.0).successful

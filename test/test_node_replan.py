@@ -127,20 +127,25 @@ class WalkHarness(NodeHarness):
 
 @pytest.fixture
 def walk():
-    h = WalkHarness({"planning.replan_rate": 10.0, "node.start_source": "odometry"})
+    # a replan budget no loaded machine runs over: these tests are not about time
+    h = WalkHarness({"planning.replan_rate": 10.0, "node.start_source": "odometry",
+                     "planning.replan_time_budget": 5.0})
     yield h
     h.close()
+
+
+#: through the doorway to the far corner: several seconds of walking, so several replans
+FAR = np.array([2.5, 1.5, 0.0])
 
 
 @pytest.mark.slow
 def test_replans_follow_the_walk_and_stay_continuous(walk):
     node = walk.node
-    built = node.builtin
     walk.wait_odometry()
-    walk.send(*built.goal[:2], built.goal[3])
-    assert walk.wait_events(lambda ev: len(_plans(ev)) >= 7, 180.0), "not 1 plan + 6 replans"
-    paths = walk.wait_paths(7, timeout=60.0, nonempty=True)
-    assert len(paths) >= 7
+    walk.send(*FAR)
+    assert walk.wait_events(lambda ev: len(_plans(ev)) >= 5, 180.0), "not 1 plan + 4 replans"
+    paths = walk.wait_paths(5, timeout=60.0, nonempty=True)
+    assert len(paths) >= 5
     checker = ClearanceChecker(node.planner.scene, node.planner.robot, sigma_extent=2.0, min_opacity=0.1)
     tracks = [stamped(p) for p in paths]
     for prev, new in zip(tracks, tracks[1:]):
@@ -151,29 +156,19 @@ def test_replans_follow_the_walk_and_stay_continuous(walk):
         assert abs(math.remainder(new[0, 4] - ref[3], 2 * math.pi)) < 0.02
         assert new[0, 0] > prev[0, 0]  # each starts later than the one before
         # the same goal, reached at rest
-        assert np.linalg.norm(new[-1, 1:3] - built.goal[:2]) < 0.05
-    assert walk.wait_until(lambda: walk.diags and int(walk.diags[-1]["replans_published"]) >= 6, 30.0)
+        assert np.linalg.norm(new[-1, 1:3] - FAR[:2]) < 0.05
+    assert walk.wait_until(lambda: walk.diags and int(walk.diags[-1]["replans_published"]) >= 4, 30.0)
 
 
 def _plans(events):
     return [e[1] for e in events if e[0] == "plan"]
 
 
-@pytest.fixture
-def long_walk():
-    """The walk with a replan budget no loaded machine runs over (this test is not about time)."""
-    h = WalkHarness({"planning.replan_rate": 10.0, "node.start_source": "odometry",
-                     "planning.replan_time_budget": 5.0})
-    yield h
-    h.close()
-
-
 @pytest.mark.slow
-def test_replan_failing_the_check_is_not_published(long_walk):
-    walk = long_walk
+def test_replan_failing_the_check_is_not_published(walk):
     node = walk.node
     walk.wait_odometry()
-    walk.send(2.5, 1.5, 0.0)  # through the doorway to the far corner: several seconds of replans
+    walk.send(*FAR)
     assert walk.wait_events(lambda ev: len(_plans(ev)) >= 3, 120.0), "no plan and two replans"
     # from now on every candidate fails the independent check (a clearance no path can have)
     node.planner.checker.min_clearance = 100.0

@@ -87,8 +87,11 @@ def test_replan_is_continuous_and_checked(replanner):
 
 
 @pytest.mark.slow
-def test_warm_start_needs_fewer_iterations_than_cold(corridor):
-    built, planner = corridor
+def test_warm_start_needs_fewer_iterations_than_cold(builtin_scene):
+    built = builtin_scene("corridor")
+    cfg = FociConfig()  # iteration counts are compared: a loaded machine must not cut the solves
+    cfg.planning.time_budget = cfg.planning.replan_time_budget = 60.0
+    planner = Planner(built.scene, cfg)
     iters = {}
     for mode, kw in (("warm", {}), ("cold", {"warm": False})):
         rp = Replanner(planner)

@@ -5,7 +5,9 @@ scene (or talks to one already running without ``--start-node``) and checks:
 
 * every goal is answered (one ``/diagnostics`` status carrying its stamp and a result code);
 * every published Path belongs to a goal answered ``NONE`` (no stale path), reaches that goal and
-  passes an independent clearance check (no colliding path);
+  passes an independent clearance check (no colliding path); after a failed goal the node
+  publishes a stop along the previous path (counted as ``stop_paths``: every pose on it) or an
+  empty Path (``empty_paths``), and ``paths`` counts the plans;
 * the node process survives, and its RSS grows by less than ``--max-rss-growth-mb``.
 
 Runs only with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a private ``ROS_DOMAIN_ID``.
@@ -88,15 +90,23 @@ def run_soak(n_goals: int, scene: str = "pillars", seed: int = 0, start_node: bo
             c = answers.get(k, {}).get("goal_code", "UNANSWERED")
             codes[c] = codes.get(c, 0) + 1
         goal_of = {k: g for k, g in sent}
-        stale, colliding, unmatched = 0, 0, 0
+        stale, colliding, unmatched, stops, empty = 0, 0, 0, 0, 0
         none_keys = {k for k, _ in sent if answers.get(k, {}).get("goal_code") == "NONE"}
         matched = set()
         min_clear = np.inf
+        previous = None  # the last non-empty path: a failed goal's stop runs along it
         for msg in client.paths:
+            if not msg.poses:  # a failed goal with nothing on its way
+                empty += 1
+                continue
             poses = path_to_array(msg)
             end = poses[-1, 1:3]
             cands = [k for k in none_keys if np.linalg.norm(goal_of[k][:2] - end) < 0.1]
-            if not cands:
+            on_previous = previous is not None and _on_polyline(poses[:, 1:3], previous[:, 1:3], 0.01)
+            previous = poses
+            if not cands and on_previous:  # a stop trajectory: the robot brought to rest on its path
+                stops += 1
+            elif not cands:
                 near = [k for k, g in goal_of.items() if np.linalg.norm(g[:2] - end) < 0.1]
                 stale += 1 if near else 0
                 unmatched += 0 if near else 1
@@ -106,9 +116,10 @@ def run_soak(n_goals: int, scene: str = "pillars", seed: int = 0, start_node: bo
             colliding += 0 if rep.collision_free else 1
         alive = proc is None or proc.poll() is None
         report.update({
-            "wall_s": wall, "paths": len(client.paths), "answered": n_goals - len(unanswered),
+            "wall_s": wall, "paths": len(client.paths) - stops - empty, "answered": n_goals - len(unanswered),
             "unanswered": len(unanswered), "codes": codes, "stale_paths": stale,
-            "unmatched_paths": unmatched, "colliding_paths": colliding,
+            "unmatched_paths": unmatched, "stop_paths": stops, "empty_paths": empty,
+            "colliding_paths": colliding,
             "none_without_path": len(none_keys - matched), "min_clearance_m": float(min_clear),
             "node_alive": alive, "rss_mb_by_goal": rss,
             "rss_growth_mb": (rss[-1][1] - rss[0][1]) if len(rss) >= 2 else None})
@@ -119,6 +130,17 @@ def run_soak(n_goals: int, scene: str = "pillars", seed: int = 0, start_node: bo
             text = log.read_text() if log.exists() else ""
             report["tracebacks_in_log"] = text.count("Traceback")
     return report
+
+
+def _on_polyline(points: np.ndarray, line: np.ndarray, tol: float) -> bool:
+    """Whether every point (P, 2) lies within ``tol`` metres of the polyline ``line`` (L, 2)."""
+    if len(line) < 2:
+        return False
+    a, d = line[:-1], np.diff(line, axis=0)                       # segments a + u d, u in [0, 1]
+    u = np.clip(np.einsum("pkj,kj->pk", points[:, None, :] - a[None], d) / np.maximum(
+        np.einsum("kj,kj->k", d, d), 1e-18), 0.0, 1.0)
+    dist = np.linalg.norm(points[:, None, :] - (a[None] + u[..., None] * d[None]), axis=2).min(axis=1)
+    return bool(dist.max() <= tol)
 
 
 def main(argv: list[str] | None = None) -> int:
