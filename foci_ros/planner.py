@@ -275,7 +275,8 @@ class Planner:
         return self.world.in_bounds(xyz, margin)
 
     # ------------------------------------------------------------------ the initial guess
-    def guess_path(self, start: np.ndarray, goal: np.ndarray, cleared: np.ndarray, *,
+    def guess_path(self, start: np.ndarray, goal: np.ndarray, cleared: np.ndarray,
+                   start_velocity: np.ndarray | None = None, *,
                    avoid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The A* guess from ``start`` to ``goal`` ((4,) map frame) on the world's grid without
         the footprint-cleared Gaussians ``cleared`` (world indices): (path (P, 3) metres, yaw
@@ -283,15 +284,54 @@ class Planner:
         ``avoid``: world indices of Gaussians the guess keeps an extra
         :data:`AVOID_RADIUS_M` from (:meth:`World.guess_grid_avoiding`).
 
+        The start state is a hard constraint the guess must respect (a robot at 1 m/s cannot
+        turn on the spot): from a moving start (``start_velocity`` (4,) map frame, m/s) it first
+        runs straight along the velocity, holding the start yaw, to where braking brings it to
+        rest (:meth:`_braking_prefix`); A* starts there.
+
         Raises:
             GuessError: START_/GOAL_OUTSIDE_MAP, START_/GOAL_OCCUPIED, NO_VALID_PATH.
         """
+        prefix = self._braking_prefix(start, start_velocity, cleared)
         grid = (self.world.guess_grid(cleared) if avoid is None or len(avoid) == 0 else
                 self.world.guess_grid_avoiding(cleared, avoid, AVOID_RADIUS_M + self.world.margin))
-        path = plan_path(grid, start[:3], goal[:3], occupied_radius=self.robot.circumradius_xy)
+        radius = self.robot.circumradius_xy
+        try:
+            path = plan_path(grid, (start if prefix is None else prefix[-1])[:3], goal[:3], occupied_radius=radius)
+        except GuessError:
+            if prefix is None:
+                raise
+            prefix = None  # the stop point is not on the grid: the plain guess
+            path = plan_path(grid, start[:3], goal[:3], occupied_radius=radius)
         if len(path) < 2:  # moving start next to the goal: a straight guess, stopping and coming back
-            path = np.vstack([start[:3], goal[:3]])
-        return path, path_yaw(path, start[3], goal[3])
+            path = np.vstack([(start if prefix is None else prefix[-1])[:3], goal[:3]])
+        yaw = path_yaw(path, start[3], goal[3])  # from the start yaw (held while braking)
+        if prefix is None:
+            return path, yaw
+        return np.vstack([prefix[:-1, :3], path]), np.concatenate([prefix[:-1, 3], yaw])
+
+    def _braking_prefix(self, start: np.ndarray, start_velocity: np.ndarray | None,
+                        cleared: np.ndarray) -> np.ndarray | None:
+        """(B, 4) poses 5 cm apart from ``start`` straight along its velocity for the braking
+        distance ``v^2 / (2 a)`` (``a``: ``speed_ratio`` of the acceleration limit), yaw held;
+        cut from the end until the independent check finds it free. None below 0.05 m/s."""
+        cfg = self.config
+        dims = position_dims(cfg.robot.legged)
+        v = np.zeros(3)
+        if start_velocity is not None:
+            v[dims] = np.asarray(start_velocity, dtype=np.float64)[dims]
+        speed = float(np.linalg.norm(v))
+        if speed < 0.05:
+            return None
+        dist = speed * speed / (2.0 * cfg.trajectory.speed_ratio * cfg.limits.max_acceleration)
+        d = np.linspace(0.0, dist, max(2, int(math.ceil(dist / 0.05)) + 1))
+        poses = np.c_[start[:3] + d[:, None] * (v / speed), np.full(len(d), start[3])]
+        while len(poses) >= 2:  # cut before the worst colliding pose until the rest is free
+            rep = self.world.check(poses, ignore=cleared, ignore_distance=cfg.check.footprint_distance)
+            if rep.collision_free:
+                return poses
+            poses = poses[:max(int(rep.worst_sample), 0)]
+        return None
 
     @staticmethod
     def fit_guess(path: np.ndarray, yaw: np.ndarray, n_control: int, start: np.ndarray,
@@ -368,7 +408,7 @@ class Planner:
         # -- initial guess
         t0 = time.perf_counter()
         try:
-            path, yaw = self.guess_path(start, goal, cleared)
+            path, yaw = self.guess_path(start, goal, cleared, v0)
         except GuessError as exc:
             return fail(exc.code, str(exc), initial_guess_time_s=time.perf_counter() - t0)
         goal_u = goal.copy()
@@ -404,7 +444,7 @@ class Planner:
                     emphasis = np.union1d(emphasis, near)
                     self.world.set_emphasis(emphasis, EMPHASIS * cfg.planning.weight_escalation ** (attempt - 2))
                     try:
-                        path, yaw = self.guess_path(start, goal, cleared, avoid=emphasis)
+                        path, yaw = self.guess_path(start, goal, cleared, v0, avoid=emphasis)
                     except GuessError:
                         break                                # no other way: the last verdict stands
                     goal_u[3] = yaw[-1]

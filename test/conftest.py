@@ -93,7 +93,9 @@ class NodeHarness:
 
         from foci_ros.ros.planner_node import PlannerNode
 
-        params = {"localization.enabled": False}
+        # the built-in scene's default start stands in for a robot (as in the demo); a loaded
+        # machine must not turn a plan into TIMEOUT in tests that are not about the budget
+        params = {"localization.enabled": False, "node.use_scene_start": True, "planning.time_budget": 30.0}
         params.update(parameters or {})
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=ros_domain_id())
@@ -170,6 +172,30 @@ class NodeHarness:
         with self.cv:
             self.cv.wait_for(lambda: find() is not None, timeout)
             return find()
+
+    def record_publishes(self):
+        """Context manager: a list that collects ``(topic name, message)`` of everything the
+        node publishes through its guarded publish, in the order and on the thread it does it
+        (exact, unlike the order in which a client's callbacks of two topics run)."""
+        import contextlib
+
+        @contextlib.contextmanager
+        def recording():
+            rec = []
+            real = self.node._publish
+
+            def wrapped(pub, msg):
+                ok = real(pub, msg)
+                with self.cv:
+                    rec.append((pub.topic_name.rsplit("/", 1)[-1], msg))
+                    self.cv.notify_all()
+                return ok
+            self.node._publish = wrapped
+            try:
+                yield rec
+            finally:
+                del self.node._publish  # the class's method again
+        return recording()
 
     def wait_until(self, predicate, timeout=10.0, step=0.05):
         """Poll ``predicate()`` until true; returns its last value."""

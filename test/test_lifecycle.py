@@ -140,7 +140,8 @@ def test_shutdown_transition_from_each_state(state):
 def _start(tmp_path, ns: str, extra: dict | None = None) -> tuple[subprocess.Popen, Path]:
     """The installed planner in ``ns`` with sim time and no /clock, SIGINT inherited ignored."""
     assert EXE.exists(), "make test builds install/ first"
-    params = {"localization.enabled": "false", "use_sim_time": "true", **(extra or {})}
+    params = {"localization.enabled": "false", "node.use_scene_start": "true", "use_sim_time": "true",
+              **(extra or {})}
     args = [str(EXE), "--ros-args", "-r", f"__ns:={ns}"]
     args += [a for k, v in params.items() for a in ("-p", f"{k}:={v}")]
     log = tmp_path / "planner.log"
@@ -165,22 +166,28 @@ def _end(proc: subprocess.Popen, log: Path, timeout: float = 30.0) -> int:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("how", ["SIGINT idle", "SIGTERM idle", "SIGINT solving", "SIGTERM solving",
-                                 "lifecycle shutdown"])
+                                 "SIGINT replanning", "lifecycle shutdown"])
 def test_process_stops_on_request_with_sim_time_and_no_clock(tmp_path, how):
     """Exit 0 and no traceback; during a solve the goal is answered canceled by shutdown."""
     from foci_ros.ros.client import PlanClient
     from lifecycle_msgs.msg import Transition as T
     ns = "/stop_" + how.replace(" ", "_").lower()
-    proc, log = _start(tmp_path, ns, SLOW if "solving" in how else None)
+    extra = SLOW if "solving" in how else ({"planning.replan_rate": "10.0"} if "replanning" in how else None)
+    proc, log = _start(tmp_path, ns, extra)
     client = PlanClient(ros_domain_id(), namespace=ns)
+
+    def wait_log(text):
+        deadline = time.time() + 120
+        while text not in log.read_text() and time.time() < deadline:
+            time.sleep(0.05)
+        assert text in log.read_text(), log.read_text()
+
     try:
         assert client.wait_for_planner(120.0), log.read_text()
-        if "solving" in how:
+        if "solving" in how or "replanning" in how:
             client.send_goal(np.array([1.5, 0.0, 0.55, math.pi / 2]))
-            deadline = time.time() + 60
-            while "goal #1 from goal_pose" not in log.read_text() and time.time() < deadline:
-                time.sleep(0.05)
-            assert "goal #1 from goal_pose" in log.read_text(), log.read_text()
+            # solving: the goal is being planned; replanning: it was answered and its replan loop runs
+            wait_log("goal #1 from goal_pose" if "solving" in how else "NONE (0): goal #1")
         if how.startswith("SIG"):
             proc.send_signal(signal.SIGINT if how.startswith("SIGINT") else signal.SIGTERM)
         else:
@@ -202,3 +209,48 @@ def test_process_stops_on_request_with_sim_time_and_no_clock(tmp_path, how):
     if how == "lifecycle shutdown":
         assert "refused in state 'active'" in text and "finalized" in text, text
 
+
+
+# ---------------------------------------------------------------------------- a busy worker
+
+@pytest.mark.slow
+def test_a_busy_planner_thread_is_not_waited_for_and_its_goal_is_answered():
+    """A stop request while the planner thread is in a step no cancel check reaches (a CasADi
+    solver build): the goal is answered "canceled by shutdown" by the stopping thread within
+    the join timeout, exactly once, and the thread's own late answer is dropped."""
+    import threading
+    lc = NodeHarness(namespace="/busy_worker")
+    release, entered = threading.Event(), threading.Event()
+
+    def uninterruptible(start, goal, **kwargs):  # ignores its cancel check, like a build
+        entered.set()
+        release.wait(60.0)
+        return real_plan(start, goal, **kwargs)
+
+    real_plan = lc.node.planner.plan
+    lc.node.planner.plan = uninterruptible
+    sent = []  # every answer the node publishes, recorded on the publishing thread
+    real_diag = lc.node._publish_diagnostics
+
+    def recording(extra=None):
+        if extra and "goal_code" in extra:
+            sent.append((extra["goal_stamp"], extra["goal_code"]))
+        real_diag(extra)
+
+    lc.node._publish_diagnostics = recording
+    try:
+        key = lc.send(1.5, 0.0, math.pi / 2)
+        assert entered.wait(60.0), "the goal never reached the planner"
+        t0 = time.monotonic()
+        assert lc.node.stop_worker("canceled by shutdown", timeout=0.3) is False
+        assert time.monotonic() - t0 < 0.3 + 5.0  # bounded by the join timeout, not the step
+        answer = lc.wait_answer(key, 30.0)
+        assert answer is not None and answer["goal_code"] == "CANCELED", answer
+        assert "canceled by shutdown" in answer["goal_message"] and "not waited for" in answer["goal_message"]
+        release.set()
+        assert lc.wait_until(lambda: lc.node.goals.running is None, 60.0)  # the thread ended its goal
+        assert [c for k, c in sent if k == key] == ["CANCELED"]
+        assert not [p for p in lc.paths if p.poses]  # its late result was never published
+    finally:
+        release.set()
+        lc.close()

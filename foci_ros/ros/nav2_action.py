@@ -9,7 +9,10 @@ planner_server.
 * ``nav2_msgs`` is imported lazily: without it (it is not on PyPI) the action is off, the node
   logs why, and the topic interface works as before.
 * Error codes: Nav2's (NONE 0, UNKNOWN 200 ... NO_VALID_PATH 208) plus the node's CANCELED 209
-  and INVALID_INPUT 210 (non-finite or zero-quaternion poses, another frame).
+  and INVALID_INPUT 210 (non-finite, zero-quaternion or non-planar poses, a frame the node cannot
+  resolve; goals in odom and base are transformed: :meth:`PlannerNode.receive`).
+* Every goal is accepted, also while the node is inactive: it is then aborted with UNKNOWN 200
+  ("the planner is not active"), so the client learns why.
 * ``planner_id`` must be empty or ``node.planner_id`` (default ``GridBased``, what Nav2's default
   behaviour trees send); anything else is aborted with INVALID_PLANNER 201.
 * ``use_start`` true plans from ``start``; false from the robot's current start (localization,
@@ -76,10 +79,9 @@ class ComputePathToPoseServer:
 
     # rclpy callbacks ----------------------------------------------------------------------
     def _on_goal(self, goal_request):
+        # every goal is accepted and answered with a result code, also while the node is
+        # inactive (UNKNOWN, "not active"): a client then learns why, not just "rejected"
         from rclpy.action import GoalResponse
-        if not self._node.serving:
-            self._node.get_logger().warn(f"{ACTION_NAME}: goal rejected, the planner is not active")
-            return GoalResponse.REJECT
         return GoalResponse.ACCEPT
 
     def _on_cancel(self, goal_handle):
@@ -123,14 +125,8 @@ class ComputePathToPoseServer:
                         f"unknown planner_id '{request.planner_id}' (this node serves '' and "
                         f"'{cfg.planner_id}'; parameter node.planner_id)", finished)
             return 0
-        try:
-            goal = conv.goal_to_array(request.goal, cfg.global_frame, "goal")
-            start = (conv.goal_to_array(request.start, cfg.global_frame, "start")
-                     if request.use_start else None)
-        except conv.ConversionError as exc:
-            node.reject(stamp, SOURCE, "INVALID_INPUT", f"rejected goal: {exc}", finished)
-            return 0
-        return node.submit(goal, stamp, SOURCE, start=start, done=finished)
+        return node.receive(request.goal, SOURCE, start_msg=request.start if request.use_start else None,
+                            done=finished)
 
     def _result(self, outcome: "Outcome"):
         result = self._type.Result()

@@ -13,11 +13,18 @@ Interface (Nav2 conventions; frames from parameters): the topics, the action, th
 QoS are listed once, in the README's "ROS interface" table.
 
 Every goal (topic or action) gets exactly one answer: a /diagnostics message with its stamp,
-sequence number, result code and message, and one log line, as soon as it is decided; rejected
-goals (non-finite, zero quaternion, another frame) are answered INVALID_INPUT (210). A failed
-goal publishes an empty Path on ``plan`` so nothing stale stays latched. Planning runs on a
-worker thread: a newer goal (topic or action) preempts the running one, whose answer is
-CANCELED (209) and whose result is never published.
+sequence number, result code and message, and one log line, as soon as it is decided. Planning
+runs on a worker thread: a newer goal (topic or action) preempts the running one, whose answer
+is CANCELED (209) and whose result is never published.
+
+What a failure does to the executing plan (docs/nav2.md, "Failures and the executing plan"):
+a goal refused before planning (not active; non-finite, zero-quaternion or non-planar pose, a
+frame the node cannot resolve: INVALID_INPUT 210; no transform or robot state now: TF_ERROR)
+preempts nothing and publishes nothing. A goal that was queued (it preempted the running one)
+and then fails brings the robot to rest along the path it is executing: a stop trajectory on
+``plan`` (:mod:`foci_ros.ros.execution`), or an empty Path when nothing is on its way; the
+markers are cleared with it. A goal moved off an obstacle (``goal.search_radius``) succeeds
+and says so in its answer (requested and planned pose, distance).
 
 The node only translates messages and parameters; planning is :class:`foci_ros.planner.Planner`,
 localization :class:`foci_ros.localization.MapLocalizer`, message building
@@ -27,21 +34,17 @@ localization :class:`foci_ros.localization.MapLocalizer`, message building
 from __future__ import annotations
 
 import dataclasses
-import os
-import signal
 import sys
 import threading
 import time
 from typing import Callable
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data)
 from sensor_msgs.msg import PointCloud2
@@ -50,10 +53,13 @@ from visualization_msgs.msg import MarkerArray
 from ..config import ConfigError, FociConfig, parameter_specs
 from . import conversions as conv
 from .diagnostics import make_diagnostic_array
-from .markers import plan_markers
-from .pointcloud import make_map_cloud
-from .parameters import declare_all
+from .execution import Execution
+from .goal_intake import Refused, goal_in_map, moved_goal
 from .goal_queue import GoalQueue, GoalRequest, Outcome
+from .markers import make_marker_array, plan_markers
+from .parameters import declare_all
+from .pointcloud import make_map_cloud
+from .process import WORKER_JOIN_TIMEOUT_S, run
 
 __all__ = ["PlannerNode", "Outcome", "main"]
 
@@ -87,8 +93,12 @@ class PlannerNode(LifecycleNode):
             raise
         self._lock = threading.RLock()
         self.goals = GoalQueue()
+        #: the trajectory the robot is executing (the last published plan, replan or stop)
+        self.execution = Execution()
         self._active = False
         self._worker: threading.Thread | None = None
+        #: planner threads that were still busy when stopped (not waited for; see stop_worker)
+        self.abandoned_workers: list[threading.Thread] = []
         self._last_result = None
         self._last_result_msg = "no goal yet"
         self._last_code = "NONE"
@@ -144,8 +154,9 @@ class PlannerNode(LifecycleNode):
             self.get_logger().info(self.action_status)
         else:
             self.get_logger().warn(self.action_status)
-        self.goals.restart()
-        self._worker = threading.Thread(target=self._work, name="foci-planner", daemon=True)
+        generation = self.goals.restart()
+        self._worker = threading.Thread(target=self._work, args=(generation,), name="foci-planner",
+                                        daemon=True)
         self._worker.start()
         self.get_logger().info(f"configured: {self._scene_msg}")
         return TransitionCallbackReturn.SUCCESS
@@ -226,20 +237,39 @@ class PlannerNode(LifecycleNode):
         self._entities.clear()
         with self._lock:
             self.planner = self.builtin = self.localizer = None
+        self.execution.clear()
         if self.robot_state is not None:
             self.robot_state.close()
         self.robot_state = None
 
-    def stop_worker(self, reason: str = "canceled by shutdown", timeout: float = 30.0) -> None:
-        """Cancel the queued and running goals with ``reason`` and join the worker thread
-        (at most ``timeout`` seconds; the thread is a daemon and cannot keep the process)."""
+    def stop_worker(self, reason: str = "canceled by shutdown", timeout: float | None = None) -> bool:
+        """Cancel the queued and running goals with ``reason`` and join the worker thread for at
+        most ``timeout`` seconds (default :data:`WORKER_JOIN_TIMEOUT_S`). Returns whether it ended.
+
+        A cancelled solve stops at its next IPOPT iteration and skips the cost evaluations in
+        between, but a solver build (CasADi, seconds on a loaded CPU) cannot be interrupted: a
+        worker still busy after ``timeout`` is not waited for. Its running goal is answered
+        CANCELED with ``reason`` from this thread (the answer is claimed once, so the worker's
+        own later answer is dropped); the thread is a daemon of a retired generation and takes
+        no more goals.
+        """
+        timeout = WORKER_JOIN_TIMEOUT_S if timeout is None else timeout
         self.goals.stop()
         self._cancel_all(reason)
         worker, self._worker = self._worker, None
-        if worker is not None and worker is not threading.current_thread():
-            worker.join(timeout=timeout)
-            if worker.is_alive():
-                self.get_logger().error(f"the planner thread did not stop within {timeout} s")
+        if worker is None or worker is threading.current_thread():
+            return True
+        worker.join(timeout=timeout)
+        if not worker.is_alive():
+            return True
+        running = self.goals.running
+        if running is not None:
+            self._finish(running, _CANCELED, f"goal #{running.seq} {reason} (the planner thread was "
+                                             f"busy, e.g. building a solver, and not waited for)")
+        self.abandoned_workers.append(worker)
+        self.get_logger().warn(f"the planner thread was still busy {timeout} s after the stop "
+                               f"request; not waiting for it")
+        return False
 
     @property
     def serving(self) -> bool:
@@ -335,6 +365,38 @@ class PlannerNode(LifecycleNode):
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ goals
+    def receive(self, goal_msg: PoseStamped, source: str, *, start_msg: PoseStamped | None = None,
+                done: Callable[[Outcome], None] | None = None) -> int:
+        """A goal message (and a start with the action's ``use_start``): checked, resolved to the
+        map frame and queued (:meth:`submit`), or refused at once.
+
+        Refused before planning (answered here; the running goal and the executing plan are not
+        touched): the node is not active (UNKNOWN); a non-finite position, a zero quaternion, a
+        non-planar orientation or a frame the node cannot resolve (INVALID_INPUT); a known frame
+        without a transform now, or no robot state to start from (TF_ERROR). Goals in
+        ``node.odom_frame`` are transformed with the map->odom correction, goals in
+        ``node.base_frame`` with the robot's state at the goal's stamp. Returns the sequence
+        number, or 0 when refused.
+        """
+        from ..state import NoStateError
+        stamp = conv.stamp_key(goal_msg.header.stamp)
+        if not self.serving:
+            self.reject(stamp, source, "UNKNOWN", f"rejected {source} goal: the planner is not active", done)
+            return 0
+        frame, rs = self.config.node.global_frame, self.robot_state
+        try:
+            goal = goal_in_map(goal_msg, "goal", frame, rs)
+            start = goal_in_map(start_msg, "start", frame, rs) if start_msg is not None else None
+            if start is None:  # a start must exist now (the worker reads it again when it plans)
+                self.start_state()
+        except Refused as exc:
+            self.reject(stamp, source, exc.code, f"rejected goal: {exc}", done)
+            return 0
+        except NoStateError as exc:
+            self.reject(stamp, source, "TF_ERROR", f"rejected goal: {exc}", done)
+            return 0
+        return self.submit(goal, stamp, source, start=start, done=done)
+
     def submit(self, goal: np.ndarray, stamp: str, source: str, *, start: np.ndarray | None = None,
                done: Callable[[Outcome], None] | None = None) -> int:
         """Queue a planning request; it preempts the queued and the running one.
@@ -346,8 +408,7 @@ class PlannerNode(LifecycleNode):
         """
         received = time.monotonic()
         if not self.serving:
-            self._finish(GoalRequest(0, None, received, stamp, source, done=done), "UNKNOWN",
-                         f"rejected {source} goal: the planner is not active")
+            self.reject(stamp, source, "UNKNOWN", f"rejected {source} goal: the planner is not active", done)
             return 0
         goal = np.asarray(goal, dtype=np.float64).copy()
         if start is not None:
@@ -383,13 +444,7 @@ class PlannerNode(LifecycleNode):
             self._finish(queued, _CANCELED, reason)
 
     def _on_goal(self, msg: PoseStamped) -> None:
-        stamp = conv.stamp_key(msg.header.stamp)
-        try:
-            goal = conv.goal_to_array(msg, self.config.node.global_frame)
-        except conv.ConversionError as exc:
-            self.reject(stamp, "goal_pose", _INVALID, f"rejected goal: {exc}")
-            return
-        self.submit(goal, stamp, "goal_pose")
+        self.receive(msg, "goal_pose")
 
     def _on_initialpose(self, msg: PoseWithCovarianceStamped) -> None:
         try:
@@ -398,8 +453,9 @@ class PlannerNode(LifecycleNode):
         except conv.ConversionError as exc:
             self.get_logger().error(f"rejected {exc}")
             return
+        cov = np.asarray(msg.pose.covariance, dtype=np.float64).reshape(6, 6)
         if self.robot_state is not None:  # the map->odom correction (with odometry) or the start; the seed
-            self.robot_state.on_initialpose(msg.header.stamp, pose, self.localizer)
+            self.robot_state.on_initialpose(msg.header.stamp, pose, self.localizer, covariance=cov)
         self.get_logger().info(f"initial pose {np.round(pose, 3).tolist()}")
 
     def _on_points(self, msg: PointCloud2) -> None:
@@ -443,15 +499,18 @@ class PlannerNode(LifecycleNode):
             return rs.start_for_plan()
         except NoStateError as exc:
             cfg = self.config.node
-            if cfg.start_source == "auto" and cfg.use_scene_start and self.builtin is not None:
-                return None, np.asarray(self.builtin.start, dtype=np.float64).copy(), None, \
-                    f"the built-in scene's start ({exc})"
+            if cfg.start_source == "auto" and self.builtin is not None:
+                if cfg.use_scene_start:
+                    return None, np.asarray(self.builtin.start, dtype=np.float64).copy(), None, \
+                        f"the built-in scene's start ({exc})"
+                raise NoStateError(f"{exc} (node.use_scene_start is off: the built-in scene's "
+                                   f"default start is not used)") from None
             raise
 
     # ------------------------------------------------------------------ worker
-    def _work(self) -> None:
+    def _work(self, generation: int) -> None:
         while True:
-            req = self.goals.take()
+            req = self.goals.take(generation)
             if req is None:
                 return
             try:
@@ -470,6 +529,8 @@ class PlannerNode(LifecycleNode):
             except NoStateError as exc:
                 self._finish(req, "TF_ERROR", f"goal #{req.seq}: {exc}")
                 return
+            if t_start is not None:  # following the executing plan: continue it at t_start
+                start, velocity, source = self._continue_executing(t_start, start, velocity, source)
         try:
             result = planner.plan(start, req.goal, start_velocity=velocity,
                                   cancel=self.goals.cancel_check(req))
@@ -487,12 +548,39 @@ class PlannerNode(LifecycleNode):
                 self.robot_state.record_plan_time(time.monotonic() - t_read)
             msg = (f"goal #{req.seq}: path of {result.path_length_m:.2f} m, clearance "
                    f"{result.min_clearance_m:.3f} m, {result.total_time_s:.2f} s (start from {source})")
-            self._finish(req, result.code, msg, result=result, path=path)
+            moved = moved_goal(req.goal, result.goal, legged=self.config.robot.legged,
+                               search_radius=self.config.goal.search_radius)
+            if moved:
+                msg += f"; {moved['goal_moved']}"
+                self.get_logger().warn(f"goal #{req.seq}: {moved['goal_moved']}")
+            self._finish(req, result.code, msg, result=result, path=path, extra=moved)
             if self.config.planning.replan_rate > 0 and req.done is None:  # topic goals only
                 self._replan(req, planner, result, t_start)
         else:
             self._finish(req, result.code, f"goal #{req.seq} FAILED {result.code} ({result.code_value}): "
                                            f"{result.message}", result=result)
+
+    def _continue_executing(self, t_start: float, start: np.ndarray, velocity: np.ndarray,
+                            source: str) -> tuple[np.ndarray, np.ndarray, str]:
+        """The plan's start: the executing trajectory's state at ``t_start`` while the robot
+        follows it (:meth:`foci_ros.ros.execution.Execution.continuation`), else the measured
+        one as given."""
+        from ..state import NoStateError
+        rs = self.robot_state
+        if rs is None:
+            return start, velocity, source
+        now = rs.now()
+        try:
+            measured, _, _ = rs.state_at(now)
+        except NoStateError:
+            return start, velocity, source
+        cont = self.execution.continuation(t_start, now, measured, self.config.planning.replan_max_drift)
+        if cont is None:
+            return start, velocity, source
+        pose, vel = cont
+        if self.config.robot.legged:
+            pose[2] = self.config.robot.planning_height
+        return pose, vel, f"{source}, continuing the executing plan"
 
     def _replan(self, req: GoalRequest, planner, result, t_start: float | None) -> None:
         """Stay with topic goal ``req`` and replan it (:func:`foci_ros.ros.replanning.replan_loop`)
@@ -511,15 +599,23 @@ class PlannerNode(LifecycleNode):
             should_exit=should_exit, logger=self.get_logger())
         replan_loop(ports, req.seq, planner, result, t_start)
 
-    def _finish(self, req: GoalRequest, code: str, message: str, *, result=None, path: Path | None = None) -> None:
-        """Answer ``req`` exactly once: log line, /diagnostics, empty Path on failure, ``done``."""
+    def _finish(self, req: GoalRequest, code: str, message: str, *, result=None, path: Path | None = None,
+                extra: dict | None = None) -> None:
+        """Answer ``req`` exactly once: log line, /diagnostics, ``done``.
+
+        A planning request (``seq`` > 0) that failed had preempted the running goal: the robot is
+        brought to rest along the path it is executing (:meth:`_bring_to_rest`), and the answer
+        says so. A goal refused before planning (``seq`` 0) publishes nothing.
+        """
         from ..planner import RESULT_CODES
         if not self.goals.claim_answer(req):
             return
         value = RESULT_CODES.get(code, 200)
         failed = code not in ("NONE", _CANCELED)
         if failed:
-            path = self._publish_empty_plan()
+            path = None  # the action's result path is empty on failure
+            if req.seq > 0:
+                message += f"; {self._bring_to_rest()}"
         log = self.get_logger()
         line = f"{req.source} goal #{req.seq} (stamp {req.stamp}): {code} ({value}): {message}"
         if code == "NONE":  # one call site per severity (rclpy refuses to mix them)
@@ -533,7 +629,7 @@ class PlannerNode(LifecycleNode):
         self._publish_diagnostics(extra={
             "goal_stamp": req.stamp, "goal_seq": req.seq, "goal_source": req.source, "goal_code": code,
             "goal_code_value": value, "goal_message": message,
-            "goal_time_s": result.total_time_s if result is not None else 0.0})
+            "goal_time_s": result.total_time_s if result is not None else 0.0, **(extra or {})})
         if req.done is not None:
             try:
                 req.done(outcome)
@@ -551,11 +647,36 @@ class PlannerNode(LifecycleNode):
         except Exception:  # noqa: BLE001 - the context went away between the check and publish
             return False
 
-    def _publish_empty_plan(self) -> Path | None:
+    def _now_s(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _bring_to_rest(self) -> str:
+        """After a failed goal: a stop trajectory along the executing path (the same poses,
+        re-timed to decelerate within the limits, :func:`foci_ros.stop.stop_along`) when the
+        robot is on its way, else an empty Path; markers cleared with it. Returns what was done."""
         if not self._entities:
-            return None
-        msg = conv.make_empty_path(self.config.node.global_frame, self.get_clock().now().to_msg())
-        return msg if self._publish(self.plan_pub, msg) else None
+            return "nothing published (the node is released)"
+        cfg = self.config
+        now = self._now_s()
+        what, stop = self.execution.stop(now, cfg.limits, legged=cfg.robot.legged)
+        if what == "stopping":
+            return "the robot keeps coming to rest on the stop trajectory already published"
+        frame = cfg.node.global_frame
+        stamp = conv.ns_to_time(int(round(now * 1e9)))
+        if what == "idle":
+            self.execution.clear()
+            self._publish(self.plan_pub, conv.make_empty_path(frame, stamp))
+            self._publish(self.marker_pub, make_marker_array(frame, stamp))  # DELETEALL only
+            return "nothing was executing: an empty Path on 'plan'"
+        self._publish(self.plan_pub, conv.make_path(stop.poses, frame, stamp))
+        planner = self.planner
+        if cfg.node.publish_markers and planner is not None:
+            self._publish(self.marker_pub, plan_markers(stop.poses, planner.robot, np.zeros((0, 3)), frame,
+                                                        stamp, every_s=cfg.node.marker_every_s))
+        else:
+            self._publish(self.marker_pub, make_marker_array(frame, stamp))
+        return (f"the robot is brought to rest along its current path: a stop trajectory of "
+                f"{stop.stop_distance_m:.2f} m, {stop.stop_time_s:.2f} s on 'plan'")
 
     def _publish_plan(self, result, planner, t_start: float | None = None) -> Path:
         """Path (stamped ``t_start``, node-clock seconds, the time its first pose refers to; None:
@@ -565,6 +686,8 @@ class PlannerNode(LifecycleNode):
                  else conv.ns_to_time(int(round(t_start * 1e9))))
         path = conv.make_path(result.poses, frame, stamp)
         self._publish(self.plan_pub, path)
+        self.execution.record_plan(result.control, result.duration_s, result.start_progress,
+                                   conv.time_to_seconds(stamp))
         if not self.config.node.publish_markers:
             return path
         self._publish(self.marker_pub, plan_markers(result.poses, planner.robot, result.guess_path, frame, stamp,
@@ -602,88 +725,10 @@ class PlannerNode(LifecycleNode):
         super().destroy_node()
 
 
-#: the longest a shutdown may take (signal, lifecycle shutdown) before the process exits anyway
-SHUTDOWN_TIMEOUT_S = 2.5
-
-
-def _spin(executor, stop: threading.Event) -> None:
-    """Spin ``executor`` until it is shut down; any end of spinning asks the process to stop."""
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception as exc:  # noqa: BLE001 - a callback raised: stop cleanly and say why
-        print(f"planner: executor stopped: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
-    finally:
-        stop.set()
-
-
-def _force_exit(code: int) -> None:
-    print(f"planner: shutdown did not finish within {SHUTDOWN_TIMEOUT_S} s; exiting",
-          file=sys.stderr, flush=True)
-    os._exit(code)
-
-
 def main(args: list[str] | None = None) -> int:
-    """Entry point of ``ros2 run foci_ros planner``; exits 0 on SIGINT / SIGTERM.
-
-    Shutdown is bounded by design: the executor spins on a daemon thread while the main thread
-    only waits for a stop request (SIGINT, SIGTERM, the lifecycle *shutdown* transition, or the
-    executor ending). The handlers are installed whatever the inherited disposition is (a node
-    started from a script's background job inherits SIGINT *ignored*; rclpy's own handlers
-    override that too). rclpy's handlers themselves stay off, so the context stays valid until
-    the running goal has been answered "canceled by shutdown". The clean-up (cancel the solve,
-    join the worker, shut the executor down, destroy the node) runs under a watchdog that ends the
-    process after :data:`SHUTDOWN_TIMEOUT_S` whatever blocks (a callback, DDS, a solve).
-    Nothing waits on ROS time, so ``use_sim_time`` without ``/clock`` changes nothing.
-    """
-    from rclpy.signals import SignalHandlerOptions
-
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-
-    def interrupt(signum, frame) -> None:  # while the node is being built: abort the build
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGINT, interrupt)
-    signal.signal(signal.SIGTERM, interrupt)
-    node = None
-    executor = None
-    spinner = None
-    code = 0
-    try:
-        node = PlannerNode(on_finalized=stop.set)
-        # from here on a signal only sets the stop request; the main thread does the rest
-        signal.signal(signal.SIGINT, lambda signum, frame: stop.set())
-        signal.signal(signal.SIGTERM, lambda signum, frame: stop.set())
-        executor = MultiThreadedExecutor(num_threads=4)
-        executor.add_node(node)
-        spinner = threading.Thread(target=_spin, args=(executor, stop), name="foci-executor", daemon=True)
-        spinner.start()
-        while not stop.wait(0.2):  # short waits: a signal handler runs at once
-            pass
-    except KeyboardInterrupt:
-        pass
-    except Exception as exc:  # noqa: BLE001 - start-up failure: one clear line, non-zero exit
-        print(f"planner: {type(exc).__name__}: {exc}", file=sys.stderr)
-        code = 1
-    finally:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not interrupt cleanup
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        watchdog = threading.Timer(SHUTDOWN_TIMEOUT_S, _force_exit, args=(code,))
-        watchdog.daemon = True
-        watchdog.start()
-        if node is not None:
-            node.stop_worker("canceled by shutdown", timeout=SHUTDOWN_TIMEOUT_S)
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-        if spinner is not None:
-            spinner.join(timeout=1.0)  # a thread still in rcl_wait at exit can abort the process
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        watchdog.cancel()
-    return code
+    """Entry point of ``ros2 run foci_ros planner``; exits 0 on SIGINT / SIGTERM. The process's
+    life (signals, the executor thread, the bounded shutdown) is :func:`foci_ros.ros.process.run`."""
+    return run(lambda on_finalized: PlannerNode(on_finalized=on_finalized), args)
 
 
 if __name__ == "__main__":
