@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from foci_ros.config import ConfigError, FociConfig, LiveConfig
-from foci_ros import live
+from foci_ros import live, live_kernels, live_rays
 from foci_ros.live import (LiveLayer, StaticExplainer, beam_misses, beam_misses_reference,
                            beam_misses_sampled, pack_keys, unpack_keys)
 from foci_ros.robot import anymal
@@ -173,18 +173,18 @@ def test_warp_classification_equals_numpy():
     pts = random_scan(rng, o)
     cfg = LiveConfig(ground_height=0.2, max_range=6.0, min_range=0.5)
     cells = np.floor((o + rng.normal(size=(200, 3)) * np.array([2.0, 2.0, 0.6])) / 0.1).astype(np.int64)
-    wanted = live._wanted_bins(live._cell_bin_ranges(o, cells * 0.1 + 0.05, 0.0866))
+    wanted = live_rays._wanted_bins(live_rays._cell_bin_ranges(o, cells * 0.1 + 0.05, 0.0866))
     static = flat_map(pit=True)
     args = (static.means, static.covariances, static.opacities)
     ref_ex = StaticExplainer(*args, distance=0.1)
-    f_ref, b_ref = live.classify_points(pts, o, cfg, ref_ex, wanted, 0.1)
+    f_ref, b_ref = live_rays.classify_points(pts, o, cfg, ref_ex, wanted, 0.1)
     wp_ex = StaticExplainer(*args, distance=0.1)
-    f, b = live._classify_warp(pts, o, cfg, wp_ex, wanted, 0.1, live._WarpBuffers())   # builds its tiles
+    f, b = live_kernels._classify_warp(pts, o, cfg, wp_ex, wanted, 0.1, live_kernels._WarpBuffers())   # builds its tiles
     np.testing.assert_array_equal(f, f_ref)
     np.testing.assert_array_equal(b, b_ref)
     assert {0, 1, 2, 3} <= set(np.unique(f).tolist()) and (b >= 0).sum() > 100
     assert wp_ex.n_tiles_built == ref_ex.n_tiles_built > 0
-    f2, b2 = live._classify_warp(pts, o, cfg, wp_ex, None, 0.1, live._WarpBuffers())
+    f2, b2 = live_kernels._classify_warp(pts, o, cfg, wp_ex, None, 0.1, live_kernels._WarpBuffers())
     np.testing.assert_array_equal(f2, f_ref)
     assert (b2 == -1).all()
 
@@ -196,13 +196,13 @@ def test_warp_misses_equal_numpy_and_brute_force():
     pts = random_scan(rng, o, 3000).astype(np.float64)
     cells = np.unique(np.floor((o + rng.normal(size=(300, 3)) * np.array([2.0, 2.0, 0.6])) / V).astype(np.int64),
                       axis=0)
-    ranges = live._cell_bin_ranges(o, cells * V + 0.05, 0.5 * math.sqrt(3) * V)
-    wanted = live._wanted_bins(ranges)
-    _, bins = live.classify_points(pts.astype(np.float32), o, LiveConfig(min_range=0.3), StaticExplainer(
+    ranges = live_rays._cell_bin_ranges(o, cells * V + 0.05, 0.5 * math.sqrt(3) * V)
+    wanted = live_rays._wanted_bins(ranges)
+    _, bins = live_rays.classify_points(pts.astype(np.float32), o, LiveConfig(min_range=0.3), StaticExplainer(
         np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0), distance=0.1), wanted, V)
-    beams = live._SortedBeams.of(pts.astype(np.float32), o, bins, V)
-    got = live._misses_warp(o, cells, V, ranges, beams)
-    np.testing.assert_array_equal(got, live._misses_numpy(o, cells, V, ranges, beams))
+    beams = live_rays._SortedBeams.of(pts.astype(np.float32), o, bins, V)
+    got = live_kernels._misses_warp(o, cells, V, ranges, beams)
+    np.testing.assert_array_equal(got, live_rays._misses_numpy(o, cells, V, ranges, beams))
     ref = beam_misses_reference(o, pts.astype(np.float32), cells, V, min_range=0.3)
     np.testing.assert_array_equal(got, ref)
     assert (ref > 0).sum() > 50
@@ -482,12 +482,12 @@ def test_warp_seen_through_equals_numpy():
     o = np.array([0.05, 0.0, 1.0])
     pts = np.vstack([beams_to_wall(o, (-0.5, 0.5), (0.5, 1.5), 40),
                      static.means[rng.integers(0, len(static.means), 3000)]]).astype(np.float32)
-    _, bins = live.classify_points(pts, o, layer.config, layer.static, live._ALL_BINS, V)
-    beams = live._SortedBeams.of(pts, o, bins, V)
+    _, bins = live_rays.classify_points(pts, o, layer.config, layer.static, live_kernels._ALL_BINS, V)
+    beams = live_rays._SortedBeams.of(pts, o, bins, V)
     args = (o, layer._st_means, layer._st_core, layer._st_near, beams, V, 0.5, 10.0, 4.0)
-    ref = live.seen_through_numpy(*args)
-    np.testing.assert_array_equal(live._seen_through_warp(*args, live._WarpBuffers()), ref)
-    assert (ref == live.SEEN_THROUGH).sum() > 10 and (ref == live.SEEN_HIT).sum() > 100
+    ref = live_rays.seen_through_numpy(*args)
+    np.testing.assert_array_equal(live_kernels._seen_through_warp(*args, live_kernels._WarpBuffers()), ref)
+    assert (ref == live_rays.SEEN_THROUGH).sum() > 10 and (ref == live_rays.SEEN_HIT).sum() > 100
 
 
 # ----------------------------------------------------------------------------- the simulated world
