@@ -19,7 +19,8 @@ The static structures are built once in the constructor. :meth:`World.set_layer`
 * occupancy: :func:`foci_ros.guess.overlay_occupancy` marks the layer Gaussians' cells on a copy
   of the static grid and inflates them in a window around those cells (the blocked mask of a
   union is the union of the masks); the free-cell graph is rebuilt from the blocked mask (a CSR
-  graph with global component labels has no cheaper correct edit);
+  graph with global component labels has no cheaper correct edit); built on first use after a
+  change (only full plans and cold replans read the grid: 15 ms per change in the hall);
 * check: a second checker over the layer Gaussians (a KD-tree cannot take new points; a few
   hundred Gaussians are checked by brute force anyway).
 
@@ -213,8 +214,16 @@ class World:
 
     @property
     def grid(self) -> OccupancyGrid:
-        """The A* occupancy grid of the static scene and the layers."""
-        return self._grid
+        """The A* occupancy grid of the static scene and the layers (the layers' overlay is
+        built on first use after a change: only full plans and cold replans read it, and a
+        live layer changes at the scan rate)."""
+        grid = self._grid
+        if grid is None:
+            with self.lock:
+                if self._grid is None:
+                    self._grid = self._overlay(self.static_grid)
+                grid = self._grid
+        return grid
 
     @property
     def layer_sizes(self) -> dict[str, int]:
@@ -278,7 +287,7 @@ class World:
         set): the start of a plan whose footprint was cleared must not be occupied by them."""
         cleared = np.asarray(cleared, dtype=np.int64).reshape(-1)
         if len(cleared) == 0:
-            return self._grid
+            return self.grid
         key = (self.version, tuple(cleared.tolist()))
         if self._cleared_grid[0] != key:
             st, ly = self._split(cleared)
@@ -446,12 +455,14 @@ class World:
         cc = self.config.check
         checker = None
         if len(lay):
+            # KD-tree buckets from 16 Gaussians on: brute force over a few hundred live voxels
+            # cost 48 ms for a 1200-pose check, the tree 1 ms (measured, hall)
             checker = ClearanceChecker(lay, self.robot, sigma_extent=cc.sigma_extent,
                                        min_opacity=self.obstacle_opacity,
-                                       min_clearance=self.checker.min_clearance)
+                                       min_clearance=self.checker.min_clearance, brute_force_max=16)
         self._layer_checker = checker if checker is not None and checker.n_gaussians else None
         self._opacities = np.r_[self.scene.opacities, lay.opacities.astype(np.float32)]
-        self._grid = self._overlay(self.static_grid)
+        self._grid = None if len(lay) else self.static_grid     # the overlay: on first use (grid)
         self.version += 1
 
     def _overlay(self, base: OccupancyGrid, exclude: np.ndarray | None = None) -> OccupancyGrid:
