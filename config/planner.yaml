@@ -264,6 +264,18 @@
       remove_static: false
       # remove_static: consecutive seen-through scans that remove a static Gaussian. [1, 10000]
       remove_scans: 5
+      # Build the static map's explained grid in a background thread at map load (else the first scans that reach a tile build it: 0.15-0.4 s on the first scan).
+      prepare: true
+      # A goal whose executing trajectory meets a live obstacle, with no collision-free way found, is stopped along its path once the collision is less than the braking time + this ahead (farther: it keeps going and retries); also the margin of braking at once while a full plan runs, seconds. [0.0, 60.0]
+      stop_margin: 1.0
+      # Least seconds between full plans from the current state: retries of a blocked goal, and the way back after live obstacles went away. [0.05, 600.0]
+      full_replan_period: 1.0
+      # The way back: a full plan replaces the executing trajectory when it arrives at least this fraction of the remaining time earlier. [0.0, 0.9]
+      shorter_margin: 0.1
+      # A goal stopped by live obstacles retries every full_replan_period and is abandoned (NO_VALID_PATH, at rest) after this many seconds without a way; 0 = at the first failed retry. [0.0, 1000000.0]
+      blocked_timeout: 30.0
+      # A new map at run time (a scene.* change) is in the same map frame as the previous one (a re-prepared or updated capture of the same site): the robot state is kept and the new map's localizer is seeded with it; false = the state is dropped until localization or an initialpose gives one.
+      map_same_frame: true
     node:
       # Frame of goals, paths and the splat. (read-only)
       global_frame: map

@@ -377,6 +377,26 @@ class LiveConfig:
                                 "without a return near them; restored when returns land near them again.")
     remove_scans: int = param(5, "remove_static: consecutive seen-through scans that remove a static "
                               "Gaussian.", lo=1, hi=10000)
+    prepare: bool = param(True, "Build the static map's explained grid in a background thread at map load "
+                          "(else the first scans that reach a tile build it: 0.15-0.4 s on the first scan).")
+    stop_margin: float = param(1.0, "A goal whose executing trajectory meets a live obstacle, with no "
+                               "collision-free way found, is stopped along its path once the collision is "
+                               "less than the braking time + this ahead (farther: it keeps going and "
+                               "retries); also the margin of braking at once while a full plan runs, "
+                               "seconds.", lo=0.0, hi=60.0)
+    full_replan_period: float = param(1.0, "Least seconds between full plans from the current state: "
+                                      "retries of a blocked goal, and the way back after live obstacles "
+                                      "went away.", lo=0.05, hi=600.0)
+    shorter_margin: float = param(0.1, "The way back: a full plan replaces the executing trajectory when it "
+                                  "arrives at least this fraction of the remaining time earlier.",
+                                  lo=0.0, hi=0.9)
+    blocked_timeout: float = param(30.0, "A goal stopped by live obstacles retries every full_replan_period "
+                                   "and is abandoned (NO_VALID_PATH, at rest) after this many seconds "
+                                   "without a way; 0 = at the first failed retry.", lo=0.0, hi=1e6)
+    map_same_frame: bool = param(True, "A new map at run time (a scene.* change) is in the same map frame as "
+                                 "the previous one (a re-prepared or updated capture of the same site): the "
+                                 "robot state is kept and the new map's localizer is seeded with it; false "
+                                 "= the state is dropped until localization or an initialpose gives one.")
 
     def validate(self) -> None:
         """Check every field and the cross-field rules; raises ConfigError naming the field."""

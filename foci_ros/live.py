@@ -13,7 +13,8 @@ voxel layer of edge ``voxel_size``:
   terrain (a ramp or a pit below the floor, a KITTI-like map whose road is at z = -1.7) the band
   follows the terrain; unmapped terrain above the floor counts as an obstacle (conservative: the
   legs may not manage it). With a robot model and the scan's base pose, points inside the robot's
-  own footprint (body box grown by ``self_margin``, from the ground up) are no evidence either.
+  own footprint (body box grown by ``self_margin``, from the ground up) are no evidence either,
+  and voxels whose centre lies in that footprint are dropped (the robot stands there).
 * **Hits.** Every evidence point adds 1 to its voxel's evidence (capped at ``max_hits``); a voxel
   is an obstacle from ``min_hits`` on, and stays one until its evidence falls to 0.
 * **Free-space clearing.** A beam (sensor origin -> return, every return of the scan) passes
@@ -370,6 +371,10 @@ class LiveLayer:
         hit = hits > 0
         self.last_hit[hit] = stamp
         cleared = (e <= 0) & ~hit
+        if base_pose is not None and self.robot is not None and len(self.keys):
+            # where the robot stands nothing else is: voxels inside its footprint (the self
+            # filter's prism) are a person who walked on, or the blind zone's remains
+            cleared |= self._on_robot((unpack_keys(self.keys) + 0.5) * v, base_pose)
         decayed = ~cleared & (stamp - self.last_hit > c.decay_time)
         newly = ~self.obstacle & (e >= c.min_hits)
         self.obstacle |= newly

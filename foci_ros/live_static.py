@@ -305,6 +305,23 @@ class StaticExplainer:
         self._build_tiles(todo)
         return len(todo)
 
+    def unbuilt_tiles(self) -> int:
+        """Tiles the map reaches that are not built yet."""
+        return int(np.count_nonzero(self._dir == -1))
+
+    def prepare_step(self, max_tiles: int, near: np.ndarray | None = None) -> int:
+        """Build at most ``max_tiles`` of the tiles not built yet, nearest to ``near`` (3,) map
+        frame first (None: in directory order): :meth:`prepare` in slices, for a background
+        builder that lets scans in between. Returns the tiles still unbuilt."""
+        todo = np.flatnonzero(self._dir_flat == -1)
+        if len(todo) and near is not None:
+            span = self.resolution * self.TILE
+            centres = (np.stack(np.unravel_index(todo, self._dir_shape), axis=1) + self._dir_lo + 0.5) * span
+            todo = todo[np.argsort(np.linalg.norm(centres - np.asarray(near, float).reshape(3), axis=1),
+                                   kind="stable")]
+        self._build_tiles(todo[:max(int(max_tiles), 0)])
+        return max(len(todo) - max(int(max_tiles), 0), 0)
+
     def explained(self, points: np.ndarray) -> np.ndarray:
         """(P, 3) map-frame points -> (P,) bool: the static map explains the point."""
         out = np.zeros(len(points), dtype=bool)

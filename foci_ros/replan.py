@@ -79,6 +79,10 @@ class Trajectory:
     #: the world version that check saw (clearances carry over only within one version), and
     #: the Gaussians cleared from the start footprint of the plan it descends from
     check_version: int = -1
+    #: the static part of ``check_clear`` (S,) and the world it holds for (carries over layer
+    #: changes: only the layers' part is checked again)
+    check_static: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    check_world: int = -1
     cleared: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     @property
@@ -381,8 +385,10 @@ class Replanner:
 
         A grid sample whose pose equals, to 1e-9, the executing trajectory's pose at the same
         time (the part beyond the receding window is unchanged) keeps that trajectory's
-        clearance from its own check when the world has not changed since; every other sample
-        goes through :meth:`World.check`. The kept clearances ignore nothing; the candidate's
+        clearance from its own check when the world has not changed since, and its static part
+        when only the layers changed (then only :meth:`World.layer_clearances` is computed for
+        it: a live layer changes at the scan rate); every other sample is checked against the
+        static scene and the layers. The kept clearances ignore nothing; the candidate's
         footprint clearing is applied on top, on the leading samples within
         ``check.footprint_distance`` of its start (the only ones it can affect).
         """
@@ -399,14 +405,21 @@ class Replanner:
         vel = spline.evaluate(cand.control, s, 1) * m
         acc = spline.evaluate(cand.control, s, 2) * m ** 2
         clear = np.full(len(times), np.nan)
-        if cur is not None and len(cur.check_k) and cur.check_version == world.version:
+        static = np.full(len(times), np.nan)
+        if cur is not None and len(cur.check_k) and cur.check_world == id(world):
             idx = np.searchsorted(cur.check_k, ks)
             idx_c = np.clip(idx, 0, len(cur.check_k) - 1)
             same = (cur.check_k[idx_c] == ks) & (np.abs(cur.check_pose[idx_c] - pose[1:-1]).max(axis=1) < 1e-9)
-            clear[1:-1][same] = cur.check_clear[idx_c[same]]
+            static[1:-1][same] = cur.check_static[idx_c[same]]
+            if cur.check_version == world.version:
+                clear[1:-1][same] = cur.check_clear[idx_c[same]]
+        todo = np.flatnonzero(np.isnan(static))
+        static[todo] = world.static_clearances(pose[todo])
+        # a layer change (a live obstacle) re-checks every sample against the layers alone
         todo = np.flatnonzero(np.isnan(clear))
-        clear[todo] = world.check(pose[todo]).clearances
+        clear[todo] = np.minimum(static[todo], world.layer_clearances(pose[todo]))
         cand.check_k, cand.check_pose, cand.check_clear = ks, pose[1:-1].copy(), clear[1:-1].copy()
+        cand.check_static, cand.check_world = static[1:-1].copy(), id(world)
         cand.check_version = world.version
         d = cfg.check.footprint_distance
         if len(cand.cleared) and d > 0:

@@ -269,6 +269,21 @@ class World:
                                worst_gaussian=worst.worst_gaussian, clearances=clear,
                                n_samples=rep.n_samples, n_ignored=rep.n_ignored + lrep.n_ignored)
 
+    def static_clearances(self, poses: np.ndarray) -> np.ndarray:
+        """(S,) box clearances at ``poses`` (S, 4) against the static scene alone, metres (the
+        static part of :meth:`check`, ignoring nothing: it never changes, so a caller may keep it
+        across layer changes)."""
+        return self.checker.check(poses).clearances
+
+    def layer_clearances(self, poses: np.ndarray) -> np.ndarray:
+        """(S,) box clearances at ``poses`` (S, 4) against the layers alone, metres (+inf without
+        layer Gaussians); ``min(static_clearances, layer_clearances)`` is :meth:`check`'s."""
+        lc = self._layer_checker
+        if lc is None:
+            return np.full(len(poses), np.inf)
+        lc.min_clearance, lc.search_margin = self.checker.min_clearance, self.checker.search_margin
+        return lc.check(poses).clearances
+
     def footprint(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The Gaussians the box overlaps at ``pose`` (4,): (world indices (G,), clearances (G,)
         metres), deepest first (see :meth:`ClearanceChecker.footprint`)."""

@@ -404,6 +404,20 @@ def test_the_robot_itself_is_no_obstacle(flat):
         layer.update(legs, o, 0.1, base_pose=[1.0, np.nan, 0.0, 0.0])
 
 
+def test_voxels_where_the_robot_stands_are_dropped(flat):
+    """A person who stood where the robot now is leaves voxels there (the blind zone keeps them
+    until decay): the robot's own footprint holds nothing else, so they go."""
+    layer = LiveLayer(flat, LiveConfig(min_hits=1, self_margin=0.1, max_unexplained_fraction=1.0), robot=anymal())
+    person = np.array([[2.0 + dx, 1.0 + dy, z] for dx in (-0.05, 0.05) for dy in (-0.05, 0.05)
+                       for z in (0.45, 0.65)])
+    far = np.array([[2.0, -1.5, 0.6]])
+    o = np.array([0.0, 1.0, 0.75])
+    layer.update(np.vstack([person, far]), o, 0.0, base_pose=np.array([0.0, 1.0, 0.55, 0.0]))
+    assert layer.size() == 9                                  # 8 voxels of the person, 1 far away
+    ch = layer.update(far, o + [2.0, 0.0, 0.0], 0.1, base_pose=np.array([2.0, 1.0, 0.55, 0.0]))  # stands there now
+    assert layer.size() == 1 and len(ch.removed_ids) == 8
+    np.testing.assert_allclose(layer.cloud()[0][:2], [2.05, -1.45], atol=1e-5)
+
 def test_an_empty_map_explains_nothing():
     empty = SimpleNamespace(means=np.zeros((0, 3)), covariances=np.zeros((0, 3, 3)), opacities=np.zeros(0))
     layer = layer_of(empty, min_hits=1)

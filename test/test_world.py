@@ -144,7 +144,9 @@ def test_a_bad_layer_is_refused_and_changes_nothing(worlds, bad, why):
 @pytest.mark.slow
 def test_the_planner_plans_around_a_layer_and_back(worlds):
     static, blob, _, merged = worlds
-    planner = Planner(static, FociConfig())
+    cfg = FociConfig()
+    cfg.planning.time_budget = 60.0   # not about timing: 150 + 19 iterations, ~4 s on a loaded 2-core CPU
+    planner = Planner(static, cfg)
     start, goal = np.array([1.9, -1.5, 0.55, 0.0]), np.array([4.3, -1.5, 0.55, 0.0])
     r0 = planner.plan(start, goal)
     assert r0.success, r0.message

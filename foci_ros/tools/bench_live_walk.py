@@ -1,0 +1,485 @@
+"""``foci bench --live``: each built-in scene's default query walked in a live world.
+
+The robot follows the published trajectory (a perfect tracking controller) while a simulated
+LiDAR (:class:`~foci_ros.tools.live_sim.LiveLidar`, 32 x 900 rays, 10 Hz, 0.2 m above the base)
+sees the scene and obstacles the splat lacks. The loop is the node's, without DDS: every scan is
+localized (:class:`~foci_ros.localization.MapLocalizer` seeded by the robot's odometry, which
+drifts by a random walk of 5 mm and 0.1 degree per scan), placed with the localized pose and fed
+to :meth:`foci_ros.live_world.LiveWorld.on_scan`; then :meth:`foci_ros.follow.GoalFollower.step`
+runs (every scan is a 10 Hz replanning tick) with the measured state (the true state plus the
+last localization error) and whatever it returns is "published". These are the objects and
+calls the planner node makes in its scan callback and replanning loop.
+
+Clock: simulated. A step runs on a clock that starts at the scan time and advances with the wall
+time of the scan's processing, so its switch time, lateness and the reaction time are in wall
+seconds; the robot moves on simulated time (scans stay 0.1 s apart whatever the computing took:
+the node computes while the robot walks).
+
+Runs per scene (randomized: positions, timing, seeds):
+
+* ``free`` (20): a 0.4 x 0.6 x 1.2 m box appearing 2-3 m ahead of the robot on its path, a
+  person-sized cylinder (r 0.25 m, 1.7 m) crossing the path at 1 m/s, and a box on the path that
+  is there from the start and disappears later; placements are re-drawn until they clear the
+  scene and the A* grid of the scene plus the boxes has a way to the goal. Success: the goal
+  reached. After the last event (+ 6 s) a run whose executing trajectory is free in the true
+  world to the goal is counted reached without walking the rest (the plain replanning walk is
+  ``foci bench --replan``'s).
+* ``blocked`` (5, quick 2): a box across every way (the corridor's doorway; a 0.4 m x room-wide
+  wall elsewhere) appearing 2.5-3.5 m ahead; it disappears 3 s after the robot came to rest.
+  Stopped safely: at rest before it without contact and the goal reported NO_VALID_PATH; then
+  whether the goal resumed and was reached.
+
+Judged against the TRUE world: ``colliding_published`` counts published trajectories that
+collide, at their publish time, with the scene plus the true obstacles present then: the
+obstacles by the project's independent check over :func:`~foci_ros.tools.live_sim.obstacle_gaussians`
+and by the exact prism clearance, the scene by the planner's verdict (every published plan and
+replan passed :meth:`World.check`, static scene included: asserted per publish) and, for stop
+trajectories, by the scene's checker on their poses. ``robot_collisions``: scans at which the
+robot's box touched a true obstacle. ``reaction_time_s``: from the first scan holding points of an
+obstacle the executing trajectory collides with, to the first published trajectory free of it.
+``false_obstacle_fraction``: scan points of the static scene inside a live obstacle voxel after
+their scan's update. ``update_time_s``: layer update + re-check (wall, median over every scan).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from .live_sim import LIDAR_HEIGHT, LiveLidar, box, obstacle_clearance, obstacle_gaussians, person
+
+SCAN_PERIOD = 0.1
+debug_judge = False
+debug_live = None
+#: odometry drift per scan (random walk): metres per axis, degrees of yaw
+ODOM_DRIFT_M, ODOM_DRIFT_DEG = 0.005, 0.1
+
+
+@dataclass
+class RunLog:
+    """What one walk recorded."""
+    kind: str
+    seed: int
+    obstacles: list
+    reached: bool = False
+    fast_forwarded: bool = False
+    stopped_safely: bool | None = None
+    resumed: bool | None = None
+    reported_blocked: bool = False
+    abandoned: bool = False
+    publishes: int = 0
+    colliding_published: int = 0
+    static_unchecked: int = 0
+    robot_collisions: int = 0
+    min_true_clearance_m: float = math.inf
+    reactions: list = field(default_factory=list)      # seconds
+    kinds: dict = field(default_factory=dict)
+    update_times: list = field(default_factory=list)
+    world_times: list = field(default_factory=list)
+    step_times: list = field(default_factory=list)
+    static_points: int = 0
+    false_points: int = 0
+    late: int = 0
+    loc_rejected: int = 0
+    loc_error_m: float = 0.0
+    sim_s: float = 0.0
+    wall_s: float = 0.0
+    note: str = ""
+
+
+def _path_xy(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(K, 2) positions and (K,) arc lengths of a (K, 5) pose table."""
+    xy = poses[:, 1:3]
+    return xy, np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))]
+
+
+def _at_arc(xy: np.ndarray, arc: np.ndarray, s: float) -> tuple[np.ndarray, np.ndarray]:
+    s = float(np.clip(s, 0.0, arc[-1]))
+    i = int(np.clip(np.searchsorted(arc, s, side="right") - 1, 0, len(xy) - 2))
+    f = (s - arc[i]) / max(arc[i + 1] - arc[i], 1e-12)
+    d = xy[i + 1] - xy[i]
+    return xy[i] + f * d, d / max(np.linalg.norm(d), 1e-12)
+
+
+def _clear_of_scene(means: np.ndarray, xy: np.ndarray, radius: float) -> bool:
+    m = means[(means[:, 2] > 0.1) & (means[:, 2] < 2.0)]
+    return bool(np.min(np.linalg.norm(m[:, :2] - xy, axis=1)) > radius) if len(m) else True
+
+
+def _has_way(planner, start: np.ndarray, goal: np.ndarray, obstacles, t: float) -> bool:
+    """The A* grid of the scene plus the obstacles present at t (as Gaussians) has a way."""
+    from ..guess import GuessError
+    g = obstacle_gaussians([o for o in obstacles if o.kind == "box"], t)
+    world = planner.world
+    try:
+        world.set_layer("oracle", g.means, g.covariances, g.opacities)
+        planner.guess_path(start, goal, np.zeros(0, np.int64))
+        return True
+    except GuessError:
+        return False
+    finally:
+        world.remove_layer("oracle")
+
+
+def free_scenario(planner, built, nominal: np.ndarray, rng: np.random.Generator) -> list:
+    """The ``free`` run's obstacles on the nominal plan (poses (K, 5), t from 0)."""
+    xy, arc = _path_xy(nominal)
+    L = float(arc[-1])
+    t_end = float(nominal[-1, 0])
+    means = built.scene.means
+    speed = L / max(t_end, 1e-9)
+    for _ in range(200):
+        # the box that vanishes: on the path ahead from the start, gone after 2-4 s of walking
+        s_v = rng.uniform(0.35, 0.55) * L
+        pv, hv = _at_arc(xy, arc, s_v)
+        vanish = box(pv + rng.uniform(-0.15, 0.15) * np.array([-hv[1], hv[0]]),
+                     yaw=math.atan2(hv[1], hv[0]), t_off=rng.uniform(2.0, 4.0))
+        # the box that appears 2-3 m ahead of where the robot is at t_on
+        t_on = rng.uniform(0.5, 2.0)
+        s_a = min(speed * t_on + rng.uniform(2.0, 3.0), L - 1.2)
+        pa, ha = _at_arc(xy, arc, s_a)
+        appear = box(pa + rng.uniform(-0.15, 0.15) * np.array([-ha[1], ha[0]]),
+                     yaw=math.atan2(ha[1], ha[0]) + rng.uniform(-0.3, 0.3), t_on=t_on)
+        # the person crossing the path 1.5-3 m ahead of the robot at t_cross, at 1 m/s
+        t_x = rng.uniform(1.5, 4.0)
+        s_p = min(speed * t_x + rng.uniform(1.5, 3.0), L - 0.8)
+        pp, hp = _at_arc(xy, arc, s_p)
+        n = np.array([-hp[1], hp[0]]) * (1.0 if rng.uniform() < 0.5 else -1.0)
+        walker = person(pp - 2.5 * n, velocity=tuple(n), t_on=t_x - 2.5, t_off=t_x + 2.5, t_ref=t_x - 2.5)
+        if not (_clear_of_scene(means, pa, 0.45) and _clear_of_scene(means, pv, 0.45)
+                and np.linalg.norm(pa - pv) > 1.0):
+            continue
+        if np.linalg.norm(pa - built.goal[:2]) < 1.0 or np.linalg.norm(pv - built.start[:2]) < 1.2:
+            continue
+        if not _has_way(planner, built.start, built.goal, [vanish, appear], t_on):
+            continue
+        if not _has_way(planner, built.start, built.goal, [vanish], 0.0):
+            continue
+        return [appear, walker, vanish]
+    raise RuntimeError("no free scenario found")
+
+
+def blocked_scenario(built, nominal: np.ndarray, rng: np.random.Generator) -> list:
+    """A box across every way, 2.5-3.5 m ahead of the robot when it appears (corridor: the
+    doorway)."""
+    xy, arc = _path_xy(nominal)
+    L = float(arc[-1])
+    speed = L / max(float(nominal[-1, 0]), 1e-9)
+    t_on = rng.uniform(0.5, 1.5)
+    if built.description.startswith("corridor"):
+        # the doorway (|y| < 0.4 at x = 0): a 0.4 x 0.9 box in it leaves no gap
+        return [box((0.0, 0.0), size=(0.3, 0.9, 1.2), t_on=t_on)]
+    s_b = min(speed * t_on + rng.uniform(2.5, 3.5), L - 1.5)
+    pb, hb = _at_arc(xy, arc, s_b)
+    lo, hi = built.scene.bounds()
+    width = 2.0 * float(np.linalg.norm(np.asarray(hi[:2]) - np.asarray(lo[:2])))
+    return [box(pb, size=(0.4, width, 1.2), yaw=math.atan2(hb[1], hb[0]), t_on=t_on)]
+
+
+class _Robot:
+    """The true robot: the executing trajectory (switching at each publish's switch time)."""
+
+    def __init__(self, start: np.ndarray) -> None:
+        self.start = start.copy()
+        self.timeline: list[tuple[float, Any]] = []
+
+    def switch(self, t_s: float, executing) -> None:
+        before = [e for e in self.timeline if e[0] < t_s]
+        self.timeline = before[-1:] + [(t_s, executing)]
+
+    def state(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        ex = None
+        for t_s, e in self.timeline:
+            if t_s <= t:
+                ex = e
+        if ex is None:
+            return self.start.copy(), np.zeros(4)
+        pose, vel, _ = ex.state(t)
+        return pose, vel
+
+
+class _Scans:
+    """The scan side of the node, in simulated time: each scan at its stamp from the robot's
+    true pose, localized and put into the live world. Its wall time is the scan thread's (another
+    core in the node): the worker's clock does not advance with it."""
+
+    def __init__(self, run: RunLog, planner, built, obstacles: list, live, sim: LiveLidar, robot: "_Robot",
+                 seed: int, localize: bool) -> None:
+        from ..geometry import xyzyaw_to_matrix
+        self.run, self.planner, self.obstacles, self.live, self.sim, self.robot = \
+            run, planner, obstacles, live, sim, robot
+        self.seed = seed
+        self.rng = np.random.default_rng(seed + 1)
+        self.T_bl = np.eye(4)
+        self.T_bl[2, 3] = LIDAR_HEIGHT
+        self.loc = None
+        if localize:
+            import dataclasses
+            from ..localization import MapLocalizer
+            lcfg = dataclasses.replace(planner.config.localization, lidar_to_base=tuple(self.T_bl.reshape(-1)))
+            self.loc = MapLocalizer(planner.world.scene, lcfg)
+            self.loc.set_pose(xyzyaw_to_matrix(built.start))
+        self.drift = np.zeros(4)
+        self.err = np.zeros(4)              # localization error (estimate - true) of the last scan
+        self.k = 0                          # next scan index
+        self.wall = 0.0                     # wall seconds spent here (excluded from the worker's clock)
+        self.visible: dict[int, float] = {}  # obstacle -> first scan stamp holding >= 20 of its points
+        self.react_at: float | None = None
+
+    @property
+    def next_stamp(self) -> float:
+        return self.k * SCAN_PERIOD
+
+    def until(self, t: float, stop_on_react: bool = True) -> float | None:
+        """Process every scan stamped <= t; with ``stop_on_react`` stop after the first that sets
+        the live world's react event and return when its processing ended (stamp + chain)."""
+        while self.next_stamp <= t + 1e-9:
+            done = self._one()
+            if stop_on_react and self.live.react.is_set():
+                return done
+        return None
+
+    def _one(self) -> float:
+        from ..geometry import xyzyaw_to_matrix
+        from ..live_static import pack_keys
+        w0 = time.perf_counter()
+        run, planner = self.run, self.planner
+        t = self.next_stamp
+        self.k += 1
+        true_pose, _ = self.robot.state(t)
+        T_lidar = xyzyaw_to_matrix(true_pose) @ self.T_bl
+        pts_l, lab = self.sim.scan(T_lidar, t, return_labels=True, seed=self.seed * 10007 + self.k)
+        w1 = time.perf_counter()                       # the node's chain starts with the message
+        self.drift[:2] += self.rng.normal(0.0, ODOM_DRIFT_M, 2)
+        self.drift[3] += math.radians(ODOM_DRIFT_DEG) * self.rng.normal()
+        est = true_pose + self.drift
+        if self.loc is not None:
+            res = self.loc.update(pts_l, stamp=t, odom_pose=xyzyaw_to_matrix(true_pose + self.drift))
+            if res.accepted:
+                est = res.pose_xyzyaw.copy()
+                est[2] = true_pose[2]
+            else:
+                run.loc_rejected += 1
+        err = est - true_pose
+        err[3] = (err[3] + math.pi) % (2 * math.pi) - math.pi
+        self.err = err
+        run.loc_error_m = max(run.loc_error_m, float(np.linalg.norm(err[:2])))
+        T_est = xyzyaw_to_matrix(est) @ self.T_bl
+        pts = pts_l @ T_est[:3, :3].T + T_est[:3, 3]
+        up = self.live.on_scan(pts, T_est[:3, 3], t, base_pose=est)
+        chain = time.perf_counter() - w1
+        run.update_times.append(up.time_s)
+        if up.applied:
+            run.world_times.append(up.world_time_s)
+        ids = self.live.obstacles().ids
+        st = lab == -1
+        run.static_points += int(st.sum())
+        if len(ids):
+            keys = pack_keys(np.floor(pts[st] / planner.config.live.voxel_size).astype(np.int64))
+            run.false_points += int(np.isin(keys, ids).sum())
+        clr = float(obstacle_clearance(true_pose[None], planner.robot, self.obstacles, t)[0])
+        run.min_true_clearance_m = min(run.min_true_clearance_m, clr)
+        run.robot_collisions += int(clr <= 0.0)
+        # reactions: an obstacle the executing trajectory meets, now seen
+        ex = self.live.executing()
+        for j, ob in enumerate(self.obstacles):
+            if j in self.visible or ex is None or not ob.present(t) or int((lab == j).sum()) < 20:
+                continue
+            sel = ex[0] >= t
+            if sel.any() and float(obstacle_clearance(ex[1][sel], planner.robot, [ob], t).min()) <= 0.0:
+                self.visible[j] = t
+        self.wall += time.perf_counter() - w0
+        return t + chain
+
+
+class _Clock:
+    """The worker's clock: simulated seconds that advance with its own wall time (not the scan
+    thread's)."""
+
+    def __init__(self, scans: _Scans) -> None:
+        self.scans = scans
+        self.t0 = 0.0
+        self.w0 = 0.0
+        self.x0 = 0.0
+
+    def start(self, t: float) -> None:
+        self.t0, self.w0, self.x0 = t, time.perf_counter(), self.scans.wall
+
+    def __call__(self) -> float:
+        return self.t0 + (time.perf_counter() - self.w0) - (self.scans.wall - self.x0)
+
+
+def _catch_up_live(live, scans_ref: list, clock_ref: list):
+    """The live world with its gate seeing the scans that arrived while the worker computed (the
+    node's scan thread runs meanwhile)."""
+    gate = live.gate
+
+    def caught_up_gate(times, poses):
+        if scans_ref and clock_ref:
+            scans_ref[0].until(clock_ref[0](), stop_on_react=False)
+        return gate(times, poses)
+
+    live.gate = caught_up_gate
+    return live
+
+
+def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static, sim: LiveLidar,
+         localize: bool = True, max_sim_s: float = 120.0, log: Callable[[str], None] | None = None,
+         debug: bool = False) -> RunLog:
+    """One walk (module doc)."""
+    from ..follow import GoalFollower
+    from ..live_world import LiveWorld
+    cfg = planner.config
+    run = RunLog(kind, seed, [dict(o.__dict__) for o in obstacles])
+    world = planner.world
+    world.remove_layer("live")
+    scans_ref: list = []
+    clock_ref: list = []
+    live = _catch_up_live(LiveWorld(world, cfg, prepare=False, static=shared_static), scans_ref, clock_ref)
+    global debug_live
+    debug_live = live if debug_judge else None
+    sim.obstacles = obstacles
+    robot = _Robot(built.start)
+    scans = _Scans(run, planner, built, obstacles, live, sim, robot, seed, localize)
+    clock = _Clock(scans)
+    scans_ref.append(scans)
+    clock_ref.append(clock)
+    t_last_event = max([o.t_on for o in obstacles if math.isfinite(o.t_on)]
+                       + [o.t_off for o in obstacles if math.isfinite(o.t_off)] + [0.0])
+    wall0 = time.perf_counter()
+    period = SCAN_PERIOD
+
+    def measured(tq: float) -> tuple[np.ndarray, np.ndarray]:
+        p, vel = robot.state(tq)
+        return p + scans.err, vel
+
+    # the goal's first plan once the layer holds three scans (the robot standing)
+    scans.until(0.2, stop_on_react=False)
+    clock.start(0.25)
+    live.apply_pending()
+    r = planner.plan(built.start, built.goal)
+    t0 = clock() + 0.05
+    if not r.success or live.gate(t0 + r.poses[:, 0], r.poses[:, 1:]) is not None:
+        run.note = f"first plan failed: {r.code} {r.message}"
+        return _done(run, live, world, wall0, log, built, kind, seed, 0.0)
+    follower = GoalFollower(planner, r, t0, goal=built.goal, live=live, replan_rate=lambda: 1.0 / period)
+    robot.switch(t0, follower.executing)
+    _judge(run, r, t0, clock(), obstacles, planner, world.checker, "first")
+    follower.prepare()
+    next_tick = clock() + period
+    rest_at = None
+    t = clock()
+    step = None
+    while True:
+        woke = scans.until(next_tick)               # idle until the tick or a reaction
+        tick = woke is None
+        t = max(next_tick if tick else woke, t)     # the worker's time never runs back
+        clock.start(t)
+        if debug:
+            print(f"      loop woke {woke} tick {tick} next_tick {next_tick:.2f} next_scan {scans.next_stamp:.2f}")
+        again = True
+        while again:
+            step = follower.step(clock, measured, tick=tick,
+                                 cancel=lambda: tick and live.react.is_set())
+            again = step.again
+            run.step_times.append(step.time_s)
+            if debug:
+                print(f"      t {t:5.2f} lf {follower._last_full_try:.2f} {step.action:7} {step.kind:7} {step.code} {clock() - t:.3f}s "
+                      f"{'late ' if step.late else ''}{step.reason[:150]} {' | '.join(step.tried)[:200]}")
+            if step.action == "publish":
+                t_pub = clock()
+                run.publishes += 1
+                run.kinds[step.kind] = run.kinds.get(step.kind, 0) + 1
+                run.late += int(step.late)
+                robot.switch(step.t_s, follower.executing)
+                free_of = _judge(run, step.plan, step.t_s, t_pub, obstacles, planner, world.checker, step.kind)
+                for j, t_seen in list(scans.visible.items()):
+                    if t_seen is not None and free_of[j]:
+                        run.reactions.append(t_pub - t_seen)
+                        scans.visible[j] = None          # answered (not counted again)
+            if step.blocked:
+                run.reported_blocked = True
+            if step.action == "finish":
+                break
+        if step.action == "finish":
+            run.reached = step.kind == "goal"
+            run.abandoned = step.kind == "stop"
+            break
+        follower.prepare()                           # the worker builds the next solver now
+        t = clock()
+        next_tick = max(next_tick + period, t) if tick else max(next_tick, t)
+        # blocked runs: the barrier leaves 3 s after the robot came to rest
+        if kind == "blocked" and follower.stopped and rest_at is None:
+            _, vel = robot.state(t)
+            if np.linalg.norm(vel[:2]) < 1e-3:
+                rest_at = t
+                run.stopped_safely = bool(run.reported_blocked and run.robot_collisions == 0
+                                          and run.min_true_clearance_m > 0.0)
+                for ob in obstacles:
+                    object.__setattr__(ob, "t_off", t + 3.0)
+                t_last_event = t + 3.0
+        # fast-forward: the events are over and the rest of the way is free in the true world
+        if t > t_last_event + 6.0 and not follower.stopped and (kind == "free" or rest_at is not None):
+            ex = live.executing()
+            sel = ex[0] >= t if ex is not None else None
+            if ex is not None and sel.any() and \
+                    float(obstacle_clearance(ex[1][sel], planner.robot, obstacles, t).min()) > 0.0:
+                run.reached = run.fast_forwarded = True
+                break
+        if t > max_sim_s:
+            run.note = "time limit"
+            break
+    if kind == "blocked" and run.stopped_safely is None:
+        run.stopped_safely = False
+    run.resumed = run.reached if kind == "blocked" else None
+    run.reactions += [math.inf for v in scans.visible.values() if v is not None]    # never avoided
+    return _done(run, live, world, wall0, log, built, kind, seed, t)
+
+
+def _done(run: RunLog, live, world, wall0: float, log, built, kind: str, seed: int, t: float) -> RunLog:
+    run.sim_s = t
+    run.wall_s = time.perf_counter() - wall0
+    live.close()
+    world.remove_layer("live")
+    if log:
+        log(f"    {built.description.split(':')[0]} {kind} seed {seed}: reached {run.reached}"
+            f"{' (ff)' if run.fast_forwarded else ''}, stopped_safely {run.stopped_safely}, blocked "
+            f"{run.reported_blocked}, publishes {run.publishes} {run.kinds}, colliding {run.colliding_published}, "
+            f"contacts {run.robot_collisions}, reactions {[round(x, 3) for x in run.reactions]}, loc err "
+            f"{run.loc_error_m:.3f} m, late {run.late}, sim {run.sim_s:.1f} s, wall {run.wall_s:.1f} s {run.note}")
+    return run
+
+
+def _judge(run: RunLog, plan, t_s: float, t_pub: float, obstacles: list, planner, static_checker,
+           kind: str) -> list[bool]:
+    """Count a published trajectory that collides with the true world at its publish time;
+    returns, per obstacle, whether the trajectory is free of it (whenever present)."""
+    from ..check import ClearanceChecker
+    poses = plan.poses[:, 1:]
+    present = [o for o in obstacles if o.present(t_pub)]
+    bad = False
+    if present:
+        exact = obstacle_clearance(poses, planner.robot, present, t_pub)
+        g = obstacle_gaussians(present, t_pub)
+        chk = ClearanceChecker(g, planner.robot, sigma_extent=planner.config.check.sigma_extent,
+                               min_opacity=0.0, search_margin=0.05, brute_force_max=16)
+        bad = bool(exact.min() <= 0.0 or not chk.check(poses).collision_free)
+    if kind == "stop":
+        bad = bad or not static_checker.check(poses).collision_free
+    elif not plan.collision_free:
+        bad = True
+    run.colliding_published += int(bad)
+    if bad and debug_judge:
+        per = [float(obstacle_clearance(poses, planner.robot, [o], t_pub).min()) for o in obstacles]
+        hit = np.flatnonzero(obstacle_clearance(poses, planner.robot, present, t_pub) <= 0) if present else []
+        if len(hit):
+            print(f"      (first colliding sample {t_s + plan.poses[hit[0], 0] - t_pub:.2f} s after publishing)")
+        print(f"      COLLIDING {kind} published at {t_pub:.2f} (t_s {t_s:.2f}): "
+              f"exact {np.round(per, 3)}, plan.collision_free {plan.collision_free}, "
+              f"live {len(debug_live.obstacles()) if debug_live else None}")
+    free = [not o.present(t_pub) or float(obstacle_clearance(poses, planner.robot, [o], t_pub).min()) > 0.0
+            for o in obstacles]
+    return free
