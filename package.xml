@@ -20,6 +20,7 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
   <exec_depend>lifecycle_msgs</exec_depend>
   <!-- ComputePathToPose action (loaded lazily: without it only the topic interface runs) -->
   <exec_depend>nav2_msgs</exec_depend>

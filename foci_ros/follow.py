@@ -53,10 +53,37 @@ from .replan import ReplanResult, Replanner, Trajectory
 from .state import NoStateError
 from .stop import StopResult, stop_along
 
-__all__ = ["GoalFollower", "Step", "StopTrajectory"]
+__all__ = ["GoalFollower", "Step", "StopTrajectory", "plan_gated", "stop_plan"]
 
 #: lead of a full plan's switch time before any full plan was timed, seconds
 _FIRST_FULL_LEAD_S = 0.5
+
+
+def plan_gated(planner, live, start: np.ndarray, goal: np.ndarray, t_start: float, *,
+               start_velocity: np.ndarray | None = None, cancel: Callable[[], bool] | None = None,
+               timings: deque | None = None):
+    """A full plan in the live world: the staged live obstacles applied first, the result through
+    the live gate at ``t_start`` (its first pose's time). Returns (PlanResult, the gate's
+    Collision or None). The node's first plan of a goal and the follower's full plans use it."""
+    if live is not None:
+        live.apply_pending()
+    w0 = time.perf_counter()
+    r = planner.plan(start, goal, start_velocity=start_velocity, cancel=cancel)
+    if timings is not None:
+        timings.append(time.perf_counter() - w0)
+    if not r.success or live is None:
+        return r, None
+    return r, live.gate(t_start + r.poses[:, 0], r.poses[:, 1:])
+
+
+def stop_plan(stop: StopResult) -> PlanResult:
+    """A stop as the PlanResult the node publishes (poses from its switch time; ``collision_free``:
+    it comes to rest before the obstacle it was made for)."""
+    p = stop.poses
+    return PlanResult(True, "NONE", stop.message, p[0, 1:].copy(), p[-1, 1:].copy(), poses=p.copy(),
+                      duration_s=stop.stop_time_s, collision_free=bool(stop.stops_before),
+                      limits_ok=stop.limits_ok, path_length_m=stop.stop_distance_m,
+                      max_speed_mps=stop.max_speed_mps, max_accel_mps2=stop.max_accel_mps2)
 
 
 class StopTrajectory:
@@ -312,7 +339,7 @@ class GoalFollower:
         ref_pose, ref_vel, _ = self.executing.state(t)
         dims = position_dims(self.planner.config.robot.legged)
         if np.linalg.norm(pose[dims] - ref_pose[dims]) > self.planner.config.planning.replan_max_drift:
-            ref_pose, ref_vel = pose, vel
+            ref_pose, ref_vel = pose, (vel if vel is not None else ref_vel)
         return ref_pose, (ref_vel if np.any(np.abs(ref_vel) > 1e-4) else None)
 
     def _react(self, clock, now: float, t_s: float, pose, vel, collision, cancel) -> Step:
@@ -380,18 +407,11 @@ class GoalFollower:
         self._blocked_since = now
         self._blocked_reported = blocked
         self._last_full_try = -math.inf if not blocked else now
-        plan = self._stop_plan(stop)
+        plan = stop_plan(stop)
         self._register(plan.poses, stop.t_switch)
         return Step("publish", "stop", plan, stop.t_switch, code="NO_VALID_PATH" if blocked else "NONE",
                     reason=self._blocked_reason, blocked=blocked, collision=collision, tried=tried,
                     again=not blocked)
-
-    def _stop_plan(self, stop: StopResult) -> PlanResult:
-        p = stop.poses
-        return PlanResult(True, "NONE", stop.message, p[0, 1:].copy(), p[-1, 1:].copy(), poses=p.copy(),
-                          duration_s=stop.stop_time_s, collision_free=bool(stop.stops_before),
-                          limits_ok=stop.limits_ok, path_length_m=stop.stop_distance_m,
-                          max_speed_mps=stop.max_speed_mps, max_accel_mps2=stop.max_accel_mps2)
 
     def _while_stopped(self, clock, now: float, pose, vel, cancel) -> Step:
         cfg = self.planner.config.live
@@ -445,30 +465,33 @@ class GoalFollower:
 
     def _full(self, clock, pose: np.ndarray, vel: np.ndarray, cancel, adopt: bool = True) -> Step | None:
         """A full plan switching at now + :meth:`full_lead`, from :meth:`_start_state`: the step
-        that publishes it (adopted with ``adopt``), or None (why in ``_last_full_reason``)."""
-        now = clock()
-        self._last_full_try = now
+        that publishes it (adopted with ``adopt``), or None (why in ``_last_full_reason``). A plan
+        that meets a live obstacle staged while it ran is planned once more in the updated world
+        (a walking person moves into the way it found)."""
+        self._last_full_try = clock()
         self.counters["full_plans"] += 1
-        t_s = now + self.full_lead()
-        start, v0 = self._start_state(t_s, pose, vel)
-        w0 = time.perf_counter()
-        r = self.planner.plan(start, self.goal, start_velocity=v0, cancel=cancel)
-        self._full_times.append(time.perf_counter() - w0)
-        if not r.success:
-            self._last_full_reason = f"{r.code}: {r.message}"
-            return None
-        if cancel():
-            self._last_full_reason = "canceled"
-            return None
-        coll = self._gate(r, t_s)
-        if coll is not None:
+        for attempt in range(2):
+            if attempt and self.live is not None:
+                self.live.apply_pending()
+            t_s = clock() + self.full_lead()
+            start, v0 = self._start_state(t_s, pose, vel)
+            r, coll = plan_gated(self.planner, self.live, start, self.goal, t_s, start_velocity=v0,
+                                 cancel=cancel, timings=self._full_times)
+            self.counters["gate_rejections"] += int(coll is not None)
+            if cancel():
+                self._last_full_reason = "canceled"
+                return None
+            if not r.success:
+                self._last_full_reason = f"{r.code}: {r.message}"
+                return None
+            if coll is None:
+                step = Step("publish", "full", r, t_s)
+                if not adopt:
+                    return step
+                self.rp.adopt(r, t_s)
+                return self._publish(step)
             self._last_full_reason = f"collides with a live obstacle staged meanwhile (t = {coll.time:.2f} s)"
-            return None
-        step = Step("publish", "full", r, t_s)
-        if not adopt:
-            return step
-        self.rp.adopt(r, t_s)
-        return self._publish(step)
+        return None
 
     def _gate(self, plan: PlanResult, t_s: float):
         """The live gate on a trajectory to publish (None: free of the live obstacles of now)."""

@@ -69,6 +69,8 @@ class PlannerNode(LifecycleNode):
     #: odometry, localization, map->odom and the plans' start (:mod:`foci_ros.ros.robot_state`);
     #: None while unconfigured
     robot_state = None
+    #: the live obstacle layer (:mod:`foci_ros.ros.live_node`); None while unconfigured
+    live_node = None
 
     def __init__(self, *, on_finalized: Callable[[], None] | None = None, **kwargs) -> None:
         """``on_finalized``: called after the lifecycle *shutdown* transition (``main`` ends the
@@ -134,6 +136,8 @@ class PlannerNode(LifecycleNode):
         self.map_pub = self._pub(PointCloud2, "map_cloud", latched)
         from .robot_state import RobotStateBridge  # odom in; localized_pose, odometry, map_to_odom out
         self.robot_state = RobotStateBridge(self, self.config, self._pub, self._sub, self._publish)
+        from .live_node import LiveNode  # live_obstacles, clear_live_obstacles; scans -> the World
+        self.live_node = LiveNode(self, self._pub)
         self._sub(PoseStamped, "goal_pose", self._on_goal, reliable5)
         self._sub(PoseWithCovarianceStamped, "initialpose", self._on_initialpose, reliable5)
         self._sub(PointCloud2, "points", self._on_points, qos_profile_sensor_data,
@@ -229,6 +233,9 @@ class PlannerNode(LifecycleNode):
         if self.robot_state is not None:
             self.robot_state.close()
         self.robot_state = None
+        if self.live_node is not None:
+            self.live_node.close()
+        self.live_node = None
 
     def stop_worker(self, reason: str = "canceled by shutdown", timeout: float = 30.0) -> None:
         """Cancel the queued and running goals with ``reason`` and join the worker thread
@@ -310,8 +317,11 @@ class PlannerNode(LifecycleNode):
                 return SetParametersResult(successful=False, reason=msg)
             self.get_logger().info(self._scene_msg)
             self._publish_map_cloud()
-            if self.robot_state is not None and new_cfg.scene != old_scene:  # the old pose means nothing here
+            if (self.robot_state is not None and new_cfg.scene != old_scene
+                    and not new_cfg.live.map_same_frame):  # another frame: the old pose means nothing here
                 self.robot_state.invalidate(f"scene changed to '{new_cfg.scene.splat_path}'")
+            if self.live_node is not None:  # a new layer; a latched plan through the new map is replaced
+                self.get_logger().info(f"map change: {self.live_node.map_changed(self.planner)}")
         elif any(name.startswith("localization.") for name in changes):
             try:  # a new localizer for the new parameters (the map stays)
                 localizer = self._make_localizer(self.planner.scene, new_cfg)
@@ -330,6 +340,8 @@ class PlannerNode(LifecycleNode):
                 self.planner.update_config(new_cfg)
             if "node.map_cloud_max_points" in changes:
                 self._publish_map_cloud()
+            if self.live_node is not None and any(n.startswith("live.") for n in changes):
+                self.live_node.reconfigure()
         if self.robot_state is not None:
             self.robot_state.update_config(self.config)
         return SetParametersResult(successful=True)
@@ -413,6 +425,8 @@ class PlannerNode(LifecycleNode):
         self._loc_status = rs.on_scan(msg, loc, self._fallback_start)
         if not self._loc_status.startswith("ok"):
             self.get_logger().warn(self._loc_status, throttle_duration_sec=2.0)
+        elif self.live_node is not None:  # the accepted scan -> live layer -> re-check, the World
+            self.live_node.on_scan(msg, loc, self.planner)
 
     def _fallback_start(self) -> np.ndarray:
         cfg = self.config
@@ -470,9 +484,9 @@ class PlannerNode(LifecycleNode):
             except NoStateError as exc:
                 self._finish(req, "TF_ERROR", f"goal #{req.seq}: {exc}")
                 return
+        plan = planner.plan if self.live_node is None else self.live_node.plan_for(planner, t_start)
         try:
-            result = planner.plan(start, req.goal, start_velocity=velocity,
-                                  cancel=self.goals.cancel_check(req))
+            result = plan(start, req.goal, start_velocity=velocity, cancel=self.goals.cancel_check(req))
         except Exception as exc:  # noqa: BLE001 - the node must survive any planner bug
             self._finish(req, "UNKNOWN", f"goal #{req.seq}: planner error {type(exc).__name__}: {exc}")
             return
@@ -488,8 +502,8 @@ class PlannerNode(LifecycleNode):
             msg = (f"goal #{req.seq}: path of {result.path_length_m:.2f} m, clearance "
                    f"{result.min_clearance_m:.3f} m, {result.total_time_s:.2f} s (start from {source})")
             self._finish(req, result.code, msg, result=result, path=path)
-            if self.config.planning.replan_rate > 0 and req.done is None:  # topic goals only
-                self._replan(req, planner, result, t_start)
+            if (self.config.planning.replan_rate > 0 or self._live_follows()) and req.done is None:
+                self._replan(req, planner, result, t_start)  # topic goals only
         else:
             self._finish(req, result.code, f"goal #{req.seq} FAILED {result.code} ({result.code_value}): "
                                            f"{result.message}", result=result)
@@ -502,14 +516,27 @@ class PlannerNode(LifecycleNode):
 
         def should_exit() -> bool:
             return bool(goals.cancel_reason(req) or goals.queued is not None or goals.stopped
-                        or self.config.planning.replan_rate <= 0)
+                        or (self.config.planning.replan_rate <= 0 and not self._live_follows()))
 
         ports = ReplanPorts(
-            publish_plan=lambda plan, t_s: self._publish_plan(plan, planner, t_s),
+            publish_plan=lambda plan, t_s: self._publish_plan(plan, self.planner or planner, t_s),
             publish_diagnostics=lambda extra: self._publish_diagnostics(extra=extra),
             robot_state=lambda: self.robot_state, replan_rate=lambda: self.config.planning.replan_rate,
-            should_exit=should_exit, logger=self.get_logger())
-        replan_loop(ports, req.seq, planner, result, t_start)
+            should_exit=should_exit, logger=self.get_logger(),
+            live=lambda: self.live_node.world() if self.live_node is not None else None,
+            planner=lambda: self.planner)
+        if self.live_node is not None:
+            self.live_node.following(True)
+        try:
+            replan_loop(ports, req.seq, planner, result, t_start, goal=req.goal)
+        finally:
+            if self.live_node is not None:
+                self.live_node.following(False)
+
+    def _live_follows(self) -> bool:
+        """A topic goal is followed after its plan even without tick replans, to react to live
+        obstacles (the live layer on and fed by localization)."""
+        return self.live_node is not None and self.live_node.follows()
 
     def _finish(self, req: GoalRequest, code: str, message: str, *, result=None, path: Path | None = None) -> None:
         """Answer ``req`` exactly once: log line, /diagnostics, empty Path on failure, ``done``."""
@@ -555,6 +582,8 @@ class PlannerNode(LifecycleNode):
         if not self._entities:
             return None
         msg = conv.make_empty_path(self.config.node.global_frame, self.get_clock().now().to_msg())
+        if self.live_node is not None:
+            self.live_node.published(None, None)
         return msg if self._publish(self.plan_pub, msg) else None
 
     def _publish_plan(self, result, planner, t_start: float | None = None) -> Path:
@@ -565,6 +594,8 @@ class PlannerNode(LifecycleNode):
                  else conv.ns_to_time(int(round(t_start * 1e9))))
         path = conv.make_path(result.poses, frame, stamp)
         self._publish(self.plan_pub, path)
+        if self.live_node is not None:  # what the robot executes now: re-checked at every layer change
+            self.live_node.published(result, t_start)
         if not self.config.node.publish_markers:
             return path
         self._publish(self.marker_pub, plan_markers(result.poses, planner.robot, result.guess_path, frame, stamp,
@@ -586,7 +617,8 @@ class PlannerNode(LifecycleNode):
               "last_code": self._last_code,
               "last_total_time_s": r.total_time_s if r is not None else 0.0,
               "localization": self._loc_status,
-              **(self.robot_state.diagnostics() if self.robot_state is not None else {}), **(extra or {})}
+              **(self.robot_state.diagnostics() if self.robot_state is not None else {}),
+              **(self.live_node.diagnostics() if self.live_node is not None else {}), **(extra or {})}
         if self._configure_error:
             kv["configure_error"] = self._configure_error
         self._publish(self.diag_pub, make_diagnostic_array(

@@ -52,6 +52,9 @@ import numpy as np
 from .live_sim import LIDAR_HEIGHT, LiveLidar, box, obstacle_clearance, obstacle_gaussians, person
 
 SCAN_PERIOD = 0.1
+#: the part of a published trajectory ``colliding_horizon`` judges: braking (0.7 s from 0.7 m/s at
+#: 1 m/s^2) + live.stop_margin (1 s) + a replanning period, rounded up, seconds
+HORIZON_S = 2.0
 debug_judge = False
 debug_live = None
 #: odometry drift per scan (random walk): metres per axis, degrees of yaw
@@ -73,7 +76,10 @@ class RunLog:
     publishes: int = 0
     colliding_published: int = 0
     static_unchecked: int = 0
+    colliding_horizon: int = 0
     robot_collisions: int = 0
+    contacts_at_rest: int = 0
+    colliding_kinds: list = field(default_factory=list)
     min_true_clearance_m: float = math.inf
     reactions: list = field(default_factory=list)      # seconds
     kinds: dict = field(default_factory=dict)
@@ -131,7 +137,7 @@ def free_scenario(planner, built, nominal: np.ndarray, rng: np.random.Generator)
     t_end = float(nominal[-1, 0])
     means = built.scene.means
     speed = L / max(t_end, 1e-9)
-    for _ in range(200):
+    for _ in range(2000):
         # the box that vanishes: on the path ahead from the start, gone after 2-4 s of walking
         s_v = rng.uniform(0.35, 0.55) * L
         pv, hv = _at_arc(xy, arc, s_v)
@@ -143,14 +149,20 @@ def free_scenario(planner, built, nominal: np.ndarray, rng: np.random.Generator)
         pa, ha = _at_arc(xy, arc, s_a)
         appear = box(pa + rng.uniform(-0.15, 0.15) * np.array([-ha[1], ha[0]]),
                      yaw=math.atan2(ha[1], ha[0]) + rng.uniform(-0.3, 0.3), t_on=t_on)
-        # the person crossing the path 1.5-3 m ahead of the robot at t_cross, at 1 m/s
+        # the person walking at 1 m/s from the start on, crossing the path 1.5-3 m ahead of where
+        # the robot would be at t_x, gone 2.5 s later (walked out of the room)
         t_x = rng.uniform(1.5, 4.0)
         s_p = min(speed * t_x + rng.uniform(1.5, 3.0), L - 0.8)
         pp, hp = _at_arc(xy, arc, s_p)
         n = np.array([-hp[1], hp[0]]) * (1.0 if rng.uniform() < 0.5 else -1.0)
-        walker = person(pp - 2.5 * n, velocity=tuple(n), t_on=t_x - 2.5, t_off=t_x + 2.5, t_ref=t_x - 2.5)
+        walker = person(pp, velocity=tuple(n), t_on=0.0, t_off=t_x + 2.5, t_ref=t_x)
         if not (_clear_of_scene(means, pa, 0.45) and _clear_of_scene(means, pv, 0.45)
                 and np.linalg.norm(pa - pv) > 1.0):
+            continue
+        lo, hi = built.scene.bounds()
+        if not all(_clear_of_scene(means, walker.centre_xy(tt), 0.2) for tt in np.arange(t_x - 0.75, t_x + 0.8, 0.25)) \
+                or not all(np.all(walker.centre_xy(tt) > np.asarray(lo[:2]) + 0.3)
+                           and np.all(walker.centre_xy(tt) < np.asarray(hi[:2]) - 0.3) for tt in (0.0, walker.t_off)):
             continue
         if np.linalg.norm(pa - built.goal[:2]) < 1.0 or np.linalg.norm(pv - built.start[:2]) < 1.2:
             continue
@@ -283,6 +295,8 @@ class _Scans:
         clr = float(obstacle_clearance(true_pose[None], planner.robot, self.obstacles, t)[0])
         run.min_true_clearance_m = min(run.min_true_clearance_m, clr)
         run.robot_collisions += int(clr <= 0.0)
+        if clr <= 0.0 and np.linalg.norm(self.robot.state(t)[1][:2]) < 0.05:
+            run.contacts_at_rest += 1          # walked into by the person while standing
         # reactions: an obstacle the executing trajectory meets, now seen
         ex = self.live.executing()
         for j, ob in enumerate(self.obstacles):
@@ -330,7 +344,7 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
          localize: bool = True, max_sim_s: float = 120.0, log: Callable[[str], None] | None = None,
          debug: bool = False) -> RunLog:
     """One walk (module doc)."""
-    from ..follow import GoalFollower
+    from ..follow import GoalFollower, plan_gated
     from ..live_world import LiveWorld
     cfg = planner.config
     run = RunLog(kind, seed, [dict(o.__dict__) for o in obstacles])
@@ -359,11 +373,13 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
     # the goal's first plan once the layer holds three scans (the robot standing)
     scans.until(0.2, stop_on_react=False)
     clock.start(0.25)
-    live.apply_pending()
-    r = planner.plan(built.start, built.goal)
-    t0 = clock() + 0.05
-    if not r.success or live.gate(t0 + r.poses[:, 0], r.poses[:, 1:]) is not None:
-        run.note = f"first plan failed: {r.code} {r.message}"
+    for _ in range(3):                    # as the node: planned again when the gate refuses it
+        t0 = clock() + 0.5
+        r, coll = plan_gated(planner, live, built.start, built.goal, t0)
+        if not r.success or coll is None:
+            break
+    if not r.success or coll is not None:
+        run.note = f"first plan failed: {r.code} {r.message}" + (" (live gate)" if coll is not None else "")
         return _done(run, live, world, wall0, log, built, kind, seed, 0.0)
     follower = GoalFollower(planner, r, t0, goal=built.goal, live=live, replan_rate=lambda: 1.0 / period)
     robot.switch(t0, follower.executing)
@@ -373,6 +389,7 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
     rest_at = None
     t = clock()
     step = None
+    n_bad = run.colliding_published
     while True:
         woke = scans.until(next_tick)               # idle until the tick or a reaction
         tick = woke is None
@@ -395,7 +412,11 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
                 run.kinds[step.kind] = run.kinds.get(step.kind, 0) + 1
                 run.late += int(step.late)
                 robot.switch(step.t_s, follower.executing)
-                free_of = _judge(run, step.plan, step.t_s, t_pub, obstacles, planner, world.checker, step.kind)
+                free_of = _judge(run, step.plan, step.t_s, t_pub, obstacles, planner, world.checker, step.kind,
+                                 t_scan=scans.next_stamp - SCAN_PERIOD)
+                if run.colliding_published > n_bad:
+                    n_bad = run.colliding_published
+                    run.colliding_kinds.append(step.kind)
                 for j, t_seen in list(scans.visible.items()):
                     if t_seen is not None and free_of[j]:
                         run.reactions.append(t_pub - t_seen)
@@ -447,31 +468,37 @@ def _done(run: RunLog, live, world, wall0: float, log, built, kind: str, seed: i
     if log:
         log(f"    {built.description.split(':')[0]} {kind} seed {seed}: reached {run.reached}"
             f"{' (ff)' if run.fast_forwarded else ''}, stopped_safely {run.stopped_safely}, blocked "
-            f"{run.reported_blocked}, publishes {run.publishes} {run.kinds}, colliding {run.colliding_published}, "
-            f"contacts {run.robot_collisions}, reactions {[round(x, 3) for x in run.reactions]}, loc err "
+            f"{run.reported_blocked}, publishes {run.publishes} {run.kinds}, colliding {run.colliding_published} "
+            f"{run.colliding_kinds} ({run.colliding_horizon} within {HORIZON_S:g} s), "
+            f"contacts {run.robot_collisions} ({run.contacts_at_rest} at rest), reactions {[round(x, 3) for x in run.reactions]}, loc err "
             f"{run.loc_error_m:.3f} m, late {run.late}, sim {run.sim_s:.1f} s, wall {run.wall_s:.1f} s {run.note}")
     return run
 
 
 def _judge(run: RunLog, plan, t_s: float, t_pub: float, obstacles: list, planner, static_checker,
-           kind: str) -> list[bool]:
-    """Count a published trajectory that collides with the true world at its publish time;
-    returns, per obstacle, whether the trajectory is free of it (whenever present)."""
+           kind: str, t_scan: float = math.inf) -> list[bool]:
+    """Count a published trajectory that collides with the true world at its publish time (the
+    obstacles present then that the last scan before it, at ``t_scan``, could have seen: one
+    that appears after it is no planner's to avoid); returns, per obstacle, whether the
+    trajectory is free of it."""
     from ..check import ClearanceChecker
     poses = plan.poses[:, 1:]
-    present = [o for o in obstacles if o.present(t_pub)]
-    bad = False
+    present = [o for o in obstacles if o.present(t_pub) and o.present(min(t_scan, t_pub))]
+    hit = np.zeros(len(poses), dtype=bool)
     if present:
         exact = obstacle_clearance(poses, planner.robot, present, t_pub)
         g = obstacle_gaussians(present, t_pub)
         chk = ClearanceChecker(g, planner.robot, sigma_extent=planner.config.check.sigma_extent,
                                min_opacity=0.0, search_margin=0.05, brute_force_max=16)
-        bad = bool(exact.min() <= 0.0 or not chk.check(poses).collision_free)
+        hit = (exact <= 0.0) | (chk.check(poses).clearances <= 0.0)
     if kind == "stop":
-        bad = bad or not static_checker.check(poses).collision_free
+        hit |= static_checker.check(poses).clearances <= 0.0
     elif not plan.collision_free:
-        bad = True
+        hit[:] = True
+    bad = bool(hit.any())
     run.colliding_published += int(bad)
+    if bad and t_s + plan.poses[int(np.argmax(hit)), 0] - t_pub <= HORIZON_S:
+        run.colliding_horizon += 1
     if bad and debug_judge:
         per = [float(obstacle_clearance(poses, planner.robot, [o], t_pub).min()) for o in obstacles]
         hit = np.flatnonzero(obstacle_clearance(poses, planner.robot, present, t_pub) <= 0) if present else []
