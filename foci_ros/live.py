@@ -254,12 +254,14 @@ class LiveLayer:
         return self.obstacles().means
 
     def clear(self, stamp: float | None = None) -> LiveChanges:
-        """Drop every voxel (and restore every removed static Gaussian); the change report lists
-        what that changed."""
+        """Drop every voxel (and restore every removed static Gaussian) and forget the last scan's
+        time (after a time jump the next scan may be older); the change report lists what that
+        changed."""
         removed = self.keys[self.obstacle].copy()
         restored = self.static.index[self._st_removed]
         self._reset()
         st = float(stamp) if stamp is not None else (self.last_stamp if self.last_stamp is not None else 0.0)
+        self.last_stamp = None                  # any later scan is accepted (a time jump back)
         return LiveChanges(st, True, "cleared", removed, _empty_gaussians(), static_restored=restored)
 
     def removed_static(self) -> np.ndarray:
