@@ -190,6 +190,7 @@ class GoalFollower:
         self.goal = np.asarray(result.goal if goal is None else goal, dtype=np.float64).copy()
         self.executing: Trajectory | StopTrajectory = self.rp.current
         self._full_times: deque[float] = deque([_FIRST_FULL_LEAD_S], maxlen=5)
+        self._warm_times: deque[float] = deque([0.1], maxlen=5)
         self._removals_seen = live.removals if live is not None else 0
         self._last_full_try = -math.inf
         self._blocked_since: float | None = None
@@ -279,7 +280,10 @@ class GoalFollower:
     def prepare(self) -> float:
         """Build the solver the next segments' replans need (:meth:`Replanner.prepare_next`);
         call it after publishing a step, in the idle time before the next. Returns seconds."""
-        return 0.0 if self.stopped else self.rp.prepare_next()
+        if self.stopped:
+            return 0.0
+        react = self.live.react if self.live is not None else None
+        return self.rp.prepare_next(stop=react.is_set if react is not None else None)
 
     def _step(self, clock, now: float, state_at, tick: bool, cancel) -> Step:
         t_s = now + self._tick_lead()
@@ -303,7 +307,9 @@ class GoalFollower:
         if not tick:
             return Step(t_s=t_s)
         prev = self.rp.current
+        w0 = time.perf_counter()
         res = self.rp.replan(t_s, pose, vel, cancel=cancel)
+        self._warm_times.append(time.perf_counter() - w0)
         if res.goal_reached:
             return Step("finish", "goal", t_s=t_s, reason="goal reached", replan=res)
         if not res.publishable or res.plan is None:
@@ -347,23 +353,31 @@ class GoalFollower:
         traj = self.executing
         cfg = self.planner.config.live
         tried: list[str] = []
-        # 1. warm: the executing trajectory pushed off the obstacle
-        prev = self.rp.current
-        res = self.rp.replan(t_s, pose, vel, cancel=cancel)
-        if res.goal_reached:
-            return Step("finish", "goal", t_s=t_s, reason="goal reached", replan=res)
-        if res.publishable and res.plan is not None:
-            if self._gate(res.plan, t_s) is None:
-                self.counters["avoided_warm"] += 1
-                return self._publish(Step("publish", "avoid", res.plan, t_s, collision=collision, replan=res))
-            self.rp.current = prev
-            tried.append("warm replan: collides with a staged live obstacle")
-        else:
-            tried.append(f"warm replan: {res.reason}")
-        if cancel():
-            return Step(t_s=t_s, collision=collision, reason="canceled", tried=tried)
-        # 2. near: brake now and plan from the braking state (the caller steps again at once)
-        stop = self._stop_near(traj, clock(), collision, plan_lead=True)
+        # 0. too near for what the reaction may cost: brake now, plan from the braking state
+        stop = self._stop_near(traj, now, collision, lead=self._warm_lead() + self.full_lead())
+        if stop is not None:
+            return self._stop(stop, traj, collision, ["too near to plan first"], now, blocked=False)
+        # 1. warm: the executing trajectory pushed off the obstacle (not again while the way
+        # ahead stays blocked: it failed on this obstacle)
+        if not self._ahead_blocked:
+            prev = self.rp.current
+            w0 = time.perf_counter()
+            res = self.rp.replan(t_s, pose, vel, cancel=cancel)
+            self._warm_times.append(time.perf_counter() - w0)
+            if res.goal_reached:
+                return Step("finish", "goal", t_s=t_s, reason="goal reached", replan=res)
+            if res.publishable and res.plan is not None:
+                if self._gate(res.plan, t_s) is None:
+                    self.counters["avoided_warm"] += 1
+                    return self._publish(Step("publish", "avoid", res.plan, t_s, collision=collision, replan=res))
+                self.rp.current = prev
+                tried.append("warm replan: collides with a staged live obstacle")
+            else:
+                tried.append(f"warm replan: {res.reason}")
+            if cancel():
+                return Step(t_s=t_s, collision=collision, reason="canceled", tried=tried)
+        # 2. near now for a full plan's time: brake, plan from the braking state
+        stop = self._stop_near(traj, clock(), collision, lead=self.full_lead())
         if stop is not None:
             return self._stop(stop, traj, collision, tried, clock(), blocked=False)
         # 3. a full plan from the state at its switch time (at most every full_replan_period
@@ -375,23 +389,27 @@ class GoalFollower:
                 full.kind, full.collision, full.tried = "full", collision, tried
                 return full
             tried.append(f"full plan: {self._last_full_reason}")
-        # nothing collision-free: stop when the collision is near, else keep going and retry
-        stop = self._stop_near(traj, clock(), collision, plan_lead=False)
+        # nothing collision-free: stop when the next retry would come too late, else keep going
+        stop = self._stop_near(traj, clock(), collision, lead=self._warm_lead() + self._tick_lead())
         if stop is not None:
             return self._stop(stop, traj, collision, tried, clock(), blocked=True)
         self._ahead_blocked = True
         return Step(t_s=t_s, collision=collision, tried=tried,
                     reason=f"no collision-free way yet (collision in {collision.time - now:.1f} s): retrying")
 
-    def _stop_near(self, traj: Trajectory, now: float, collision, plan_lead: bool) -> StopResult | None:
+    def _warm_lead(self) -> float:
+        """Seconds a warm replan is expected to take (the median of the last five, 50 % more)."""
+        return 1.5 * statistics.median(self._warm_times)
+
+    def _stop_near(self, traj: Trajectory, now: float, collision, lead: float) -> StopResult | None:
         """The stop switching at ``now + tick lead`` when the collision comes within its braking
-        time + ``live.stop_margin`` (+ a full plan's lead with ``plan_lead``) of the switch; else
-        None."""
+        time + ``live.stop_margin`` + ``lead`` (what the caller may spend first) of the switch;
+        else None."""
         t_sw = now + self._tick_lead()
         cfg = self.planner.config
         stop = stop_along(traj.control, traj.time_scale, traj.start_progress, traj.t0, t_sw, cfg.limits,
                           legged=cfg.robot.legged, before_progress=traj.progress(collision.time))
-        horizon = stop.stop_time_s + cfg.live.stop_margin + (self.full_lead() if plan_lead else 0.0)
+        horizon = stop.stop_time_s + cfg.live.stop_margin + lead
         return stop if collision.time - t_sw <= horizon else None
 
     def _stop(self, stop: StopResult, traj: Trajectory, collision, tried: list, now: float, *,

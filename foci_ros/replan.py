@@ -340,12 +340,13 @@ class Replanner:
             self.current = cand
         return done(res)
 
-    def prepare_next(self, *, multipliers: bool = True) -> float:
+    def prepare_next(self, *, multipliers: bool = True, stop: Callable[[], bool] | None = None) -> float:
         """Build (if not cached) the solver the replans will need once the robot passes the next
         B = ``trajectory.replan_shift_segments`` segments, so that no replan pays for a build.
 
-        Call it between replans (the node does, after each tick's replan). Returns the seconds
-        spent building (0 when it was already cached or nothing is executing).
+        Call it between replans (the node does, after each tick's replan); ``stop`` is asked
+        before each build (a reaction waiting). Returns the seconds spent building (0 when it
+        was already cached or nothing is executing).
         """
         cur = self.current
         if cur is None:
@@ -359,7 +360,7 @@ class Replanner:
         for k in (0, 1):
             drop = bucket * (int(math.floor(cur.start_progress / bucket)) + k)
             n_new = cur.n_control - drop
-            if n_new - 3 < 2:
+            if n_new - 3 < 2 or (stop is not None and stop()):
                 break
             nb = min(bucket, n_new - 3)
             k_new = max(int(math.ceil(self._samples_per_segment * (n_new - 3))), 16)

@@ -150,14 +150,20 @@ class LiveNode:
         self.node._publish(self.pub, xyz_to_pointcloud2(np.asarray(xyz, dtype=np.float64).reshape(-1, 3), frame,
                                                         self.node.get_clock().now().to_msg()))
 
-    def _on_clear(self, request, response):
-        """``clear_live_obstacles``: drop every live obstacle (an operator's override)."""
+    def clear(self, why: str) -> int:
+        """Drop every live obstacle (``why``: for the log); returns how many there were."""
         live = self.world()
         n = live.clear() if live is not None else 0
         self._publish_cloud(np.zeros((0, 3), np.float32))
+        if n:
+            self.node.get_logger().info(f"cleared {n} live obstacle voxels: {why}")
+        return n
+
+    def _on_clear(self, request, response):
+        """``clear_live_obstacles``: drop every live obstacle (an operator's override)."""
+        n = self.clear("clear_live_obstacles")
         response.success = True
         response.message = f"cleared {n} live obstacle voxels"
-        self.node.get_logger().info(response.message)
         return response
 
     # ------------------------------------------------------------------ plans

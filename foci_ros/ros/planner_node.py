@@ -43,7 +43,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data)
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
@@ -140,7 +140,10 @@ class PlannerNode(LifecycleNode):
         self.live_node = LiveNode(self, self._pub)
         self._sub(PoseStamped, "goal_pose", self._on_goal, reliable5)
         self._sub(PoseWithCovarianceStamped, "initialpose", self._on_initialpose, reliable5)
-        self._sub(PointCloud2, "points", self._on_points, qos_profile_sensor_data,
+        # depth 1: a scan callback slower than the sensor works on the newest scan, not a queue
+        # of old ones (measured: 0.5-1.4 s behind with depth 5 while planning on 2 cores)
+        self._sub(PointCloud2, "points", self._on_points, QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE),
                   callback_group=MutuallyExclusiveCallbackGroup())
         from .nav2_action import create_server
         self.action_server, self.action_status = create_server(self)
@@ -412,6 +415,8 @@ class PlannerNode(LifecycleNode):
             return
         if self.robot_state is not None:  # the map->odom correction (with odometry) or the start; the seed
             self.robot_state.on_initialpose(msg.header.stamp, pose, self.localizer)
+        if self.live_node is not None:  # live voxels placed with the pose it corrects are no evidence
+            self.live_node.clear("an initial pose")
         self.get_logger().info(f"initial pose {np.round(pose, 3).tolist()}")
 
     def _on_points(self, msg: PointCloud2) -> None:

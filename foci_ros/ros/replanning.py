@@ -194,4 +194,3 @@ def replan_loop(ports: ReplanPorts, seq: int, planner: Any, result: Any,
             next_tick = time.monotonic() + period
         elif tick:
             next_tick = max(next_tick + period, time.monotonic())
-
