@@ -61,15 +61,22 @@ _FIRST_FULL_LEAD_S = 0.5
 
 def plan_gated(planner, live, start: np.ndarray, goal: np.ndarray, t_start: float, *,
                start_velocity: np.ndarray | None = None, cancel: Callable[[], bool] | None = None,
-               timings: deque | None = None):
+               timings: deque | None = None, budget: float | None = None):
     """A full plan in the live world: the staged live obstacles applied first, the result through
     the live gate at ``t_start`` (its first pose's time). Returns (PlanResult, the gate's
-    Collision or None). The node's first plan of a goal and the follower's full plans use it."""
+    Collision or None). The node's first plan of a goal and the follower's full plans use it.
+
+    ``budget``: seconds after which the solve is stopped (CANCELED); ``timings``: gets the wall
+    time of a successful plan."""
     if live is not None:
         live.apply_pending()
     w0 = time.perf_counter()
-    r = planner.plan(start, goal, start_velocity=start_velocity, cancel=cancel)
-    if timings is not None:
+    stop = cancel
+    if budget is not None:
+        deadline = w0 + budget
+        stop = lambda: (cancel is not None and cancel()) or time.perf_counter() > deadline  # noqa: E731
+    r = planner.plan(start, goal, start_velocity=start_velocity, cancel=stop)
+    if r.success and timings is not None:
         timings.append(time.perf_counter() - w0)
     if not r.success or live is None:
         return r, None
@@ -214,8 +221,9 @@ class GoalFollower:
         return p if math.isfinite(p) else 0.2
 
     def full_lead(self) -> float:
-        """Seconds a full plan is expected to take (the median of the last five, 20 % more)."""
-        return 1.2 * statistics.median(self._full_times) + 0.02
+        """Seconds a full plan is expected to take: the median of the last five that succeeded,
+        20 % more, at most ``live.full_plan_budget``."""
+        return min(1.2 * statistics.median(self._full_times) + 0.02, self.planner.config.live.full_plan_budget)
 
     def next_due(self, now: float) -> float:
         """When a step without a tick or a reaction has something to do (retry or the way back),
@@ -494,13 +502,16 @@ class GoalFollower:
             t_s = clock() + self.full_lead()
             start, v0 = self._start_state(t_s, pose, vel)
             r, coll = plan_gated(self.planner, self.live, start, self.goal, t_s, start_velocity=v0,
-                                 cancel=cancel, timings=self._full_times)
+                                 cancel=cancel, timings=self._full_times,
+                                 budget=self.planner.config.live.full_plan_budget)
             self.counters["gate_rejections"] += int(coll is not None)
             if cancel():
                 self._last_full_reason = "canceled"
                 return None
             if not r.success:
-                self._last_full_reason = f"{r.code}: {r.message}"
+                self._last_full_reason = (f"none within live.full_plan_budget "
+                                          f"{self.planner.config.live.full_plan_budget:g} s" if r.code == "CANCELED"
+                                          else f"{r.code}: {r.message}")
                 return None
             if coll is None:
                 step = Step("publish", "full", r, t_s)

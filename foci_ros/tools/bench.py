@@ -18,7 +18,8 @@ Stages (per Warp device; ``cuda`` is skipped with a note when Warp finds no CUDA
 
 The stages live in :mod:`~foci_ros.tools.bench_plans` (1, 3), :mod:`~foci_ros.tools.bench_kernel`
 (2), :mod:`~foci_ros.tools.bench_profile` (4), :mod:`~foci_ros.tools.bench_occupancy` and
-:mod:`~foci_ros.tools.bench_replan` (``--occupancy``, ``--replan``); what they share in
+:mod:`~foci_ros.tools.bench_replan` (``--occupancy``, ``--replan``),
+:mod:`~foci_ros.tools.bench_live_walk` (``--live``); what they share in
 :mod:`~foci_ros.tools.bench_common`; the report in :mod:`~foci_ros.tools.bench_report`. This
 module is the CLI.
 
@@ -89,6 +90,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --replan: replans per walk (0: walk to the goal; --quick: 20)")
     p.add_argument("--solver-study", action="store_true",
                    help="with --replan: also every solver option of bench_replan.SOLVER_OPTIONS")
+    p.add_argument("--live", action="store_true",
+                   help="live obstacles: each scene's default query walked with a simulated LiDAR, boxes "
+                        "and a person the splat lacks (bench_live_walk.py), instead of the other stages")
+    p.add_argument("--live-runs", type=int, default=0,
+                   help="with --live: randomized runs with a free way per scene (default 20; --quick: 3)")
+    p.add_argument("--live-blocked", type=int, default=None,
+                   help="with --live: runs with every way blocked per scene (default 5; --quick: 1)")
+    p.add_argument("--live-no-localization", action="store_true",
+                   help="with --live: scans placed with the drifting odometry instead of the localizer")
     return p
 
 
@@ -143,6 +153,9 @@ def bench_cli(argv: Sequence[str] | None = None) -> int:
     if args.replan:
         from .bench_replan import replan_cli
         return replan_cli(args, devices, msum)
+    if args.live:
+        from .bench_live_walk import live_cli
+        return live_cli(args, devices, msum)
     if args.occupancy:
         rows = bench_occupancy(scene_names, args.occupancy_sizes, repeats)
         if args.json:

@@ -1,4 +1,5 @@
-"""``foci bench --live``: each built-in scene's default query walked in a live world.
+"""``foci bench --live``: each built-in scene's default query walked in a live world (the
+corridor's 6 m query through its doorway: the 3.1 m default has no room for three obstacles).
 
 The robot follows the published trajectory (a perfect tracking controller) while a simulated
 LiDAR (:class:`~foci_ros.tools.live_sim.LiveLidar`, 32 x 900 rays, 10 Hz, 0.2 m above the base)
@@ -42,6 +43,7 @@ their scan's update. ``update_time_s``: layer update + re-check (wall, median ov
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -52,11 +54,12 @@ import numpy as np
 from .live_sim import LIDAR_HEIGHT, LiveLidar, box, obstacle_clearance, obstacle_gaussians, person
 
 SCAN_PERIOD = 0.1
+#: the query a scene is walked with where not its default one: the corridor's default (3.1 m
+#: through the doorway) has no room for three obstacles; its 6 m query through the same doorway
+QUERIES = {"corridor": ((-3.0, 0.0, 0.0), (3.0, 0.0, 0.0))}
 #: the part of a published trajectory ``colliding_horizon`` judges: braking (0.7 s from 0.7 m/s at
 #: 1 m/s^2) + live.stop_margin (1 s) + a replanning period, rounded up, seconds
 HORIZON_S = 2.0
-debug_judge = False
-debug_live = None
 #: odometry drift per scan (random walk): metres per axis, degrees of yaw
 ODOM_DRIFT_M, ODOM_DRIFT_DEG = 0.005, 0.1
 
@@ -84,6 +87,7 @@ class RunLog:
     reactions: list = field(default_factory=list)      # seconds
     kinds: dict = field(default_factory=dict)
     update_times: list = field(default_factory=list)
+    scan_points: list = field(default_factory=list)
     world_times: list = field(default_factory=list)
     step_times: list = field(default_factory=list)
     static_points: int = 0
@@ -130,16 +134,25 @@ def _has_way(planner, start: np.ndarray, goal: np.ndarray, obstacles, t: float) 
         world.remove_layer("oracle")
 
 
+def _room_span(p: np.ndarray, d: np.ndarray, built) -> float:
+    """Distance from p (2,) back along -d (unit) to the scene's bounding box, metres."""
+    lo, hi = (np.asarray(v[:2], dtype=np.float64) for v in built.scene.bounds())
+    with np.errstate(divide="ignore"):
+        t = np.where(-d > 0, (hi - p) / -d, np.where(-d < 0, (lo - p) / -d, np.inf))
+    return float(np.min(t))
+
+
 def free_scenario(planner, built, nominal: np.ndarray, rng: np.random.Generator) -> list:
     """The ``free`` run's obstacles on the nominal plan (poses (K, 5), t from 0)."""
     xy, arc = _path_xy(nominal)
     L = float(arc[-1])
     t_end = float(nominal[-1, 0])
-    means = built.scene.means
+    sc = planner.world.scene
+    means = sc.means[sc.opacities >= planner.world.obstacle_opacity]      # no floaters
     speed = L / max(t_end, 1e-9)
     for _ in range(2000):
         # the box that vanishes: on the path ahead from the start, gone after 2-4 s of walking
-        s_v = rng.uniform(0.35, 0.55) * L
+        s_v = rng.uniform(0.15, 0.55) * L
         pv, hv = _at_arc(xy, arc, s_v)
         vanish = box(pv + rng.uniform(-0.15, 0.15) * np.array([-hv[1], hv[0]]),
                      yaw=math.atan2(hv[1], hv[0]), t_off=rng.uniform(2.0, 4.0))
@@ -149,20 +162,19 @@ def free_scenario(planner, built, nominal: np.ndarray, rng: np.random.Generator)
         pa, ha = _at_arc(xy, arc, s_a)
         appear = box(pa + rng.uniform(-0.15, 0.15) * np.array([-ha[1], ha[0]]),
                      yaw=math.atan2(ha[1], ha[0]) + rng.uniform(-0.3, 0.3), t_on=t_on)
-        # the person walking at 1 m/s from the start on, crossing the path 1.5-3 m ahead of where
-        # the robot would be at t_x, gone 2.5 s later (walked out of the room)
+        # the person walking at 1 m/s, crossing the path 1.5-3 m ahead of where the robot would be
+        # at t_x: in the room from t = 0 (or from its wall, where it is nearer than that), out of
+        # it at the far wall
         t_x = rng.uniform(1.5, 4.0)
         s_p = min(speed * t_x + rng.uniform(1.5, 3.0), L - 0.8)
         pp, hp = _at_arc(xy, arc, s_p)
         n = np.array([-hp[1], hp[0]]) * (1.0 if rng.uniform() < 0.5 else -1.0)
-        walker = person(pp, velocity=tuple(n), t_on=0.0, t_off=t_x + 2.5, t_ref=t_x)
+        back, ahead = _room_span(pp, n, built) - 0.4, _room_span(pp, -n, built) - 0.4
+        walker = person(pp, velocity=tuple(n), t_on=max(0.0, t_x - back), t_off=t_x + min(ahead, 2.5), t_ref=t_x)
         if not (_clear_of_scene(means, pa, 0.45) and _clear_of_scene(means, pv, 0.45)
                 and np.linalg.norm(pa - pv) > 1.0):
             continue
-        lo, hi = built.scene.bounds()
-        if not all(_clear_of_scene(means, walker.centre_xy(tt), 0.2) for tt in np.arange(t_x - 0.75, t_x + 0.8, 0.25)) \
-                or not all(np.all(walker.centre_xy(tt) > np.asarray(lo[:2]) + 0.3)
-                           and np.all(walker.centre_xy(tt) < np.asarray(hi[:2]) - 0.3) for tt in (0.0, walker.t_off)):
+        if not all(_clear_of_scene(means, walker.centre_xy(tt), 0.2) for tt in np.arange(t_x - 0.75, t_x + 0.8, 0.25)):
             continue
         if np.linalg.norm(pa - built.goal[:2]) < 1.0 or np.linalg.norm(pv - built.start[:2]) < 1.2:
             continue
@@ -284,6 +296,7 @@ class _Scans:
         up = self.live.on_scan(pts, T_est[:3, 3], t, base_pose=est)
         chain = time.perf_counter() - w1
         run.update_times.append(up.time_s)
+        run.scan_points.append(len(pts))
         if up.applied:
             run.world_times.append(up.world_time_s)
         ids = self.live.obstacles().ids
@@ -353,8 +366,6 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
     scans_ref: list = []
     clock_ref: list = []
     live = _catch_up_live(LiveWorld(world, cfg, prepare=False, static=shared_static), scans_ref, clock_ref)
-    global debug_live
-    debug_live = live if debug_judge else None
     sim.obstacles = obstacles
     robot = _Robot(built.start)
     scans = _Scans(run, planner, built, obstacles, live, sim, robot, seed, localize)
@@ -362,7 +373,7 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
     scans_ref.append(scans)
     clock_ref.append(clock)
     t_last_event = max([o.t_on for o in obstacles if math.isfinite(o.t_on)]
-                       + [o.t_off for o in obstacles if math.isfinite(o.t_off)] + [0.0])
+                       + [o.t_off for o in obstacles if math.isfinite(o.t_off)] + [4.0 if kind == "static" else 0.0])
     wall0 = time.perf_counter()
     period = SCAN_PERIOD
 
@@ -395,8 +406,6 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
         tick = woke is None
         t = max(next_tick if tick else woke, t)     # the worker's time never runs back
         clock.start(t)
-        if debug:
-            print(f"      loop woke {woke} tick {tick} next_tick {next_tick:.2f} next_scan {scans.next_stamp:.2f}")
         again = True
         while again:
             step = follower.step(clock, measured, tick=tick,
@@ -404,7 +413,7 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
             again = step.again
             run.step_times.append(step.time_s)
             if debug:
-                print(f"      t {t:5.2f} lf {follower._last_full_try:.2f} {step.action:7} {step.kind:7} {step.code} {clock() - t:.3f}s "
+                print(f"      t {t:5.2f} {step.action:7} {step.kind:7} {step.code} {clock() - t:.3f}s "
                       f"{'late ' if step.late else ''}{step.reason[:150]} {' | '.join(step.tried)[:200]}")
             if step.action == "publish":
                 t_pub = clock()
@@ -413,7 +422,7 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
                 run.late += int(step.late)
                 robot.switch(step.t_s, follower.executing)
                 free_of = _judge(run, step.plan, step.t_s, t_pub, obstacles, planner, world.checker, step.kind,
-                                 t_scan=scans.next_stamp - SCAN_PERIOD)
+                                 t_scan=scans.next_stamp - SCAN_PERIOD, debug=debug)
                 if run.colliding_published > n_bad:
                     n_bad = run.colliding_published
                     run.colliding_kinds.append(step.kind)
@@ -443,7 +452,7 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
                     object.__setattr__(ob, "t_off", t + 3.0)
                 t_last_event = t + 3.0
         # fast-forward: the events are over and the rest of the way is free in the true world
-        if t > t_last_event + 6.0 and not follower.stopped and (kind == "free" or rest_at is not None):
+        if t > t_last_event + 6.0 and not follower.stopped and (kind != "blocked" or rest_at is not None):
             ex = live.executing()
             sel = ex[0] >= t if ex is not None else None
             if ex is not None and sel.any() and \
@@ -476,7 +485,7 @@ def _done(run: RunLog, live, world, wall0: float, log, built, kind: str, seed: i
 
 
 def _judge(run: RunLog, plan, t_s: float, t_pub: float, obstacles: list, planner, static_checker,
-           kind: str, t_scan: float = math.inf) -> list[bool]:
+           kind: str, t_scan: float = math.inf, debug: bool = False) -> list[bool]:
     """Count a published trajectory that collides with the true world at its publish time (the
     obstacles present then that the last scan before it, at ``t_scan``, could have seen: one
     that appears after it is no planner's to avoid); returns, per obstacle, whether the
@@ -499,14 +508,169 @@ def _judge(run: RunLog, plan, t_s: float, t_pub: float, obstacles: list, planner
     run.colliding_published += int(bad)
     if bad and t_s + plan.poses[int(np.argmax(hit)), 0] - t_pub <= HORIZON_S:
         run.colliding_horizon += 1
-    if bad and debug_judge:
+    if bad and debug:
         per = [float(obstacle_clearance(poses, planner.robot, [o], t_pub).min()) for o in obstacles]
-        hit = np.flatnonzero(obstacle_clearance(poses, planner.robot, present, t_pub) <= 0) if present else []
-        if len(hit):
-            print(f"      (first colliding sample {t_s + plan.poses[hit[0], 0] - t_pub:.2f} s after publishing)")
-        print(f"      COLLIDING {kind} published at {t_pub:.2f} (t_s {t_s:.2f}): "
-              f"exact {np.round(per, 3)}, plan.collision_free {plan.collision_free}, "
-              f"live {len(debug_live.obstacles()) if debug_live else None}")
+        print(f"      colliding {kind} published at {t_pub:.2f} (t_s {t_s:.2f}), first colliding sample "
+              f"{t_s + plan.poses[int(np.argmax(hit)), 0] - t_pub:.2f} s later: clearance per obstacle "
+              f"{np.round(per, 3)}, planner's verdict collision-free {plan.collision_free}")
     free = [not o.present(t_pub) or float(obstacle_clearance(poses, planner.robot, [o], t_pub).min()) > 0.0
             for o in obstacles]
     return free
+
+
+# ----------------------------------------------------------------------------- the benchmark
+def _pct(values: Sequence[float], q: float) -> float | None:
+    vals = [v for v in values if math.isfinite(v)]
+    return float(np.percentile(vals, q)) if vals else None
+
+
+def scene_record(name: str, runs: list[RunLog], static: RunLog | None, machine: str) -> dict[str, Any]:
+    """The ``live`` record of one scene from its walks (module doc)."""
+    free = [r for r in runs if r.kind == "free"]
+    blocked = [r for r in runs if r.kind == "blocked"]
+    every = runs + ([static] if static is not None else [])
+    reactions = [x for r in runs for x in r.reactions]
+    updates = [x for r in every for x in r.update_times]
+    kinds: dict[str, int] = {}
+    for r in every:
+        for k, n in r.kinds.items():
+            kinds[k] = kinds.get(k, 0) + n
+    pubs = sum(r.publishes for r in every)
+    return {
+        "variant": "live", "scene": name, "machine": machine, "runs": len(free),
+        "success": (sum(r.reached for r in free) / len(free)) if free else None,
+        "fast_forwarded": sum(r.fast_forwarded for r in free),
+        "blocked_runs": len(blocked),
+        "stopped_safely": (sum(bool(r.stopped_safely) for r in blocked) / len(blocked)) if blocked else None,
+        "resumed": (sum(bool(r.resumed) for r in blocked) / len(blocked)) if blocked else None,
+        "colliding_published": sum(r.colliding_published for r in every),
+        "colliding_within_2s": sum(r.colliding_horizon for r in every),
+        "colliding_kinds": sorted(k for r in every for k in r.colliding_kinds),
+        "robot_contacts": sum(r.robot_collisions - r.contacts_at_rest for r in every),
+        "contacts_at_rest": sum(r.contacts_at_rest for r in every),
+        "reaction_time_s": _pct(reactions, 50), "reaction_time_p95_s": _pct(reactions, 95),
+        "reactions": len(reactions), "reactions_never": sum(not math.isfinite(x) for x in reactions),
+        "false_obstacle_fraction": (static.false_points / max(static.static_points, 1)) if static else None,
+        "false_obstacle_fraction_obstacle_runs": sum(r.false_points for r in runs) / max(sum(r.static_points for r in runs), 1),
+        "update_time_s": _pct(updates, 50), "update_time_p95_s": _pct(updates, 95),
+        "world_update_time_s": _pct([x for r in every for x in r.world_times], 50),
+        "scan_points": float(np.mean([x for r in every for x in r.scan_points])) if any(r.scan_points for r in every) else None,
+        "publishes": kinds, "late_fraction": (sum(r.late for r in every) / pubs) if pubs else None,
+        "step_time_s": _pct([x for r in every for x in r.step_times], 50),
+        "loc_error_max_m": max((r.loc_error_m for r in every), default=None),
+        "loc_rejected": sum(r.loc_rejected for r in every),
+        "abandoned": sum(r.abandoned for r in every),
+        "first_plan_failures": sum(r.note.startswith("first plan") for r in every),
+        "time_limits": sum(r.note == "time limit" for r in every),
+        "sim_s": sum(r.sim_s for r in every), "wall_s": sum(r.wall_s for r in every),
+        "seeds": [r.seed for r in runs],
+    }
+
+
+def bench_live(names: Sequence[str], *, n_free: int = 20, n_blocked: int = 5, device: str = "cpu",
+               config_path: str | None = None, machine: str = "", localize: bool = True, seed0: int = 0,
+               log: Callable[[str], None] = print) -> list[dict[str, Any]]:
+    """Every named built-in scene: one static walk, ``n_free`` free runs and ``n_blocked`` blocked
+    runs (seeds seed0 + k); one ``live`` record per scene."""
+    from .. import scenes
+    from ..live import LiveLayer
+    from ..planner import Planner
+    from .bench_common import default_config
+    out = []
+    for name in names:
+        built = scenes.build(name, seed=0)
+        if name in QUERIES:
+            (sx, sy, syaw), (gx, gy, gyaw) = QUERIES[name]
+            built = dataclasses.replace(built, start=np.array([sx, sy, scenes.PLANNING_HEIGHT, syaw]),
+                                        goal=np.array([gx, gy, scenes.PLANNING_HEIGHT, gyaw]))
+        cfg = default_config(device, config_path)
+        planner = Planner(built.scene, cfg)
+        t0 = time.perf_counter()
+        shared = LiveLayer(planner.world.scene, cfg.live, sigma_extent=cfg.check.sigma_extent,
+                           min_opacity=planner.world.obstacle_opacity).static
+        shared.prepare()                  # the node builds it in the background at map load
+        log(f"  {name}: explained grid prepared in {time.perf_counter() - t0:.1f} s")
+        nominal = planner.plan(built.start, built.goal).poses
+        sim = LiveLidar(built.mesh_vertices, built.mesh_triangles)
+        kw = dict(shared_static=shared, sim=sim, localize=localize, log=log)
+        static = walk(planner, built, [], kind="static", seed=seed0, **kw)
+        runs = []
+        for k in range(n_free):
+            rng = np.random.default_rng(seed0 + 1000 + k)
+            runs.append(walk(planner, built, free_scenario(planner, built, nominal, rng), kind="free",
+                             seed=seed0 + k, **kw))
+        for k in range(n_blocked):
+            rng = np.random.default_rng(seed0 + 2000 + k)
+            runs.append(walk(planner, built, blocked_scenario(built, nominal, rng), kind="blocked",
+                             seed=seed0 + 100 + k, **kw))
+        rec = scene_record(name, runs, static, machine)
+        out.append(rec)
+        log(one_line(rec))
+    return out
+
+
+def _f(v: Any, fmt: str = "{:.3f}") -> str:
+    return "-" if v is None else fmt.format(v)
+
+
+def one_line(r: dict) -> str:
+    return (f"  {r['scene']}: success {_f(r['success'], '{:.2f}')} of {r['runs']}, stopped safely "
+            f"{_f(r['stopped_safely'], '{:.2f}')} of {r['blocked_runs']} (resumed {_f(r['resumed'], '{:.2f}')}), "
+            f"colliding published {r['colliding_published']} ({r['colliding_within_2s']} within 2 s), contacts "
+            f"{r['robot_contacts']} moving / {r['contacts_at_rest']} at rest, reaction median "
+            f"{_f(r['reaction_time_s'])} s p95 {_f(r['reaction_time_p95_s'])} s ({r['reactions_never']} never), "
+            f"false {_f(r['false_obstacle_fraction'], '{:.5f}')}, update {_f(r['update_time_s'])} s")
+
+
+def markdown_table(records: Sequence[dict]) -> str:
+    lines = ["| scene | runs | success | blocked runs | stopped safely | resumed | colliding published (within 2 s) | "
+             "contacts moving / at rest | reaction median s | reaction p95 s | false obstacle fraction | "
+             "update median s (p95) | World update s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in records:
+        if r.get("variant") != "live":
+            continue
+        lines.append(f"| {r['scene']} | {r['runs']} | {_f(r['success'], '{:.2f}')} | {r['blocked_runs']} | "
+                     f"{_f(r['stopped_safely'], '{:.2f}')} | {_f(r['resumed'], '{:.2f}')} | "
+                     f"{r['colliding_published']} ({r['colliding_within_2s']}) | {r['robot_contacts']} / "
+                     f"{r['contacts_at_rest']} | {_f(r['reaction_time_s'])} | {_f(r['reaction_time_p95_s'])} | "
+                     f"{_f(r['false_obstacle_fraction'], '{:.5f}')} | {_f(r['update_time_s'])} "
+                     f"({_f(r['update_time_p95_s'])}) | {_f(r['world_update_time_s'])} |")
+    return "\n".join(lines) + "\n"
+
+
+def live_cli(args, devices: Sequence[str], machine: str) -> int:
+    """The ``--live`` branch of ``foci bench`` (``args`` from its parser)."""
+    import json
+    import os
+    from pathlib import Path
+    from .bench_live import KITTI_DIR, run_kitti_layer
+    quick = args.quick
+    names = args.scenes or (["corridor", "pillars"] if quick else ["corridor", "pillars", "hall"])
+    n_free = args.live_runs or (3 if quick else 20)
+    n_blocked = args.live_blocked if args.live_blocked is not None else (1 if quick else 5)
+    load0 = [round(v, 2) for v in os.getloadavg()]
+    t0 = time.perf_counter()
+    print(f"bench: live walks on {devices[0]}: {' '.join(names)} ({n_free} free + {n_blocked} blocked runs each, "
+          f"localization {'on' if not args.live_no_localization else 'off'})")
+    records = bench_live(names, n_free=n_free, n_blocked=n_blocked, device=devices[0], config_path=args.config,
+                         machine=machine, localize=not args.live_no_localization)
+    kitti = []
+    if not quick and KITTI_DIR.is_dir():
+        print("bench: the live layer on the real KITTI scans (map = scan 000000)")
+        kitti = run_kitti_layer(KITTI_DIR)
+        for r in kitti:
+            print(f"  kitti max_range {r['max_range']:g} m: " + "; ".join(
+                f"scan {i}: {x['obstacles']} obstacles ({x['obstacles_also_before']} held before), "
+                f"{100 * x['unexplained_fraction']:.2f} % unexplained, {x['cpu_ms']:.0f} ms"
+                for i, x in enumerate(r["scans"])))
+    load1 = [round(v, 2) for v in os.getloadavg()]
+    print()
+    print(f"machine: {machine}; load average at start {load0}, at end {load1}; {time.perf_counter() - t0:.0f} s")
+    print(markdown_table(records))
+    if args.json:
+        for r in records:
+            r.update(load_avg_start=load0, load_avg_end=load1)
+        Path(args.json).write_text(json.dumps({"records": records, "kitti": kitti}, indent=1, default=float))
+        print(f"bench: wrote {args.json} ({len(records)} records)")
+    return 0 if all(r["success"] is not None for r in records) else 1
