@@ -268,7 +268,7 @@
       prepare: true
       # A goal whose executing trajectory meets a live obstacle, with no collision-free way found, is stopped along its path once the collision is less than the braking time + this ahead (farther: it keeps going and retries); also the margin of braking at once while a full plan runs, seconds. [0.0, 60.0]
       stop_margin: 1.0
-      # Wall-clock budget of the full plans a followed goal makes (reactions, retries of a blocked goal, the way back), seconds (planning.time_budget bounds them too): a plan that comes later than the robot can wait for is no reaction; it also bounds how far ahead their switch time is put. [0.05, 600.0]
+      # Wall-clock budget of the full plans a followed goal makes while it moves (reactions, the way back), seconds: a plan that comes later than the robot can wait for is no reaction; it also bounds how far ahead their switch time is put. Stopped (a blocked goal's retries), planning.time_budget applies. [0.05, 600.0]
       full_plan_budget: 1.0
       # Least seconds between full plans from the current state: retries of a blocked goal, and the way back after live obstacles went away. [0.05, 600.0]
       full_replan_period: 1.0

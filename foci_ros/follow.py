@@ -493,7 +493,8 @@ class GoalFollower:
         """A full plan switching at now + :meth:`full_lead`, from :meth:`_start_state`: the step
         that publishes it (adopted with ``adopt``), or None (why in ``_last_full_reason``). A plan
         that meets a live obstacle staged while it ran is planned once more in the updated world
-        (a walking person moves into the way it found)."""
+        (a walking person moves into the way it found). While moving it has
+        ``live.full_plan_budget``; stopped, ``planning.time_budget`` (the robot can wait)."""
         self._last_full_try = clock()
         self.counters["full_plans"] += 1
         for attempt in range(2):
@@ -503,7 +504,7 @@ class GoalFollower:
             start, v0 = self._start_state(t_s, pose, vel)
             r, coll = plan_gated(self.planner, self.live, start, self.goal, t_s, start_velocity=v0,
                                  cancel=cancel, timings=self._full_times,
-                                 budget=self.planner.config.live.full_plan_budget)
+                                 budget=None if self.stopped else self.planner.config.live.full_plan_budget)
             self.counters["gate_rejections"] += int(coll is not None)
             if cancel():
                 self._last_full_reason = "canceled"

@@ -93,10 +93,11 @@ def test_rviz_config_shows_map_plan_markers_and_has_the_goal_tool():
     vm = doc["Visualization Manager"]
     assert vm["Global Options"]["Fixed Frame"] == FociConfig().node.global_frame
     displays = {d["Class"]: d for d in vm["Displays"]}
-    cloud = displays["rviz_default_plugins/PointCloud2"]
-    assert cloud["Topic"]["Value"] == "map_cloud"
+    clouds = {d["Topic"]["Value"]: d for d in vm["Displays"] if d["Class"] == "rviz_default_plugins/PointCloud2"}
+    cloud = clouds["map_cloud"]
     assert cloud["Topic"]["Durability Policy"] == "Transient Local"  # the cloud is latched
     assert cloud["Channel Name"] == "opacity"  # a field of conversions.make_map_cloud
+    assert clouds["live_obstacles"]["Topic"]["Durability Policy"] == "Transient Local"  # latched too
     assert displays["rviz_default_plugins/Path"]["Topic"]["Value"] == "plan"
     assert displays["rviz_default_plugins/MarkerArray"]["Topic"]["Value"] == "plan_markers"
     tools = {t["Class"]: t for t in vm["Tools"]}

@@ -88,6 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --replan: start modes, comma-separated from warm,primal,cold")
     p.add_argument("--replan-max", type=int, default=0,
                    help="with --replan: replans per walk (0: walk to the goal; --quick: 20)")
+    p.add_argument("--replan-live", action="store_true",
+                   help="with --replan: every walk without and with the live layer (a simulated LiDAR "
+                        "of the static scene), back to back")
     p.add_argument("--solver-study", action="store_true",
                    help="with --replan: also every solver option of bench_replan.SOLVER_OPTIONS")
     p.add_argument("--live", action="store_true",

@@ -54,7 +54,7 @@ def _pct(values: Sequence[float], q: float) -> float | None:
 def simulate_walk(planner, start: np.ndarray, goal: np.ndarray, *, rate_hz: float = 10.0,
                   pos_noise: float = 0.02, yaw_noise_deg: float = 1.0, seed: int = 0,
                   max_replans: int = 0, warm: bool = True, multipliers: bool = True,
-                  prebuild: bool = True) -> dict[str, Any]:
+                  prebuild: bool = True, live=None) -> dict[str, Any]:
     """Walk one query with replanning; per-replan lists and the first plan.
 
     Args:
@@ -67,6 +67,10 @@ def simulate_walk(planner, start: np.ndarray, goal: np.ndarray, *, rate_hz: floa
         warm / multipliers: start mode (:data:`MODES`).
         prebuild: build the next NLP shape between replans (:meth:`Replanner.prepare_next`, as
             the node does); its time is recorded as ``prebuild_time_s``, outside the replans.
+        live: ``(LiveWorld, LiveLidar)``: the live layer on, as in the node: a scan at the true
+            pose into the live world before every replan (outside the timed replan, the node's
+            scan thread), and in the timed replan what the node's tick adds (the staged layer
+            applied, the executing trajectory's re-check, the live gate on what it publishes).
     Returns:
         dict with ``plan`` (PlanResult), ``results`` (list of ReplanResult), ``goal_reached``,
         ``walk_s`` (simulated seconds), ``build_time_s`` (solver builds during the walk).
@@ -74,7 +78,13 @@ def simulate_walk(planner, start: np.ndarray, goal: np.ndarray, *, rate_hz: floa
     from ..replan import Replanner
     rng = np.random.default_rng(seed)
     rp = Replanner(planner)
+    lw, lidar = live if live is not None else (None, None)
+    if lw is not None:
+        for k in range(3):                          # the layer sees the start before the plan
+            _live_scan(lw, lidar, start, 0.1 * k - 0.3, seed)
     first = rp.plan(start, goal, 0.0)
+    if lw is not None and first.success:
+        lw.set_executing(first.poses[:, 0], first.poses[:, 1:])
     out: dict[str, Any] = {"plan": first, "results": [], "goal_reached": False, "walk_s": 0.0,
                            "prebuild_time_s": 0.0}
     if not first.success:
@@ -93,7 +103,18 @@ def simulate_walk(planner, start: np.ndarray, goal: np.ndarray, *, rate_hz: floa
         if rp.goal_reached(t, true_pose):
             out["goal_reached"] = True
             break
-        res = rp.replan(t, measured, true_vel, warm=warm, multipliers=multipliers)
+        if lw is not None:
+            _live_scan(lw, lidar, true_pose, t, seed)
+            t0 = time.perf_counter()
+            lw.apply_pending()
+            lw.collision(t)
+            res = rp.replan(t, measured, true_vel, warm=warm, multipliers=multipliers)
+            if res.publishable and res.plan is not None:
+                if lw.gate(t + res.plan.poses[:, 0], res.plan.poses[:, 1:]) is None:
+                    lw.set_executing(t + res.plan.poses[:, 0], res.plan.poses[:, 1:])
+            res.total_time_s = time.perf_counter() - t0        # the replan and what live adds
+        else:
+            res = rp.replan(t, measured, true_vel, warm=warm, multipliers=multipliers)
         if warm and prebuild:  # between replans (as the node does), not inside the timed call
             out["prebuild_time_s"] += rp.prepare_next(multipliers=multipliers)
         if res.goal_reached:
@@ -109,6 +130,12 @@ def simulate_walk(planner, start: np.ndarray, goal: np.ndarray, *, rate_hz: floa
     out["build_time_s"] = planner.optimizer.build_time_s - builds0 - out["prebuild_time_s"]
     out["final"] = rp.current
     return out
+
+
+def _live_scan(lw, lidar, pose: np.ndarray, t: float, seed: int) -> None:
+    """One scan of the simulated LiDAR (0.2 m above the base) into the live world."""
+    pts, o, _ = lidar.scan_map(pose, t, seed=seed * 100003 + int(round(t * 10)) + 1000)
+    lw.on_scan(pts, o, t, base_pose=pose)
 
 
 def walk_record(name: str, walk: dict, *, device: str, machine: str, mode: str) -> dict[str, Any]:
@@ -144,10 +171,17 @@ def walk_record(name: str, walk: dict, *, device: str, machine: str, mode: str) 
     }
 
 
-def full_plan_times(planner, start, goal, repeats: int = 3) -> dict[str, Any]:
-    """Median guess + solve time of the full plan (after one warm-up plan)."""
-    planner.plan(start, goal)
-    rs = [planner.plan(start, goal) for _ in range(max(1, repeats))]
+def full_plan_times(planner, start, goal, repeats: int = 3, live=None) -> dict[str, Any]:
+    """Median guess + solve time of the full plan (after one warm-up plan); with a live world,
+    planned as the node plans a goal's first plan (:func:`foci_ros.follow.plan_gated`: the
+    staged layer applied, the live gate on the result)."""
+    from ..follow import plan_gated
+
+    def plan():
+        return plan_gated(planner, live, start, goal, 0.0)[0] if live is not None else planner.plan(start, goal)
+
+    plan()
+    rs = [plan() for _ in range(max(1, repeats))]
     return {"full_plan_s": float(np.median([r.initial_guess_time_s + r.solve_time_s for r in rs])),
             "full_plan_total_s": float(np.median([r.total_time_s for r in rs])),
             "full_plan_iterations": float(np.median([r.ipopt_iterations for r in rs])),
@@ -156,8 +190,9 @@ def full_plan_times(planner, start, goal, repeats: int = 3) -> dict[str, Any]:
 
 def bench_replan(names: Sequence[str], device: str, machine: str, *, config_path: str | None = None,
                  modes: Sequence[str] = ("warm",), max_replans: int = 0, repeats: int = 3,
-                 log: Callable[[str], None] = print) -> list[dict[str, Any]]:
-    """Every named built-in scene: full-plan time, then one walk per start mode."""
+                 live: Sequence[bool] = (False,), log: Callable[[str], None] = print) -> list[dict[str, Any]]:
+    """Every named built-in scene: full-plan time, then one walk per start mode; with ``live``
+    (False, True) each of them without and with the live layer, back to back (``live`` key)."""
     from .. import scenes
     from ..planner import Planner
     from .bench_common import default_config
@@ -165,13 +200,29 @@ def bench_replan(names: Sequence[str], device: str, machine: str, *, config_path
     for name in names:
         built = scenes.build(name, seed=0)
         planner = Planner(built.scene, default_config(device, config_path))
-        full = full_plan_times(planner, built.start, built.goal, repeats)
-        for mode in modes:
-            walk = simulate_walk(planner, built.start, built.goal, max_replans=max_replans, **MODES[mode])
-            rec = walk_record(name, walk, device=device, machine=machine, mode=mode)
-            rec.update(full)
-            out.append(rec)
-            log(one_line(rec))
+        lidar = None
+        for on in live:
+            lw = None
+            if on:
+                from ..live_world import LiveWorld
+                from .live_sim import LiveLidar
+                lidar = lidar or LiveLidar(built.mesh_vertices, built.mesh_triangles)
+                lw = LiveWorld(planner.world, planner.config, prepare=False)
+                lw.layer.static.prepare()           # the node does it in the background at map load
+            full = full_plan_times(planner, built.start, built.goal, repeats, live=lw)
+            for mode in modes:
+                walk = simulate_walk(planner, built.start, built.goal, max_replans=max_replans,
+                                     live=(lw, lidar) if on else None, **MODES[mode])
+                rec = walk_record(name, walk, device=device, machine=machine, mode=mode)
+                rec.update(full)
+                rec["live"] = on
+                if lw is not None:
+                    rec["live_changes"] = lw.changes            # false obstacles appeared / went
+                    rec["live_obstacles_final"] = lw.layer.size()
+                    rec["live_update_time_s"] = _pct(lw.counters.times, 50)
+                    planner.world.remove_layer(lw.name)
+                out.append(rec)
+                log(("  [live on] " if on else "  [live off] ") + one_line(rec))
     return out
 
 
@@ -220,8 +271,9 @@ def markdown_table(runs: Sequence[dict]) -> str:
     for r in runs:
         if r["variant"] != "replan":
             continue
+        mode = r["mode"] + (" + live" if r.get("live") else "")
         lines.append(
-            f"| {r['scene']} | {r['device']} | {r['mode']} | {_f(r['full_plan_s'])} "
+            f"| {r['scene']} | {r['device']} | {mode} | {_f(r['full_plan_s'])} "
             f"({_f(r['full_plan_iterations'], '{:.0f}')}) | {r['replans']} | "
             f"{_f(r['replan_success'], '{:.2f}')} | {_f(r['replan_time_s'])} | "
             f"{_f(r['replan_time_p95_s'])} | {_f(r['replan_iterations'], '{:.0f}')} | "
@@ -257,7 +309,8 @@ def replan_cli(args, devices: Sequence[str], machine: str) -> int:
         print(f"bench: replanning walk on {dev}: {' '.join(names)} ({', '.join(modes)})")
         runs += bench_replan(names, dev, machine, config_path=args.config, modes=modes,
                              max_replans=args.replan_max or (20 if args.quick else 0),
-                             repeats=args.repeats or (1 if args.quick else 3))
+                             repeats=args.repeats or (1 if args.quick else 3),
+                             live=(False, True) if args.replan_live else (False,))
         if args.solver_study:
             print(f"bench: solver-option study on {dev}")
             runs += solver_study(names, dev, machine, config_path=args.config,
