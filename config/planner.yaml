@@ -264,6 +264,8 @@
       remove_static: false
       # remove_static: consecutive seen-through scans that remove a static Gaussian. [1, 10000]
       remove_scans: 5
+      # Obstacles have depth: the voxels up to this far behind every obstacle voxel, seen from the sensor, count as obstacles too (a scan sees near faces only; plans clipped the unseen back corners of boxes by 5-18 cm), metres; 0 = off. [0.0, 5.0]
+      shadow_depth: 0.3
       # Build the static map's explained grid in a background thread at map load (else the first scans that reach a tile build it: 0.15-0.4 s on the first scan).
       prepare: true
       # A goal whose executing trajectory meets a live obstacle, with no collision-free way found, is stopped along its path once the collision is less than the braking time + this ahead (farther: it keeps going and retries); also the margin of braking at once while a full plan runs, seconds. [0.0, 60.0]

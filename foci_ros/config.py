@@ -377,6 +377,10 @@ class LiveConfig:
                                 "without a return near them; restored when returns land near them again.")
     remove_scans: int = param(5, "remove_static: consecutive seen-through scans that remove a static "
                               "Gaussian.", lo=1, hi=10000)
+    shadow_depth: float = param(0.3, "Obstacles have depth: the voxels up to this far behind every obstacle "
+                                "voxel, seen from the sensor, count as obstacles too (a scan sees near faces "
+                                "only; plans clipped the unseen back corners of boxes by 5-18 cm), metres; "
+                                "0 = off.", lo=0.0, hi=5.0)
     prepare: bool = param(True, "Build the static map's explained grid in a background thread at map load "
                           "(else the first scans that reach a tile build it: 0.15-0.4 s on the first scan).")
     stop_margin: float = param(1.0, "A goal whose executing trajectory meets a live obstacle, with no "

@@ -241,6 +241,16 @@ class GoalFollower:
         """The robot executes a stop (the goal is blocked)."""
         return isinstance(self.executing, StopTrajectory)
 
+    def attach_live(self, live) -> None:
+        """Follow with ``live`` from now on (the node builds its live world at the first scan,
+        and a new one for a new map); the executing trajectory is registered with it."""
+        if live is None or live is self.live:
+            return
+        self.live = live
+        self._removals_seen = live.removals
+        times, poses = self._samples(self.executing)
+        live.set_executing(times, poses, "executing")
+
     # ------------------------------------------------------------------ map changes
     def switch_world(self, planner, live=None) -> None:
         """Continue on a new planner (a new map in the same frame) and its live world: the next

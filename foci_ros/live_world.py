@@ -37,7 +37,7 @@ import numpy as np
 
 from .check import ClearanceChecker
 from .config import FociConfig
-from .live import LiveChanges, LiveGaussians, LiveLayer, StaticExplainer, _empty_gaussians
+from .live import LiveChanges, LiveGaussians, LiveLayer, StaticExplainer, _empty_gaussians, pack_keys, unpack_keys
 from .world import World
 
 __all__ = ["LiveWorld", "ScanUpdate", "Collision", "TIME_JUMP_S"]
@@ -237,12 +237,41 @@ class LiveWorld:
 
     def _note_change(self, ch: LiveChanges) -> None:
         """A new obstacle set (under the lock): stage it, rebuild the re-check's checker."""
-        self._obstacles = self.layer.obstacles()
+        self._obstacles = self._with_shadows(self.layer.obstacles())
         self._pending = self._obstacles
         self._checker = self._make_checker(self._obstacles)
         self.changes += 1
         if len(ch.removed_ids):
             self.removals += 1
+
+    def _with_shadows(self, g: LiveGaussians) -> LiveGaussians:
+        """The obstacle voxels plus their shadows: the voxels up to ``live.shadow_depth`` behind
+        each one, seen from the last scan's origin (horizontally), that the layer does not hold.
+        A scan sees an obstacle's near faces only; its depth is unknown, and a plan that clips
+        the unseen back corner of a box meets it a moment later (measured: 5-18 cm into boxes
+        seen from 3-7 m). Shadow voxels have the id -1."""
+        depth = self.config.live.shadow_depth
+        o = self._origin
+        if depth <= 0 or len(g) == 0 or o is None:
+            return g
+        v = self.config.live.voxel_size
+        d = g.means[:, :2].astype(np.float64) - o[:2]
+        dist = np.linalg.norm(d, axis=1)
+        ok = dist > 1e-3
+        u = np.zeros_like(d)
+        u[ok] = d[ok] / dist[ok, None]
+        steps = np.arange(1, int(round(depth / v)) + 1) * v
+        cand = np.repeat(g.means[ok].astype(np.float64), len(steps), axis=0)
+        cand[:, :2] += (u[ok][:, None, :] * steps[None, :, None]).reshape(-1, 2)
+        keys = pack_keys(np.floor(cand / v).astype(np.int64))
+        keys = np.setdiff1d(np.unique(keys), g.ids)
+        if len(keys) == 0:
+            return g
+        means = ((unpack_keys(keys) + 0.5) * v).astype(np.float32)
+        cov = np.broadcast_to(np.eye(3) * self.layer._cell_sigma ** 2, (len(keys), 3, 3))   # "cell" Gaussians
+        return LiveGaussians(np.r_[g.ids, np.full(len(keys), -1, np.int64)], np.vstack([g.means, means]),
+                             np.concatenate([g.covariances, cov]).astype(np.float32),
+                             np.r_[g.opacities, np.ones(len(keys), np.float32)])
 
     def _make_checker(self, g: LiveGaussians) -> ClearanceChecker | None:
         if len(g) == 0:
@@ -332,7 +361,7 @@ class LiveWorld:
 
     # ------------------------------------------------------------------ what to show
     def obstacles(self) -> LiveGaussians:
-        """The live obstacles now (voxel Gaussians, map frame)."""
+        """The live obstacles now (voxel Gaussians, map frame; their shadows included, id -1)."""
         with self._lock:
             return self._obstacles
 

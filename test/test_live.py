@@ -676,3 +676,24 @@ def test_layer_benchmark_records(builtin_scene):
     assert obst["detect_scans"] is not None and obst["detect_scans"] <= 1
     assert obst["clear_scans"] is not None and obst["clear_scans"] <= 2
     assert 0 < static["update_median_ms"] and set(static["parts_median_ms"]) >= {"classify", "clear"}
+
+
+@pytest.mark.slow
+def test_bench_live_walk_records():
+    """foci bench --live's records: a static walk and one randomized run on the corridor (cut
+    short), the keys the benchmark table reads, judged quantities in range."""
+    pytest.importorskip("open3d")
+    from foci_ros.tools import bench_live_walk as W
+    logs = []
+    recs = W.bench_live(["corridor"], n_free=1, n_blocked=0, localize=False, max_sim_s=3.0, log=logs.append)
+    assert len(recs) == 1
+    r = recs[0]
+    for key in ("variant", "scene", "runs", "success", "stopped_safely", "colliding_published",
+                "reaction_time_s", "reaction_time_p95_s", "false_obstacle_fraction", "update_time_s"):
+        assert key in r, key
+    assert r["variant"] == "live" and r["scene"] == "corridor" and r["runs"] == 1
+    assert 0.0 <= r["false_obstacle_fraction"] <= 0.005          # the static walk
+    assert r["update_time_s"] > 0 and r["scan_points"] > 10_000
+    assert r["publishes"].get("replan", 0) > 0
+    assert any("static" in line for line in logs) and any("free" in line for line in logs)
+    assert "| corridor | 1 |" in W.markdown_table(recs)

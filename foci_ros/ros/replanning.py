@@ -138,6 +138,7 @@ def replan_loop(ports: ReplanPorts, seq: int, planner: Any, result: Any,
             follower.switch_world(new_planner, ports.live())
             log.info(f"goal #{seq}: map changed: following on the new map (the executing trajectory is "
                      f"checked against it first)")
+        follower.attach_live(ports.live())  # built at the first scan, rebuilt for a new map
 
         def state_at(t: float):
             pose, vel, _ = rs.state_at(t)

@@ -20,8 +20,9 @@ Runs per scene (randomized: positions, timing, seeds):
 
 * ``free`` (20): a 0.4 x 0.6 x 1.2 m box appearing 2-3 m ahead of the robot on its path, a
   person-sized cylinder (r 0.25 m, 1.7 m) crossing the path at 1 m/s, and a box on the path that
-  is there from the start and disappears later; placements are re-drawn until they clear the
-  scene and the A* grid of the scene plus the boxes has a way to the goal. Success: the goal
+  is there from the start and disappears later; placements are re-drawn until the boxes stand
+  0.6 m from walls and pillars (1.3 m in the corridor's rooms), 1.5 m apart, and the planner finds a trajectory from the start
+  in the scene plus both boxes (a free way exists). Success: the goal
   reached. After the last event (+ 6 s) a run whose executing trajectory is free in the true
   world to the goal is counted reached without walking the rest (the plain replanning walk is
   ``foci bench --replan``'s).
@@ -31,7 +32,10 @@ Runs per scene (randomized: positions, timing, seeds):
   whether the goal resumed and was reached.
 
 Judged against the TRUE world: ``colliding_published`` counts published trajectories that
-collide, at their publish time, with the scene plus the true obstacles present then: the
+collide, at their publish time, with the scene plus the true obstacles present then that a scan
+had hit before (``colliding_published_any``: every obstacle present, also one no scan could see
+yet: occluded, or appeared after the last scan); ``colliding_within_2s`` those whose first
+colliding pose is less than 2 s (braking + live.stop_margin + a period) after publishing: the
 obstacles by the project's independent check over :func:`~foci_ros.tools.live_sim.obstacle_gaussians`
 and by the exact prism clearance, the scene by the planner's verdict (every published plan and
 replan passed :meth:`World.check`, static scene included: asserted per publish) and, for stop
@@ -80,6 +84,7 @@ class RunLog:
     colliding_published: int = 0
     static_unchecked: int = 0
     colliding_horizon: int = 0
+    colliding_any: int = 0
     robot_collisions: int = 0
     contacts_at_rest: int = 0
     colliding_kinds: list = field(default_factory=list)
@@ -119,15 +124,16 @@ def _clear_of_scene(means: np.ndarray, xy: np.ndarray, radius: float) -> bool:
     return bool(np.min(np.linalg.norm(m[:, :2] - xy, axis=1)) > radius) if len(m) else True
 
 
-def _has_way(planner, start: np.ndarray, goal: np.ndarray, obstacles, t: float) -> bool:
-    """The A* grid of the scene plus the obstacles present at t (as Gaussians) has a way."""
+def _has_way(planner, start: np.ndarray, goal: np.ndarray, obstacles, t: float, plan: bool = False) -> bool:
+    """The scene plus the boxes present at t (as Gaussians) has a way: the A* grid has a path
+    (and with ``plan`` the planner finds a trajectory from the start, standing)."""
     from ..guess import GuessError
     g = obstacle_gaussians([o for o in obstacles if o.kind == "box"], t)
     world = planner.world
     try:
         world.set_layer("oracle", g.means, g.covariances, g.opacities)
         planner.guess_path(start, goal, np.zeros(0, np.int64))
-        return True
+        return planner.plan(start, goal).success if plan else True
     except GuessError:
         return False
     finally:
@@ -149,6 +155,7 @@ def free_scenario(planner, built, nominal: np.ndarray, rng: np.random.Generator)
     t_end = float(nominal[-1, 0])
     sc = planner.world.scene
     means = sc.means[sc.opacities >= planner.world.obstacle_opacity]      # no floaters
+    clear = 1.3 if built.description.startswith("corridor") else 0.6
     speed = L / max(t_end, 1e-9)
     for _ in range(2000):
         # the box that vanishes: on the path ahead from the start, gone after 2-4 s of walking
@@ -157,7 +164,7 @@ def free_scenario(planner, built, nominal: np.ndarray, rng: np.random.Generator)
         vanish = box(pv + rng.uniform(-0.15, 0.15) * np.array([-hv[1], hv[0]]),
                      yaw=math.atan2(hv[1], hv[0]), t_off=rng.uniform(2.0, 4.0))
         # the box that appears 2-3 m ahead of where the robot is at t_on
-        t_on = rng.uniform(0.5, 2.0)
+        t_on = rng.uniform(0.5, min(0.5 * t_end, 4.0))
         s_a = min(speed * t_on + rng.uniform(2.0, 3.0), L - 1.2)
         pa, ha = _at_arc(xy, arc, s_a)
         appear = box(pa + rng.uniform(-0.15, 0.15) * np.array([-ha[1], ha[0]]),
@@ -171,14 +178,16 @@ def free_scenario(planner, built, nominal: np.ndarray, rng: np.random.Generator)
         n = np.array([-hp[1], hp[0]]) * (1.0 if rng.uniform() < 0.5 else -1.0)
         back, ahead = _room_span(pp, n, built) - 0.4, _room_span(pp, -n, built) - 0.4
         walker = person(pp, velocity=tuple(n), t_on=max(0.0, t_x - back), t_off=t_x + min(ahead, 2.5), t_ref=t_x)
-        if not (_clear_of_scene(means, pa, 0.45) and _clear_of_scene(means, pv, 0.45)
-                and np.linalg.norm(pa - pv) > 1.0):
+        # the boxes clear of walls and pillars (the corridor: 1.3 m, >= 0.9 m between faces, not
+        # right behind the doorway), 1.5 m apart; the planner oracle below decides the rest
+        if not (_clear_of_scene(means, pa, clear) and _clear_of_scene(means, pv, clear)
+                and np.linalg.norm(pa - pv) > 1.5):
             continue
         if not all(_clear_of_scene(means, walker.centre_xy(tt), 0.2) for tt in np.arange(t_x - 0.75, t_x + 0.8, 0.25)):
             continue
         if np.linalg.norm(pa - built.goal[:2]) < 1.0 or np.linalg.norm(pv - built.start[:2]) < 1.2:
             continue
-        if not _has_way(planner, built.start, built.goal, [vanish, appear], t_on):
+        if not _has_way(planner, built.start, built.goal, [vanish, appear], t_on, plan=True):
             continue
         if not _has_way(planner, built.start, built.goal, [vanish], 0.0):
             continue
@@ -251,6 +260,7 @@ class _Scans:
         self.k = 0                          # next scan index
         self.wall = 0.0                     # wall seconds spent here (excluded from the worker's clock)
         self.visible: dict[int, float] = {}  # obstacle -> first scan stamp holding >= 20 of its points
+        self.seen = [0] * len(obstacles)     # points of each obstacle scanned so far
         self.react_at: float | None = None
 
     @property
@@ -301,6 +311,8 @@ class _Scans:
             run.world_times.append(up.world_time_s)
         ids = self.live.obstacles().ids
         st = lab == -1
+        for j in range(len(self.obstacles)):
+            self.seen[j] += int(np.count_nonzero(lab == j))
         run.static_points += int(st.sum())
         if len(ids):
             keys = pack_keys(np.floor(pts[st] / planner.config.live.voxel_size).astype(np.int64))
@@ -394,7 +406,7 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
         return _done(run, live, world, wall0, log, built, kind, seed, 0.0)
     follower = GoalFollower(planner, r, t0, goal=built.goal, live=live, replan_rate=lambda: 1.0 / period)
     robot.switch(t0, follower.executing)
-    _judge(run, r, t0, clock(), obstacles, planner, world.checker, "first")
+    _judge(run, r, t0, clock(), obstacles, planner, world.checker, "first", seen=scans.seen)
     follower.prepare()
     next_tick = clock() + period
     rest_at = None
@@ -422,7 +434,7 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
                 run.late += int(step.late)
                 robot.switch(step.t_s, follower.executing)
                 free_of = _judge(run, step.plan, step.t_s, t_pub, obstacles, planner, world.checker, step.kind,
-                                 t_scan=scans.next_stamp - SCAN_PERIOD, debug=debug)
+                                 seen=scans.seen, debug=debug)
                 if run.colliding_published > n_bad:
                     n_bad = run.colliding_published
                     run.colliding_kinds.append(step.kind)
@@ -485,14 +497,20 @@ def _done(run: RunLog, live, world, wall0: float, log, built, kind: str, seed: i
 
 
 def _judge(run: RunLog, plan, t_s: float, t_pub: float, obstacles: list, planner, static_checker,
-           kind: str, t_scan: float = math.inf, debug: bool = False) -> list[bool]:
-    """Count a published trajectory that collides with the true world at its publish time (the
-    obstacles present then that the last scan before it, at ``t_scan``, could have seen: one
-    that appears after it is no planner's to avoid); returns, per obstacle, whether the
-    trajectory is free of it."""
+           kind: str, seen: Sequence[int] | None = None, debug: bool = False) -> list[bool]:
+    """Count a published trajectory that collides with the true world at its publish time:
+    ``colliding_published`` over the obstacles present then that some scan before it had hit
+    (``seen``: points per obstacle so far; one no scan reached, appeared after the last one or
+    occluded, is no planner's to avoid), ``colliding_any`` over every obstacle present. Returns,
+    per obstacle, whether the trajectory is free of it."""
     from ..check import ClearanceChecker
     poses = plan.poses[:, 1:]
-    present = [o for o in obstacles if o.present(t_pub) and o.present(min(t_scan, t_pub))]
+    present_any = [o for o in obstacles if o.present(t_pub)]
+    hit_any = np.zeros(len(poses), dtype=bool)
+    if present_any:
+        hit_any = obstacle_clearance(poses, planner.robot, present_any, t_pub) <= 0.0
+    run.colliding_any += int(hit_any.any() or (kind != "stop" and not plan.collision_free))
+    present = [o for j, o in enumerate(obstacles) if o.present(t_pub) and (seen is None or seen[j] >= 10)]
     hit = np.zeros(len(poses), dtype=bool)
     if present:
         exact = obstacle_clearance(poses, planner.robot, present, t_pub)
@@ -545,6 +563,7 @@ def scene_record(name: str, runs: list[RunLog], static: RunLog | None, machine: 
         "resumed": (sum(bool(r.resumed) for r in blocked) / len(blocked)) if blocked else None,
         "colliding_published": sum(r.colliding_published for r in every),
         "colliding_within_2s": sum(r.colliding_horizon for r in every),
+        "colliding_published_any": sum(r.colliding_any for r in every),
         "colliding_kinds": sorted(k for r in every for k in r.colliding_kinds),
         "robot_contacts": sum(r.robot_collisions - r.contacts_at_rest for r in every),
         "contacts_at_rest": sum(r.contacts_at_rest for r in every),
@@ -569,7 +588,7 @@ def scene_record(name: str, runs: list[RunLog], static: RunLog | None, machine: 
 
 def bench_live(names: Sequence[str], *, n_free: int = 20, n_blocked: int = 5, device: str = "cpu",
                config_path: str | None = None, machine: str = "", localize: bool = True, seed0: int = 0,
-               log: Callable[[str], None] = print) -> list[dict[str, Any]]:
+               max_sim_s: float = 120.0, log: Callable[[str], None] = print) -> list[dict[str, Any]]:
     """Every named built-in scene: one static walk, ``n_free`` free runs and ``n_blocked`` blocked
     runs (seeds seed0 + k); one ``live`` record per scene."""
     from .. import scenes
@@ -592,7 +611,7 @@ def bench_live(names: Sequence[str], *, n_free: int = 20, n_blocked: int = 5, de
         log(f"  {name}: explained grid prepared in {time.perf_counter() - t0:.1f} s")
         nominal = planner.plan(built.start, built.goal).poses
         sim = LiveLidar(built.mesh_vertices, built.mesh_triangles)
-        kw = dict(shared_static=shared, sim=sim, localize=localize, log=log)
+        kw = dict(shared_static=shared, sim=sim, localize=localize, log=log, max_sim_s=max_sim_s)
         static = walk(planner, built, [], kind="static", seed=seed0, **kw)
         runs = []
         for k in range(n_free):
@@ -616,14 +635,15 @@ def _f(v: Any, fmt: str = "{:.3f}") -> str:
 def one_line(r: dict) -> str:
     return (f"  {r['scene']}: success {_f(r['success'], '{:.2f}')} of {r['runs']}, stopped safely "
             f"{_f(r['stopped_safely'], '{:.2f}')} of {r['blocked_runs']} (resumed {_f(r['resumed'], '{:.2f}')}), "
-            f"colliding published {r['colliding_published']} ({r['colliding_within_2s']} within 2 s), contacts "
+            f"colliding published {r['colliding_published']} ({r['colliding_within_2s']} within 2 s, "
+            f"{r['colliding_published_any']} with unseen obstacles), contacts "
             f"{r['robot_contacts']} moving / {r['contacts_at_rest']} at rest, reaction median "
             f"{_f(r['reaction_time_s'])} s p95 {_f(r['reaction_time_p95_s'])} s ({r['reactions_never']} never), "
             f"false {_f(r['false_obstacle_fraction'], '{:.5f}')}, update {_f(r['update_time_s'])} s")
 
 
 def markdown_table(records: Sequence[dict]) -> str:
-    lines = ["| scene | runs | success | blocked runs | stopped safely | resumed | colliding published (within 2 s) | "
+    lines = ["| scene | runs | success | blocked runs | stopped safely | resumed | colliding published (within 2 s; unseen too) | "
              "contacts moving / at rest | reaction median s | reaction p95 s | false obstacle fraction | "
              "update median s (p95) | World update s |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -632,7 +652,8 @@ def markdown_table(records: Sequence[dict]) -> str:
             continue
         lines.append(f"| {r['scene']} | {r['runs']} | {_f(r['success'], '{:.2f}')} | {r['blocked_runs']} | "
                      f"{_f(r['stopped_safely'], '{:.2f}')} | {_f(r['resumed'], '{:.2f}')} | "
-                     f"{r['colliding_published']} ({r['colliding_within_2s']}) | {r['robot_contacts']} / "
+                     f"{r['colliding_published']} ({r['colliding_within_2s']}; {r['colliding_published_any']}) | "
+                     f"{r['robot_contacts']} / "
                      f"{r['contacts_at_rest']} | {_f(r['reaction_time_s'])} | {_f(r['reaction_time_p95_s'])} | "
                      f"{_f(r['false_obstacle_fraction'], '{:.5f}')} | {_f(r['update_time_s'])} "
                      f"({_f(r['update_time_p95_s'])}) | {_f(r['world_update_time_s'])} |")
