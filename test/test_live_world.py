@@ -250,3 +250,27 @@ def test_a_map_change_reroutes_the_executing_trajectory(corridor):
         s = f.step(lambda: now[0], robot_state(f), tick=False)
     assert new_map.world.check(s.plan.poses[:, 1:]).collision_free
     assert true_clear(s.plan.poses[:, 1:], planner.robot, [wall]) > 0
+
+
+@pytest.mark.slow
+def test_obstacles_have_a_shadow_behind_their_seen_face(corridor):
+    """A face seen from the sensor gets live.shadow_depth of voxels behind it (the box's unseen
+    depth), none in front; off with shadow_depth = 0."""
+    from foci_ros.world import World
+    from foci_ros.robot import load_robot
+    cfg = config()
+    world = World(corridor.scene, load_robot(cfg.robot.model_file), cfg)
+    live = LiveWorld(world, cfg, prepare=False)
+    o = np.array([-3.0, 0.0, LIDAR_Z])
+    face = np.array([[1.05, y, z] for y in np.arange(-0.25, 0.26, 0.03) for z in np.arange(0.3, 1.0, 0.03)])
+    live.on_scan(face, o, 0.0)
+    g = live.obstacles()
+    real, shadow = g.means[g.ids >= 0], g.means[g.ids < 0]
+    assert len(real) == live.layer.size() > 10 and len(shadow) >= 2 * len(real)
+    assert real[:, 0].max() < 1.1 and shadow[:, 0].min() > 1.1          # behind the face only
+    assert shadow[:, 0].max() < 1.1 + cfg.live.shadow_depth + 0.11
+    assert world.layer_sizes["live"] == len(g)                          # the planner sees them too
+    cfg0 = config(shadow_depth=0.0)
+    live0 = LiveWorld(World(corridor.scene, load_robot(cfg0.robot.model_file), cfg0), cfg0, prepare=False)
+    live0.on_scan(face, o, 0.0)
+    assert np.all(live0.obstacles().ids >= 0)

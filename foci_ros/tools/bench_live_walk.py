@@ -40,8 +40,11 @@ obstacles by the project's independent check over :func:`~foci_ros.tools.live_si
 and by the exact prism clearance, the scene by the planner's verdict (every published plan and
 replan passed :meth:`World.check`, static scene included: asserted per publish) and, for stop
 trajectories, by the scene's checker on their poses. ``robot_collisions``: scans at which the
-robot's box touched a true obstacle. ``reaction_time_s``: from the first scan holding points of an
-obstacle the executing trajectory collides with, to the first published trajectory free of it.
+robot's box touched a true obstacle. ``reaction_time_s``: from the first scan whose update found
+the executing trajectory colliding with the live obstacles to the next published trajectory
+(the reaction: around, or the stop); ``avoid_time_s``: from the first scan holding 20 points of
+a true obstacle the executing trajectory meets to the first published trajectory free of the
+whole true obstacle (its unseen sides included).
 ``false_obstacle_fraction``: scan points of the static scene inside a live obstacle voxel after
 their scan's update. ``update_time_s``: layer update + re-check (wall, median over every scan).
 """
@@ -90,6 +93,7 @@ class RunLog:
     colliding_kinds: list = field(default_factory=list)
     min_true_clearance_m: float = math.inf
     reactions: list = field(default_factory=list)      # seconds
+    avoid_times: list = field(default_factory=list)    # seconds
     kinds: dict = field(default_factory=dict)
     update_times: list = field(default_factory=list)
     scan_points: list = field(default_factory=list)
@@ -201,7 +205,7 @@ def blocked_scenario(built, nominal: np.ndarray, rng: np.random.Generator) -> li
     xy, arc = _path_xy(nominal)
     L = float(arc[-1])
     speed = L / max(float(nominal[-1, 0]), 1e-9)
-    t_on = rng.uniform(0.5, 1.5)
+    t_on = rng.uniform(1.5, 2.5)                 # after the goal's first plan, the robot walking
     if built.description.startswith("corridor"):
         # the doorway (|y| < 0.4 at x = 0): a 0.4 x 0.9 box in it leaves no gap
         return [box((0.0, 0.0), size=(0.3, 0.9, 1.2), t_on=t_on)]
@@ -261,6 +265,7 @@ class _Scans:
         self.wall = 0.0                     # wall seconds spent here (excluded from the worker's clock)
         self.visible: dict[int, float] = {}  # obstacle -> first scan stamp holding >= 20 of its points
         self.seen = [0] * len(obstacles)     # points of each obstacle scanned so far
+        self.react_scan: float | None = None  # stamp of the scan that asked for a reaction
         self.react_at: float | None = None
 
     @property
@@ -304,6 +309,8 @@ class _Scans:
         T_est = xyzyaw_to_matrix(est) @ self.T_bl
         pts = pts_l @ T_est[:3, :3].T + T_est[:3, 3]
         up = self.live.on_scan(pts, T_est[:3, 3], t, base_pose=est)
+        if up.collision is not None and self.react_scan is None:
+            self.react_scan = t               # the first scan whose obstacles meet the executing trajectory
         chain = time.perf_counter() - w1
         run.update_times.append(up.time_s)
         run.scan_points.append(len(pts))
@@ -438,9 +445,12 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
                 if run.colliding_published > n_bad:
                     n_bad = run.colliding_published
                     run.colliding_kinds.append(step.kind)
+                if scans.react_scan is not None:     # the reaction: the first publish after it
+                    run.reactions.append(t_pub - scans.react_scan)
+                    scans.react_scan = None
                 for j, t_seen in list(scans.visible.items()):
                     if t_seen is not None and free_of[j]:
-                        run.reactions.append(t_pub - t_seen)
+                        run.avoid_times.append(t_pub - t_seen)
                         scans.visible[j] = None          # answered (not counted again)
             if step.blocked:
                 run.reported_blocked = True
@@ -477,7 +487,9 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
     if kind == "blocked" and run.stopped_safely is None:
         run.stopped_safely = False
     run.resumed = run.reached if kind == "blocked" else None
-    run.reactions += [math.inf for v in scans.visible.values() if v is not None]    # never avoided
+    run.avoid_times += [math.inf for v in scans.visible.values() if v is not None]    # never avoided
+    if scans.react_scan is not None:
+        run.reactions.append(math.inf)                                                # never answered
     return _done(run, live, world, wall0, log, built, kind, seed, t)
 
 
@@ -548,6 +560,8 @@ def scene_record(name: str, runs: list[RunLog], static: RunLog | None, machine: 
     blocked = [r for r in runs if r.kind == "blocked"]
     every = runs + ([static] if static is not None else [])
     reactions = [x for r in runs for x in r.reactions]
+    avoids = [x for r in runs for x in r.avoid_times]
+    blocked = [r for r in blocked if not r.note.startswith("first plan")]   # the barrier came first
     updates = [x for r in every for x in r.update_times]
     kinds: dict[str, int] = {}
     for r in every:
@@ -569,6 +583,8 @@ def scene_record(name: str, runs: list[RunLog], static: RunLog | None, machine: 
         "contacts_at_rest": sum(r.contacts_at_rest for r in every),
         "reaction_time_s": _pct(reactions, 50), "reaction_time_p95_s": _pct(reactions, 95),
         "reactions": len(reactions), "reactions_never": sum(not math.isfinite(x) for x in reactions),
+        "avoid_time_s": _pct(avoids, 50), "avoid_time_p95_s": _pct(avoids, 95),
+        "avoid_never": sum(not math.isfinite(x) for x in avoids),
         "false_obstacle_fraction": (static.false_points / max(static.static_points, 1)) if static else None,
         "false_obstacle_fraction_obstacle_runs": sum(r.false_points for r in runs) / max(sum(r.static_points for r in runs), 1),
         "update_time_s": _pct(updates, 50), "update_time_p95_s": _pct(updates, 95),
@@ -644,9 +660,9 @@ def one_line(r: dict) -> str:
 
 def markdown_table(records: Sequence[dict]) -> str:
     lines = ["| scene | runs | success | blocked runs | stopped safely | resumed | colliding published (within 2 s; unseen too) | "
-             "contacts moving / at rest | reaction median s | reaction p95 s | false obstacle fraction | "
-             "update median s (p95) | World update s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "contacts moving / at rest | reaction median s | reaction p95 s | around the whole obstacle median s | "
+             "false obstacle fraction | update median s (p95) | World update s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in records:
         if r.get("variant") != "live":
             continue
@@ -655,6 +671,7 @@ def markdown_table(records: Sequence[dict]) -> str:
                      f"{r['colliding_published']} ({r['colliding_within_2s']}; {r['colliding_published_any']}) | "
                      f"{r['robot_contacts']} / "
                      f"{r['contacts_at_rest']} | {_f(r['reaction_time_s'])} | {_f(r['reaction_time_p95_s'])} | "
+                     f"{_f(r['avoid_time_s'])} | "
                      f"{_f(r['false_obstacle_fraction'], '{:.5f}')} | {_f(r['update_time_s'])} "
                      f"({_f(r['update_time_p95_s'])}) | {_f(r['world_update_time_s'])} |")
     return "\n".join(lines) + "\n"
