@@ -29,7 +29,8 @@ The static structures are built once in the constructor. :meth:`World.set_layer`
 * occupancy: :func:`foci_ros.guess.overlay_occupancy` marks the layer Gaussians' cells on a copy
   of the static grid and inflates them in a window around those cells (the blocked mask of a
   union is the union of the masks); the free-cell graph is rebuilt from the blocked mask (a CSR
-  graph with global component labels has no cheaper correct edit);
+  graph with global component labels has no cheaper correct edit); built on first use after a
+  change (only full plans and cold replans read the grid: 15 ms per change in the hall);
 * check: a second checker over the layer Gaussians (a KD-tree cannot take new points; a few
   hundred Gaussians are checked by brute force anyway).
 
@@ -261,8 +262,16 @@ class World:
 
     @property
     def grid(self) -> OccupancyGrid:
-        """The A* occupancy grid of the static scene and the layers."""
-        return self._grid
+        """The A* occupancy grid of the static scene and the layers (the layers' overlay is
+        built on first use after a change: only full plans and cold replans read it, and a
+        live layer changes at the scan rate)."""
+        grid = self._grid
+        if grid is None:
+            with self.lock:
+                if self._grid is None:
+                    self._grid = self._overlay(self.static_grid)
+                grid = self._grid
+        return grid
 
     @property
     def layer_sizes(self) -> dict[str, int]:
@@ -384,6 +393,21 @@ class World:
                                worst_gaussian=worst.worst_gaussian, clearances=clear,
                                n_samples=rep.n_samples, n_ignored=rep.n_ignored + lrep.n_ignored)
 
+    def static_clearances(self, poses: np.ndarray) -> np.ndarray:
+        """(S,) box clearances at ``poses`` (S, 4) against the static scene alone, metres (the
+        static part of :meth:`check`, ignoring nothing: it never changes, so a caller may keep it
+        across layer changes)."""
+        return self.checker.check(poses).clearances
+
+    def layer_clearances(self, poses: np.ndarray) -> np.ndarray:
+        """(S,) box clearances at ``poses`` (S, 4) against the layers alone, metres (+inf without
+        layer Gaussians); ``min(static_clearances, layer_clearances)`` is :meth:`check`'s."""
+        lc = self._layer_checker
+        if lc is None:
+            return np.full(len(poses), np.inf)
+        lc.min_clearance, lc.search_margin = self.checker.min_clearance, self.checker.search_margin
+        return lc.check(poses).clearances
+
     def footprint(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The Gaussians the box overlaps at ``pose`` (4,): (world indices (G,), clearances (G,)
         metres), deepest first (see :meth:`ClearanceChecker.footprint`)."""
@@ -402,7 +426,7 @@ class World:
         set): the start of a plan whose footprint was cleared must not be occupied by them."""
         cleared = np.asarray(cleared, dtype=np.int64).reshape(-1)
         if len(cleared) == 0:
-            return self._grid
+            return self.grid
         key = (self.version, tuple(cleared.tolist()))
         if self._cleared_grid[0] != key:
             st, ly = self._split(cleared)
@@ -641,14 +665,16 @@ class World:
         cc = self.config.check
         checker = None
         if len(lay):
+            # KD-tree buckets from 16 Gaussians on: brute force over a few hundred live voxels
+            # cost 48 ms for a 1200-pose check, the tree 1 ms (measured, hall)
             checker = ClearanceChecker(self._checked(lay.means, lay.covariances, self._layer_obstacle),
                                        self.robot, sigma_extent=cc.sigma_extent,
                                        min_opacity=self.obstacle_opacity,
                                        min_clearance=self.checker.min_clearance,
-                                       search_margin=self.search_margin)
+                                       search_margin=self.search_margin, brute_force_max=16)
         self._layer_checker = checker if checker is not None and checker.n_gaussians else None
         self._opacities = np.r_[self.scene.opacities, lay.opacities.astype(np.float32)]
-        self._grid = self._overlay(self.static_grid)
+        self._grid = None if len(lay) else self.static_grid     # the overlay: on first use (grid)
         self.version += 1
 
     def _overlay(self, base: OccupancyGrid, exclude: np.ndarray | None = None) -> OccupancyGrid:

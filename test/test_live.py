@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from foci_ros.config import ConfigError, FociConfig, LiveConfig
-from foci_ros import live
+from foci_ros import live, live_kernels, live_rays
 from foci_ros.live import (LiveLayer, StaticExplainer, beam_misses, beam_misses_reference,
                            beam_misses_sampled, pack_keys, unpack_keys)
 from foci_ros.robot import anymal
@@ -173,18 +173,18 @@ def test_warp_classification_equals_numpy():
     pts = random_scan(rng, o)
     cfg = LiveConfig(ground_height=0.2, max_range=6.0, min_range=0.5)
     cells = np.floor((o + rng.normal(size=(200, 3)) * np.array([2.0, 2.0, 0.6])) / 0.1).astype(np.int64)
-    wanted = live._wanted_bins(live._cell_bin_ranges(o, cells * 0.1 + 0.05, 0.0866))
+    wanted = live_rays._wanted_bins(live_rays._cell_bin_ranges(o, cells * 0.1 + 0.05, 0.0866))
     static = flat_map(pit=True)
     args = (static.means, static.covariances, static.opacities)
     ref_ex = StaticExplainer(*args, distance=0.1)
-    f_ref, b_ref = live.classify_points(pts, o, cfg, ref_ex, wanted, 0.1)
+    f_ref, b_ref = live_rays.classify_points(pts, o, cfg, ref_ex, wanted, 0.1)
     wp_ex = StaticExplainer(*args, distance=0.1)
-    f, b = live._classify_warp(pts, o, cfg, wp_ex, wanted, 0.1, live._WarpBuffers())   # builds its tiles
+    f, b = live_kernels._classify_warp(pts, o, cfg, wp_ex, wanted, 0.1, live_kernels._WarpBuffers())   # builds its tiles
     np.testing.assert_array_equal(f, f_ref)
     np.testing.assert_array_equal(b, b_ref)
     assert {0, 1, 2, 3} <= set(np.unique(f).tolist()) and (b >= 0).sum() > 100
     assert wp_ex.n_tiles_built == ref_ex.n_tiles_built > 0
-    f2, b2 = live._classify_warp(pts, o, cfg, wp_ex, None, 0.1, live._WarpBuffers())
+    f2, b2 = live_kernels._classify_warp(pts, o, cfg, wp_ex, None, 0.1, live_kernels._WarpBuffers())
     np.testing.assert_array_equal(f2, f_ref)
     assert (b2 == -1).all()
 
@@ -196,13 +196,13 @@ def test_warp_misses_equal_numpy_and_brute_force():
     pts = random_scan(rng, o, 3000).astype(np.float64)
     cells = np.unique(np.floor((o + rng.normal(size=(300, 3)) * np.array([2.0, 2.0, 0.6])) / V).astype(np.int64),
                       axis=0)
-    ranges = live._cell_bin_ranges(o, cells * V + 0.05, 0.5 * math.sqrt(3) * V)
-    wanted = live._wanted_bins(ranges)
-    _, bins = live.classify_points(pts.astype(np.float32), o, LiveConfig(min_range=0.3), StaticExplainer(
+    ranges = live_rays._cell_bin_ranges(o, cells * V + 0.05, 0.5 * math.sqrt(3) * V)
+    wanted = live_rays._wanted_bins(ranges)
+    _, bins = live_rays.classify_points(pts.astype(np.float32), o, LiveConfig(min_range=0.3), StaticExplainer(
         np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0), distance=0.1), wanted, V)
-    beams = live._SortedBeams.of(pts.astype(np.float32), o, bins, V)
-    got = live._misses_warp(o, cells, V, ranges, beams)
-    np.testing.assert_array_equal(got, live._misses_numpy(o, cells, V, ranges, beams))
+    beams = live_rays._SortedBeams.of(pts.astype(np.float32), o, bins, V)
+    got = live_kernels._misses_warp(o, cells, V, ranges, beams)
+    np.testing.assert_array_equal(got, live_rays._misses_numpy(o, cells, V, ranges, beams))
     ref = beam_misses_reference(o, pts.astype(np.float32), cells, V, min_range=0.3)
     np.testing.assert_array_equal(got, ref)
     assert (ref > 0).sum() > 50
@@ -404,6 +404,20 @@ def test_the_robot_itself_is_no_obstacle(flat):
         layer.update(legs, o, 0.1, base_pose=[1.0, np.nan, 0.0, 0.0])
 
 
+def test_voxels_where_the_robot_stands_are_dropped(flat):
+    """A person who stood where the robot now is leaves voxels there (the blind zone keeps them
+    until decay): the robot's own footprint holds nothing else, so they go."""
+    layer = LiveLayer(flat, LiveConfig(min_hits=1, self_margin=0.1, max_unexplained_fraction=1.0), robot=anymal())
+    person = np.array([[2.0 + dx, 1.0 + dy, z] for dx in (-0.05, 0.05) for dy in (-0.05, 0.05)
+                       for z in (0.45, 0.65)])
+    far = np.array([[2.0, -1.5, 0.6]])
+    o = np.array([0.0, 1.0, 0.75])
+    layer.update(np.vstack([person, far]), o, 0.0, base_pose=np.array([0.0, 1.0, 0.55, 0.0]))
+    assert layer.size() == 9                                  # 8 voxels of the person, 1 far away
+    ch = layer.update(far, o + [2.0, 0.0, 0.0], 0.1, base_pose=np.array([2.0, 1.0, 0.55, 0.0]))  # stands there now
+    assert layer.size() == 1 and len(ch.removed_ids) == 8
+    np.testing.assert_allclose(layer.cloud()[0][:2], [2.05, -1.45], atol=1e-5)
+
 def test_an_empty_map_explains_nothing():
     empty = SimpleNamespace(means=np.zeros((0, 3)), covariances=np.zeros((0, 3, 3)), opacities=np.zeros(0))
     layer = layer_of(empty, min_hits=1)
@@ -482,12 +496,12 @@ def test_warp_seen_through_equals_numpy():
     o = np.array([0.05, 0.0, 1.0])
     pts = np.vstack([beams_to_wall(o, (-0.5, 0.5), (0.5, 1.5), 40),
                      static.means[rng.integers(0, len(static.means), 3000)]]).astype(np.float32)
-    _, bins = live.classify_points(pts, o, layer.config, layer.static, live._ALL_BINS, V)
-    beams = live._SortedBeams.of(pts, o, bins, V)
+    _, bins = live_rays.classify_points(pts, o, layer.config, layer.static, live_kernels._ALL_BINS, V)
+    beams = live_rays._SortedBeams.of(pts, o, bins, V)
     args = (o, layer._st_means, layer._st_core, layer._st_near, beams, V, 0.5, 10.0, 4.0)
-    ref = live.seen_through_numpy(*args)
-    np.testing.assert_array_equal(live._seen_through_warp(*args, live._WarpBuffers()), ref)
-    assert (ref == live.SEEN_THROUGH).sum() > 10 and (ref == live.SEEN_HIT).sum() > 100
+    ref = live_rays.seen_through_numpy(*args)
+    np.testing.assert_array_equal(live_kernels._seen_through_warp(*args, live_kernels._WarpBuffers()), ref)
+    assert (ref == live_rays.SEEN_THROUGH).sum() > 10 and (ref == live_rays.SEEN_HIT).sum() > 100
 
 
 # ----------------------------------------------------------------------------- the simulated world
@@ -662,3 +676,24 @@ def test_layer_benchmark_records(builtin_scene):
     assert obst["detect_scans"] is not None and obst["detect_scans"] <= 1
     assert obst["clear_scans"] is not None and obst["clear_scans"] <= 2
     assert 0 < static["update_median_ms"] and set(static["parts_median_ms"]) >= {"classify", "clear"}
+
+
+@pytest.mark.slow
+def test_bench_live_walk_records():
+    """foci bench --live's records: a static walk and one randomized run on the corridor (cut
+    short), the keys the benchmark table reads, judged quantities in range."""
+    pytest.importorskip("open3d")
+    from foci_ros.tools import bench_live_walk as W
+    logs = []
+    recs = W.bench_live(["corridor"], n_free=1, n_blocked=0, localize=False, max_sim_s=3.0, log=logs.append)
+    assert len(recs) == 1
+    r = recs[0]
+    for key in ("variant", "scene", "runs", "success", "stopped_safely", "colliding_published",
+                "reaction_time_s", "reaction_time_p95_s", "false_obstacle_fraction", "update_time_s"):
+        assert key in r, key
+    assert r["variant"] == "live" and r["scene"] == "corridor" and r["runs"] == 1
+    assert 0.0 <= r["false_obstacle_fraction"] <= 0.005          # the static walk
+    assert r["update_time_s"] > 0 and r["scan_points"] > 10_000
+    assert r["publishes"].get("replan", 0) > 0
+    assert any("static" in line for line in logs) and any("free" in line for line in logs)
+    assert "| corridor | 1 |" in W.markdown_table(recs)

@@ -87,6 +87,13 @@ class Execution:
             self._current = ExecutingTrajectory(control.copy(), m, float(start_progress), float(t0),
                                                 float(t0) + float(duration_s))
 
+    def record_stop(self, t0: float, duration_s: float) -> None:
+        """A stop trajectory (a re-timed piece of another one, no control points of its own) was
+        published: the robot is coming to rest from node-clock ``t0`` for ``duration_s`` s."""
+        with self._lock:
+            self._current = ExecutingTrajectory(None, 0.0, 0.0, float(t0), float(t0) + max(float(duration_s), 0.0),
+                                                kind="stop")
+
     def continuation(self, t_start: float, now: float, measured: np.ndarray,
                      max_drift: float) -> tuple[np.ndarray, np.ndarray] | None:
         """The start of a new plan that takes over the executing one at ``t_start``: its state

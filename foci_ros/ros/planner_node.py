@@ -46,7 +46,7 @@ from nav_msgs.msg import Path
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data)
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
@@ -75,6 +75,8 @@ class PlannerNode(LifecycleNode):
     #: odometry, localization, map->odom and the plans' start (:mod:`foci_ros.ros.robot_state`);
     #: None while unconfigured
     robot_state = None
+    #: the live obstacle layer (:mod:`foci_ros.ros.live_node`); None while unconfigured
+    live_node = None
 
     def __init__(self, *, on_finalized: Callable[[], None] | None = None, **kwargs) -> None:
         """``on_finalized``: called after the lifecycle *shutdown* transition (``main`` ends the
@@ -144,9 +146,14 @@ class PlannerNode(LifecycleNode):
         self.map_pub = self._pub(PointCloud2, "map_cloud", latched)
         from .robot_state import RobotStateBridge  # odom in; localized_pose, odometry, map_to_odom out
         self.robot_state = RobotStateBridge(self, self.config, self._pub, self._sub, self._publish)
+        from .live_node import LiveNode  # live_obstacles, clear_live_obstacles; scans -> the World
+        self.live_node = LiveNode(self, self._pub)
         self._sub(PoseStamped, "goal_pose", self._on_goal, reliable5)
         self._sub(PoseWithCovarianceStamped, "initialpose", self._on_initialpose, reliable5)
-        self._sub(PointCloud2, "points", self._on_points, qos_profile_sensor_data,
+        # depth 1: a scan callback slower than the sensor works on the newest scan, not a queue
+        # of old ones (measured: 0.5-1.4 s behind with depth 5 while planning on 2 cores)
+        self._sub(PointCloud2, "points", self._on_points, QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE),
                   callback_group=MutuallyExclusiveCallbackGroup())
         from .nav2_action import create_server
         self.action_server, self.action_status = create_server(self)
@@ -241,6 +248,9 @@ class PlannerNode(LifecycleNode):
         if self.robot_state is not None:
             self.robot_state.close()
         self.robot_state = None
+        if self.live_node is not None:
+            self.live_node.close()
+        self.live_node = None
 
     def stop_worker(self, reason: str = "canceled by shutdown", timeout: float | None = None) -> bool:
         """Cancel the queued and running goals with ``reason`` and join the worker thread for at
@@ -340,8 +350,11 @@ class PlannerNode(LifecycleNode):
                 return SetParametersResult(successful=False, reason=msg)
             self.get_logger().info(self._scene_msg)
             self._publish_map_cloud()
-            if self.robot_state is not None and new_cfg.scene != old_scene:  # the old pose means nothing here
+            if (self.robot_state is not None and new_cfg.scene != old_scene
+                    and not new_cfg.live.map_same_frame):  # another frame: the old pose means nothing here
                 self.robot_state.invalidate(f"scene changed to '{new_cfg.scene.splat_path}'")
+            if self.live_node is not None:  # a new layer; a latched plan through the new map is replaced
+                self.get_logger().info(f"map change: {self.live_node.map_changed(self.planner)}")
         elif any(name.startswith("localization.") for name in changes):
             try:  # a new localizer for the new parameters (the map stays)
                 localizer = self._make_localizer(self.planner.scene, new_cfg)
@@ -360,6 +373,8 @@ class PlannerNode(LifecycleNode):
                 self.planner.update_config(new_cfg)
             if "node.map_cloud_max_points" in changes:
                 self._publish_map_cloud()
+            if self.live_node is not None and any(n.startswith("live.") for n in changes):
+                self.live_node.reconfigure()
         if self.robot_state is not None:
             self.robot_state.update_config(self.config)
         return SetParametersResult(successful=True)
@@ -456,6 +471,8 @@ class PlannerNode(LifecycleNode):
         cov = np.asarray(msg.pose.covariance, dtype=np.float64).reshape(6, 6)
         if self.robot_state is not None:  # the map->odom correction (with odometry) or the start; the seed
             self.robot_state.on_initialpose(msg.header.stamp, pose, self.localizer, covariance=cov)
+        if self.live_node is not None:  # live voxels placed with the pose it corrects are no evidence
+            self.live_node.clear("an initial pose")
         self.get_logger().info(f"initial pose {np.round(pose, 3).tolist()}")
 
     def _on_points(self, msg: PointCloud2) -> None:
@@ -469,6 +486,8 @@ class PlannerNode(LifecycleNode):
         self._loc_status = rs.on_scan(msg, loc, self._fallback_start)
         if not self._loc_status.startswith("ok"):
             self.get_logger().warn(self._loc_status, throttle_duration_sec=2.0)
+        elif self.live_node is not None:  # the accepted scan -> live layer -> re-check, the World
+            self.live_node.on_scan(msg, loc, self.planner)
 
     def _fallback_start(self) -> np.ndarray:
         cfg = self.config
@@ -531,9 +550,9 @@ class PlannerNode(LifecycleNode):
                 return
             if t_start is not None:  # following the executing plan: continue it at t_start
                 start, velocity, source = self._continue_executing(t_start, start, velocity, source)
+        plan = planner.plan if self.live_node is None else self.live_node.plan_for(planner, t_start)
         try:
-            result = planner.plan(start, req.goal, start_velocity=velocity,
-                                  cancel=self.goals.cancel_check(req))
+            result = plan(start, req.goal, start_velocity=velocity, cancel=self.goals.cancel_check(req))
         except Exception as exc:  # noqa: BLE001 - the node must survive any planner bug
             self._finish(req, "UNKNOWN", f"goal #{req.seq}: planner error {type(exc).__name__}: {exc}")
             return
@@ -554,8 +573,8 @@ class PlannerNode(LifecycleNode):
                 msg += f"; {moved['goal_moved']}"
                 self.get_logger().warn(f"goal #{req.seq}: {moved['goal_moved']}")
             self._finish(req, result.code, msg, result=result, path=path, extra=moved)
-            if self.config.planning.replan_rate > 0 and req.done is None:  # topic goals only
-                self._replan(req, planner, result, t_start)
+            if (self.config.planning.replan_rate > 0 or self._live_follows()) and req.done is None:
+                self._replan(req, planner, result, t_start)  # topic goals only
         else:
             self._finish(req, result.code, f"goal #{req.seq} FAILED {result.code} ({result.code_value}): "
                                            f"{result.message}", result=result)
@@ -590,14 +609,27 @@ class PlannerNode(LifecycleNode):
 
         def should_exit() -> bool:
             return bool(goals.cancel_reason(req) or goals.queued is not None or goals.stopped
-                        or self.config.planning.replan_rate <= 0)
+                        or (self.config.planning.replan_rate <= 0 and not self._live_follows()))
 
         ports = ReplanPorts(
-            publish_plan=lambda plan, t_s: self._publish_plan(plan, planner, t_s),
+            publish_plan=lambda plan, t_s: self._publish_plan(plan, self.planner or planner, t_s),
             publish_diagnostics=lambda extra: self._publish_diagnostics(extra=extra),
             robot_state=lambda: self.robot_state, replan_rate=lambda: self.config.planning.replan_rate,
-            should_exit=should_exit, logger=self.get_logger())
-        replan_loop(ports, req.seq, planner, result, t_start)
+            should_exit=should_exit, logger=self.get_logger(),
+            live=lambda: self.live_node.world() if self.live_node is not None else None,
+            planner=lambda: self.planner)
+        if self.live_node is not None:
+            self.live_node.following(True)
+        try:
+            replan_loop(ports, req.seq, planner, result, t_start, goal=req.goal)
+        finally:
+            if self.live_node is not None:
+                self.live_node.following(False)
+
+    def _live_follows(self) -> bool:
+        """A topic goal is followed after its plan even without tick replans, to react to live
+        obstacles (the live layer on and fed by localization)."""
+        return self.live_node is not None and self.live_node.follows()
 
     def _finish(self, req: GoalRequest, code: str, message: str, *, result=None, path: Path | None = None,
                 extra: dict | None = None) -> None:
@@ -664,11 +696,12 @@ class PlannerNode(LifecycleNode):
         frame = cfg.node.global_frame
         stamp = conv.ns_to_time(int(round(now * 1e9)))
         if what == "idle":
-            self.execution.clear()
-            self._publish(self.plan_pub, conv.make_empty_path(frame, stamp))
-            self._publish(self.marker_pub, make_marker_array(frame, stamp))  # DELETEALL only
+            self._publish_empty_plan(stamp)
             return "nothing was executing: an empty Path on 'plan'"
         self._publish(self.plan_pub, conv.make_path(stop.poses, frame, stamp))
+        if self.live_node is not None:  # the stop is what the robot executes now: re-checked too
+            from ..follow import stop_plan
+            self.live_node.published(stop_plan(stop), now)
         planner = self.planner
         if cfg.node.publish_markers and planner is not None:
             self._publish(self.marker_pub, plan_markers(stop.poses, planner.robot, np.zeros((0, 3)), frame,
@@ -678,6 +711,18 @@ class PlannerNode(LifecycleNode):
         return (f"the robot is brought to rest along its current path: a stop trajectory of "
                 f"{stop.stop_distance_m:.2f} m, {stop.stop_time_s:.2f} s on 'plan'")
 
+    def _publish_empty_plan(self, stamp=None) -> None:
+        """An empty Path on ``plan`` (and DELETEALL markers): nothing is executing any more."""
+        if not self._entities:
+            return
+        frame = self.config.node.global_frame
+        stamp = self.get_clock().now().to_msg() if stamp is None else stamp
+        self.execution.clear()
+        if self.live_node is not None:
+            self.live_node.published(None, None)
+        self._publish(self.plan_pub, conv.make_empty_path(frame, stamp))
+        self._publish(self.marker_pub, make_marker_array(frame, stamp))  # DELETEALL only
+
     def _publish_plan(self, result, planner, t_start: float | None = None) -> Path:
         """Path (stamped ``t_start``, node-clock seconds, the time its first pose refers to; None:
         now) and markers."""
@@ -686,8 +731,13 @@ class PlannerNode(LifecycleNode):
                  else conv.ns_to_time(int(round(t_start * 1e9))))
         path = conv.make_path(result.poses, frame, stamp)
         self._publish(self.plan_pub, path)
-        self.execution.record_plan(result.control, result.duration_s, result.start_progress,
-                                   conv.time_to_seconds(stamp))
+        if result.control is not None and len(result.control) >= 4:
+            self.execution.record_plan(result.control, result.duration_s, result.start_progress,
+                                       conv.time_to_seconds(stamp))
+        else:  # a stop along the executing path (the live world's reaction): no spline of its own
+            self.execution.record_stop(conv.time_to_seconds(stamp), result.duration_s)
+        if self.live_node is not None:  # what the robot executes now: re-checked at every layer change
+            self.live_node.published(result, t_start)
         if not self.config.node.publish_markers:
             return path
         self._publish(self.marker_pub, plan_markers(result.poses, planner.robot, result.guess_path, frame, stamp,
@@ -709,7 +759,8 @@ class PlannerNode(LifecycleNode):
               "last_code": self._last_code,
               "last_total_time_s": r.total_time_s if r is not None else 0.0,
               "localization": self._loc_status,
-              **(self.robot_state.diagnostics() if self.robot_state is not None else {}), **(extra or {})}
+              **(self.robot_state.diagnostics() if self.robot_state is not None else {}),
+              **(self.live_node.diagnostics() if self.live_node is not None else {}), **(extra or {})}
         if self._configure_error:
             kv["configure_error"] = self._configure_error
         self._publish(self.diag_pub, make_diagnostic_array(
