@@ -84,10 +84,10 @@ def test_a_scan_does_not_wait_for_a_running_plan(corridor):
     release.set()
     th.join()
     assert live.apply_pending() and not live.pending          # the planning thread applies it
-    assert planner.world.layer_sizes["live"] == live.layer.size() > 20
+    assert planner.world.layer_sizes["live"] == len(live.obstacles()) > live.layer.size() > 20  # shadows too
     # a scan with the World free applies at once
     up = see(live, box((1.5, 1.2)), START, 0.1)
-    assert up.applied and planner.world.layer_sizes["live"] == live.layer.size()
+    assert up.applied and planner.world.layer_sizes["live"] == len(live.obstacles())
 
 
 @pytest.mark.slow

@@ -183,8 +183,9 @@ def test_odom_moves_the_robot_during_the_plan(loc_harness):
 @pytest.mark.slow
 def test_stale_estimate_and_scene_switch_are_refused(loc_harness):
     """No odometry and no localization: the goal fails saying so (no silent start_pose); a
-    localization older than max_age is refused with its age; a scene change invalidates it."""
-    h = loc_harness(node__use_scene_start=False, localization__max_age=1.5)
+    localization older than max_age is refused with its age; a change to a map in another frame
+    (``live.map_same_frame`` false) invalidates it."""
+    h = loc_harness(node__use_scene_start=False, localization__max_age=1.5, live__map_same_frame=False)
     ans = h.answer(1.5, 0.0, math.pi / 2)
     assert ans["goal_code"] == "TF_ERROR", ans
     assert "no odometry on 'odom' and no localization" in ans["goal_message"]
