@@ -95,6 +95,16 @@
       max_cells: 20000000
       # A* occupancy: 'extent' = every cell whose centre column (body-height slab) a Gaussian's check.sigma_extent ellipsoid reaches; 'means' = only cells holding a mean. {extent, means}
       occupancy: extent
+      # Legged robots: when the A* finds no path (it inflates by half the body width plus inflation, on voxel_size cells, and so closes passages the body passes turned along them), search where the body box itself fits, over (x, y, yaw) on a passage_voxel grid, before answering NO_VALID_PATH (which then names the narrowest place of the widest route and its free half-width).
+      passage: true
+      # Cell of the passage search's body-height grid, metres (a 0.7 m passage leaves the 0.5 m wide body 0.1 m each side). [0.01, 1.0]
+      passage_voxel: 0.05
+      # Yaws of the passage search over a full turn. [8, 256]
+      passage_yaws: 32
+      # The passage search looks this far around the box of start and goal, metres. [0.0, 100.0]
+      passage_margin: 2.0
+      # Cap on the passage search's cells x yaws; a larger window is searched on coarser cells (x 1.5 at a time). [10000, 1000000000]
+      passage_max_nodes: 4000000
     ipopt:
       # Maximum IPOPT iterations. [1, 100000]
       max_iter: 150

@@ -138,6 +138,18 @@ class GuessConfig:
     occupancy: str = param("extent", "A* occupancy: 'extent' = every cell whose centre column (body-height "
                            "slab) a Gaussian's check.sigma_extent ellipsoid reaches; 'means' = only cells "
                            "holding a mean.", choices=("extent", "means"))
+    passage: bool = param(True, "Legged robots: when the A* finds no path (it inflates by half the body width "
+                          "plus inflation, on voxel_size cells, and so closes passages the body passes turned "
+                          "along them), search where the body box itself fits, over (x, y, yaw) on a "
+                          "passage_voxel grid, before answering NO_VALID_PATH (which then names the narrowest "
+                          "place of the widest route and its free half-width).")
+    passage_voxel: float = param(0.05, "Cell of the passage search's body-height grid, metres (a 0.7 m passage "
+                                 "leaves the 0.5 m wide body 0.1 m each side).", lo=0.01, hi=1.0)
+    passage_yaws: int = param(32, "Yaws of the passage search over a full turn.", lo=8, hi=256)
+    passage_margin: float = param(2.0, "The passage search looks this far around the box of start and goal, "
+                                  "metres.", lo=0.0, hi=100.0)
+    passage_max_nodes: int = param(4_000_000, "Cap on the passage search's cells x yaws; a larger window is "
+                                   "searched on coarser cells (x 1.5 at a time).", lo=10_000, hi=1_000_000_000)
 
 
 @dataclass

@@ -29,6 +29,7 @@ from .config import FociConfig
 from .geometry import wrap_angle
 from .guess import GuessError, OccupancyGrid, path_length, path_yaw, plan_path
 from .optimizer import SolveResult, TrajectoryOptimizer, position_dims
+from .passage import clearance_along, fit_turning, grid_clearance, plan_passage, turning_length
 from .robot import RobotModel, load_robot
 from .splat import GaussianScene
 from .world import World
@@ -156,6 +157,11 @@ class Planner:
         self.attempt_log: list[tuple] = []
         #: the last attempt's solve of the last plan (multipliers for warm-started replans)
         self.last_solve: SolveResult | None = None
+        #: metres per radian the last guess's progress counts for turning (0: an A* guess, whose
+        #: yaw follows the path; > 0: a passage guess, which turns in place) and what it was
+        self.guess_yaw_metric = 0.0
+        self.guess_note = ""
+        self._narrow_cache: tuple = (None, None)   # (A* grid, its distance field)
         self.optimizer = TrajectoryOptimizer(world.cost, self.config)
 
     # ------------------------------------------------------------------ the world's structures
@@ -273,19 +279,137 @@ class Planner:
         Raises:
             GuessError: START_/GOAL_OUTSIDE_MAP, START_/GOAL_OCCUPIED, NO_VALID_PATH.
         """
-        path = plan_path(self.world.guess_grid(cleared), start[:3], goal[:3],
-                         occupied_radius=self.robot.circumradius_xy)
+        self.guess_yaw_metric = 0.0
+        try:
+            path = plan_path(self.world.guess_grid(cleared), start[:3], goal[:3],
+                             occupied_radius=self.robot.circumradius_xy)
+        except GuessError as exc:
+            if exc.code != "NO_VALID_PATH" or not (self.config.guess.passage and self.config.robot.legged):
+                raise
+            return self._passage_guess(start, goal, cleared)
         if len(path) < 2:  # moving start next to the goal: a straight guess, stopping and coming back
             path = np.vstack([start[:3], goal[:3]])
         return path, path_yaw(path, start[3], goal[3])
 
     @staticmethod
     def fit_guess(path: np.ndarray, yaw: np.ndarray, n_control: int, start: np.ndarray,
-                  end: np.ndarray, start_derivative: np.ndarray) -> np.ndarray:
+                  end: np.ndarray, start_derivative: np.ndarray, yaw_metric: float = 0.0) -> np.ndarray:
         """(H, 4) control points of the guess (path (P, 3), yaw (P,)): starting at ``start`` (4,)
-        with d/ds = ``start_derivative`` (4,) (velocity / time scale), ending at rest at ``end``."""
+        with d/ds = ``start_derivative`` (4,) (velocity / time scale), ending at rest at ``end``.
+        Progress follows the path's length, plus ``yaw_metric`` metres per radian of turning
+        (a guess that turns in place: :func:`foci_ros.passage.fit_turning`)."""
+        if yaw_metric > 0:
+            return fit_turning(path, yaw, n_control, start, end, start_derivative, yaw_metric)
         return spline.fit_control_points(np.c_[path, yaw], n_control, start=start, end=end,
                                          start_derivative=start_derivative, end_rest=True)
+
+    # ------------------------------------------------------------------ narrow passages
+    def _passage_guess(self, start: np.ndarray, goal: np.ndarray,
+                       cleared: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The guess where the A* grid has no path: the body box over (x, y, yaw)
+        (:func:`foci_ros.passage.plan_passage`); sets :attr:`guess_yaw_metric` (the guess turns
+        in place: its progress counts turning) and :attr:`guess_note`. Raises GuessError
+        NO_VALID_PATH with the narrowest place when the body does not pass either."""
+        cfg, grid = self.config, self.world.grid
+        means, covs, use = self.world.obstacles(cleared)
+        res = plan_passage(means, covs, use, np.r_[start[:2], start[3]], np.r_[goal[:2], goal[3]],
+                           box_size=self.robot.box_size, box_offset=self.robot.box_offset,
+                           z_band=grid.z_band, sigma_extent=cfg.check.sigma_extent,
+                           voxel=cfg.guess.passage_voxel, n_yaw=cfg.guess.passage_yaws,
+                           margin=cfg.guess.passage_margin, bounds=(grid.origin[:2], grid.upper),
+                           max_nodes=cfg.guess.passage_max_nodes)
+        self.guess_yaw_metric = cfg.limits.max_velocity / cfg.limits.max_yaw_rate
+        w, x, y = res.narrowest
+        self.guess_note = (f"guess: passage search ({res.method}, {res.voxel:.3g} m cells), narrowest "
+                           f"free half-width {w:.2f} m at ({x:.2f}, {y:.2f})")
+        path = np.column_stack([res.poses[:, :2], np.full(len(res.poses), start[2])])
+        return path, res.poses[:, 2]
+
+    def _fitted_guess(self, path: np.ndarray, yaw: np.ndarray, start: np.ndarray, goal: np.ndarray,
+                      v0: np.ndarray) -> tuple[np.ndarray, float, int, int, float, np.ndarray]:
+        """A guess (path (P, 3), yaw (P,)) from ``start`` to ``goal`` ((4,) each, starting at
+        velocity ``v0`` (4,)) made a spline: (goal on the guess's yaw branch (4,), length metres,
+        H, K, duration seconds, control points (H, 4))."""
+        goal_u = goal.copy()
+        goal_u[3] = yaw[-1]
+        length = self._guess_length(path, yaw)
+        yaw_change = float(np.sum(np.abs(np.diff(yaw))))
+        n_control, n_samples = self._shape(length, yaw_change)
+        duration = self._duration(length, yaw_change)
+        control = self.fit_guess(path, yaw, n_control, start, goal_u, v0 * duration / (n_control - 3),
+                                 self.guess_yaw_metric)
+        if self.guess_yaw_metric > 0:
+            duration, control = self._slow_guess(path, yaw, n_control, start, goal_u, v0, duration, control)
+        return goal_u, length, n_control, n_samples, duration, control
+
+    def _passage_retry(self, start: np.ndarray, goal: np.ndarray, cleared: np.ndarray, v0: np.ndarray,
+                       path: np.ndarray):
+        """After a failed first attempt on an A* guess that passes closer to an obstacle than the
+        body's circumradius (where its yaw, the travel direction, may not fit): the passage guess
+        instead, as (path, yaw, :meth:`_fitted_guess`'s tuple); None otherwise or when the passage
+        search finds none (the next attempt then refines the A* guess)."""
+        cfg = self.config
+        if self.guess_yaw_metric > 0 or not (cfg.guess.passage and cfg.robot.legged):
+            return None
+        grid = self.world.guess_grid(cleared)
+        if self._narrow_cache[0] is not grid:
+            self._narrow_cache = (grid, grid_clearance(grid))
+        if clearance_along(grid, self._narrow_cache[1], path) >= self.robot.circumradius_xy:
+            return None
+        try:
+            new_path, new_yaw = self._passage_guess(start, goal, cleared)
+        except GuessError:
+            return None
+        return new_path, new_yaw, self._fitted_guess(new_path, new_yaw, start, goal, v0)
+
+    def _slow_guess(self, path: np.ndarray, yaw: np.ndarray, n_control: int, start: np.ndarray,
+                    goal: np.ndarray, v0: np.ndarray, duration: float,
+                    control: np.ndarray) -> tuple[float, np.ndarray]:
+        """(duration, control): a passage guess's spline lengthened in time until it meets the
+        dynamic limits (its turns in place and the slow walk through a passage need more time than
+        the path length suggests; a guess that breaks them leaves IPOPT to trade clearance for
+        them). ``duration`` seconds, ``control`` (H, 4) its fit at that duration."""
+        for _ in range(6):
+            ratio = self._limit_ratio(control, duration, 50.0)
+            if ratio <= 0.98:
+                break
+            duration *= ratio / 0.97
+            control = self.fit_guess(path, yaw, n_control, start, goal, v0 * duration / (n_control - 3),
+                                     self.guess_yaw_metric)
+        return duration, control
+
+    def _guess_as_plan(self, control: np.ndarray, start: np.ndarray, goal: np.ndarray, duration: float,
+                       v0: np.ndarray, cleared: np.ndarray, failed: PlanResult) -> PlanResult:
+        """A passage guess's spline (``control`` (H, 4) over ``duration`` s, already within the
+        limits) judged as the trajectory when every optimised one failed: in a passage a few
+        centimetres wider than the body IPOPT may trade the guess's clearance for smoothness.
+        Returns the verdict when it passes the check (same judge as every plan), else ``failed``."""
+        sol = SolveResult(control=control, success=False, status="not optimised (passage guess)",
+                          iterations=0, solve_time_s=0.0, cost_evaluations=0, eval_time_s=0.0)
+        r = self._evaluate(sol, start, goal, duration, v0, cleared)
+        if not r.success:
+            return failed
+        r.message = (f"collision-free trajectory: the passage guess itself (the optimised ones failed: "
+                     f"{failed.message})")
+        return r
+
+    def _limit_ratio(self, control: np.ndarray, duration: float, rate_hz: float) -> float:
+        """How far a spline (control (H, 4) over ``duration`` s) exceeds the dynamic limits on its
+        samples at ``rate_hz``: the factor its duration must grow by to meet them (<= 1: met)."""
+        lim = self.config.limits
+        dims = position_dims(self.config.robot.legged)
+        dense = self.sample(control, duration, rate_hz=rate_hz)
+        return max(np.linalg.norm(dense["vel"][:, dims], axis=1).max() / lim.max_velocity,
+                   np.abs(dense["vel"][:, 3]).max() / lim.max_yaw_rate,
+                   math.sqrt(np.linalg.norm(dense["acc"][:, dims], axis=1).max() / lim.max_acceleration),
+                   math.sqrt(np.abs(dense["acc"][:, 3]).max() / lim.max_yaw_acceleration))
+
+    def _guess_length(self, path: np.ndarray, yaw: np.ndarray) -> float:
+        """Length of a guess for its shape and duration, metres: the path's, plus turning at
+        ``guess_yaw_metric`` metres per radian where the guess turns in place."""
+        if self.guess_yaw_metric <= 0:
+            return path_length(path)
+        return turning_length(path, yaw, self.guess_yaw_metric)
 
     # ------------------------------------------------------------------ main entry
     def plan(self, start: np.ndarray, goal: np.ndarray, *, start_velocity: np.ndarray | None = None,
@@ -353,14 +477,10 @@ class Planner:
             path, yaw = self.guess_path(start, goal, cleared)
         except GuessError as exc:
             return fail(exc.code, str(exc), initial_guess_time_s=time.perf_counter() - t0)
-        goal_u = goal.copy()
-        goal_u[3] = yaw[-1]
-        length = path_length(path)
-        yaw_change = float(np.sum(np.abs(np.diff(yaw))))
-        n_control, n_samples = self._shape(length, yaw_change)
-        duration = self._duration(length, yaw_change)
-        guess_control = self.fit_guess(path, yaw, n_control, start, goal_u, v0 * duration / (n_control - 3))
+        goal_u, length, n_control, n_samples, duration, guess_control = self._fitted_guess(path, yaw, start,
+                                                                                          goal, v0)
         guess_time = time.perf_counter() - t0
+        first_guess, first_duration = guess_control, duration
 
         # -- optimise, check, retry
         result: PlanResult | None = None
@@ -372,11 +492,15 @@ class Planner:
         should_stop = lambda: canceled() or time.perf_counter() > deadline  # noqa: E731
         attempt = 0
         for attempt in range(1, cfg.planning.max_attempts + 1):
-            if attempt > 1:
+            retry = self._passage_retry(start, goal, cleared, v0, path) if attempt == 2 else None
+            if retry is not None:  # the A* guess squeezed through a passage: the body's own guess
+                path, yaw, (goal_u, length, n_control, n_samples, duration, guess_control) = retry
+                first_guess, first_duration = guess_control, duration
+            elif attempt > 1:
                 n_control = min(int(n_control * 1.5), 120)
                 n_samples = max(n_samples, 4 * (n_control - 3))
                 guess_control = self.fit_guess(path, yaw, n_control, start, goal_u,
-                                               v0 * duration / (n_control - 3))
+                                               v0 * duration / (n_control - 3), self.guess_yaw_metric)
             self.world.set_cost_clearing(cleared, self.near_samples(n_samples, length))
             try:
                 sol = self.optimizer.solve(guess_control, start, goal_u, duration, n_samples=n_samples,
@@ -397,11 +521,15 @@ class Planner:
                 break
             weight *= cfg.planning.weight_escalation
         assert result is not None
+        if not result.success and self.guess_yaw_metric > 0:
+            result = self._guess_as_plan(first_guess, start, goal, first_duration, v0, cleared, result)
         result.attempts = attempt
         result.goal_shift_m = goal_shift
         if goal_shift > 0:
             result.message += f"; goal occupied, planned to the nearest free pose {goal_shift:.3f} m away"
         result.guess_path = path
+        if self.guess_yaw_metric > 0:
+            result.message += "; " + self.guess_note
         result.guess_control = guess_control
         result.initial_guess_time_s = guess_time
         result.solve_time_s = solve_time
@@ -536,14 +664,8 @@ class Planner:
         control = start[None, :] * (1 - w) + goal_u[None, :] * w
         dist = float(np.linalg.norm(goal_u[:3] - start[:3]))
         duration = self._duration(dist, abs(goal_u[3] - start[3]))
-        lim = cfg.limits
-        dims = position_dims(cfg.robot.legged)
         for _ in range(20):  # lengthen until the limits hold on the samples
-            dense = self.sample(control, duration, rate_hz=200.0)
-            ratio = max(np.linalg.norm(dense["vel"][:, dims], axis=1).max() / lim.max_velocity,
-                        np.abs(dense["vel"][:, 3]).max() / lim.max_yaw_rate,
-                        math.sqrt(np.linalg.norm(dense["acc"][:, dims], axis=1).max() / lim.max_acceleration),
-                        math.sqrt(np.abs(dense["acc"][:, 3]).max() / lim.max_yaw_acceleration))
+            ratio = self._limit_ratio(control, duration, 200.0)
             if ratio <= 1.0:
                 break
             duration *= ratio * 1.01

@@ -292,6 +292,18 @@ class World:
             self._cleared_grid = (key, self._overlay(base, exclude=ly))
         return self._cleared_grid[1]
 
+    def obstacles(self, cleared: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        """The Gaussians the A* grid marks, static then layers (row = world index): (means (M, 3)
+        float64 metres, covariances (M, 3, 3) m^2 or None with ``guess.occupancy: means``, use (M,)
+        bool: at least ``obstacle_opacity`` and not in ``cleared`` (world indices)), map frame."""
+        lay = self._layer
+        means = np.vstack([self.scene.means, lay.means]).astype(np.float64)
+        covs = np.concatenate([self.scene.covariances, lay.covariances]) if self._extent else None
+        use = self.opacities >= self.obstacle_opacity
+        if cleared is not None and len(cleared):
+            use[np.asarray(cleared, dtype=np.int64)] = False
+        return means, covs, use
+
     def set_cost_clearing(self, cleared: np.ndarray | None, n_near: int = 0) -> None:
         """Footprint clearing in the cost: the Gaussians ``cleared`` (world indices) do not count
         for the first ``n_near`` collision samples of every later evaluation (None: none)."""

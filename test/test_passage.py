@@ -1,0 +1,290 @@
+"""Narrow passages: the (x, y, yaw) guess of foci_ros.passage and the planner's use of it.
+
+The scenes are rooms of flat surface Gaussians (2-sigma discs touching the faces of boxes); the
+body is the default ANYmal box, 1.0 m x 0.5 m.
+"""
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+import pytest
+
+from foci_ros.check import ClearanceChecker, densify
+from foci_ros.config import FociConfig
+from foci_ros.geometry import wrap_angle
+from foci_ros.guess import GuessError, OccupancyGrid, plan_path
+from foci_ros.passage import (PassageGrid, bottleneck, clearance_along, configuration_space, corridor_path,
+                              fit_turning, footprint_kernel, grid_clearance, lattice_path, local_half_width,
+                              passage_occupancy, turning_length)
+from foci_ros.planner import Planner
+from foci_ros.splat import GaussianScene, flat_surface_rotation
+
+H = 0.55
+BOX = np.array([1.0, 0.5, 0.3])
+
+
+def box_surface(lo, hi, spacing: float = 0.05):
+    """Flat Gaussians on the side and top faces of the box [lo, hi] (metres): (means, scales,
+    rotations), means 8 mm inside the faces, normal sigma 4 mm (the 2-sigma disc reaches the face)."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    means, normals = [], []
+    for ax in range(3):
+        for sign in (-1.0, 1.0):
+            if ax == 2 and sign < 0:
+                continue
+            a, b = [i for i in range(3) if i != ax]
+            ga, gb = np.meshgrid(np.arange(lo[a] + spacing / 2, hi[a], spacing),
+                                 np.arange(lo[b] + spacing / 2, hi[b], spacing), indexing="ij")
+            p = np.zeros((ga.size, 3))
+            p[:, a], p[:, b] = ga.ravel(), gb.ravel()
+            p[:, ax] = (hi[ax] if sign > 0 else lo[ax]) - sign * 0.008
+            n = np.zeros(3)
+            n[ax] = sign
+            means.append(p)
+            normals.append(np.tile(n, (len(p), 1)))
+    means, normals = np.vstack(means), np.vstack(normals)
+    scales = np.tile([0.3 * spacing, 0.3 * spacing, 0.004], (len(means), 1))
+    return means, scales, flat_surface_rotation(normals)
+
+
+def passage_scene(width: float, centre: float, length: float = 1.5) -> GaussianScene:
+    """A 6 x 4 m room (1 m high walls) split at x = 0 by a block ``length`` thick with one passage
+    of ``width`` metres at y = ``centre``."""
+    x0, x1, y0, y1, t, h = -3.0, 3.0, -2.0, 2.0, 0.1, 1.0
+    boxes = [([x0 - t, y0 - t, 0], [x1 + t, y0, h]), ([x0 - t, y1, 0], [x1 + t, y1 + t, h]),
+             ([x0 - t, y0, 0], [x0, y1, h]), ([x1, y0, 0], [x1 + t, y1, h]),
+             ([-length / 2, y0, 0], [length / 2, centre - width / 2, h]),
+             ([-length / 2, centre + width / 2, 0], [length / 2, y1, h])]
+    parts = [box_surface(lo, hi) for lo, hi in boxes]
+    m, s, q = (np.vstack([p[i] for p in parts]) for i in range(3))
+    return GaussianScene(m, s, q, np.full(len(m), 0.9), name=f"passage {width} m")
+
+
+# a passage 0.7 m wide: the body fits along it (0.1 m each side) but not across (1.0 m long); at
+# y = 0.1 the default 0.2 m A* grid, inflated by 0.25 + 0.1 m, has no cell through it
+CENTRE = 0.1
+START = np.array([-2.0, CENTRE, H, math.pi / 2])     # yaw along the block: must turn to enter
+GOAL = np.array([2.0, CENTRE, H, math.pi / 2])
+
+
+@pytest.fixture(scope="module")
+def wide_enough():
+    return Planner(passage_scene(0.7, CENTRE), FociConfig())
+
+
+# ------------------------------------------------------------------------------- primitives
+def test_footprint_kernel_is_the_rotated_rectangle():
+    v = 0.05
+    k0 = footprint_kernel(0.0, v, BOX, np.zeros(3))
+    r = k0.shape[0] // 2
+    # yaw 0: offsets within +-0.5 m in x and +-0.25 m in y
+    assert k0[r + 10, r] and not k0[r + 11, r] and k0[r, r + 5] and not k0[r, r + 6]
+    k90 = footprint_kernel(math.pi / 2, v, BOX, np.zeros(3))
+    np.testing.assert_array_equal(k90, k0.T)
+    # an offset box is reflected: an obstacle ahead of the base blocks a box shifted forward
+    ko = footprint_kernel(0.0, v, BOX, np.array([0.3, 0.0, 0.0]))
+    ro = ko.shape[0] // 2
+    assert ko[ro - 16, ro] and not ko[ro + 16, ro] and not ko[ro - 17, ro] and ko[ro + 4, ro]
+
+
+def test_configuration_space_matches_a_brute_force_reference():
+    rng = np.random.default_rng(3)
+    occ = rng.random((40, 30)) < 0.01
+    grid = PassageGrid(origin=np.array([-1.0, 2.0]), voxel=0.05, occupied=occ)
+    n_yaw = 8
+    cs = configuration_space(grid, n_yaw, BOX, np.zeros(3))
+    obst = grid.centres(np.argwhere(occ))
+    for k in range(n_yaw):
+        yaw = 2 * math.pi * k / n_yaw
+        c, s = math.cos(yaw), math.sin(yaw)
+        for i, j in rng.integers(0, [40, 30], size=(150, 2)):
+            d = obst - grid.centres(np.array([[i, j]]))[0]
+            bx, by = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
+            inside = bool(np.any((np.abs(bx) <= 0.5 + 1e-9) & (np.abs(by) <= 0.25 + 1e-9)))
+            assert cs[k, i, j] == inside, (k, i, j)
+
+
+def corridor_grid(width: float, voxel: float = 0.05) -> PassageGrid:
+    """A 4 x 3 m window with two walls along x leaving a gap of ``width`` metres (surfaces at
+    y = 1.5 +- width / 2) between x = 1.5 and 2.5, open elsewhere."""
+    occ = np.zeros((80, 60), dtype=bool)
+    g = PassageGrid(origin=np.zeros(2), voxel=voxel, occupied=occ)
+    c = g.centres(np.argwhere(np.ones_like(occ)))
+    wall = (c[:, 0] > 1.5) & (c[:, 0] < 2.5) & (np.abs(c[:, 1] - 1.5) > width / 2)
+    occ[tuple(np.argwhere(np.ones_like(occ))[wall].T)] = True
+    return g
+
+
+@pytest.mark.parametrize("width", [0.4, 0.6, 0.9])
+def test_bottleneck_is_the_gap(width):
+    g = corridor_grid(width)
+    b = bottleneck(g, np.array([0.3, 1.5]), np.array([3.7, 1.5]))
+    assert b.connected
+    assert 1.5 <= b.xy[0] <= 2.5 and abs(b.xy[1] - 1.5) <= 0.1
+    assert abs(local_half_width(g, b.xy) - width / 2) <= 0.5 * g.voxel + 1e-9
+    # the cell-centre clearance it bisects on is within a cell of it
+    assert abs(b.half_width - width / 2) <= g.voxel + 1e-9
+
+
+def test_bottleneck_of_separate_regions():
+    g = corridor_grid(0.0)
+    g.occupied[30:50, :] = True                # a wall across the whole window
+    b = bottleneck(g, np.array([0.3, 1.5]), np.array([3.7, 1.5]))
+    assert not b.connected and b.half_width == 0.0
+
+
+def test_searches_keep_the_body_free():
+    g = corridor_grid(0.7)
+    free = ~configuration_space(g, 32, BOX, np.zeros(3))
+    start, goal = np.array([0.6, 1.5, math.pi / 2]), np.array([3.4, 1.5, -math.pi / 2])
+    for search in (corridor_path, lattice_path):
+        path = search(free, g, start, goal)
+        assert path is not None
+        np.testing.assert_allclose(path[0], start)
+        np.testing.assert_allclose(path[-1, :2], goal[:2])
+        assert abs(wrap_angle(path[-1, 2] - goal[2])) < 1e-9
+        # every pose between the vertices lies in free lattice nodes (both neighbouring yaws)
+        t = np.linspace(0, 1, 30)[:, None]
+        dense = np.vstack([a + t * (b - a) for a, b in zip(path[1:-2], path[2:-1])])
+        cells = g.cell_of(dense[:, :2])
+        k = np.floor(dense[:, 2] / (2 * math.pi / 32)).astype(int)
+        assert free[k % 32, cells[:, 0], cells[:, 1]].all() and free[(k + 1) % 32, cells[:, 0], cells[:, 1]].all()
+        # inside the gap the body is along it
+        gap = (dense[:, 0] > 1.6) & (dense[:, 0] < 2.4)
+        assert gap.any() and np.all(np.abs(np.sin(dense[gap, 2])) < math.sin(math.radians(13)))
+
+
+def test_no_search_passes_a_gap_narrower_than_the_body():
+    g = corridor_grid(0.45)
+    free = ~configuration_space(g, 32, BOX, np.zeros(3))
+    start, goal = np.array([0.6, 1.5, 0.0]), np.array([3.4, 1.5, 0.0])
+    assert corridor_path(free, g, start, goal) is None
+    assert lattice_path(free, g, start, goal) is None
+
+
+@pytest.mark.slow
+def test_passage_occupancy_is_the_column_test():
+    sc = passage_scene(0.7, CENTRE)
+    lo, hi = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    g = passage_occupancy(sc.means, sc.covariances, np.ones(len(sc), bool), lo=lo, hi=hi, voxel=0.05,
+                          z_band=(0.35, 0.75), sigma_extent=2.0)
+    c = g.centres(np.argwhere(np.ones(g.shape, bool))).reshape(g.shape + (2,))
+    interior = (np.abs(c[..., 0]) < 0.6) & (np.abs(c[..., 1] - CENTRE) > 0.5)   # inside the block
+    in_passage = (np.abs(c[..., 0]) < 0.7) & (np.abs(c[..., 1] - CENTRE) < 0.3)
+    # surfaces only: the block's faces are occupied, the passage is not
+    assert g.occupied[in_passage].sum() == 0
+    faces = (np.abs(np.abs(c[..., 1] - CENTRE) - 0.375) < 0.03) & (np.abs(c[..., 0]) < 0.7)
+    assert g.occupied[faces].all()
+    assert interior.any() and not g.occupied[interior].any()
+
+
+def test_turning_fit_gives_turns_their_time():
+    # a turn in place by pi/2, then a 1 m walk: the turn takes progress in proportion to m * angle
+    path = np.array([[0, 0, H], [0, 0, H], [1, 0, H]], dtype=float)
+    yaw = np.array([math.pi / 2, 0.0, 0.0])
+    m = 1.0
+    assert turning_length(path, yaw, m) == pytest.approx(1.0 + math.pi / 2)
+    start = np.r_[path[0], yaw[0]]
+    end = np.r_[path[-1], yaw[-1]]
+    c = fit_turning(path, yaw, 14, start, end, np.zeros(4), m)
+    from foci_ros import spline
+    s = np.linspace(0, 11, 400)
+    pose = spline.evaluate(c, s, 0)
+    np.testing.assert_allclose(pose[0], start, atol=1e-9)
+    np.testing.assert_allclose(pose[-1], end, atol=1e-9)
+    np.testing.assert_allclose(pose[:, 2], H, atol=1e-9)
+    # by the turn's share of the progress the yaw is nearly done, the position barely moved
+    share = (math.pi / 2) / (1.0 + math.pi / 2)
+    at = int(share * 399)
+    assert pose[at, 3] < 0.35 and pose[at, 0] < 0.2
+    assert pose[int(0.2 * 399), 3] < math.pi / 2 - 0.5 and pose[int(0.2 * 399), 0] < 0.05
+
+
+def test_clearance_along_a_grid_path():
+    means = np.array([[1.0, 1.0, H]])
+    grid = OccupancyGrid(origin=np.array([0.0, 0.0, 0.3]), voxel_size=0.1,
+                         occupied=np.zeros((20, 20), bool), blocked=np.zeros((20, 20), bool),
+                         inflation_radius=0.0, planar_height=H, z_band=(0.3, 0.8))
+    grid.occupied[10, 10] = True
+    dist = grid_clearance(grid)
+    path = np.array([[0.15, 1.05, H], [0.55, 1.05, H]])
+    assert clearance_along(grid, dist, path) == pytest.approx(0.5 - 0.05)
+    assert means.shape == (1, 3)
+
+
+# ------------------------------------------------------------------------------- the planner
+def test_the_grid_rules_the_passage_out_and_only_a_turned_body_fits(wide_enough):
+    p = wide_enough
+    with pytest.raises(GuessError) as exc:
+        plan_path(p.world.grid, START[:3], GOAL[:3], occupied_radius=p.robot.circumradius_xy)
+    assert exc.value.code == "NO_VALID_PATH"
+    sideways = p.world.check(np.array([[0.0, CENTRE, H, math.pi / 2]]))
+    along = p.world.check(np.array([[0.0, CENTRE, H, 0.0]]))
+    assert not sideways.collision_free and along.collision_free and along.min_clearance_m > 0.08
+
+
+def test_passage_guess_is_turned_along_the_passage(wide_enough):
+    p = wide_enough
+    path, yaw = p.guess_path(START, GOAL, np.zeros(0, dtype=np.int64))
+    assert p.guess_yaw_metric > 0 and "passage search" in p.guess_note
+    np.testing.assert_allclose(path[0], START[:3])
+    np.testing.assert_allclose(path[-1], GOAL[:3])
+    assert yaw[0] == START[3] and abs(wrap_angle(yaw[-1] - GOAL[3])) < 1e-9
+    inside = np.abs(path[:, 0]) < 0.75
+    assert inside.sum() > 5 and np.all(np.abs(np.sin(yaw[inside])) < math.sin(math.radians(13)))
+    rep = p.world.check(densify(np.c_[path, yaw], 0.02))
+    assert rep.min_clearance_m > -0.03       # the lattice is exact to a grid cell
+
+
+@pytest.mark.slow
+def test_plan_through_a_passage_the_body_passes_only_turned(wide_enough):
+    p = wide_enough
+    r = p.plan(START, GOAL)
+    assert r.success, r.message
+    assert "passage search" in r.message
+    # a fresh checker on the published poses
+    fresh = ClearanceChecker(p.scene, p.robot, sigma_extent=2.0, min_opacity=0.1)
+    rep = fresh.check(densify(r.poses[:, 1:5], 0.02))
+    assert rep.collision_free, rep.min_clearance_m
+    inside = np.abs(r.poses[:, 1]) < 0.75
+    assert inside.any() and np.all(np.abs(np.sin(r.poses[inside, 4])) < math.sin(math.radians(12)))
+    assert abs(wrap_angle(r.poses[-1, 4] - GOAL[3])) < 0.06
+
+
+@pytest.mark.slow
+def test_a_passage_narrower_than_the_body_says_where_and_how_wide():
+    p = Planner(passage_scene(0.45, CENTRE), FociConfig())
+    r = p.plan(START, GOAL)
+    assert not r.success and r.code == "NO_VALID_PATH"
+    m = re.search(r"narrowest free half-width ([0-9.]+) m at \(([-0-9.]+), ([-0-9.]+)\) < body half-width "
+                  r"0\.25 m", r.message)
+    assert m, r.message
+    width, x, y = (float(v) for v in m.groups())
+    assert abs(width - 0.225) <= 0.03
+    assert abs(x) <= 0.8 and abs(y - CENTRE) <= 0.15
+
+
+def test_passage_search_off_keeps_the_grid_answer():
+    cfg = FociConfig()
+    cfg.guess.passage = False
+    p = Planner(passage_scene(0.7, CENTRE), cfg)
+    with pytest.raises(GuessError) as exc:
+        p.guess_path(START, GOAL, np.zeros(0, dtype=np.int64))
+    assert "not connected through free cells" in str(exc.value)
+
+
+def test_world_obstacles_with_a_layer_and_cleared_gaussians(wide_enough):
+    w = wide_enough.world
+    n = w.n_static
+    means, covs, use = w.obstacles(np.array([0, 5]))
+    assert means.shape == (n, 3) and covs.shape == (n, 3, 3) and use.shape == (n,)
+    assert not use[0] and not use[5] and use[1:5].all()
+    w.set_layer("box", np.array([[0.0, 1.0, H]]), np.eye(3)[None] * 0.01, np.array([0.9]))
+    try:
+        means, covs, use = w.obstacles(np.array([n]))
+        assert means.shape == (n + 1, 3) and not use[n]
+        np.testing.assert_allclose(means[n], [0.0, 1.0, H])
+    finally:
+        w.remove_layer("box")
