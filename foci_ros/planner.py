@@ -157,10 +157,13 @@ class Planner:
         self.attempt_log: list[tuple] = []
         #: the last attempt's solve of the last plan (multipliers for warm-started replans)
         self.last_solve: SolveResult | None = None
-        #: metres per radian the last guess's progress counts for turning (0: an A* guess, whose
-        #: yaw follows the path; > 0: a passage guess, which turns in place) and what it was
+        #: the last guess: "astar", "passage" (the passage search's route, yaw along it) or
+        #: "passage_turning" (its yaws, turning in place where the passage needs it); metres per
+        #: radian its progress counts for turning (0 but for "passage_turning"); what it was
+        self.guess_kind = "astar"
         self.guess_yaw_metric = 0.0
         self.guess_note = ""
+        self._passage_cache: tuple = (None, None)  # (query key, PassageResult or GuessError)
         self._narrow_cache: tuple = (None, None)   # (A* grid, its distance field)
         self.optimizer = TrajectoryOptimizer(world.cost, self.config)
 
@@ -279,7 +282,7 @@ class Planner:
         Raises:
             GuessError: START_/GOAL_OUTSIDE_MAP, START_/GOAL_OCCUPIED, NO_VALID_PATH.
         """
-        self.guess_yaw_metric = 0.0
+        self.guess_kind, self.guess_yaw_metric, self.guess_note = "astar", 0.0, ""
         try:
             path = plan_path(self.world.guess_grid(cleared), start[:3], goal[:3],
                              occupied_radius=self.robot.circumradius_xy)
@@ -304,26 +307,43 @@ class Planner:
                                          start_derivative=start_derivative, end_rest=True)
 
     # ------------------------------------------------------------------ narrow passages
-    def _passage_guess(self, start: np.ndarray, goal: np.ndarray,
-                       cleared: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The guess where the A* grid has no path: the body box over (x, y, yaw)
-        (:func:`foci_ros.passage.plan_passage`); sets :attr:`guess_yaw_metric` (the guess turns
-        in place: its progress counts turning) and :attr:`guess_note`. Raises GuessError
-        NO_VALID_PATH with the narrowest place when the body does not pass either."""
+    def _passage_guess(self, start: np.ndarray, goal: np.ndarray, cleared: np.ndarray,
+                       turning: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """A guess from the passage search (:func:`foci_ros.passage.plan_passage`: where the body
+        box fits, over (x, y, yaw)), for where the A* grid has none or its guess failed: its route
+        with the yaw along it (:func:`~foci_ros.guess.path_yaw`, the body along the passage), or
+        (``turning``) with the search's own yaws, which turn in place where a passage needs it
+        (progress then counts turning: :attr:`guess_yaw_metric`). Sets :attr:`guess_kind` and
+        :attr:`guess_note`. Raises GuessError NO_VALID_PATH naming the narrowest place when the
+        body does not pass."""
         cfg, grid = self.config, self.world.grid
-        means, covs, use = self.world.obstacles(cleared)
-        res = plan_passage(means, covs, use, np.r_[start[:2], start[3]], np.r_[goal[:2], goal[3]],
-                           box_size=self.robot.box_size, box_offset=self.robot.box_offset,
-                           z_band=grid.z_band, sigma_extent=cfg.check.sigma_extent,
-                           voxel=cfg.guess.passage_voxel, n_yaw=cfg.guess.passage_yaws,
-                           margin=cfg.guess.passage_margin, bounds=(grid.origin[:2], grid.upper),
-                           max_nodes=cfg.guess.passage_max_nodes)
-        self.guess_yaw_metric = cfg.limits.max_velocity / cfg.limits.max_yaw_rate
+        key = (self.world.version, tuple(np.round(np.r_[start, goal], 9)), tuple(np.asarray(cleared).tolist()))
+        if self._passage_cache[0] != key:
+            means, covs, use = self.world.obstacles(cleared)
+            try:
+                res = plan_passage(means, covs, use, np.r_[start[:2], start[3]], np.r_[goal[:2], goal[3]],
+                                   box_size=self.robot.box_size, box_offset=self.robot.box_offset,
+                                   z_band=grid.z_band, sigma_extent=cfg.check.sigma_extent,
+                                   voxel=cfg.guess.passage_voxel, n_yaw=cfg.guess.passage_yaws,
+                                   margin=cfg.guess.passage_margin, bounds=(grid.origin[:2], grid.upper),
+                                   max_nodes=cfg.guess.passage_max_nodes)
+            except GuessError as exc:
+                res = exc
+            self._passage_cache = (key, res)
+        res = self._passage_cache[1]
+        if isinstance(res, GuessError):
+            raise res
+        path = np.column_stack([res.poses[:, :2], np.full(len(res.poses), start[2])])
         w, x, y = res.narrowest
         self.guess_note = (f"guess: passage search ({res.method}, {res.voxel:.3g} m cells), narrowest "
-                           f"free half-width {w:.2f} m at ({x:.2f}, {y:.2f})")
-        path = np.column_stack([res.poses[:, :2], np.full(len(res.poses), start[2])])
-        return path, res.poses[:, 2]
+                           f"free half-width {w:.2f} m at ({x:.2f}, {y:.2f}), "
+                           + ("turning in place where the passage needs it" if turning else "yaw along it"))
+        if turning:
+            self.guess_kind = "passage_turning"
+            self.guess_yaw_metric = cfg.limits.max_velocity / cfg.limits.max_yaw_rate
+            return path, res.poses[:, 2]
+        self.guess_kind, self.guess_yaw_metric = "passage", 0.0
+        return path, path_yaw(path, start[3], goal[3])
 
     def _fitted_guess(self, path: np.ndarray, yaw: np.ndarray, start: np.ndarray, goal: np.ndarray,
                       v0: np.ndarray) -> tuple[np.ndarray, float, int, int, float, np.ndarray]:
@@ -344,20 +364,22 @@ class Planner:
 
     def _passage_retry(self, start: np.ndarray, goal: np.ndarray, cleared: np.ndarray, v0: np.ndarray,
                        path: np.ndarray):
-        """After a failed first attempt on an A* guess that passes closer to an obstacle than the
-        body's circumradius (where its yaw, the travel direction, may not fit): the passage guess
-        instead, as (path, yaw, :meth:`_fitted_guess`'s tuple); None otherwise or when the passage
-        search finds none (the next attempt then refines the A* guess)."""
+        """After a failed first attempt on a guess whose yaw follows its path through a passage
+        (a passage guess, or an A* guess passing closer to an obstacle than the body's
+        circumradius): the passage search's guess that turns in place where the passage needs it,
+        as (path, yaw, :meth:`_fitted_guess`'s tuple); None otherwise or when the search finds
+        none (the next attempt then refines the same guess)."""
         cfg = self.config
-        if self.guess_yaw_metric > 0 or not (cfg.guess.passage and cfg.robot.legged):
+        if self.guess_kind == "passage_turning" or not (cfg.guess.passage and cfg.robot.legged):
             return None
-        grid = self.world.guess_grid(cleared)
-        if self._narrow_cache[0] is not grid:
-            self._narrow_cache = (grid, grid_clearance(grid))
-        if clearance_along(grid, self._narrow_cache[1], path) >= self.robot.circumradius_xy:
-            return None
+        if self.guess_kind == "astar":
+            grid = self.world.guess_grid(cleared)
+            if self._narrow_cache[0] is not grid:
+                self._narrow_cache = (grid, grid_clearance(grid))
+            if clearance_along(grid, self._narrow_cache[1], path) >= self.robot.circumradius_xy:
+                return None
         try:
-            new_path, new_yaw = self._passage_guess(start, goal, cleared)
+            new_path, new_yaw = self._passage_guess(start, goal, cleared, turning=True)
         except GuessError:
             return None
         return new_path, new_yaw, self._fitted_guess(new_path, new_yaw, start, goal, v0)
@@ -521,14 +543,14 @@ class Planner:
                 break
             weight *= cfg.planning.weight_escalation
         assert result is not None
-        if not result.success and self.guess_yaw_metric > 0:
+        if not result.success and self.guess_kind == "passage_turning":
             result = self._guess_as_plan(first_guess, start, goal, first_duration, v0, cleared, result)
         result.attempts = attempt
         result.goal_shift_m = goal_shift
         if goal_shift > 0:
             result.message += f"; goal occupied, planned to the nearest free pose {goal_shift:.3f} m away"
         result.guess_path = path
-        if self.guess_yaw_metric > 0:
+        if self.guess_note:
             result.message += "; " + self.guess_note
         result.guess_control = guess_control
         result.initial_guess_time_s = guess_time

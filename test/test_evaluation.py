@@ -160,6 +160,67 @@ def test_scene_mode_samples_far_pairs_and_judges_every_measure(prepared_corridor
                 assert r["offender"]["clearance_m"] == pytest.approx(r["min_clearance_m"], abs=1e-9)
                 assert r["offender"]["class"] in ("faint", "big", "surface")
     assert "colliding final trajectories" in out
+    # queries over the prepared room's floor, each judged for whether the body fits between them
+    assert all(r["over_ground"] for r in rows) and all(isinstance(r["admits_body"], bool) for r in rows)
+    assert "| corridor_art.ply | foci | 2/2 |" in out and "free space admits the body" in out
+
+
+def room_scan(with_far_blob: bool = True):
+    """A scanned room as users bring them: a 6 x 4 m floor (flat Gaussians at z = 0) inside 1.2 m
+    walls, a wall splitting off a closed 1 m strip at x > 5, and (``with_far_blob``) a box of stray
+    points 5 m away with nothing under it: the bounding box holds far more empty space than room,
+    and that space is one large free region."""
+    from foci_ros.splat import GaussianScene, flat_surface_rotation
+    from foci_ros.tools.bench_passage import box_surface
+    gx, gy = np.meshgrid(np.arange(0.05, 6.0, 0.1), np.arange(0.05, 4.0, 0.1), indexing="ij")
+    floor = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, -0.006)])
+    parts = [(floor, np.tile([0.03, 0.03, 0.003], (len(floor), 1)),
+              flat_surface_rotation(np.tile([0.0, 0.0, 1.0], (len(floor), 1))))]
+    boxes = [([-0.1, -0.1, 0], [6.1, 0.0, 1.2]), ([-0.1, 4.0, 0], [6.1, 4.1, 1.2]),
+             ([-0.1, 0.0, 0], [0.0, 4.0, 1.2]), ([6.0, 0.0, 0], [6.1, 4.0, 1.2]),
+             ([4.95, 0.0, 0], [5.05, 4.0, 1.2])]
+    if with_far_blob:
+        boxes.append(([11.0, 9.0, 0.3], [11.5, 9.5, 0.8]))
+    parts += [box_surface(lo, hi) for lo, hi in boxes]
+    m, sc, q = (np.vstack([p[i] for p in parts]) for i in range(3))
+    return GaussianScene(m, sc, q, np.full(len(m), 0.9), name="room scan")
+
+
+@pytest.mark.slow
+def test_queries_over_mapped_ground_lie_in_the_room():
+    from foci_ros.tools.eval_queries import ground_test, queries_over_ground
+    from foci_ros.tools.eval_scene import _setup, admits_body
+    st = _setup("room", room_scan(), FociConfig())
+    old = sample_queries(st, 4, seed=1, min_distance=1.0, max_tries=20_000)
+    assert queries_over_ground(st, old) < len(old)      # the bounding-box sampler leaves the room
+    qs = sample_queries(st, 4, seed=1, min_distance=2.0, max_tries=20_000, over_ground=True)
+    again = sample_queries(st, 4, seed=1, min_distance=2.0, max_tries=20_000, over_ground=True)
+    assert len(qs) == 4 and queries_over_ground(st, qs) == 4
+    test = ground_test(st)
+    for q, q2 in zip(qs, again):
+        np.testing.assert_array_equal(q.start, q2.start)
+        np.testing.assert_array_equal(q.goal, q2.goal)
+        assert np.hypot(*(q.goal[:2] - q.start[:2])) >= 2.0
+        for p in (q.start, q.goal):
+            # on the floor of the main room (x < 4.95: the strip behind the wall is a separate
+            # region), the box clear by the margin
+            assert 0.0 < p[0] < 4.95 and 0.0 < p[1] < 4.0 and test(p[None, :2])[0]
+            assert st.checker.check(p[None]).min_clearance_m >= POSE_MARGIN_M
+        assert admits_body(st, q)
+    # a goal in the walled-off strip: the free space does not admit the body between them
+    from foci_ros.tools.eval_common import Query
+    shut = Query("room", 0, qs[0].start, np.array([5.5, 2.0, qs[0].start[2], math.pi / 2]))
+    assert not admits_body(st, shut)
+
+
+@pytest.mark.slow
+def test_over_ground_sampler_refuses_a_map_without_floor():
+    from foci_ros.tools.eval_scene import _setup
+    sc = room_scan()
+    keep = sc.means[:, 2] > 0.25            # no Gaussian near z = 0: nothing maps the ground
+    st = _setup("walls", sc.subset(keep), FociConfig())
+    with pytest.raises(RuntimeError, match="mapped ground"):
+        sample_queries(st, 2, seed=0, over_ground=True, max_tries=2000)
 
 
 def test_offender_classes(builtin_scene):

@@ -19,47 +19,17 @@ from foci_ros.passage import (PassageGrid, bottleneck, clearance_along, configur
                               fit_turning, footprint_kernel, grid_clearance, lattice_path, local_half_width,
                               passage_occupancy, turning_length)
 from foci_ros.planner import Planner
-from foci_ros.splat import GaussianScene, flat_surface_rotation
+from foci_ros.splat import GaussianScene
+from foci_ros.tools import bench_passage
 
 H = 0.55
 BOX = np.array([1.0, 0.5, 0.3])
 
 
-def box_surface(lo, hi, spacing: float = 0.05):
-    """Flat Gaussians on the side and top faces of the box [lo, hi] (metres): (means, scales,
-    rotations), means 8 mm inside the faces, normal sigma 4 mm (the 2-sigma disc reaches the face)."""
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    means, normals = [], []
-    for ax in range(3):
-        for sign in (-1.0, 1.0):
-            if ax == 2 and sign < 0:
-                continue
-            a, b = [i for i in range(3) if i != ax]
-            ga, gb = np.meshgrid(np.arange(lo[a] + spacing / 2, hi[a], spacing),
-                                 np.arange(lo[b] + spacing / 2, hi[b], spacing), indexing="ij")
-            p = np.zeros((ga.size, 3))
-            p[:, a], p[:, b] = ga.ravel(), gb.ravel()
-            p[:, ax] = (hi[ax] if sign > 0 else lo[ax]) - sign * 0.008
-            n = np.zeros(3)
-            n[ax] = sign
-            means.append(p)
-            normals.append(np.tile(n, (len(p), 1)))
-    means, normals = np.vstack(means), np.vstack(normals)
-    scales = np.tile([0.3 * spacing, 0.3 * spacing, 0.004], (len(means), 1))
-    return means, scales, flat_surface_rotation(normals)
-
-
-def passage_scene(width: float, centre: float, length: float = 1.5) -> GaussianScene:
-    """A 6 x 4 m room (1 m high walls) split at x = 0 by a block ``length`` thick with one passage
-    of ``width`` metres at y = ``centre``."""
-    x0, x1, y0, y1, t, h = -3.0, 3.0, -2.0, 2.0, 0.1, 1.0
-    boxes = [([x0 - t, y0 - t, 0], [x1 + t, y0, h]), ([x0 - t, y1, 0], [x1 + t, y1 + t, h]),
-             ([x0 - t, y0, 0], [x0, y1, h]), ([x1, y0, 0], [x1 + t, y1, h]),
-             ([-length / 2, y0, 0], [length / 2, centre - width / 2, h]),
-             ([-length / 2, centre + width / 2, 0], [length / 2, y1, h])]
-    parts = [box_surface(lo, hi) for lo, hi in boxes]
-    m, s, q = (np.vstack([p[i] for p in parts]) for i in range(3))
-    return GaussianScene(m, s, q, np.full(len(m), 0.9), name=f"passage {width} m")
+def passage_scene(width: float, centre: float) -> GaussianScene:
+    """A 6 x 4 m room split at x = 0 by a 1.5 m block with one passage of ``width`` metres at
+    y = ``centre`` (:func:`foci_ros.tools.bench_passage.passage_scene`)."""
+    return bench_passage.passage_scene(width, centre, 1.5)[0]
 
 
 # a passage 0.7 m wide: the body fits along it (0.1 m each side) but not across (1.0 m long); at
@@ -225,17 +195,28 @@ def test_the_grid_rules_the_passage_out_and_only_a_turned_body_fits(wide_enough)
     assert not sideways.collision_free and along.collision_free and along.min_clearance_m > 0.08
 
 
-def test_passage_guess_is_turned_along_the_passage(wide_enough):
+@pytest.mark.parametrize("turning", [False, True])
+def test_passage_guesses_are_turned_along_the_passage(wide_enough, turning):
     p = wide_enough
-    path, yaw = p.guess_path(START, GOAL, np.zeros(0, dtype=np.int64))
-    assert p.guess_yaw_metric > 0 and "passage search" in p.guess_note
+    cleared = np.zeros(0, dtype=np.int64)
+    if turning:
+        path, yaw = p._passage_guess(START, GOAL, cleared, turning=True)
+        assert p.guess_kind == "passage_turning" and p.guess_yaw_metric == 1.0
+    else:
+        path, yaw = p.guess_path(START, GOAL, cleared)      # the grid has none: the passage search
+        assert p.guess_kind == "passage" and p.guess_yaw_metric == 0.0
+    assert "passage search" in p.guess_note
     np.testing.assert_allclose(path[0], START[:3])
     np.testing.assert_allclose(path[-1], GOAL[:3])
     assert yaw[0] == START[3] and abs(wrap_angle(yaw[-1] - GOAL[3])) < 1e-9
     inside = np.abs(path[:, 0]) < 0.75
     assert inside.sum() > 5 and np.all(np.abs(np.sin(yaw[inside])) < math.sin(math.radians(13)))
     rep = p.world.check(densify(np.c_[path, yaw], 0.02))
-    assert rep.min_clearance_m > -0.03       # the lattice is exact to a grid cell
+    if turning:   # the search's own yaws: the body fits, to a grid cell
+        assert rep.min_clearance_m > -0.03
+        # it has turned before it enters: with its front 0.2 m in, the body is along the passage
+        face = np.abs(path[:, 0] + 0.75 + 0.3) < 0.05
+        assert face.any() and np.all(np.abs(np.sin(yaw[face])) < math.sin(math.radians(13)))
 
 
 @pytest.mark.slow
@@ -288,3 +269,39 @@ def test_world_obstacles_with_a_layer_and_cleared_gaussians(wide_enough):
         np.testing.assert_allclose(means[n], [0.0, 1.0, H])
     finally:
         w.remove_layer("box")
+
+
+@pytest.mark.slow
+def test_retry_after_a_narrow_grid_guess_turns_and_an_open_one_does_not():
+    # at y = 0 the grid's cells happen to fall so that one passes: the A* guess exists
+    p = Planner(passage_scene(0.7, 0.0), FociConfig())
+    start, goal = np.r_[START[:1], 0.0, START[2:]], np.r_[GOAL[:1], 0.0, GOAL[2:]]
+    cleared = np.zeros(0, dtype=np.int64)
+    path, yaw = p.guess_path(start, goal, cleared)
+    assert p.guess_kind == "astar"
+    retry = p._passage_retry(start, goal, cleared, np.zeros(4), path)
+    assert retry is not None and p.guess_kind == "passage_turning"
+    new_path, new_yaw, (goal_u, length, n_control, n_samples, duration, control) = retry
+    assert control.shape == (n_control, 4) and length > np.sum(np.linalg.norm(np.diff(new_path, axis=0), axis=1))
+    assert p._limit_ratio(control, duration, 50.0) <= 0.98       # slowed to the limits
+    # a guess along the open room keeps its own retry (more control points, heavier weight)
+    a, b = np.array([-2.5, -1.5, H, 0.0]), np.array([-1.0, -1.5, H, 0.0])
+    path, _ = p.guess_path(a, b, cleared)
+    assert p.guess_kind == "astar" and p._passage_retry(a, b, cleared, np.zeros(4), path) is None
+
+
+@pytest.mark.slow
+def test_a_turning_guess_that_passes_the_check_is_the_plan(wide_enough):
+    from foci_ros.planner import PlanResult
+    p = wide_enough
+    cleared = np.zeros(0, dtype=np.int64)
+    a, b = np.array([-2.2, -1.0, H, 0.0]), np.array([-1.4, 1.0, H, math.pi / 2])   # open floor
+    path, yaw = p._passage_guess(a, b, cleared, turning=True)
+    goal_u, _, _, _, duration, control = p._fitted_guess(path, yaw, a, b, np.zeros(4))
+    failed = PlanResult(False, "NO_VALID_PATH", "clearance -0.1 m", a, b)
+    r = p._guess_as_plan(control, a, b, duration, np.zeros(4), cleared, failed)
+    assert r.success and r.collision_free and r.limits_ok and "passage guess itself" in r.message
+    # a guess through the block fails the same judge: the failure stands
+    bad = control.copy()
+    bad[3:-3, :2] = [0.0, 1.2]
+    assert p._guess_as_plan(bad, a, b, duration, np.zeros(4), cleared, failed) is failed

@@ -1,11 +1,15 @@
 """``foci eval --scene FILE [--scene FILE ...] [--config YAML] [--queries N] [--measures M ...]``:
 FOCI on the maps users bring (a prepared capture, a point-cloud map), judged like ``foci eval``.
 
-Per scene: N start/goal pairs sampled free (:func:`foci_ros.tools.eval_queries.sample_queries`: box
-clearance >= 0.15 m in the largest free region) at least a third of the scene's bounding-box
-diagonal apart; each planned by FOCI once per collision measure (``collision.measure``; the
-configured one is the method ``foci``, every other one ``foci_<measure>``) and by the A* guess
-alone, and judged by the same independent clearance check. The tables are ``foci eval``'s.
+Per scene: N start/goal pairs sampled free over mapped ground
+(:func:`foci_ros.tools.eval_queries.sample_queries` with ``over_ground``: from ``foci inspect``'s
+free-pose grid, box clearance >= 0.15 m, mapped ground under both ends, in the free region with
+the most ground) at least a third of the scene's bounding-box diagonal apart (at most half the
+extent of the free ground: a room holds no pairs a third of its scan's diagonal apart otherwise);
+each planned by FOCI once per collision measure (``collision.measure``; the configured one is the
+method ``foci``, every other one ``foci_<measure>``) and by the A* guess alone, and judged by the
+same independent clearance check. The tables are ``foci eval``'s, plus the queries whose free
+space admits the body (:func:`admits_body`) and FOCI's success on those.
 """
 from __future__ import annotations
 
@@ -18,9 +22,10 @@ from ..config import FociConfig, parameter_specs
 from ..planner import Planner
 from .eval_common import SceneSetup, run_meta
 from .eval_methods import run_astar, run_foci
-from .eval_queries import sample_queries
+from .eval_queries import ground_cells, queries_over_ground, sample_queries
 
-__all__ = ["evaluate_scenes", "measures_available", "offender", "offender_table"]
+__all__ = ["evaluate_scenes", "measures_available", "offender", "offender_table", "admits_body", "admit_table",
+           "scene_tables"]
 
 
 def measures_available() -> tuple[str, ...]:
@@ -88,9 +93,61 @@ def offender_table(rows: Sequence[dict]) -> str:
     return "\n".join(lines)
 
 
+def admits_body(setup: SceneSetup, q, voxel: float = 0.05, n_yaw: int = 32) -> bool:
+    """Whether the free space admits the body between a query's start and goal: they are joined
+    through cells (``voxel`` metres) where the body box fits at some yaw of ``n_yaw``
+    (:func:`foci_ros.passage.configuration_space` over the whole map, the planner's obstacles and
+    body band), each end within a cell of such a cell. A necessary condition for a plan, and
+    independent of how the planner searches."""
+    import numpy as np
+    from scipy import ndimage
+
+    from ..passage import configuration_space, passage_occupancy
+    p = setup.foci
+    grid = p.world.grid
+    means, covs, use = p.world.obstacles()
+    lo, hi = p.bounds
+    v = voxel
+    while np.prod(np.ceil((hi[:2] - lo[:2]) / v)) * n_yaw > 8_000_000:
+        v *= 1.5
+    occ = passage_occupancy(means, covs, use, lo=lo[:2], hi=hi[:2], voxel=v, z_band=grid.z_band,
+                            sigma_extent=p.config.check.sigma_extent)
+    some = (~configuration_space(occ, n_yaw, p.robot.box_size, p.robot.box_offset)).any(axis=0)
+    labels, _ = ndimage.label(some, structure=np.ones((3, 3), bool))
+
+    def label_near(xy) -> set:
+        c = occ.cell_of(xy)[0]
+        sl = tuple(slice(max(int(a) - 1, 0), int(a) + 2) for a in c)
+        return set(np.unique(labels[sl]).tolist()) - {0}
+    return bool(label_near(q.start[:2]) & label_near(q.goal[:2]))
+
+
+def admit_table(rows: Sequence[dict]) -> str:
+    """Markdown: per scene and FOCI method, queries over mapped ground, queries whose free space
+    admits the body, and the method's collision-free successes among those."""
+    lines = ["| scene | method | queries over mapped ground | free space admits the body | "
+             "collision-free among those |", "|---|---|---|---|---|"]
+    keys = list(dict.fromkeys((r["scene"], r["method"]) for r in rows if r["method"].startswith("foci")))
+    for scene, method in keys:
+        sel = [r for r in rows if r["scene"] == scene and r["method"] == method]
+        adm = [r for r in sel if r.get("admits_body")]
+        ok = sum(1 for r in adm if r["success"])
+        pct = f" ({100 * ok / len(adm):.0f} %)" if adm else ""
+        lines.append(f"| {scene} | {method} | {sum(1 for r in sel if r.get('over_ground'))}/{len(sel)} | "
+                     f"{len(adm)}/{len(sel)} | {ok}/{len(adm)}{pct} |")
+    return "\n".join(lines)
+
+
+def scene_tables(rows: Sequence[dict]) -> str:
+    """The tables ``foci eval --scene`` adds to the suite's: :func:`offender_table` and
+    :func:`admit_table`."""
+    return offender_table(rows) + "\n\n" + admit_table(rows)
+
+
 def evaluate_scenes(paths: Sequence[str], cfg: FociConfig, n: int, *, seed: int = 0,
                     measures: Sequence[str] | None = None, astar: bool = True,
-                    log: Callable[[str], None] | None = None) -> tuple[list[dict], dict, dict]:
+                    log: Callable[[str], None] | None = None,
+                    over_ground: bool = True) -> tuple[list[dict], dict, dict]:
     """Plan ``n`` sampled queries on each scene file, once per measure.
 
     Args:
@@ -101,6 +158,8 @@ def evaluate_scenes(paths: Sequence[str], cfg: FociConfig, n: int, *, seed: int 
         measures: measures to run (default: the configured one only).
         astar: also judge the A* guess alone.
         log: progress sink.
+        over_ground: sample over mapped ground (False: anywhere in the bounding box, as before;
+            kept to measure what that sampler gave).
 
     Returns:
         ``(rows, setups by scene label (configured measure), meta)``.
@@ -132,11 +191,21 @@ def evaluate_scenes(paths: Sequence[str], cfg: FociConfig, n: int, *, seed: int 
             per[m] = _setup(label, scene, c)
         ref = per[measures[0]] if base not in per else per[base]
         setups[label] = ref
-        queries = sample_queries(ref, n, seed, min_distance=ref.diagonal_m / 3.0, max_tries=MAX_TRIES)
+        apart = ref.diagonal_m / 3.0
+        if over_ground:
+            import numpy as np
+            cells, _ = ground_cells(ref)
+            if len(cells):
+                apart = min(apart, 0.5 * float(np.linalg.norm(np.ptp(cells, axis=0))))
+        queries = sample_queries(ref, n, seed, min_distance=apart, max_tries=MAX_TRIES, over_ground=over_ground)
+        inside = queries_over_ground(ref, queries)
+        admits = [admits_body(ref, q) for q in queries]
+        ref.extra.update(queries_over_ground=inside, queries_admit_body=int(sum(admits)), min_distance_m=apart)
         log(f"{label}: {len(ref.foci.scene)} Gaussians, diagonal {ref.diagonal_m:.2f} m, "
-            f"{len(queries)} queries >= {ref.diagonal_m / 3:.2f} m apart; measures "
-            f"{', '.join(str(m) for m in measures)}")
-        for q in queries:
+            f"{len(queries)} queries >= {apart:.2f} m apart ({'over mapped ground' if over_ground else 'anywhere'}"
+            f": {inside} with mapped ground under start and goal; {sum(admits)} whose free space admits the "
+            f"body); measures {', '.join(str(m) for m in measures)}")
+        for q, adm in zip(queries, admits):
             out = []
             for m, st in per.items():
                 r = run_foci(st, q, "foci")
@@ -146,10 +215,15 @@ def evaluate_scenes(paths: Sequence[str], cfg: FociConfig, n: int, *, seed: int 
                 out.append(r)
             if astar:
                 out.append(run_astar(ref, q))
+            on = queries_over_ground(ref, [q]) == 1
+            for r in out:
+                r["admits_body"], r["over_ground"] = adm, on
             rows.extend(out)
             log(f"  q{q.index}: " + " | ".join(
                 f"{r['method']} {'ok' if r['success'] else r['code']} {r['solve_time_s']:.2f}s"
                 for r in out))
     meta = run_meta(rows, setups, t_all, load_start, ompl=None, ompl_error="not run (--scene)",
-                    seed=seed, measures=measures, queries=n)
+                    seed=seed, measures=measures, queries=n, sampler="over_ground" if over_ground else "bbox",
+                    queries_over_ground={k: v.extra.get("queries_over_ground") for k, v in setups.items()},
+                    queries_admit_body={k: v.extra.get("queries_admit_body") for k, v in setups.items()})
     return rows, setups, meta

@@ -185,8 +185,8 @@ def eval_cli(argv: Sequence[str] | None = None) -> int:
         except (ValueError, OSError, RuntimeError) as exc:
             print(f"foci eval: error: {exc}", file=sys.stderr)
             return 2
-        from .eval_scene import offender_table
-        return _report(args, rows, setups, meta, log, extra=offender_table(rows))
+        from .eval_scene import scene_tables
+        return _report(args, rows, setups, meta, log, extra=scene_tables(rows))
     try:
         cfg = load_config(args.config or default_config_path())
         budgets = parse_budgets(args.rrt_budgets or (["same", "2"] if args.quick else ["same", "60"]))
