@@ -248,7 +248,8 @@ def profile_fixed_query(device: str, n: int, repeats: int, cpu_threads: int,
     from .. import threads
     from ..callbacks import CollisionCallback, CollisionJacobian, StopCallback
     from ..planner import Planner
-    from .bench import capture_fd_stdout, default_config, ipopt_timing_solvers, parse_ipopt_timing
+    from .bench_common import default_config
+    from .bench_profile import capture_fd_stdout, ipopt_timing_solvers, parse_ipopt_timing
     from .bench_inputs import pillar_field
 
     box = {"objective_cb": 0.0, "jacobian_cb": 0.0, "iteration_cb": 0.0}
