@@ -95,6 +95,10 @@
       max_cells: 20000000
       # A* occupancy: 'extent' = every cell whose centre column (body-height slab) a Gaussian's check.sigma_extent ellipsoid reaches; 'means' = only cells holding a mean. {extent, means}
       occupancy: extent
+      # Legged robots: cells of the A* grid and the passage search with no mapped ground under them (no Gaussian within 0.2 m of z = 0 within ground_radius, the test of foci inspect's free poses) are 'blocked' (a scan's surroundings are unknown, not free: paths stay over the mapped floor) or 'free'. {blocked, free}
+      unmapped: blocked
+      # How far from a ground Gaussian the ground counts as mapped, metres. [0.01, 100.0]
+      ground_radius: 0.5
       # Legged robots: when the A* finds no path (it inflates by half the body width plus inflation, on voxel_size cells, and so closes passages the body passes turned along them), search where the body box itself fits, over (x, y, yaw) on a passage_voxel grid, before answering NO_VALID_PATH (which then names the narrowest place of the widest route and its free half-width).
       passage: true
       # Cell of the passage search's body-height grid, metres (a 0.7 m passage leaves the 0.5 m wide body 0.1 m each side). [0.01, 1.0]

@@ -141,6 +141,12 @@ class GuessConfig:
     occupancy: str = param("extent", "A* occupancy: 'extent' = every cell whose centre column (body-height "
                            "slab) a Gaussian's check.sigma_extent ellipsoid reaches; 'means' = only cells "
                            "holding a mean.", choices=("extent", "means"))
+    unmapped: str = param("blocked", "Legged robots: cells of the A* grid and the passage search with no mapped "
+                          "ground under them (no Gaussian within 0.2 m of z = 0 within ground_radius, the test "
+                          "of foci inspect's free poses) are 'blocked' (a scan's surroundings are unknown, not "
+                          "free: paths stay over the mapped floor) or 'free'.", choices=("blocked", "free"))
+    ground_radius: float = param(0.5, "How far from a ground Gaussian the ground counts as mapped, metres.",
+                                 lo=0.01, hi=100.0)
     passage: bool = param(True, "Legged robots: when the A* finds no path (it inflates by half the body width "
                           "plus inflation, on voxel_size cells, and so closes passages the body passes turned "
                           "along them), search where the body box itself fits, over (x, y, yaw) on a "

@@ -36,7 +36,7 @@ from .extents import column_reaches_band, mark_extents, mark_extents_warp
 from .geometry import wrap_angle as wrap
 
 __all__ = [
-    "GuessError", "GridTooLargeError", "OccupancyGrid", "build_occupancy", "mark_occupancy",
+    "GuessError", "GridTooLargeError", "OccupancyGrid", "build_occupancy", "mark_occupancy", "mapped_ground",
     "overlay_occupancy", "plan_path",
     "path_yaw", "path_length", "resample_polyline",
 ]
@@ -85,6 +85,8 @@ class OccupancyGrid:
     inflation_radius: float
     planar_height: float | None = None
     z_band: tuple[float, float] | None = None
+    #: bool (nx, ny) in 2D, or None: cells blocked because no ground is mapped under them
+    unmapped: np.ndarray | None = None
     # ---- caches built once by build_occupancy (not part of the public contract)
     _node_of_cell: np.ndarray = field(default=None, repr=False)   # flat cell -> node id or -1
     _cell_of_node: np.ndarray = field(default=None, repr=False)   # node id -> flat cell
@@ -151,7 +153,8 @@ def build_occupancy(means: np.ndarray, opacities: np.ndarray, *, voxel_size: flo
                     planar_height: float | None = None, z_band: tuple[float, float] | None = None,
                     max_cells: int = 20_000_000, margin: float = 1.0,
                     covariances: np.ndarray | None = None, sigma_extent: float = 2.0,
-                    exclude: np.ndarray | None = None) -> OccupancyGrid:
+                    exclude: np.ndarray | None = None,
+                    ground_radius: float | None = None) -> OccupancyGrid:
     """Build the occupancy grid (and its search graph) of a scene once.
 
     Args:
@@ -173,6 +176,9 @@ def build_occupancy(means: np.ndarray, opacities: np.ndarray, *, voxel_size: flo
         sigma_extent: k, the ellipsoid size in std devs (the clearance check's).
         exclude: (N,) bool or int indices of Gaussians left out of the occupancy (e.g. those
             cleared from the robot's footprint); the grid's extent still covers them.
+        ground_radius: metres, 2D only, or None: cells whose centre lies farther than this from
+            every mapped ground Gaussian (:func:`mapped_ground`) are blocked (not inflated): a
+            scan's empty surroundings are unknown, not free. None: they are free.
     Returns:
         The grid; its extent covers all kept means (x, y only in 2D) plus ``margin``.
     Raises:
@@ -227,12 +233,39 @@ def build_occupancy(means: np.ndarray, opacities: np.ndarray, *, voxel_size: flo
     else:
         blocked = occupied.copy()
 
+    unmapped = None
+    if planar and ground_radius is not None:
+        unmapped = ~mapped_ground(means, _without(keep, exclude), lo, float(voxel_size), occupied.shape,
+                                  float(ground_radius))
+        blocked = blocked | unmapped
     grid = OccupancyGrid(origin=origin, voxel_size=float(voxel_size), occupied=occupied,
                          blocked=blocked, inflation_radius=float(inflation_radius),
                          planar_height=None if planar_height is None else float(planar_height),
-                         z_band=z_band if planar else None)
+                         z_band=z_band if planar else None, unmapped=unmapped)
     _build_graph(grid)
     return grid
+
+
+#: Mapped ground: a Gaussian whose mean lies within this height of z = 0, metres (``foci
+#: inspect``'s free poses use the same test).
+GROUND_BAND_M = 0.2
+
+
+def mapped_ground(means: np.ndarray, use: np.ndarray, lo: np.ndarray, voxel: float,
+                  shape: tuple[int, int], radius: float) -> np.ndarray:
+    """Bool (nx, ny): cells of a 2D grid (minimum corner ``lo`` (2,), ``voxel`` metres) whose
+    centre lies within ``radius`` metres of a ground Gaussian: one of ``use`` ((N,) bool) whose
+    mean (``means`` (N, 3) metres, map frame) is within :data:`GROUND_BAND_M` of z = 0. Distances
+    between cell centres (the ground's cell counts as its position: within half a cell)."""
+    means = np.asarray(means, dtype=np.float64).reshape(-1, 3)
+    floor = means[np.asarray(use, dtype=bool) & (np.abs(means[:, 2]) <= GROUND_BAND_M), :2]
+    idx = np.floor((floor - np.asarray(lo, dtype=np.float64)[:2]) / voxel).astype(np.int64)
+    idx = idx[np.all((idx >= 0) & (idx < np.asarray(shape)), axis=1)]
+    if len(idx) == 0:
+        return np.zeros(shape, dtype=bool)
+    cells = np.zeros(shape, dtype=bool)
+    cells[tuple(idx.T)] = True
+    return ndimage.distance_transform_edt(~cells, sampling=voxel) <= radius + 1e-9
 
 
 def _without(use: np.ndarray, exclude: np.ndarray | None) -> np.ndarray:
@@ -340,7 +373,7 @@ def overlay_occupancy(grid: OccupancyGrid, means: np.ndarray, opacities: np.ndar
     blocked[win] |= dist <= grid.inflation_radius + 1e-9 * v
     out = OccupancyGrid(origin=grid.origin.copy(), voxel_size=v, occupied=grid.occupied | extra,
                         blocked=blocked, inflation_radius=grid.inflation_radius,
-                        planar_height=grid.planar_height, z_band=grid.z_band)
+                        planar_height=grid.planar_height, z_band=grid.z_band, unmapped=grid.unmapped)
     _build_graph(out)
     return out
 

@@ -32,7 +32,7 @@ from scipy.signal import fftconvolve
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from .guess import GuessError, mark_occupancy
+from .guess import GuessError, mapped_ground, mark_occupancy
 from .spline import fit_control_points
 
 __all__ = ["PassageGrid", "PassageResult", "Bottleneck", "passage_occupancy", "configuration_space",
@@ -615,7 +615,8 @@ def plan_passage(means: np.ndarray, covariances: np.ndarray | None, use: np.ndar
                  z_band: tuple[float, float], sigma_extent: float, voxel: float, n_yaw: int,
                  margin: float, bounds: tuple[np.ndarray, np.ndarray], max_nodes: int,
                  spacing: float = 0.1, turn_radius: float = 0.5, lateral: float = 1.0,
-                 slack_scale: float = 0.2, slack_weight: float = 2.0) -> PassageResult:
+                 slack_scale: float = 0.2, slack_weight: float = 2.0,
+                 ground_radius: float | None = None) -> PassageResult:
     """The (x, y, yaw) guess from ``start`` to ``goal`` ((3,) x, y metres, yaw rad) for the body box.
 
     The window is the box around start and goal grown by ``margin`` metres, clipped to
@@ -633,6 +634,8 @@ def plan_passage(means: np.ndarray, covariances: np.ndarray | None, use: np.ndar
         voxel: metres. n_yaw: yaws per full turn. margin: metres.
         spacing: metres between the returned poses (and ``2 pi / n_yaw / 2`` rad).
         turn_radius, lateral: see :func:`lattice_path`.
+        ground_radius: metres or None: the base stays over mapped ground
+            (:func:`foci_ros.guess.mapped_ground`); None: anywhere.
     Returns:
         The result (see :class:`PassageResult`).
     Raises:
@@ -650,6 +653,10 @@ def plan_passage(means: np.ndarray, covariances: np.ndarray | None, use: np.ndar
     grid = passage_occupancy(means, covariances, use, lo=lo, hi=hi, voxel=v, z_band=z_band,
                              sigma_extent=sigma_extent)
     free = ~configuration_space(grid, n_yaw, box_size, box_offset)
+    mapped = None
+    if ground_radius is not None:
+        mapped = mapped_ground(means, use, grid.origin, v, grid.shape, ground_radius)
+        free &= mapped[None]
     weight = node_weight(slack_field(free, v), slack_scale, slack_weight) if slack_weight > 0 else None
     kw = dict(turn_radius=turn_radius, lateral=lateral, snap_radius=max(1.5 * v, 0.1), weight=weight)
     for method, search in (("route", corridor_path), ("lattice", lattice_path)):
@@ -658,12 +665,16 @@ def plan_passage(means: np.ndarray, covariances: np.ndarray | None, use: np.ndar
             poses = resample_poses(path, spacing, math.pi / n_yaw)
             return PassageResult(poses, method, v, _narrowest(grid, poses))
     half = 0.5 * float(box_size[1])
-    b = bottleneck(grid, s[:2], g[:2])
+    clearance = clearance_field(grid)
+    if mapped is not None:
+        clearance = np.where(mapped, clearance, 0.0)
+    b = bottleneck(grid, s[:2], g[:2], clearance)
     size = f"{float(box_size[0]):g} x {float(box_size[1]):g} m"
     within = f"within {margin:g} m of start and goal, grid {v:.3g} m"
     if not b.connected:
-        raise GuessError("NO_VALID_PATH", f"start and goal are not connected at body height: obstacles "
-                         f"separate them ({within})")
+        over = " over mapped ground" if mapped is not None else ""
+        raise GuessError("NO_VALID_PATH", f"start and goal are not connected{over} at body height: "
+                         f"obstacles{' or unmapped space' if over else ''} separate them ({within})")
     width = local_half_width(grid, b.xy)
     at = f"at ({b.xy[0]:.2f}, {b.xy[1]:.2f})"
     if width < half - 0.5 * v:

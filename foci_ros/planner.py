@@ -326,7 +326,8 @@ class Planner:
                                    z_band=grid.z_band, sigma_extent=cfg.check.sigma_extent,
                                    voxel=cfg.guess.passage_voxel, n_yaw=cfg.guess.passage_yaws,
                                    margin=cfg.guess.passage_margin, bounds=(grid.origin[:2], grid.upper),
-                                   max_nodes=cfg.guess.passage_max_nodes)
+                                   max_nodes=cfg.guess.passage_max_nodes,
+                                   ground_radius=cfg.guess.ground_radius if grid.unmapped is not None else None)
             except GuessError as exc:
                 res = exc
             self._passage_cache = (key, res)

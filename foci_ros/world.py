@@ -152,7 +152,8 @@ class World:
             planar_height=h if cfg.robot.legged else None,
             z_band=(z_lo - 0.05, z_hi + 0.05) if cfg.robot.legged else None,
             max_cells=cfg.guess.max_cells, sigma_extent=cfg.check.sigma_extent,
-            covariances=covs if self._extent else None)
+            covariances=covs if self._extent else None,
+            ground_radius=cfg.guess.ground_radius if cfg.robot.legged and cfg.guess.unmapped == "blocked" else None)
         #: the static A* occupancy grid
         self.static_grid = build_occupancy(self.scene.means, self.scene.opacities, **self._grid_kw)
         self._grid = self.static_grid

@@ -445,3 +445,35 @@ def test_extent_occupancy_falls_back_to_numpy_without_warp_cpu(monkeypatch):
     got = grid2d(means, covariances=covs, sigma_extent=2.0)
     assert ref.occupied.sum() > 0
     np.testing.assert_array_equal(got.occupied, ref.occupied)
+
+
+def test_unmapped_space_is_blocked_not_occupied():
+    from foci_ros.guess import mapped_ground
+    # two floored rooms 1 m apart with nothing between them (a scan's unmapped gap), no walls
+    means = np.vstack([floor(0, 3, 0, 2), floor(4, 7, 0, 2)])
+    free_grid = grid2d(means)
+    grid = grid2d(means, ground_radius=0.3)
+    assert grid.unmapped is not None and not grid.occupied.any()
+    # a cell between the rooms is unmapped, one inside a room is not
+    assert grid.unmapped[grid.cell_of(np.array([3.5, 1.0, H]))]
+    assert not grid.unmapped[grid.cell_of(np.array([1.5, 1.0, H]))]
+    np.testing.assert_array_equal(grid.blocked, free_grid.blocked | grid.unmapped)
+    a, b = np.array([1.0, 1.0, H]), np.array([6.0, 1.0, H])
+    assert len(plan_path(free_grid, a, b)) >= 2        # unknown taken as free: straight across
+    with pytest.raises(GuessError) as exc:
+        plan_path(grid, a, b)
+    assert exc.value.code == "NO_VALID_PATH"
+    # the mask against a brute-force reference (cell centres within the radius of a ground mean)
+    mask = mapped_ground(means, np.ones(len(means), bool), grid.origin[:2], grid.voxel_size, grid.shape, 0.3)
+    centres = grid.cell_centres(np.argwhere(np.ones(grid.shape, bool)))
+    cells = np.floor((means[:, :2] - grid.origin[:2]) / grid.voxel_size).astype(int)
+    ground_centres = grid.cell_centres(np.unique(cells, axis=0))
+    d = np.min(np.linalg.norm(centres[:, None] - ground_centres[None], axis=2), axis=1)
+    np.testing.assert_array_equal(mask.ravel(), d <= 0.3 + 1e-9)
+
+
+def test_ground_is_near_z_zero_only():
+    from foci_ros.guess import mapped_ground
+    high = floor(0, 2, 0, 2) + np.array([0.0, 0.0, 0.5])       # a table top, not ground
+    m = mapped_ground(high, np.ones(len(high), bool), np.array([-1.0, -1.0]), 0.1, (40, 40), 0.3)
+    assert not m.any()

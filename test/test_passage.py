@@ -305,3 +305,18 @@ def test_a_turning_guess_that_passes_the_check_is_the_plan(wide_enough):
     bad = control.copy()
     bad[3:-3, :2] = [0.0, 1.2]
     assert p._guess_as_plan(bad, a, b, duration, np.zeros(4), cleared, failed) is failed
+
+
+def test_the_passage_search_stays_over_mapped_ground():
+    # the passage scene's floor cut at x = 1: the room beyond the block is unknown space
+    scene = passage_scene(0.7, CENTRE)
+    cut = ~((scene.means[:, 2] < 0.0) & (scene.means[:, 0] > 1.0))
+    p = Planner(scene.subset(cut), FociConfig())
+    with pytest.raises(GuessError) as exc:
+        p._passage_guess(START, GOAL, np.zeros(0, dtype=np.int64))
+    assert "over mapped ground" in str(exc.value)
+    cfg = FociConfig()
+    cfg.guess.unmapped = "free"
+    q = Planner(scene.subset(cut), cfg)
+    path, _ = q._passage_guess(START, GOAL, np.zeros(0, dtype=np.int64))
+    assert path[-1, 0] == GOAL[0]

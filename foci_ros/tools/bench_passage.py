@@ -65,9 +65,22 @@ def box_surface(lo, hi, spacing: float = 0.05):
     return means, scales, flat_surface_rotation(normals)
 
 
-def _scene(boxes, name: str):
+def floor_surface(lo, hi, spacing: float = 0.1):
+    """Flat ground Gaussians over [lo, hi] (x, y metres) just below z = 0: (means, scales,
+    rotations), as a scan maps a floor."""
+    from ..splat import flat_surface_rotation
+    gx, gy = np.meshgrid(np.arange(lo[0] + spacing / 2, hi[0], spacing),
+                         np.arange(lo[1] + spacing / 2, hi[1], spacing), indexing="ij")
+    m = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, -0.008)])
+    return (m, np.tile([0.3 * spacing, 0.3 * spacing, 0.004], (len(m), 1)),
+            flat_surface_rotation(np.tile([0.0, 0.0, 1.0], (len(m), 1))))
+
+
+def _scene(boxes, name: str, floor: tuple | None = None):
     from ..splat import GaussianScene
     parts = [box_surface(lo, hi) for lo, hi in boxes]
+    if floor is not None:
+        parts.append(floor_surface(*floor))
     m, s, q = (np.vstack([p[i] for p in parts]) for i in range(3))
     return GaussianScene(m, s, q, np.full(len(m), 0.9), name=name)
 
@@ -78,14 +91,14 @@ def _room(x0: float, x1: float, y0: float, y1: float, t: float = 0.1, h: float =
 
 
 def passage_scene(width: float, centre: float, length: float = 1.5):
-    """A 6 x 4 m room (1 m walls) split at x = 0 by a block ``length`` thick with one passage of
-    ``width`` metres at y = ``centre``; (scene, start, goal), start and goal 2 m either side with
-    the yaw along the block."""
+    """A 6 x 4 m room (1 m walls, a mapped floor) split at x = 0 by a block ``length`` thick with
+    one passage of ``width`` metres at y = ``centre``; (scene, start, goal), start and goal 2 m
+    either side with the yaw along the block."""
     boxes = _room(-3.0, 3.0, -2.0, 2.0) + [([-length / 2, -2.0, 0], [length / 2, centre - width / 2, 1.0]),
                                           ([-length / 2, centre + width / 2, 0], [length / 2, 2.0, 1.0])]
     start = np.array([-2.0, centre, H, math.pi / 2])
     goal = np.array([2.0, centre, H, math.pi / 2])
-    return _scene(boxes, f"passage {width:g} x {length:g} m at y {centre:g}"), start, goal
+    return _scene(boxes, f"passage {width:g} x {length:g} m at y {centre:g}", ((-3.0, -2.0), (3.0, 2.0))), start, goal
 
 
 def corner_scene(width: float):
@@ -94,7 +107,7 @@ def corner_scene(width: float):
     w = width
     boxes = _room(-3.5, 1.5, -0.5, 3.5) + [([-3.5, w, 0], [0, 3.5, 1.0]), ([w, w, 0], [1.5, 3.5, 1.0]),
                                           ([-3.5, -0.5, 0], [1.5, 0, 1.0]), ([w, 0, 0], [1.5, w, 1.0])]
-    return (_scene(boxes, f"L corner {w:g} m"), np.array([-2.6, w / 2, H, 0.0]),
+    return (_scene(boxes, f"L corner {w:g} m", ((-3.5, -0.5), (1.5, 3.5))), np.array([-2.6, w / 2, H, 0.0]),
             np.array([w / 2, 2.9, H, math.pi / 2]))
 
 

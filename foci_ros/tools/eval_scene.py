@@ -22,7 +22,7 @@ from ..config import FociConfig, parameter_specs
 from ..planner import Planner
 from .eval_common import SceneSetup, run_meta
 from .eval_methods import run_astar, run_foci
-from .eval_queries import ground_cells, queries_over_ground, sample_queries
+from .eval_queries import ground_cells, ground_test, queries_over_ground, sample_queries
 
 __all__ = ["evaluate_scenes", "measures_available", "offender", "offender_table", "admits_body", "admit_table",
            "scene_tables"]
@@ -95,14 +95,17 @@ def offender_table(rows: Sequence[dict]) -> str:
 
 def admits_body(setup: SceneSetup, q, voxel: float = 0.05, n_yaw: int = 32) -> bool:
     """Whether the free space admits the body between a query's start and goal: they are joined
-    through cells (``voxel`` metres) where the body box fits at some yaw of ``n_yaw``
-    (:func:`foci_ros.passage.configuration_space` over the whole map, the planner's obstacles and
-    body band), each end within a cell of such a cell. A necessary condition for a plan, and
-    independent of how the planner searches."""
+    through cells (``voxel`` metres) over mapped ground (``foci inspect``'s test) where the body
+    box fits at some yaw of ``n_yaw`` (:func:`foci_ros.passage.configuration_space` over the
+    whole map, the planner's obstacles and body band), each end within a cell of such a cell. A
+    necessary condition for a plan that stays in the mapped rooms, independent of how the
+    planner searches."""
     import numpy as np
     from scipy import ndimage
 
+    from ..guess import mapped_ground
     from ..passage import configuration_space, passage_occupancy
+    from .inspect import GROUND_RADIUS_M
     p = setup.foci
     grid = p.world.grid
     means, covs, use = p.world.obstacles()
@@ -113,6 +116,7 @@ def admits_body(setup: SceneSetup, q, voxel: float = 0.05, n_yaw: int = 32) -> b
     occ = passage_occupancy(means, covs, use, lo=lo[:2], hi=hi[:2], voxel=v, z_band=grid.z_band,
                             sigma_extent=p.config.check.sigma_extent)
     some = (~configuration_space(occ, n_yaw, p.robot.box_size, p.robot.box_offset)).any(axis=0)
+    some &= mapped_ground(means, use, occ.origin, occ.voxel, occ.shape, GROUND_RADIUS_M)  # over the floor
     labels, _ = ndimage.label(some, structure=np.ones((3, 3), bool))
 
     def label_near(xy) -> set:
@@ -126,15 +130,16 @@ def admit_table(rows: Sequence[dict]) -> str:
     """Markdown: per scene and FOCI method, queries over mapped ground, queries whose free space
     admits the body, and the method's collision-free successes among those."""
     lines = ["| scene | method | queries over mapped ground | free space admits the body | "
-             "collision-free among those |", "|---|---|---|---|---|"]
+             "collision-free among those | of which over mapped ground all the way |", "|---|---|---|---|---|---|"]
     keys = list(dict.fromkeys((r["scene"], r["method"]) for r in rows if r["method"].startswith("foci")))
     for scene, method in keys:
         sel = [r for r in rows if r["scene"] == scene and r["method"] == method]
         adm = [r for r in sel if r.get("admits_body")]
-        ok = sum(1 for r in adm if r["success"])
-        pct = f" ({100 * ok / len(adm):.0f} %)" if adm else ""
+        ok = [r for r in adm if r["success"]]
+        pct = f" ({100 * len(ok) / len(adm):.0f} %)" if adm else ""
+        inside = sum(1 for r in ok if (r.get("path_over_ground") or 0.0) >= 1.0)
         lines.append(f"| {scene} | {method} | {sum(1 for r in sel if r.get('over_ground'))}/{len(sel)} | "
-                     f"{len(adm)}/{len(sel)} | {ok}/{len(adm)}{pct} |")
+                     f"{len(adm)}/{len(sel)} | {len(ok)}/{len(adm)}{pct} | {inside}/{len(ok)} |")
     return "\n".join(lines)
 
 
@@ -167,6 +172,8 @@ def evaluate_scenes(paths: Sequence[str], cfg: FociConfig, n: int, *, seed: int 
     Raises:
         ValueError: bad arguments; RuntimeError: too few free queries in a scene.
     """
+    import numpy as np
+
     from ..maps import load_configured
 
     log = log or (lambda s: None)
@@ -193,12 +200,12 @@ def evaluate_scenes(paths: Sequence[str], cfg: FociConfig, n: int, *, seed: int 
         setups[label] = ref
         apart = ref.diagonal_m / 3.0
         if over_ground:
-            import numpy as np
             cells, _ = ground_cells(ref)
             if len(cells):
                 apart = min(apart, 0.5 * float(np.linalg.norm(np.ptp(cells, axis=0))))
         queries = sample_queries(ref, n, seed, min_distance=apart, max_tries=MAX_TRIES, over_ground=over_ground)
         inside = queries_over_ground(ref, queries)
+        ground = ground_test(ref)
         admits = [admits_body(ref, q) for q in queries]
         ref.extra.update(queries_over_ground=inside, queries_admit_body=int(sum(admits)), min_distance_m=apart)
         log(f"{label}: {len(ref.foci.scene)} Gaussians, diagonal {ref.diagonal_m:.2f} m, "
@@ -218,6 +225,8 @@ def evaluate_scenes(paths: Sequence[str], cfg: FociConfig, n: int, *, seed: int 
             on = queries_over_ground(ref, [q]) == 1
             for r in out:
                 r["admits_body"], r["over_ground"] = adm, on
+                poses = np.asarray(r["poses"], dtype=np.float64).reshape(-1, 4)
+                r["path_over_ground"] = float(ground(poses[:, :2]).mean()) if len(poses) else None
             rows.extend(out)
             log(f"  q{q.index}: " + " | ".join(
                 f"{r['method']} {'ok' if r['success'] else r['code']} {r['solve_time_s']:.2f}s"
