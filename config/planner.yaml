@@ -99,7 +99,7 @@
       unmapped: blocked
       # How far from a ground Gaussian the ground counts as mapped, metres. [0.01, 100.0]
       ground_radius: 0.5
-      # Legged robots: when the A* finds no path (it inflates by half the body width plus inflation, on voxel_size cells, and so closes passages the body passes turned along them), search where the body box itself fits, over (x, y, yaw) on a passage_voxel grid, before answering NO_VALID_PATH (which then names the narrowest place of the widest route and its free half-width).
+      # Legged robots: when the A* finds no path (it inflates by half the body width plus inflation, on voxel_size cells, and so closes passages the body passes turned along them), search where the body box itself fits, over (x, y, yaw) on a passage_voxel grid, before answering NO_VALID_PATH (which then names the narrowest place of the widest route and its free half-width); after failed attempts through a passage (the first on a passage guess, all but the last on an A* guess), the search's guess that turns in place where the passage needs it.
       passage: true
       # Cell of the passage search's body-height grid, metres (a 0.7 m passage leaves the 0.5 m wide body 0.1 m each side). [0.01, 1.0]
       passage_voxel: 0.05

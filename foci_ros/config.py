@@ -151,7 +151,9 @@ class GuessConfig:
                           "plus inflation, on voxel_size cells, and so closes passages the body passes turned "
                           "along them), search where the body box itself fits, over (x, y, yaw) on a "
                           "passage_voxel grid, before answering NO_VALID_PATH (which then names the narrowest "
-                          "place of the widest route and its free half-width).")
+                          "place of the widest route and its free half-width); after failed attempts through a "
+                          "passage (the first on a passage guess, all but the last on an A* guess), the "
+                          "search's guess that turns in place where the passage needs it.")
     passage_voxel: float = param(0.05, "Cell of the passage search's body-height grid, metres (a 0.7 m passage "
                                  "leaves the 0.5 m wide body 0.1 m each side).", lo=0.01, hi=1.0)
     passage_yaws: int = param(32, "Yaws of the passage search over a full turn.", lo=8, hi=256)

@@ -365,11 +365,14 @@ class Planner:
 
     def _passage_retry(self, start: np.ndarray, goal: np.ndarray, cleared: np.ndarray, v0: np.ndarray,
                        path: np.ndarray):
-        """After a failed first attempt on a guess whose yaw follows its path through a passage
-        (a passage guess, or an A* guess passing closer to an obstacle than the body's
-        circumradius): the passage search's guess that turns in place where the passage needs it,
-        as (path, yaw, :meth:`_fitted_guess`'s tuple); None otherwise or when the search finds
-        none (the next attempt then refines the same guess)."""
+        """After failed attempts on a guess whose yaw follows its path through a passage (a
+        passage guess: the second attempt; an A* guess passing closer to an obstacle than the
+        body's circumradius: the last one): the passage search's guess that turns in place where
+        the passage needs it, as (path, yaw, :meth:`_fitted_guess`'s tuple); None otherwise or
+        when the search finds none (the attempt then refines the same guess). An A* guess gets
+        the plain retry (more control points, a heavier collision weight) first: where that
+        passes a passage, its trajectory is about twice as fast as the turning guess's (the
+        built-in corridor, measured)."""
         cfg = self.config
         if self.guess_kind == "passage_turning" or not (cfg.guess.passage and cfg.robot.legged):
             return None
@@ -515,8 +518,10 @@ class Planner:
         should_stop = lambda: canceled() or time.perf_counter() > deadline  # noqa: E731
         attempt = 0
         for attempt in range(1, cfg.planning.max_attempts + 1):
-            retry = self._passage_retry(start, goal, cleared, v0, path) if attempt == 2 else None
-            if retry is not None:  # the A* guess squeezed through a passage: the body's own guess
+            # a passage guess is retried turning at once; an A* guess first by the plain retry
+            turn_now = attempt == (2 if self.guess_kind == "passage" else max(2, cfg.planning.max_attempts))
+            retry = self._passage_retry(start, goal, cleared, v0, path) if turn_now else None
+            if retry is not None:  # the guess squeezed through a passage: the body's turning guess
                 path, yaw, (goal_u, length, n_control, n_samples, duration, guess_control) = retry
                 first_guess, first_duration = guess_control, duration
             elif attempt > 1:

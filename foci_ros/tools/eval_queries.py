@@ -76,8 +76,8 @@ def _free_component(setup: SceneSetup, voxel: float = 0.1, ground=None) -> tuple
     inside a machine box can pass the clearance check; restricting queries to the largest free
     region excludes such enclosed pockets.
 
-    ``ground`` (a :func:`ground_test`): the region with the most cells over mapped ground wins
-    (and only its cells over mapped ground are in the mask).
+    ``ground`` (a :func:`ground_test`): the regions are those of the free cells over mapped
+    ground (connected over the floor, not through a scan's unmapped surroundings); the largest wins.
 
     Returns:
         (grid, mask): the OccupancyGrid and a bool mask of its cells in the largest region.
@@ -91,22 +91,23 @@ def _free_component(setup: SceneSetup, voxel: float = 0.1, ground=None) -> tuple
                            inflation_radius=p.robot.half_width, min_opacity=cfg.scene.min_opacity,
                            planar_height=h, z_band=(z_lo - 0.05, z_hi + 0.05),
                            max_cells=cfg.guess.max_cells)
-    labels, n = ndimage.label(~grid.blocked)
-    if n == 0:
-        return grid, np.zeros_like(grid.blocked)
     # the region outside the scene's bounds (the grid's free margin) is not eligible
     lo, hi = p.bounds
     centres_x = grid.origin[0] + (np.arange(grid.shape[0]) + 0.5) * voxel
     centres_y = grid.origin[1] + (np.arange(grid.shape[1]) + 0.5) * voxel
     inside = ((centres_x[:, None] > lo[0]) & (centres_x[:, None] < hi[0])
               & (centres_y[None, :] > lo[1]) & (centres_y[None, :] < hi[1]))
+    free = ~grid.blocked
     if ground is not None:
         cx, cy = np.meshgrid(centres_x, centres_y, indexing="ij")
         inside = inside & ground(np.column_stack([cx.ravel(), cy.ravel()])).reshape(inside.shape)
+        free = free & inside
+    labels, n = ndimage.label(free)
+    if n == 0:
+        return grid, np.zeros_like(grid.blocked)
     counts = np.bincount(labels[inside].ravel(), minlength=n + 1)
     counts[0] = 0
-    region = labels == int(np.argmax(counts))
-    return grid, region & inside if ground is not None else region
+    return grid, labels == int(np.argmax(counts))
 
 
 def sample_queries(setup: SceneSetup, n: int, seed: int, *, margin: float = POSE_MARGIN_M,
