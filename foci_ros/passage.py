@@ -28,7 +28,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
-from scipy.signal import fftconvolve
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
@@ -146,6 +145,7 @@ def configuration_space(grid: PassageGrid, n_yaw: int, box_size: np.ndarray,
     """(n_yaw, nx, ny) bool: base cells where the footprint at yaw ``2 pi k / n_yaw`` holds an
     occupied cell centre. A footprint symmetric under a half turn (zero x, y offset) is convolved
     once per pair of opposite yaws."""
+    from scipy.signal import fftconvolve   # here: scipy.signal costs 30 MB and 0.1 s to import
     occ = grid.occupied.astype(np.float32)
     out = np.zeros((n_yaw,) + grid.shape, dtype=bool)
     symmetric = n_yaw % 2 == 0 and np.allclose(np.asarray(box_offset[:2]), 0.0)
