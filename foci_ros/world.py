@@ -152,7 +152,8 @@ class World:
             planar_height=h if cfg.robot.legged else None,
             z_band=(band[0] - 0.05, band[1] + 0.05) if band is not None else None,
             max_cells=cfg.guess.max_cells, sigma_extent=cfg.check.sigma_extent,
-            covariances=covs if self._extent else None)
+            covariances=covs if self._extent else None,
+            ground_radius=cfg.guess.ground_radius if cfg.robot.legged and cfg.guess.unmapped == "blocked" else None)
         #: the static A* occupancy grid
         self._terrain_idx = np.flatnonzero(self.terrain_mask)
         self.static_grid = build_occupancy(self.scene.means, self.scene.opacities,
@@ -459,6 +460,19 @@ class World:
         covs = np.einsum("nab,nb,ncb->nac", vec, grown ** 2, vec)
         return overlay_occupancy(grid, means, np.ones(len(means)), covariances=covs if self._extent else None,
                                  sigma_extent=k)
+
+    def obstacles(self, cleared: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        """The Gaussians the A* grid marks, static then layers (row = world index): (means (M, 3)
+        float64 metres, covariances (M, 3, 3) m^2 or None with ``guess.occupancy: means``, use (M,)
+        bool: at least ``obstacle_opacity``, not terrain and not in ``cleared`` (world indices)), map frame."""
+        lay = self._layer
+        means = np.vstack([self.scene.means, lay.means]).astype(np.float64)
+        covs = np.concatenate([self.scene.covariances, lay.covariances]) if self._extent else None
+        use = self.opacities >= self.obstacle_opacity
+        use[self._terrain_idx] = False                      # the walkable surface is no obstacle
+        if cleared is not None and len(cleared):
+            use[np.asarray(cleared, dtype=np.int64)] = False
+        return means, covs, use
 
     def set_cost_clearing(self, cleared: np.ndarray | None, n_near: int = 0) -> None:
         """Footprint clearing in the cost: the Gaussians ``cleared`` (world indices) do not count
