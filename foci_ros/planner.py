@@ -29,6 +29,7 @@ from .config import FociConfig
 from .geometry import wrap_angle
 from .guess import GuessError, OccupancyGrid, path_length, path_yaw, plan_path
 from .optimizer import SolveResult, TrajectoryOptimizer, limit_ratio, position_dims
+from .passage import clearance_along, fit_turning, grid_clearance, plan_passage, turning_length
 from .robot import RobotModel, load_robot
 from .splat import GaussianScene
 from .world import CheckTimeout, World
@@ -167,6 +168,14 @@ class Planner:
         self.attempt_log: list[tuple] = []
         #: the last attempt's solve of the last plan (multipliers for warm-started replans)
         self.last_solve: SolveResult | None = None
+        #: the last guess: "astar", "passage" (the passage search's route, yaw along it) or
+        #: "passage_turning" (its yaws, turning in place where the passage needs it); metres per
+        #: radian its progress counts for turning (0 but for "passage_turning"); what it was
+        self.guess_kind = "astar"
+        self.guess_yaw_metric = 0.0
+        self.guess_note = ""
+        self._passage_cache: tuple = (None, None)  # (query key, PassageResult or GuessError)
+        self._narrow_cache: tuple = (None, None)   # (A* grid, its distance field)
         self.optimizer = TrajectoryOptimizer(world.cost, self.config)
 
     # ------------------------------------------------------------------ the world's structures
@@ -292,17 +301,24 @@ class Planner:
         Raises:
             GuessError: START_/GOAL_OUTSIDE_MAP, START_/GOAL_OCCUPIED, NO_VALID_PATH.
         """
+        self.guess_kind, self.guess_yaw_metric, self.guess_note = "astar", 0.0, ""
         prefix = self._braking_prefix(start, start_velocity, cleared)
         grid = (self.world.guess_grid(cleared) if avoid is None or len(avoid) == 0 else
                 self.world.guess_grid_avoiding(cleared, avoid, AVOID_RADIUS_M + self.world.margin))
         radius = self.robot.circumradius_xy
         try:
-            path = plan_path(grid, (start if prefix is None else prefix[-1])[:3], goal[:3], occupied_radius=radius)
-        except GuessError:
-            if prefix is None:
+            try:
+                path = plan_path(grid, (start if prefix is None else prefix[-1])[:3], goal[:3],
+                                 occupied_radius=radius)
+            except GuessError:
+                if prefix is None:
+                    raise
+                prefix = None  # the stop point is not on the grid: the plain guess
+                path = plan_path(grid, start[:3], goal[:3], occupied_radius=radius)
+        except GuessError as exc:
+            if exc.code != "NO_VALID_PATH" or not (self.config.guess.passage and self.config.robot.legged):
                 raise
-            prefix = None  # the stop point is not on the grid: the plain guess
-            path = plan_path(grid, start[:3], goal[:3], occupied_radius=radius)
+            return self._passage_guess(start, goal, cleared)
         if len(path) < 2:  # moving start next to the goal: a straight guess, stopping and coming back
             path = np.vstack([(start if prefix is None else prefix[-1])[:3], goal[:3]])
         yaw = path_yaw(path, start[3], goal[3])  # from the start yaw (held while braking)
@@ -335,11 +351,146 @@ class Planner:
 
     @staticmethod
     def fit_guess(path: np.ndarray, yaw: np.ndarray, n_control: int, start: np.ndarray,
-                  end: np.ndarray, start_derivative: np.ndarray) -> np.ndarray:
+                  end: np.ndarray, start_derivative: np.ndarray, yaw_metric: float = 0.0) -> np.ndarray:
         """(H, 4) control points of the guess (path (P, 3), yaw (P,)): starting at ``start`` (4,)
-        with d/ds = ``start_derivative`` (4,) (velocity / time scale), ending at rest at ``end``."""
+        with d/ds = ``start_derivative`` (4,) (velocity / time scale), ending at rest at ``end``.
+        Progress follows the path's length, plus ``yaw_metric`` metres per radian of turning
+        (a guess that turns in place: :func:`foci_ros.passage.fit_turning`)."""
+        if yaw_metric > 0:
+            return fit_turning(path, yaw, n_control, start, end, start_derivative, yaw_metric)
         return spline.fit_control_points(np.c_[path, yaw], n_control, start=start, end=end,
                                          start_derivative=start_derivative, end_rest=True)
+
+    # ------------------------------------------------------------------ narrow passages
+    def _passage_guess(self, start: np.ndarray, goal: np.ndarray, cleared: np.ndarray,
+                       turning: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """A guess from the passage search (:func:`foci_ros.passage.plan_passage`: where the body
+        box fits, over (x, y, yaw)), for where the A* grid has none or its guess failed: its route
+        with the yaw along it (:func:`~foci_ros.guess.path_yaw`, the body along the passage), or
+        (``turning``) with the search's own yaws, which turn in place where a passage needs it
+        (progress then counts turning: :attr:`guess_yaw_metric`). Sets :attr:`guess_kind` and
+        :attr:`guess_note`. Raises GuessError NO_VALID_PATH naming the narrowest place when the
+        body does not pass."""
+        cfg, grid = self.config, self.world.grid
+        key = (self.world.version, tuple(np.round(np.r_[start, goal], 9)), tuple(np.asarray(cleared).tolist()))
+        if self._passage_cache[0] != key:
+            means, covs, use = self.world.obstacles(cleared)
+            try:
+                res = plan_passage(means, covs, use, np.r_[start[:2], start[3]], np.r_[goal[:2], goal[3]],
+                                   box_size=self.robot.box_size, box_offset=self.robot.box_offset,
+                                   z_band=grid.z_band, sigma_extent=cfg.check.sigma_extent,
+                                   voxel=cfg.guess.passage_voxel, n_yaw=cfg.guess.passage_yaws,
+                                   margin=cfg.guess.passage_margin, bounds=(grid.origin[:2], grid.upper),
+                                   max_nodes=cfg.guess.passage_max_nodes,
+                                   ground_radius=cfg.guess.ground_radius if grid.unmapped is not None else None)
+            except GuessError as exc:
+                res = exc
+            self._passage_cache = (key, res)
+        res = self._passage_cache[1]
+        if isinstance(res, GuessError):
+            raise res
+        path = np.column_stack([res.poses[:, :2], np.full(len(res.poses), start[2])])
+        w, x, y = res.narrowest
+        self.guess_note = (f"guess: passage search ({res.method}, {res.voxel:.3g} m cells), narrowest "
+                           f"free half-width {w:.2f} m at ({x:.2f}, {y:.2f}), "
+                           + ("turning in place where the passage needs it" if turning else "yaw along it"))
+        if turning:
+            self.guess_kind = "passage_turning"
+            self.guess_yaw_metric = cfg.limits.max_velocity / cfg.limits.max_yaw_rate
+            return path, res.poses[:, 2]
+        self.guess_kind, self.guess_yaw_metric = "passage", 0.0
+        return path, path_yaw(path, start[3], goal[3])
+
+    def _fitted_guess(self, path: np.ndarray, yaw: np.ndarray, start: np.ndarray, goal: np.ndarray,
+                      v0: np.ndarray) -> tuple[np.ndarray, float, int, int, float, np.ndarray]:
+        """A guess (path (P, 3), yaw (P,)) from ``start`` to ``goal`` ((4,) each, starting at
+        velocity ``v0`` (4,)) made a spline: (goal on the guess's yaw branch (4,), length metres,
+        H, K, duration seconds, control points (H, 4))."""
+        goal_u = goal.copy()
+        goal_u[3] = yaw[-1]
+        length = self._guess_length(path, yaw)
+        yaw_change = float(np.sum(np.abs(np.diff(yaw))))
+        n_control, n_samples = self._shape(length, yaw_change)
+        duration = self._duration(length, yaw_change)
+        control = self.fit_guess(path, yaw, n_control, start, goal_u, v0 * duration / (n_control - 3),
+                                 self.guess_yaw_metric)
+        if self.guess_yaw_metric > 0:
+            duration, control = self._slow_guess(path, yaw, n_control, start, goal_u, v0, duration, control)
+        return goal_u, length, n_control, n_samples, duration, control
+
+    def _passage_retry(self, start: np.ndarray, goal: np.ndarray, cleared: np.ndarray, v0: np.ndarray,
+                       path: np.ndarray):
+        """After failed attempts on a guess whose yaw follows its path through a passage (a
+        passage guess: the second attempt; an A* guess passing closer to an obstacle than the
+        body's circumradius: the last one): the passage search's guess that turns in place where
+        the passage needs it, as (path, yaw, :meth:`_fitted_guess`'s tuple); None otherwise or
+        when the search finds none (the attempt then refines the same guess). An A* guess gets
+        the plain retry (more control points, a heavier collision weight) first: where that
+        passes a passage, its trajectory is about twice as fast as the turning guess's (the
+        built-in corridor, measured)."""
+        cfg = self.config
+        if self.guess_kind == "passage_turning" or not (cfg.guess.passage and cfg.robot.legged):
+            return None
+        if self.guess_kind == "astar":
+            grid = self.world.guess_grid(cleared)
+            if self._narrow_cache[0] is not grid:
+                self._narrow_cache = (grid, grid_clearance(grid))
+            if clearance_along(grid, self._narrow_cache[1], path) >= self.robot.circumradius_xy:
+                return None
+        try:
+            new_path, new_yaw = self._passage_guess(start, goal, cleared, turning=True)
+        except GuessError:
+            return None
+        return new_path, new_yaw, self._fitted_guess(new_path, new_yaw, start, goal, v0)
+
+    def _slow_guess(self, path: np.ndarray, yaw: np.ndarray, n_control: int, start: np.ndarray,
+                    goal: np.ndarray, v0: np.ndarray, duration: float,
+                    control: np.ndarray) -> tuple[float, np.ndarray]:
+        """(duration, control): a passage guess's spline lengthened in time until it meets the
+        dynamic limits (its turns in place and the slow walk through a passage need more time than
+        the path length suggests; a guess that breaks them leaves IPOPT to trade clearance for
+        them). ``duration`` seconds, ``control`` (H, 4) its fit at that duration."""
+        for _ in range(6):
+            ratio = self._limit_ratio(control, duration, 50.0)
+            if ratio <= 0.98:
+                break
+            duration *= ratio / 0.97
+            control = self.fit_guess(path, yaw, n_control, start, goal, v0 * duration / (n_control - 3),
+                                     self.guess_yaw_metric)
+        return duration, control
+
+    def _guess_as_plan(self, control: np.ndarray, start: np.ndarray, goal: np.ndarray, duration: float,
+                       v0: np.ndarray, cleared: np.ndarray, failed: PlanResult) -> PlanResult:
+        """A passage guess's spline (``control`` (H, 4) over ``duration`` s, already within the
+        limits) judged as the trajectory when every optimised one failed: in a passage a few
+        centimetres wider than the body IPOPT may trade the guess's clearance for smoothness.
+        Returns the verdict when it passes the check (same judge as every plan), else ``failed``."""
+        sol = SolveResult(control=control, success=False, status="not optimised (passage guess)",
+                          iterations=0, solve_time_s=0.0, cost_evaluations=0, eval_time_s=0.0)
+        r = self._evaluate(sol, start, goal, duration, v0, cleared)
+        if not r.success:
+            return failed
+        r.message = (f"collision-free trajectory: the passage guess itself (the optimised ones failed: "
+                     f"{failed.message})")
+        return r
+
+    def _limit_ratio(self, control: np.ndarray, duration: float, rate_hz: float) -> float:
+        """How far a spline (control (H, 4) over ``duration`` s) exceeds the dynamic limits on its
+        samples at ``rate_hz``: the factor its duration must grow by to meet them (<= 1: met)."""
+        lim = self.config.limits
+        dims = position_dims(self.config.robot.legged)
+        dense = self.sample(control, duration, rate_hz=rate_hz)
+        return max(np.linalg.norm(dense["vel"][:, dims], axis=1).max() / lim.max_velocity,
+                   np.abs(dense["vel"][:, 3]).max() / lim.max_yaw_rate,
+                   math.sqrt(np.linalg.norm(dense["acc"][:, dims], axis=1).max() / lim.max_acceleration),
+                   math.sqrt(np.abs(dense["acc"][:, 3]).max() / lim.max_yaw_acceleration))
+
+    def _guess_length(self, path: np.ndarray, yaw: np.ndarray) -> float:
+        """Length of a guess for its shape and duration, metres: the path's, plus turning at
+        ``guess_yaw_metric`` metres per radian where the guess turns in place."""
+        if self.guess_yaw_metric <= 0:
+            return path_length(path)
+        return turning_length(path, yaw, self.guess_yaw_metric)
 
     # ------------------------------------------------------------------ main entry
     def plan(self, start: np.ndarray, goal: np.ndarray, *, start_velocity: np.ndarray | None = None,
@@ -411,19 +562,16 @@ class Planner:
             path, yaw = self.guess_path(start, goal, cleared, v0)
         except GuessError as exc:
             return fail(exc.code, str(exc), initial_guess_time_s=time.perf_counter() - t0)
-        goal_u = goal.copy()
-        goal_u[3] = yaw[-1]
-        length = path_length(path)
-        yaw_change = float(np.sum(np.abs(np.diff(yaw))))
-        n_control, n_samples = self._shape(length, yaw_change)
-        duration = self._duration(length, yaw_change)
-        guess_control = self.fit_guess(path, yaw, n_control, start, goal_u, v0 * duration / (n_control - 3))
+        goal_u, length, n_control, n_samples, duration, guess_control = self._fitted_guess(path, yaw, start,
+                                                                                          goal, v0)
         guess_time = time.perf_counter() - t0
+        first_guess, first_duration = guess_control, duration
 
         # -- optimise, check, retry, within the budget: each solve stops early enough for its
         # check (estimated from this world's recent checks), the check itself stops at the end
         budget = cfg.planning.time_budget
         deadline = t_total + budget
+        yaw_change = float(np.sum(np.abs(np.diff(yaw))))
         n_check = int(1.3 * (length / cfg.check.sample_spacing + yaw_change / math.radians(3.0))) + 2
         reserve = min(0.5 * budget, self.world.check_time(n_check) + 0.02)
         solve_deadline = deadline - reserve
@@ -436,7 +584,14 @@ class Planner:
         emphasis = np.zeros(0, dtype=np.int64)
         initial = guess_control
         for attempt in range(1, cfg.planning.max_attempts + 1):
-            if attempt > 1:
+            # a passage guess is retried turning at once; an A* guess first by the plain retry
+            turn_now = attempt == (2 if self.guess_kind == "passage" else max(2, cfg.planning.max_attempts))
+            retry = self._passage_retry(start, goal, cleared, v0, path) if turn_now else None
+            if retry is not None:  # the guess squeezed through a passage: the body's turning guess
+                path, yaw, (goal_u, length, n_control, n_samples, duration, guess_control) = retry
+                first_guess, first_duration = guess_control, duration
+                initial = guess_control
+            elif attempt > 1:
                 near = self._offenders(result, cleared)
                 if len(near) and attempt > 2:
                     # still too close: a guess that keeps away from everything named so far
@@ -447,13 +602,9 @@ class Planner:
                         path, yaw = self.guess_path(start, goal, cleared, v0, avoid=emphasis)
                     except GuessError:
                         break                                # no other way: the last verdict stands
-                    goal_u[3] = yaw[-1]
-                    length = path_length(path)
-                    yaw_change = float(np.sum(np.abs(np.diff(yaw))))
-                    n_control, n_samples = self._shape(length, yaw_change)
-                    duration = self._duration(length, yaw_change)
-                    guess_control = initial = self.fit_guess(path, yaw, n_control, start, goal_u,
-                                                             v0 * duration / (n_control - 3))
+                    goal_u, length, n_control, n_samples, duration, guess_control = self._fitted_guess(
+                        path, yaw, start, goal, v0)
+                    initial = guess_control
                 elif len(near):
                     # the check names what the trajectory came too close to: weigh those more
                     # and start from the trajectory itself (same shape: no solver build)
@@ -464,7 +615,8 @@ class Planner:
                     n_control = min(int(n_control * 1.5), 120)
                     n_samples = max(n_samples, 4 * (n_control - 3))
                     guess_control = initial = self.fit_guess(path, yaw, n_control, start, goal_u,
-                                                             v0 * duration / (n_control - 3))
+                                                             v0 * duration / (n_control - 3),
+                                                             self.guess_yaw_metric)
                     weight *= cfg.planning.weight_escalation
             self.world.set_cost_clearing(cleared, self.near_samples(n_samples, length))
             if canceled():               # before a solver build, which no cancel can interrupt
@@ -494,11 +646,15 @@ class Planner:
                     solve_deadline - time.perf_counter() < max(0.1 * budget, MIN_ATTEMPT_S):
                 break
         assert result is not None
+        if not result.success and self.guess_kind == "passage_turning":
+            result = self._guess_as_plan(first_guess, start, goal, first_duration, v0, cleared, result)
         result.attempts = attempt
         result.goal_shift_m = goal_shift
         if goal_shift > 0:
             result.message += f"; goal occupied, planned to the nearest free pose {goal_shift:.3f} m away"
         result.guess_path = path
+        if self.guess_note:
+            result.message += "; " + self.guess_note
         result.guess_control = guess_control
         result.initial_guess_time_s = guess_time
         result.solve_time_s = solve_time
@@ -695,14 +851,8 @@ class Planner:
         control = start[None, :] * (1 - w) + goal_u[None, :] * w
         dist = float(np.linalg.norm(goal_u[:3] - start[:3]))
         duration = self._duration(dist, abs(goal_u[3] - start[3]))
-        lim = cfg.limits
-        dims = position_dims(cfg.robot.legged)
         for _ in range(20):  # lengthen until the limits hold on the samples
-            dense = self.sample(control, duration, rate_hz=200.0)
-            ratio = max(np.linalg.norm(dense["vel"][:, dims], axis=1).max() / lim.max_velocity,
-                        np.abs(dense["vel"][:, 3]).max() / lim.max_yaw_rate,
-                        math.sqrt(np.linalg.norm(dense["acc"][:, dims], axis=1).max() / lim.max_acceleration),
-                        math.sqrt(np.abs(dense["acc"][:, 3]).max() / lim.max_yaw_acceleration))
+            ratio = self._limit_ratio(control, duration, 200.0)
             if ratio <= 1.0:
                 break
             duration *= ratio * 1.01
