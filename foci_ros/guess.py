@@ -154,7 +154,8 @@ def build_occupancy(means: np.ndarray, opacities: np.ndarray, *, voxel_size: flo
                     max_cells: int = 20_000_000, margin: float = 1.0,
                     covariances: np.ndarray | None = None, sigma_extent: float = 2.0,
                     exclude: np.ndarray | None = None,
-                    ground_radius: float | None = None) -> OccupancyGrid:
+                    ground_radius: float | None = None,
+                    ground_reach: np.ndarray | None = None) -> OccupancyGrid:
     """Build the occupancy grid (and its search graph) of a scene once.
 
     Args:
@@ -179,6 +180,9 @@ def build_occupancy(means: np.ndarray, opacities: np.ndarray, *, voxel_size: flo
         ground_radius: metres, 2D only, or None: cells whose centre lies farther than this from
             every mapped ground Gaussian (:func:`mapped_ground`) are blocked (not inflated): a
             scan's empty surroundings are unknown, not free. None: they are free.
+        ground_reach: (N,) metres or None: positive for the walkable surface, mapped ground at
+            any height that far around its mean (:func:`mapped_ground`; it may also be in
+            ``exclude``: no obstacle, but the floor).
     Returns:
         The grid; its extent covers all kept means (x, y only in 2D) plus ``margin``.
     Raises:
@@ -235,8 +239,9 @@ def build_occupancy(means: np.ndarray, opacities: np.ndarray, *, voxel_size: flo
 
     unmapped = None
     if planar and ground_radius is not None:
-        unmapped = ~mapped_ground(means, _without(keep, exclude), lo, float(voxel_size), occupied.shape,
-                                  float(ground_radius))
+        # the ground counts whether or not it is an obstacle (terrain and cleared cells are mapped)
+        unmapped = ~mapped_ground(means, keep, lo, float(voxel_size), occupied.shape,
+                                  float(ground_radius), ground_reach=ground_reach)
         blocked = blocked | unmapped
     grid = OccupancyGrid(origin=origin, voxel_size=float(voxel_size), occupied=occupied,
                          blocked=blocked, inflation_radius=float(inflation_radius),
@@ -252,20 +257,33 @@ GROUND_BAND_M = 0.2
 
 
 def mapped_ground(means: np.ndarray, use: np.ndarray, lo: np.ndarray, voxel: float,
-                  shape: tuple[int, int], radius: float) -> np.ndarray:
+                  shape: tuple[int, int], radius: float, *,
+                  ground_reach: np.ndarray | None = None) -> np.ndarray:
     """Bool (nx, ny): cells of a 2D grid (minimum corner ``lo`` (2,), ``voxel`` metres) whose
     centre lies within ``radius`` metres of a ground Gaussian: one of ``use`` ((N,) bool) whose
-    mean (``means`` (N, 3) metres, map frame) is within :data:`GROUND_BAND_M` of z = 0. Distances
-    between cell centres (the ground's cell counts as its position: within half a cell)."""
+    mean (``means`` (N, 3) metres, map frame) is within :data:`GROUND_BAND_M` of z = 0, or whose
+    ``ground_reach`` ((N,) metres) is positive: the walkable surface at any height
+    (:mod:`foci_ros.terrain`), ground that far around its mean (a big flat Gaussian of a capture's
+    ground covers metres). Distances between cell centres (the ground's cell counts as its
+    position: within half a cell); reaches are rounded down to 0.25 m, 0.5 m, 1 m, 2 m or 4 m."""
     means = np.asarray(means, dtype=np.float64).reshape(-1, 3)
-    floor = means[np.asarray(use, dtype=bool) & (np.abs(means[:, 2]) <= GROUND_BAND_M), :2]
-    idx = np.floor((floor - np.asarray(lo, dtype=np.float64)[:2]) / voxel).astype(np.int64)
-    idx = idx[np.all((idx >= 0) & (idx < np.asarray(shape)), axis=1)]
-    if len(idx) == 0:
-        return np.zeros(shape, dtype=bool)
-    cells = np.zeros(shape, dtype=bool)
-    cells[tuple(idx.T)] = True
-    return ndimage.distance_transform_edt(~cells, sampling=voxel) <= radius + 1e-9
+    use = np.asarray(use, dtype=bool).reshape(-1)
+    reach = (np.zeros(len(means)) if ground_reach is None else
+             np.nan_to_num(np.asarray(ground_reach, dtype=np.float64).reshape(-1)))
+    floor = use & ((np.abs(means[:, 2]) <= GROUND_BAND_M) | (reach > 0))
+    levels = np.array([0.0, 0.25, 0.5, 1.0, 2.0, 4.0])
+    level = np.searchsorted(levels, np.maximum(reach, 0.0), side="right") - 1
+    out = np.zeros(shape, dtype=bool)
+    for k in np.unique(level[floor]):
+        sel = floor & (level == k)
+        idx = np.floor((means[sel, :2] - np.asarray(lo, dtype=np.float64)[:2]) / voxel).astype(np.int64)
+        idx = idx[np.all((idx >= 0) & (idx < np.asarray(shape)), axis=1)]
+        if len(idx) == 0:
+            continue
+        cells = np.zeros(shape, dtype=bool)
+        cells[tuple(idx.T)] = True
+        out |= ndimage.distance_transform_edt(~cells, sampling=voxel) <= radius + levels[k] + 1e-9
+    return out
 
 
 def _without(use: np.ndarray, exclude: np.ndarray | None) -> np.ndarray:

@@ -616,7 +616,8 @@ def plan_passage(means: np.ndarray, covariances: np.ndarray | None, use: np.ndar
                  margin: float, bounds: tuple[np.ndarray, np.ndarray], max_nodes: int,
                  spacing: float = 0.1, turn_radius: float = 0.5, lateral: float = 1.0,
                  slack_scale: float = 0.2, slack_weight: float = 2.0,
-                 ground_radius: float | None = None) -> PassageResult:
+                 ground_radius: float | None = None,
+                 ground: tuple[np.ndarray, np.ndarray] | None = None) -> PassageResult:
     """The (x, y, yaw) guess from ``start`` to ``goal`` ((3,) x, y metres, yaw rad) for the body box.
 
     The window is the box around start and goal grown by ``margin`` metres, clipped to
@@ -636,6 +637,9 @@ def plan_passage(means: np.ndarray, covariances: np.ndarray | None, use: np.ndar
         turn_radius, lateral: see :func:`lattice_path`.
         ground_radius: metres or None: the base stays over mapped ground
             (:func:`foci_ros.guess.mapped_ground`); None: anywhere.
+        ground: (use (N,) bool, reach (N,) metres): the ground Gaussians
+            (:meth:`foci_ros.world.World.ground`: terrain, which is no obstacle, included); None:
+            those of ``use`` near z = 0.
     Returns:
         The result (see :class:`PassageResult`).
     Raises:
@@ -655,7 +659,8 @@ def plan_passage(means: np.ndarray, covariances: np.ndarray | None, use: np.ndar
     free = ~configuration_space(grid, n_yaw, box_size, box_offset)
     mapped = None
     if ground_radius is not None:
-        mapped = mapped_ground(means, use, grid.origin, v, grid.shape, ground_radius)
+        g_use, g_reach = (use, None) if ground is None else ground
+        mapped = mapped_ground(means, g_use, grid.origin, v, grid.shape, ground_radius, ground_reach=g_reach)
         free &= mapped[None]
     weight = node_weight(slack_field(free, v), slack_scale, slack_weight) if slack_weight > 0 else None
     kw = dict(turn_radius=turn_radius, lateral=lateral, snap_radius=max(1.5 * v, 0.1), weight=weight)

@@ -382,7 +382,8 @@ class Planner:
                                    voxel=cfg.guess.passage_voxel, n_yaw=cfg.guess.passage_yaws,
                                    margin=cfg.guess.passage_margin, bounds=(grid.origin[:2], grid.upper),
                                    max_nodes=cfg.guess.passage_max_nodes,
-                                   ground_radius=cfg.guess.ground_radius if grid.unmapped is not None else None)
+                                   ground_radius=cfg.guess.ground_radius if grid.unmapped is not None else None,
+                                   ground=self.world.ground())
             except GuessError as exc:
                 res = exc
             self._passage_cache = (key, res)
@@ -593,6 +594,7 @@ class Planner:
                 initial = guess_control
             elif attempt > 1:
                 near = self._offenders(result, cleared)
+                rerouted = False
                 if len(near) and attempt > 2:
                     # still too close: a guess that keeps away from everything named so far
                     # (another way round where the gap is too narrow for the margin)
@@ -600,12 +602,16 @@ class Planner:
                     self.world.set_emphasis(emphasis, EMPHASIS * cfg.planning.weight_escalation ** (attempt - 2))
                     try:
                         path, yaw = self.guess_path(start, goal, cleared, v0, avoid=emphasis)
-                    except GuessError:
-                        break                                # no other way: the last verdict stands
-                    goal_u, length, n_control, n_samples, duration, guess_control = self._fitted_guess(
-                        path, yaw, start, goal, v0)
-                    initial = guess_control
-                elif len(near):
+                        rerouted = True
+                    except GuessError:   # no other way round: the plain retry below, emphasis kept
+                        near = near[:0]
+                    if rerouted:
+                        goal_u, length, n_control, n_samples, duration, guess_control = self._fitted_guess(
+                            path, yaw, start, goal, v0)
+                        initial = guess_control
+                if rerouted:
+                    pass
+                elif len(near) and attempt <= 2:
                     # the check names what the trajectory came too close to: weigh those more
                     # and start from the trajectory itself (same shape: no solver build)
                     emphasis = np.union1d(emphasis, near)

@@ -135,6 +135,12 @@ class World:
             self.surface = surface_height_map(self.scene.means, cand, cell=cfg.scene.terrain_cell, min_count=5)
         #: (N,) bool: the static Gaussians that belong to the walkable surface (no obstacles)
         self.terrain_mask = self._terrain(self.scene.means, covs)
+        #: (N,) metres: how far around its mean a terrain Gaussian is ground (its 1-sigma minor
+        #: half-axis in x, y; 0 for every other Gaussian)
+        self.ground_reach = np.zeros(len(self.scene.means))
+        if self.terrain_mask.any():
+            cxy = np.asarray(covs, dtype=np.float64)[self.terrain_mask][:, :2, :2]
+            self.ground_reach[self.terrain_mask] = np.sqrt(np.maximum(np.linalg.eigvalsh(cxy)[:, 0], 1e-12))
         #: (N,) float32: the opacities the cost and the check see (terrain 0: never an obstacle)
         self.obstacle_opacities = np.where(self.terrain_mask, np.float32(0), self.scene.opacities)
         #: the static Gaussians in the overlap cost (all but the terrain under a legged robot)
@@ -153,7 +159,8 @@ class World:
             z_band=(band[0] - 0.05, band[1] + 0.05) if band is not None else None,
             max_cells=cfg.guess.max_cells, sigma_extent=cfg.check.sigma_extent,
             covariances=covs if self._extent else None,
-            ground_radius=cfg.guess.ground_radius if cfg.robot.legged and cfg.guess.unmapped == "blocked" else None)
+            ground_radius=cfg.guess.ground_radius if cfg.robot.legged and cfg.guess.unmapped == "blocked" else None,
+            ground_reach=self.ground_reach)
         #: the static A* occupancy grid
         self._terrain_idx = np.flatnonzero(self.terrain_mask)
         self.static_grid = build_occupancy(self.scene.means, self.scene.opacities,
@@ -473,6 +480,14 @@ class World:
         if cleared is not None and len(cleared):
             use[np.asarray(cleared, dtype=np.int64)] = False
         return means, covs, use
+
+    def ground(self) -> tuple[np.ndarray, np.ndarray]:
+        """The mapped ground of the ``guess.unmapped`` test, static then layers (row = world
+        index): (use (M,) bool: opaque enough, reach (M,) metres: the terrain's 1-sigma minor
+        half-axis in x, y, 0 elsewhere) for :func:`foci_ros.guess.mapped_ground`."""
+        reach = np.zeros(len(self.opacities))
+        reach[:len(self.ground_reach)] = self.ground_reach
+        return self.opacities >= self.obstacle_opacity, reach
 
     def set_cost_clearing(self, cleared: np.ndarray | None, n_near: int = 0) -> None:
         """Footprint clearing in the cost: the Gaussians ``cleared`` (world indices) do not count

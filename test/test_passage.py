@@ -41,7 +41,9 @@ GOAL = np.array([2.0, CENTRE, H, math.pi / 2])
 
 @pytest.fixture(scope="module")
 def wide_enough():
-    return Planner(passage_scene(0.7, CENTRE), FociConfig())
+    # the body fits with ~0.08 m each side at the passage's centre line: these tests are about
+    # the passage search, not the margin (check.min_clearance 0.05 leaves a 3 cm corridor)
+    return Planner(passage_scene(0.7, CENTRE), FociConfig().updated({"check.min_clearance": 0.02}))
 
 
 # ------------------------------------------------------------------------------- primitives

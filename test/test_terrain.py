@@ -154,3 +154,22 @@ def test_layers_are_classified_with_the_static_surface(floor_box):
         np.testing.assert_array_equal(world.grid.occupied, world.static_grid.occupied)
     finally:
         world.remove_layer("ground")
+
+
+def test_terrain_is_mapped_ground_for_the_unmapped_test(floor_box):
+    """Terrain is no obstacle, but it is the floor: with ``guess.unmapped: blocked`` the cells
+    over the terrain floor stay free (a floor made only of terrain Gaussians once blocked the
+    whole grid), and the cells beyond the floor's reach stay blocked."""
+    scene, floor, _, world = floor_box
+    assert world.config.guess.unmapped == "blocked" and world.terrain_mask[floor].all()
+    grid = world.static_grid
+    assert grid.unmapped is not None
+    xy = np.array([[0.0, 0.0], [-1.0, 1.0], [4.0, -1.0]])                    # over the floor
+    ij = np.floor((xy - grid.origin[:2]) / grid.voxel_size).astype(int)
+    assert not grid.unmapped[tuple(ij.T)].any()
+    assert world.ground()[0][floor].all() and (world.ground()[1][floor] > 0).all() and not world.obstacles()[2][floor].any()
+    far = world.config.guess.ground_radius + 0.7                             # beyond every floor mean
+    out = np.array([[-2.0 - far, 0.0], [5.0 + far, 0.0]])
+    ij = np.floor((out - grid.origin[:2]) / grid.voxel_size).astype(int)
+    inside = np.all((ij >= 0) & (ij < np.array(grid.unmapped.shape)), axis=1)
+    assert grid.unmapped[tuple(ij[inside].T)].all()

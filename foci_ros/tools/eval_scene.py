@@ -116,7 +116,8 @@ def admits_body(setup: SceneSetup, q, voxel: float = 0.05, n_yaw: int = 32) -> b
     occ = passage_occupancy(means, covs, use, lo=lo[:2], hi=hi[:2], voxel=v, z_band=grid.z_band,
                             sigma_extent=p.config.check.sigma_extent)
     some = (~configuration_space(occ, n_yaw, p.robot.box_size, p.robot.box_offset)).any(axis=0)
-    some &= mapped_ground(means, use, occ.origin, occ.voxel, occ.shape, GROUND_RADIUS_M)  # over the floor
+    g_use, g_reach = p.world.ground()
+    some &= mapped_ground(means, g_use, occ.origin, occ.voxel, occ.shape, GROUND_RADIUS_M, ground_reach=g_reach)  # over the floor
     labels, _ = ndimage.label(some, structure=np.ones((3, 3), bool))
 
     def label_near(xy) -> set:
