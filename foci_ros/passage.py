@@ -31,6 +31,7 @@ from scipy import ndimage
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from .geometry import wrap_angle
 from .guess import GuessError, mapped_ground, mark_occupancy
 from .spline import fit_control_points
 
@@ -430,7 +431,7 @@ def lattice_path(free: np.ndarray, grid: PassageGrid, start: np.ndarray, goal: n
     dk = (dk + n_yaw // 2) % n_yaw - n_yaw // 2                 # +-1 per turn step, 0 otherwise
     k0 = k[0] * step
     yaw0 = float(start[2])
-    base = yaw0 + ((k0 - yaw0 + math.pi) % (2 * math.pi) - math.pi)   # the start node's yaw near start
+    base = yaw0 + float(wrap_angle(k0 - yaw0))                    # the start node's yaw near start
     yaw = base + np.concatenate([[0.0], np.cumsum(dk) * step])
     pts = np.column_stack([xy, yaw])
     pts = np.vstack([np.r_[start[:2], yaw0], pts])
@@ -532,7 +533,7 @@ def corridor_path(free: np.ndarray, grid: PassageGrid, start: np.ndarray, goal: 
         k = o % n_yaw
     seq.reverse()
     yaw0 = float(start[2])
-    cur = yaw0 + ((seq[0][1] % n_yaw) * step - yaw0 + math.pi) % (2 * math.pi) - math.pi
+    cur = yaw0 + float(wrap_angle((seq[0][1] % n_yaw) * step - yaw0))
     pts = [np.r_[start[:2], yaw0]]
     for i, o, k in seq:
         pts.append(np.r_[xy[i], cur])
