@@ -52,6 +52,7 @@ from .planner import PlanResult
 from .replan import ReplanResult, Replanner, Trajectory
 from .state import NoStateError
 from .stop import StopResult, stop_along
+from .result_codes import ResultCode
 
 __all__ = ["GoalFollower", "Step", "StopTrajectory", "plan_gated", "stop_plan"]
 
@@ -87,7 +88,7 @@ def stop_plan(stop: StopResult) -> PlanResult:
     """A stop as the PlanResult the node publishes (poses from its switch time; ``collision_free``:
     it comes to rest before the obstacle it was made for)."""
     p = stop.poses
-    return PlanResult(True, "NONE", stop.message, p[0, 1:].copy(), p[-1, 1:].copy(), poses=p.copy(),
+    return PlanResult(True, ResultCode.NONE, stop.message, p[0, 1:].copy(), p[-1, 1:].copy(), poses=p.copy(),
                       duration_s=stop.stop_time_s, collision_free=bool(stop.stops_before),
                       limits_ok=stop.limits_ok, path_length_m=stop.stop_distance_m,
                       max_speed_mps=stop.max_speed_mps, max_accel_mps2=stop.max_accel_mps2)
@@ -151,7 +152,7 @@ class Step:
             stop), "goal" (reached) or "" (nothing).
         plan: the trajectory to publish: ``poses`` rows [t, x, y, z, yaw], t from ``t_s``.
         t_s: switch time, seconds (the published Path's stamp).
-        code / reason: the goal's state after the step: "NONE" or NO_VALID_PATH with why.
+        code / reason: the goal's state after the step: NONE or NO_VALID_PATH with why.
         blocked: the goal became blocked in this step (report it once).
         collision: the executing trajectory's first collision the step reacted to.
         replan: the tick's (or the reaction's) warm replan, for statistics.
@@ -164,7 +165,7 @@ class Step:
     kind: str = ""
     plan: PlanResult | None = None
     t_s: float = 0.0
-    code: str = "NONE"
+    code: ResultCode = ResultCode.NONE
     reason: str = ""
     blocked: bool = False
     collision: Any = None
@@ -445,14 +446,14 @@ class GoalFollower:
         self._last_full_try = -math.inf if not blocked else now
         plan = stop_plan(stop)
         self._register(plan.poses, stop.t_switch)
-        return Step("publish", "stop", plan, stop.t_switch, code="NO_VALID_PATH" if blocked else "NONE",
+        return Step("publish", "stop", plan, stop.t_switch, code=ResultCode.NO_VALID_PATH if blocked else ResultCode.NONE,
                     reason=self._blocked_reason, blocked=blocked, collision=collision, tried=tried,
                     again=not blocked)
 
     def _while_stopped(self, clock, now: float, pose, vel, cancel) -> Step:
         cfg = self.planner.config.live
         if now - self._last_full_try < cfg.full_replan_period:
-            return Step(t_s=now, code="NO_VALID_PATH" if self._blocked_reported else "NONE",
+            return Step(t_s=now, code=ResultCode.NO_VALID_PATH if self._blocked_reported else ResultCode.NONE,
                         reason=self._blocked_reason)
         full = self._full(clock, pose, vel, cancel)
         if full is not None:
@@ -465,10 +466,10 @@ class GoalFollower:
         if report:
             self._blocked_reason += f"; full plan: {self._last_full_reason}"
         if now - self._blocked_since >= cfg.blocked_timeout:
-            return Step("finish", "stop", t_s=now, code="NO_VALID_PATH",
+            return Step("finish", "stop", t_s=now, code=ResultCode.NO_VALID_PATH,
                         reason=f"{self._blocked_reason}; no way for {now - self._blocked_since:.0f} s "
                                f"(live.blocked_timeout {cfg.blocked_timeout:g} s): goal abandoned at rest")
-        return Step(t_s=now, code="NO_VALID_PATH", reason=self._blocked_reason, blocked=report)
+        return Step(t_s=now, code=ResultCode.NO_VALID_PATH, reason=self._blocked_reason, blocked=report)
 
     def _shorter(self, clock, now: float, pose, vel, cancel) -> Step | None:
         """The way back: a full plan that arrives ``live.shorter_margin`` earlier (None: not).
@@ -521,7 +522,7 @@ class GoalFollower:
                 return None
             if not r.success:
                 self._last_full_reason = (f"none within live.full_plan_budget "
-                                          f"{self.planner.config.live.full_plan_budget:g} s" if r.code == "CANCELED"
+                                          f"{self.planner.config.live.full_plan_budget:g} s" if r.code == ResultCode.CANCELED
                                           else f"{r.code}: {r.message}")
                 return None
             if coll is None:

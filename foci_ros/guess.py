@@ -34,6 +34,7 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 
 from .extents import column_reaches_band, mark_extents, mark_extents_warp
 from .geometry import wrap_angle as wrap
+from .result_codes import ResultCode
 
 __all__ = [
     "GuessError", "GridTooLargeError", "OccupancyGrid", "build_occupancy", "mark_occupancy", "mapped_ground",
@@ -42,24 +43,26 @@ __all__ = [
 ]
 
 #: Error codes a :class:`GuessError` can carry.
-GUESS_ERROR_CODES = ("START_OUTSIDE_MAP", "GOAL_OUTSIDE_MAP", "START_OCCUPIED", "GOAL_OCCUPIED",
-                     "NO_VALID_PATH", "GRID_TOO_LARGE")
+GUESS_ERROR_CODES = (ResultCode.START_OUTSIDE_MAP, ResultCode.GOAL_OUTSIDE_MAP, ResultCode.START_OCCUPIED,
+                     ResultCode.GOAL_OCCUPIED, ResultCode.NO_VALID_PATH, ResultCode.UNKNOWN)
 
 
 class GuessError(ValueError):
     """The initial guess cannot be computed; ``code`` says why (see :data:`GUESS_ERROR_CODES`)."""
 
-    def __init__(self, code: str, message: str) -> None:
+    def __init__(self, code: ResultCode, message: str) -> None:
+        code = ResultCode.parse(code)
         super().__init__(f"{code}: {message}")
         self.code = code
         self.message = message
 
 
 class GridTooLargeError(GuessError):
-    """The occupancy grid would exceed ``max_cells`` (code ``GRID_TOO_LARGE``)."""
+    """The occupancy grid would exceed ``max_cells`` (a configuration error, code ``UNKNOWN``:
+    Nav2 has no code for it; the message says "grid too large")."""
 
     def __init__(self, message: str) -> None:
-        super().__init__("GRID_TOO_LARGE", message)
+        super().__init__(ResultCode.UNKNOWN, f"grid too large: {message}")
 
 
 @dataclass
@@ -570,13 +573,13 @@ def _endpoint_candidates(grid: OccupancyGrid, xyz: np.ndarray, which: str,
     label = "START" if which == "start" else "GOAL"
     if not grid.contains(xyz):
         lo, hi = grid.origin[: grid.ndim], grid.upper
-        raise GuessError(f"{label}_OUTSIDE_MAP",
+        raise GuessError(ResultCode[f"{label}_OUTSIDE_MAP"],
                          f"{which} {np.round(np.asarray(xyz)[: grid.ndim], 3).tolist()} is outside "
                          f"the map [{np.round(lo, 2).tolist()}, {np.round(hi, 2).tolist()}]")
     cell = grid.cell_of(xyz)
     occ_end = bool(grid.occupied[cell])
     if occ_end and occupied_radius <= 0:
-        raise GuessError(f"{label}_OCCUPIED", f"the {which} cell {cell} holds a Gaussian")
+        raise GuessError(ResultCode[f"{label}_OCCUPIED"], f"the {which} cell {cell} holds a Gaussian")
     flat = int(np.ravel_multi_index(cell, grid.shape))
     node = grid._node_of_cell[flat]
     p = np.asarray(xyz, dtype=np.float64).reshape(3)[: grid.ndim]
@@ -590,7 +593,7 @@ def _endpoint_candidates(grid: OccupancyGrid, xyz: np.ndarray, which: str,
     sub = grid._node_of_cell.reshape(grid.shape)[sl]
     local = np.argwhere(sub >= 0)
     if len(local) == 0:
-        raise GuessError("NO_VALID_PATH", f"no free cell near the {which} {np.round(p, 3).tolist()}")
+        raise GuessError(ResultCode.NO_VALID_PATH, f"no free cell near the {which} {np.round(p, 3).tolist()}")
     centres = grid.cell_centres(local + lo)
     # the straight connection must not pass through an occupied cell (e.g. a thin wall)
     occ, occ_lo = grid.occupied[sl], lo
@@ -601,7 +604,7 @@ def _endpoint_candidates(grid: OccupancyGrid, xyz: np.ndarray, which: str,
     ok = _segments_clear(occ, grid.origin[: grid.ndim] + occ_lo * grid.voxel_size, grid.voxel_size,
                          np.repeat(p[None], len(centres), axis=0), centres)
     if not ok.any():
-        raise GuessError("NO_VALID_PATH", f"no free cell reachable in a straight line from the "
+        raise GuessError(ResultCode.NO_VALID_PATH, f"no free cell reachable in a straight line from the "
                          f"{which} {np.round(p, 3).tolist()}")
     nodes = sub[tuple(local[ok].T)]
     dist = np.linalg.norm(centres[ok] - p, axis=1)
@@ -636,7 +639,7 @@ def plan_path(grid: OccupancyGrid, start_xyz: np.ndarray, goal_xyz: np.ndarray, 
     comp = grid._component
     common = np.intersect1d(comp[s_nodes], comp[g_nodes])
     if len(common) == 0:
-        raise GuessError("NO_VALID_PATH", "start and goal are not connected through free cells")
+        raise GuessError(ResultCode.NO_VALID_PATH, "start and goal are not connected through free cells")
     # the component whose nearest start and goal connections are closest overall
     best = min(common, key=lambda c: s_dist[comp[s_nodes] == c].min() + g_dist[comp[g_nodes] == c].min())
     sm, gm = comp[s_nodes] == best, comp[g_nodes] == best
@@ -648,7 +651,7 @@ def plan_path(grid: OccupancyGrid, start_xyz: np.ndarray, goal_xyz: np.ndarray, 
     else:
         _, pred = dijkstra(grid._graph, directed=True, indices=s_node, return_predecessors=True)
         if pred[g_node] < 0:
-            raise GuessError("NO_VALID_PATH", "start and goal are not connected through free cells")
+            raise GuessError(ResultCode.NO_VALID_PATH, "start and goal are not connected through free cells")
         nodes = [g_node]
         while nodes[-1] != s_node:
             nodes.append(int(pred[nodes[-1]]))

@@ -34,6 +34,7 @@ from scipy.sparse.csgraph import dijkstra
 from .geometry import wrap_angle
 from .guess import GuessError, mapped_ground, mark_occupancy
 from .spline import fit_control_points
+from .result_codes import ResultCode
 
 __all__ = ["PassageGrid", "PassageResult", "Bottleneck", "passage_occupancy", "configuration_space",
            "lattice_path", "corridor_path", "bottleneck", "local_half_width", "plan_passage",
@@ -679,20 +680,20 @@ def plan_passage(means: np.ndarray, covariances: np.ndarray | None, use: np.ndar
     within = f"within {margin:g} m of start and goal, grid {v:.3g} m"
     if not b.connected:
         over = " over mapped ground" if mapped is not None else ""
-        raise GuessError("NO_VALID_PATH", f"start and goal are not connected{over} at body height: "
+        raise GuessError(ResultCode.NO_VALID_PATH, f"start and goal are not connected{over} at body height: "
                          f"obstacles{' or unmapped space' if over else ''} separate them ({within})")
     width = local_half_width(grid, b.xy)
     at = f"at ({b.xy[0]:.2f}, {b.xy[1]:.2f})"
     if width < half - 0.5 * v:
-        raise GuessError("NO_VALID_PATH", f"no passage wide enough for the body: narrowest free "
+        raise GuessError(ResultCode.NO_VALID_PATH, f"no passage wide enough for the body: narrowest free "
                          f"half-width {width:.2f} m {at} < body half-width {half:.2f} m (the widest "
                          f"route {within})")
     if width < half + 0.5 * v:
-        raise GuessError("NO_VALID_PATH", f"the narrowest place of the widest route is about as wide "
+        raise GuessError(ResultCode.NO_VALID_PATH, f"the narrowest place of the widest route is about as wide "
                          f"as the body: free half-width {width:.2f} m {at}, body half-width {half:.2f} m, "
                          f"within the grid's {0.5 * v:.3g} m: too tight to plan through ({within}; a "
                          f"finer guess.passage_voxel may pass it)")
-    raise GuessError("NO_VALID_PATH", f"the passages admit the body's width (narrowest free half-width "
+    raise GuessError(ResultCode.NO_VALID_PATH, f"the passages admit the body's width (narrowest free half-width "
                      f"{width:.2f} m {at} >= {half:.2f} m) but no sequence of {n_yaw} yaws gets the "
                      f"{size} body through ({within})")
 

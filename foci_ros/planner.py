@@ -33,12 +33,8 @@ from .passage import clearance_along, fit_turning, grid_clearance, plan_passage,
 from .robot import RobotModel, load_robot
 from .splat import GaussianScene
 from .world import CheckTimeout, World
+from .result_codes import ResultCode
 
-#: Nav2 ComputePathToPose result codes.
-RESULT_CODES = {"NONE": 0, "UNKNOWN": 200, "INVALID_PLANNER": 201, "TF_ERROR": 202,
-                "START_OUTSIDE_MAP": 203, "GOAL_OUTSIDE_MAP": 204, "START_OCCUPIED": 205,
-                "GOAL_OCCUPIED": 206, "TIMEOUT": 207, "NO_VALID_PATH": 208, "CANCELED": 209,
-                "INVALID_INPUT": 210}
 
 #: the final check may run this long past ``planning.time_budget`` (sampling and the verdict's
 #: bookkeeping fit in the rest of the 0.2 s a plan may overrun its budget by)
@@ -60,7 +56,7 @@ class PlanResult:
     the map frame, at ``1 / sample_rate`` spacing (10 Hz or finer) and always including t = T.
     """
     success: bool
-    code: str
+    code: ResultCode
     message: str
     start: np.ndarray
     goal: np.ndarray
@@ -101,7 +97,7 @@ class PlanResult:
     @property
     def code_value(self) -> int:
         """Numeric Nav2 result code (0 on success)."""
-        return RESULT_CODES.get(self.code, 200)
+        return int(self.code)
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready dict (the CLI's ``--json`` output, minus the scene fields)."""
@@ -113,6 +109,7 @@ class PlanResult:
                 out[k] = None
             else:
                 out[k] = v
+        out["code"] = self.code.name
         out["code_value"] = self.code_value
         return out
 
@@ -316,7 +313,7 @@ class Planner:
                 prefix = None  # the stop point is not on the grid: the plain guess
                 path = plan_path(grid, start[:3], goal[:3], occupied_radius=radius)
         except GuessError as exc:
-            if exc.code != "NO_VALID_PATH" or not (self.config.guess.passage and self.config.robot.legged):
+            if exc.code != ResultCode.NO_VALID_PATH or not (self.config.guess.passage and self.config.robot.legged):
                 raise
             return self._passage_guess(start, goal, cleared)
         if len(path) < 2:  # moving start next to the goal: a straight guess, stopping and coming back
@@ -530,28 +527,28 @@ class Planner:
             return r
 
         if start.shape != (4,) or goal.shape != (4,):
-            return fail("INVALID_INPUT", "start and goal must be [x, y, z, yaw]")
+            return fail(ResultCode.INVALID_INPUT, "start and goal must be [x, y, z, yaw]")
         if not (np.all(np.isfinite(start)) and np.all(np.isfinite(goal))):
-            return fail("INVALID_INPUT", "start or goal is not finite")
+            return fail(ResultCode.INVALID_INPUT, "start or goal is not finite")
         try:
             v0 = self._start_velocity(start_velocity)
         except ValueError as exc:
-            return fail("INVALID_INPUT", str(exc))
+            return fail(ResultCode.INVALID_INPUT, str(exc))
         if cfg.robot.legged:
             start[2] = goal[2] = cfg.robot.planning_height
         start[3] = float(wrap_angle(start[3]))
         if not self.in_bounds(start):
-            return fail("START_OUTSIDE_MAP", f"start {start[:3].round(3).tolist()} is outside the map")
+            return fail(ResultCode.START_OUTSIDE_MAP, f"start {start[:3].round(3).tolist()} is outside the map")
         if not self.in_bounds(goal):
-            return fail("GOAL_OUTSIDE_MAP", f"goal {goal[:3].round(3).tolist()} is outside the map")
+            return fail(ResultCode.GOAL_OUTSIDE_MAP, f"goal {goal[:3].round(3).tolist()} is outside the map")
         # -- start footprint clearing and the nearest free goal (Nav2-like)
         self.world.set_cost_clearing(None)
         cleared, why = self.start_footprint(start)
         if cleared is None:
-            return fail("START_OCCUPIED", why)
+            return fail(ResultCode.START_OCCUPIED, why)
         free_goal, goal_shift, why = self.world.free_goal(goal, start, cleared, cfg.goal.search_radius)
         if free_goal is None:
-            return fail("GOAL_OCCUPIED", why)
+            return fail(ResultCode.GOAL_OCCUPIED, why)
         goal = free_goal
         dims = position_dims(cfg.robot.legged)
         if (np.linalg.norm(goal[dims] - start[dims]) < cfg.goal.position_tolerance
@@ -626,15 +623,15 @@ class Planner:
                     weight *= cfg.planning.weight_escalation
             self.world.set_cost_clearing(cleared, self.near_samples(n_samples, length))
             if canceled():               # before a solver build, which no cancel can interrupt
-                return fail("CANCELED", "canceled by the caller")
+                return fail(ResultCode.CANCELED, "canceled by the caller")
             try:
                 sol = self.optimizer.solve(initial, start, goal_u, duration, n_samples=n_samples,
                                            start_velocity=v0, collision_weight=weight,
                                            should_stop=should_stop)
             except RuntimeError as exc:  # CasADi wraps any error raised inside a callback
-                return fail("UNKNOWN", f"solver error: {exc}")
+                return fail(ResultCode.UNKNOWN, f"solver error: {exc}")
             if canceled():
-                return fail("CANCELED", "canceled by the caller")
+                return fail(ResultCode.CANCELED, "canceled by the caller")
             total_iters += sol.iterations
             total_evals += sol.cost_evaluations
             solve_time += sol.solve_time_s
@@ -644,11 +641,11 @@ class Planner:
                 result = self._evaluate(sol, start, goal, duration, v0, cleared,
                                         deadline=deadline + CHECK_OVERRUN_S)
             except CheckTimeout as exc:
-                result = PlanResult(False, "TIMEOUT", f"time budget {budget} s spent before the check of the "
+                result = PlanResult(False, ResultCode.TIMEOUT, f"time budget {budget} s spent before the check of the "
                                     f"trajectory finished ({exc}); the trajectory is not returned", start, goal)
             self.attempt_log.append((n_control, n_samples, weight, sol.status, sol.iterations, result.message))
             # another attempt needs time for a solver build, some iterations and its check
-            if result.success or result.code == "TIMEOUT" or \
+            if result.success or result.code == ResultCode.TIMEOUT or \
                     solve_deadline - time.perf_counter() < max(0.1 * budget, MIN_ATTEMPT_S):
                 break
         assert result is not None
@@ -668,9 +665,9 @@ class Planner:
         result.cost_evaluations = total_evals
         result.eval_time_s = eval_time
         result.total_time_s = time.perf_counter() - t_total
-        if not result.success and result.code == "NO_VALID_PATH" and \
+        if not result.success and result.code == ResultCode.NO_VALID_PATH and \
                 time.perf_counter() > solve_deadline - max(0.1 * budget, MIN_ATTEMPT_S):
-            result.code = "TIMEOUT"
+            result.code = ResultCode.TIMEOUT
             result.message = f"time budget {cfg.planning.time_budget} s spent: " + result.message
         return result
 
@@ -792,7 +789,7 @@ class Planner:
         state_ok = start_vel_err < 1e-2 and end_vel < 1e-3
         ok = clearance.collision_free and limits_ok and reached and start_err < 1e-3 and state_ok
         if ok:
-            code, msg = "NONE", "collision-free trajectory"
+            code, msg = ResultCode.NONE, "collision-free trajectory"
         else:
             why = []
             if not sol.success:
@@ -807,7 +804,7 @@ class Planner:
                 why.append("dynamic limits violated")
             if not reached:
                 why.append(f"goal missed by {goal_err:.3f} m / {yaw_err:.3f} rad")
-            code, msg = "NO_VALID_PATH", "; ".join(why)
+            code, msg = ResultCode.NO_VALID_PATH, "; ".join(why)
         seg = np.linalg.norm(np.diff(pose[:, :3], axis=0), axis=1)
         return PlanResult(
             ok, code, msg, start, goal, poses=np.c_[samples["t"], pose], control=sol.control,

@@ -7,6 +7,7 @@ import pytest
 from foci_ros.callbacks import CollisionCallback
 from foci_ros.config import FociConfig
 from foci_ros.planner import Planner
+from foci_ros.result_codes import ResultCode
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +60,7 @@ def test_a_canceled_plan_evaluates_nothing_after_the_cancel(corridor):
 
     start = stats.evaluations
     r = planner.plan(built.start, built.goal, cancel=cancel)
-    assert r.code == "CANCELED" and not r.success
+    assert r.code == ResultCode.CANCELED and not r.success
     assert seen["at_cancel"] is not None
     # no launch for the solve after the cancel; the optimiser's report of the objective terms at
     # the returned iterate (after the solve) is the one evaluation left

@@ -9,6 +9,7 @@ import pytest
 
 from foci_ros.guess import (GridTooLargeError, GuessError, OccupancyGrid, build_occupancy,
                             path_length, path_yaw, plan_path, resample_polyline)
+from foci_ros.result_codes import ResultCode
 
 H = 0.55            # planning height, metres
 Z_BAND = (0.35, 0.75)
@@ -88,10 +89,10 @@ def test_closed_room_no_valid_path():
     grid = grid2d(room)
     with pytest.raises(GuessError) as exc:
         plan_path(grid, [0.0, 0.0, H], [3.0, 3.0, H])
-    assert exc.value.code == "NO_VALID_PATH"
+    assert exc.value.code == ResultCode.NO_VALID_PATH
     with pytest.raises(GuessError) as exc:
         plan_path(grid, [3.0, 3.0, H], [0.0, 0.0, H])
-    assert exc.value.code == "NO_VALID_PATH"
+    assert exc.value.code == ResultCode.NO_VALID_PATH
     # inside the room is fine
     path = plan_path(grid, [-0.3, -0.3, H], [0.3, 0.3, H])
     assert path_length(path) == pytest.approx(math.hypot(0.6, 0.6))
@@ -106,7 +107,7 @@ def test_start_goal_errors():
     for start, goal, code in cases:
         with pytest.raises(GuessError) as exc:
             plan_path(grid, start, goal)
-        assert exc.value.code == code
+        assert exc.value.code == ResultCode[code]
         assert isinstance(exc.value, ValueError)
 
 
@@ -179,7 +180,8 @@ def test_opacity_and_band_filter():
 def test_max_cells():
     with pytest.raises(GridTooLargeError) as exc:
         grid2d(gap_scene(), max_cells=1000)
-    assert exc.value.code == "GRID_TOO_LARGE" and isinstance(exc.value, GuessError)
+    assert exc.value.code == ResultCode.UNKNOWN and isinstance(exc.value, GuessError)
+    assert str(exc.value).startswith("UNKNOWN: grid too large: ")
 
 
 def test_3d_window():
@@ -200,7 +202,7 @@ def test_3d_window():
     assert_never_blocked(grid, path)
     with pytest.raises(GuessError) as exc:
         plan_path(grid, [0.0, 1.0, 1.0], goal)
-    assert exc.value.code == "START_OCCUPIED"
+    assert exc.value.code == ResultCode.START_OCCUPIED
 
 
 def test_path_yaw_blends_and_is_continuous():
@@ -399,7 +401,7 @@ def test_occupied_end_connects_when_the_caller_judged_it_free():
     start, goal = np.array([0.0, 0.0, H]), np.array([2.0, 0.0, H])
     with pytest.raises(GuessError) as exc:
         plan_path(grid, start, goal)
-    assert exc.value.code == "START_OCCUPIED"
+    assert exc.value.code == ResultCode.START_OCCUPIED
     path = plan_path(grid, start, goal, occupied_radius=0.3)
     np.testing.assert_allclose(path[0], start)
     np.testing.assert_allclose(path[-1], goal)
@@ -462,7 +464,7 @@ def test_unmapped_space_is_blocked_not_occupied():
     assert len(plan_path(free_grid, a, b)) >= 2        # unknown taken as free: straight across
     with pytest.raises(GuessError) as exc:
         plan_path(grid, a, b)
-    assert exc.value.code == "NO_VALID_PATH"
+    assert exc.value.code == ResultCode.NO_VALID_PATH
     # the mask against a brute-force reference (cell centres within the radius of a ground mean)
     mask = mapped_ground(means, np.ones(len(means), bool), grid.origin[:2], grid.voxel_size, grid.shape, 0.3)
     centres = grid.cell_centres(np.argwhere(np.ones(grid.shape, bool)))

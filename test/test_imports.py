@@ -415,6 +415,61 @@ def test_geometry_formulas_stand_only_in_geometry(detector):
 
 
 # ----------------------------------------------------------------------------- the judge and the guess builder once
-# Place for the test that the plan judge (the verification of a solved trajectory that the
-# planner and the replanner both need) and the A* guess builder each exist once: to be added
-# when the planner/replanner refactoring is merged, with function_defs() and normalised_body().
+def _core(m: str) -> bool:
+    return layer(m) == "core"
+
+
+def _calls(module: str, name: str) -> list[int]:
+    """Lines of ``module`` that call ``name(...)`` or ``x.name(...)``."""
+    out = []
+    for node in nodes_of(module):
+        if isinstance(node, ast.Call):
+            f = node.func
+            if (isinstance(f, ast.Name) and f.id == name) or (isinstance(f, ast.Attribute) and f.attr == name):
+                out.append(node.lineno)
+    return out
+
+
+@pytest.mark.parametrize("name", ["judge", "guess_path", "fit_guess"])
+def test_the_judge_and_the_guess_builder_exist_once(name):
+    """The verdict on a solved trajectory (check, limits, goal: ``Planner.judge``) and the guess
+    (A* on the world's grid, its spline fit) are written once, in planner.py; the replanner and
+    the live follower call them (no copy under the same name or the same body elsewhere)."""
+    defs = [(m, fn) for m, fn in function_defs() if _core(m) and fn.name == name]
+    assert [m for m, _ in defs] == ["foci_ros.planner"], defs
+    shape, body = _shape(defs[0][1]), normalised_body(defs[0][1])
+    copies = [f"{m}.{fn.name}" for m, fn in function_defs()      # the cheap shape first
+              if (m, fn) != defs[0] and _shape(fn) == shape and normalised_body(fn) == body]
+    assert not copies, copies
+    assert _calls("foci_ros.replan", name) or name == "guess_path" and _calls("foci_ros.follow", name), \
+        f"the replanner no longer calls Planner.{name}: a second copy?"
+
+
+def test_the_a_star_search_runs_only_through_the_guess_builder():
+    """In the core, only planner.py (the guess builder) calls the A* search ``plan_path``."""
+    callers = sorted(m for m in MODULES if _core(m) and m != "foci_ros.guess" and _calls(m, "plan_path"))
+    assert callers == ["foci_ros.planner"], callers
+
+
+def test_result_codes_are_one_enum_and_text_only_at_the_boundary():
+    """Result codes are :class:`ResultCode` (Nav2's numbers) in the core and the node: no code
+    name is written as a string literal outside result_codes.py, except where text leaves the
+    package (the action client's status names, the soak's and the evaluation's JSON/diagnostics
+    readers)."""
+    import re
+    from foci_ros.result_codes import ResultCode
+    names = "|".join(c.name for c in ResultCode)
+    literal = re.compile(rf"[\"']({names})[\"']")
+    boundary = {"result_codes.py", "ros/client.py", "tools/soak.py"}
+    bad = []
+    for path in sorted(PKG.rglob("*.py")):
+        rel = path.relative_to(PKG).as_posix()
+        if rel in boundary:
+            continue
+        for i, line in enumerate(path.read_text().splitlines(), 1):
+            code = line.split("#", 1)[0]
+            if literal.search(code) and '"""' not in code and not code.lstrip().startswith(("f\"", "\"")):
+                bad.append(f"{rel}:{i}: {line.strip()}")
+    assert not bad, bad
+    assert int(ResultCode.NO_VALID_PATH) == 208 and f"{ResultCode.TIMEOUT}" == str(ResultCode.TIMEOUT) == "TIMEOUT"
+    assert ResultCode.parse("CANCELED") is ResultCode.CANCELED and ResultCode.parse(210) is ResultCode.INVALID_INPUT

@@ -15,6 +15,7 @@ from foci_ros.follow import GoalFollower, StopTrajectory, plan_gated
 from foci_ros.live_world import LiveWorld
 from foci_ros.planner import Planner
 from foci_ros.tools.live_sim import box, obstacle_clearance, with_obstacles
+from foci_ros.result_codes import ResultCode
 
 START = np.array([-3.0, 0.0, 0.55, 0.0])
 GOAL = np.array([3.0, 0.0, 0.55, 0.0])
@@ -168,7 +169,7 @@ def test_the_follower_stops_before_a_blocked_doorway_and_resumes(corridor):
         steps.append(f.step(lambda: now[0], robot_state(f), tick=False))
     stop = [s for s in steps if s.kind == "stop"]
     assert stop and f.stopped, [(s.kind, s.reason) for s in steps]
-    assert any(s.blocked and s.code == "NO_VALID_PATH" and "no collision-free way" in s.reason for s in steps)
+    assert any(s.blocked and s.code == ResultCode.NO_VALID_PATH and "no collision-free way" in s.reason for s in steps)
     st = f.executing
     assert isinstance(st, StopTrajectory) and st.stop.stops_before and st.stop.limits_ok
     rest, vel, _ = st.state(st.end_time + 1.0)
@@ -182,7 +183,7 @@ def test_the_follower_stops_before_a_blocked_doorway_and_resumes(corridor):
     # still there: retries (every full_replan_period) find nothing
     now[0] += 1.0
     s = f.step(lambda: now[0], robot_state(f), tick=True)
-    assert s.action == "none" and s.code == "NO_VALID_PATH" and f.stopped
+    assert s.action == "none" and s.code == ResultCode.NO_VALID_PATH and f.stopped
     # the doorway clears (its voxels decay): the next retry resumes to the goal
     now[0] += planner.config.live.decay_time
     forget(live, rest, now[0])
@@ -206,7 +207,7 @@ def test_a_blocked_goal_is_abandoned_after_the_timeout(corridor):
         assert s.action in ("publish", "none")
         now[0] += 0.2
         s = f.step(lambda: now[0], robot_state(f), tick=True)
-    assert s.kind == "stop" and s.code == "NO_VALID_PATH" and "abandoned" in s.reason
+    assert s.kind == "stop" and s.code == ResultCode.NO_VALID_PATH and "abandoned" in s.reason
 
 
 @pytest.mark.slow

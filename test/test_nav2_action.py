@@ -450,7 +450,7 @@ def test_the_action_type_has_nav2s_jazzy_definition():
         "path": "nav_msgs/Path", "planning_time": "builtin_interfaces/Duration",
         "error_code": "uint16", "error_msg": "string"}
     assert ComputePathToPose.Feedback.get_fields_and_field_types() == {}
-    from foci_ros.planner import RESULT_CODES
+    from foci_ros.result_codes import ResultCode
     for name in ("NONE", "UNKNOWN", "INVALID_PLANNER", "TF_ERROR", "START_OUTSIDE_MAP", "GOAL_OUTSIDE_MAP",
                  "START_OCCUPIED", "GOAL_OCCUPIED", "TIMEOUT", "NO_VALID_PATH"):
-        assert getattr(result, name) == RESULT_CODES[name], name
+        assert getattr(result, name) == ResultCode[name], name        # the enum is Nav2's numbers

@@ -21,6 +21,7 @@ from foci_ros.passage import (PassageGrid, bottleneck, clearance_along, configur
 from foci_ros.planner import Planner
 from foci_ros.splat import GaussianScene
 from foci_ros.tools import bench_passage
+from foci_ros.result_codes import ResultCode
 
 H = 0.55
 BOX = np.array([1.0, 0.5, 0.3])
@@ -191,7 +192,7 @@ def test_the_grid_rules_the_passage_out_and_only_a_turned_body_fits(wide_enough)
     p = wide_enough
     with pytest.raises(GuessError) as exc:
         plan_path(p.world.grid, START[:3], GOAL[:3], occupied_radius=p.robot.circumradius_xy)
-    assert exc.value.code == "NO_VALID_PATH"
+    assert exc.value.code == ResultCode.NO_VALID_PATH
     sideways = p.world.check(np.array([[0.0, CENTRE, H, math.pi / 2]]))
     along = p.world.check(np.array([[0.0, CENTRE, H, 0.0]]))
     assert not sideways.collision_free and along.collision_free and along.min_clearance_m > 0.08
@@ -240,7 +241,7 @@ def test_plan_through_a_passage_the_body_passes_only_turned(wide_enough):
 def test_a_passage_narrower_than_the_body_says_where_and_how_wide():
     p = Planner(passage_scene(0.45, CENTRE), FociConfig())
     r = p.plan(START, GOAL)
-    assert not r.success and r.code == "NO_VALID_PATH"
+    assert not r.success and r.code == ResultCode.NO_VALID_PATH
     m = re.search(r"narrowest free half-width ([0-9.]+) m at \(([-0-9.]+), ([-0-9.]+)\) < body half-width "
                   r"0\.25 m", r.message)
     assert m, r.message
@@ -300,7 +301,7 @@ def test_a_turning_guess_that_passes_the_check_is_the_plan(wide_enough):
     a, b = np.array([-2.2, -1.0, H, 0.0]), np.array([-1.4, 1.0, H, math.pi / 2])   # open floor
     path, yaw = p._passage_guess(a, b, cleared, turning=True)
     goal_u, _, _, _, duration, control = p._fitted_guess(path, yaw, a, b, np.zeros(4))
-    failed = PlanResult(False, "NO_VALID_PATH", "clearance -0.1 m", a, b)
+    failed = PlanResult(False, ResultCode.NO_VALID_PATH, "clearance -0.1 m", a, b)
     r = p._guess_as_plan(control, a, b, duration, np.zeros(4), cleared, failed)
     assert r.success and r.collision_free and r.limits_ok and "passage guess itself" in r.message
     # a guess through the block fails the same judge: the failure stands

@@ -8,6 +8,7 @@ from foci_ros import scenes
 from foci_ros.check import densify
 from foci_ros.config import FociConfig
 from foci_ros.planner import Planner, wrap_angle
+from foci_ros.result_codes import ResultCode
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +67,7 @@ def test_corridor_with_yaw_frozen_is_not_collision_free(corridor):
     r = planner.plan(built.start, built.goal)
     rep = independent_check(planner, r)
     assert not rep.collision_free and not r.success
-    assert r.code == "NO_VALID_PATH"
+    assert r.code == ResultCode.NO_VALID_PATH
     assert np.ptp(r.poses[:, 4]) < 1e-6  # yaw really frozen
 
 
@@ -100,7 +101,7 @@ def test_bad_queries_get_their_code(corridor, start, goal, code):
         r = planner.plan(np.array(start, float), np.array(goal, float))
     finally:
         planner.config.goal.search_radius = radius
-    assert not r.success and r.code == code, (r.code, r.message)
+    assert not r.success and r.code == ResultCode[code], (r.code, r.message)
     assert len(r.poses) == 0
 
 
@@ -190,7 +191,7 @@ def test_trajectory_starts_at_the_given_velocity(corridor):
 def test_malformed_start_velocity_is_invalid_input(corridor, bad):
     built, planner = corridor
     r = planner.plan(built.start, built.goal, start_velocity=np.array(bad, float))
-    assert not r.success and r.code == "INVALID_INPUT" and len(r.poses) == 0
+    assert not r.success and r.code == ResultCode.INVALID_INPUT and len(r.poses) == 0
 
 
 @pytest.mark.slow
@@ -205,7 +206,7 @@ def test_zero_collision_weight_is_never_reported_as_success(corridor):
     rep = independent_check(planner, r)
     assert r.success == rep.collision_free  # never a success with a collision
     if not r.success:
-        assert r.code in ("NO_VALID_PATH", "TIMEOUT") and "clearance" in r.message
+        assert r.code in (ResultCode.NO_VALID_PATH, ResultCode.TIMEOUT) and "clearance" in r.message
 
 
 # ------------------------------------------------------------------ real-capture behaviour (faint Gaussians, footprint)
@@ -237,7 +238,7 @@ def test_footprint_clearing_frees_a_start_inside_a_faint_gaussian():
     cfg = FociConfig()
     cfg.check.footprint_distance = 0.0                 # clearing off: the old answer
     r = Planner(scene, cfg).plan(start, goal)
-    assert r.code == "START_OCCUPIED" and "clearance -" in r.message
+    assert r.code == ResultCode.START_OCCUPIED and "clearance -" in r.message
     planner = Planner(scene, FociConfig())
     r = planner.plan(start, goal)
     assert r.success, r.message
@@ -258,7 +259,7 @@ def test_footprint_clearing_frees_a_start_inside_a_faint_gaussian():
     cfg = FociConfig()
     cfg.check.footprint_max_opacity = 0.35
     r = Planner(scene, cfg).plan(start, goal)
-    assert r.code == "START_OCCUPIED" and "footprint_max_opacity" in r.message
+    assert r.code == ResultCode.START_OCCUPIED and "footprint_max_opacity" in r.message
 
 
 @pytest.mark.slow
@@ -277,7 +278,7 @@ def test_occupied_goal_plans_to_the_nearest_free_pose():
     assert independent_check(planner, r).collision_free
     # centred on the wall: no free pose within the search radius -> GOAL_OCCUPIED, with clearance
     r = planner.plan(start, np.array([1.0, -1.5, 0.55, 0.0]))
-    assert r.code == "GOAL_OCCUPIED" and not r.success
+    assert r.code == ResultCode.GOAL_OCCUPIED and not r.success
     assert "box clearance -" in r.message and "search_radius" in r.message
 
 
@@ -313,7 +314,7 @@ def test_unsolvable_query_is_answered_within_the_budget():
     planner = Planner(scene, cfg)
     r = planner.plan(np.array([-0.5, 0.0, 0.55, 0.0]), np.array([2.5, 0.0, 0.55, 0.0]))
     assert not r.success
-    assert r.code == "TIMEOUT", (r.code, r.message)
+    assert r.code == ResultCode.TIMEOUT, (r.code, r.message)
     assert len(planner.attempt_log) == r.attempts >= 1      # the optimiser ran (A* passed)
     assert r.attempts < cfg.planning.max_attempts            # stopped by the budget
     assert "time budget" in r.message
@@ -347,7 +348,7 @@ def test_goal_at_the_start_inside_a_faint_gaussian_is_not_occupied():
     planner = Planner(_wall_scene(), FociConfig())
     start = np.array([0.0, 0.0, 0.55, 0.0])
     r = planner.plan(start, start.copy())
-    assert r.success and r.code == "NONE", r.message
+    assert r.success and r.code == ResultCode.NONE, r.message
     assert np.linalg.norm(r.poses[:, 1:3] - start[:2], axis=1).max() < 1e-3
 
 
@@ -449,4 +450,4 @@ def test_a_tiny_budget_on_a_big_scene_is_held(builtin_scene):
     for _ in range(2):
         r = planner.plan(built.start, built.goal)
         assert r.total_time_s <= cfg.planning.time_budget + 0.2, (r.total_time_s, r.code, r.message)
-        assert r.success or r.code == "TIMEOUT", r.message
+        assert r.success or r.code == ResultCode.TIMEOUT, r.message

@@ -19,16 +19,17 @@ from ..geometry import matrix_to_xyzyaw, position_dims
 from ..state import NoStateError
 from . import conversions as conv
 from .robot_state import UnknownFrameError
+from ..result_codes import ResultCode
 
 __all__ = ["Refused", "goal_in_map", "moved_goal"]
 
 
 class Refused(Exception):
-    """A goal refused before planning: ``code`` (a result code name) and the reason."""
+    """A goal refused before planning: ``code`` (:class:`ResultCode`) and the reason."""
 
-    def __init__(self, code: str, reason: str) -> None:
+    def __init__(self, code: ResultCode, reason: str) -> None:
         super().__init__(reason)
-        self.code = code
+        self.code = ResultCode.parse(code)
 
 
 def goal_in_map(msg: Any, what: str, global_frame: str, robot_state: Any) -> np.ndarray:
@@ -42,7 +43,7 @@ def goal_in_map(msg: Any, what: str, global_frame: str, robot_state: Any) -> np.
     try:
         frame, T = conv.goal_to_matrix(msg, what)
     except conv.ConversionError as exc:
-        raise Refused("INVALID_INPUT", str(exc)) from None
+        raise Refused(ResultCode.INVALID_INPUT, str(exc)) from None
     if frame in ("", global_frame):
         return matrix_to_xyzyaw(T)
     try:
@@ -50,9 +51,9 @@ def goal_in_map(msg: Any, what: str, global_frame: str, robot_state: Any) -> np.
             raise NoStateError("the node is not configured")
         T_map = robot_state.frame_to_map(frame, conv.time_to_seconds(msg.header.stamp))
     except UnknownFrameError as exc:
-        raise Refused("INVALID_INPUT", f"{what} in frame '{frame}': {exc}") from None
+        raise Refused(ResultCode.INVALID_INPUT, f"{what} in frame '{frame}': {exc}") from None
     except NoStateError as exc:
-        raise Refused("TF_ERROR", f"{what} in frame '{frame}' cannot be transformed to '{global_frame}' "
+        raise Refused(ResultCode.TF_ERROR, f"{what} in frame '{frame}' cannot be transformed to '{global_frame}' "
                                   f"now: {exc}") from None
     return matrix_to_xyzyaw(T_map @ T)
 

@@ -19,13 +19,13 @@ import numpy as np
 class Outcome:
     """The one answer to one goal.
 
-    ``code`` is a key of :data:`foci_ros.planner.RESULT_CODES` and ``code_value`` its number;
+    ``code`` is a :class:`foci_ros.result_codes.ResultCode` and ``code_value`` its number;
     ``path`` the published ``nav_msgs/Path`` (empty on failure; None when nothing was
     published); ``result`` the PlanResult when the planner ran; ``time_s`` seconds from receipt
     to the decision.
     """
     seq: int
-    code: str
+    code: Any
     code_value: int
     message: str
     path: Any = None

@@ -36,6 +36,7 @@ from sensor_msgs.msg import PointCloud2
 from ..geometry import matrix_to_xyzyaw
 from . import conversions as conv
 from .pointcloud import xyz_to_pointcloud2
+from ..result_codes import ResultCode
 
 __all__ = ["LiveNode"]
 
@@ -203,7 +204,7 @@ class LiveNode:
                 r, coll = plan_gated(planner, live, start, goal, t0, start_velocity=start_velocity, cancel=cancel)
                 if coll is None:
                     return r
-            r.success, r.code = False, "NO_VALID_PATH"
+            r.success, r.code = False, ResultCode.NO_VALID_PATH
             r.message = (f"the plan meets a live obstacle seen while it was planned (at t = {coll.time:.2f} s), "
                          f"twice")
             return r

@@ -29,6 +29,7 @@ import threading
 from typing import TYPE_CHECKING
 
 from . import conversions as conv
+from ..result_codes import ResultCode
 
 if TYPE_CHECKING:  # pragma: no cover
     from .planner_node import Outcome, PlannerNode
@@ -107,9 +108,9 @@ class ComputePathToPoseServer:
                 node.cancel_goal(seq, "canceled by the action client")
         outcome = box["outcome"]
         result = self._result(outcome)
-        if outcome.code == "NONE":
+        if outcome.code == ResultCode.NONE:
             goal_handle.succeed()
-        elif outcome.code == "CANCELED" and goal_handle.is_cancel_requested:
+        elif outcome.code == ResultCode.CANCELED and goal_handle.is_cancel_requested:
             goal_handle.canceled()
         else:
             goal_handle.abort()
@@ -121,7 +122,7 @@ class ComputePathToPoseServer:
         node = self._node
         cfg = node.config.node
         if request.planner_id not in ("", cfg.planner_id):
-            node.reject(stamp, SOURCE, "INVALID_PLANNER",
+            node.reject(stamp, SOURCE, ResultCode.INVALID_PLANNER,
                         f"unknown planner_id '{request.planner_id}' (this node serves '' and "
                         f"'{cfg.planner_id}'; parameter node.planner_id)", finished)
             return 0

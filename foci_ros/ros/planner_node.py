@@ -60,13 +60,14 @@ from .markers import make_marker_array, plan_markers
 from .parameters import declare_all
 from .pointcloud import make_map_cloud
 from .process import WORKER_JOIN_TIMEOUT_S, run
+from ..result_codes import ResultCode
 
 __all__ = ["PlannerNode", "Outcome", "main"]
 
 #: groups whose change needs a new Planner (scene structures depend on them)
 _REBUILD_GROUPS = ("scene", "robot", "collision", "guess", "check")
 #: result codes (Nav2's ComputePathToPose codes plus CANCELED 209 and INVALID_INPUT 210)
-_CANCELED, _INVALID = "CANCELED", "INVALID_INPUT"
+_CANCELED, _INVALID = ResultCode.CANCELED, ResultCode.INVALID_INPUT
 
 
 class PlannerNode(LifecycleNode):
@@ -103,7 +104,7 @@ class PlannerNode(LifecycleNode):
         self.abandoned_workers: list[threading.Thread] = []
         self._last_result = None
         self._last_result_msg = "no goal yet"
-        self._last_code = "NONE"
+        self._last_code = ResultCode.NONE
         self._scene_msg = ""
         self._loc_status = "no scan yet"
         self._configure_error = ""
@@ -396,7 +397,7 @@ class PlannerNode(LifecycleNode):
         from ..state import NoStateError
         stamp = conv.stamp_key(goal_msg.header.stamp)
         if not self.serving:
-            self.reject(stamp, source, "UNKNOWN", f"rejected {source} goal: the planner is not active", done)
+            self.reject(stamp, source, ResultCode.UNKNOWN, f"rejected {source} goal: the planner is not active", done)
             return 0
         frame, rs = self.config.node.global_frame, self.robot_state
         try:
@@ -408,7 +409,7 @@ class PlannerNode(LifecycleNode):
             self.reject(stamp, source, exc.code, f"rejected goal: {exc}", done)
             return 0
         except NoStateError as exc:
-            self.reject(stamp, source, "TF_ERROR", f"rejected goal: {exc}", done)
+            self.reject(stamp, source, ResultCode.TF_ERROR, f"rejected goal: {exc}", done)
             return 0
         return self.submit(goal, stamp, source, start=start, done=done)
 
@@ -423,7 +424,7 @@ class PlannerNode(LifecycleNode):
         """
         received = time.monotonic()
         if not self.serving:
-            self.reject(stamp, source, "UNKNOWN", f"rejected {source} goal: the planner is not active", done)
+            self.reject(stamp, source, ResultCode.UNKNOWN, f"rejected {source} goal: the planner is not active", done)
             return 0
         goal = np.asarray(goal, dtype=np.float64).copy()
         if start is not None:
@@ -441,7 +442,7 @@ class PlannerNode(LifecycleNode):
                                              f"before planning started")
         return req.seq
 
-    def reject(self, stamp: str, source: str, code: str, reason: str,
+    def reject(self, stamp: str, source: str, code: ResultCode, reason: str,
                done: Callable[[Outcome], None] | None = None) -> None:
         """Answer a goal that never becomes a planning request (``code``, e.g. INVALID_INPUT)."""
         self._finish(GoalRequest(0, None, time.monotonic(), stamp, source, done=done), code, reason)
@@ -546,7 +547,7 @@ class PlannerNode(LifecycleNode):
             try:  # where the robot will be when the plan is published, and its velocity
                 t_start, start, velocity, source = self.start_state()
             except NoStateError as exc:
-                self._finish(req, "TF_ERROR", f"goal #{req.seq}: {exc}")
+                self._finish(req, ResultCode.TF_ERROR, f"goal #{req.seq}: {exc}")
                 return
             if t_start is not None:  # following the executing plan: continue it at t_start
                 start, velocity, source = self._continue_executing(t_start, start, velocity, source)
@@ -554,7 +555,7 @@ class PlannerNode(LifecycleNode):
         try:
             result = plan(start, req.goal, start_velocity=velocity, cancel=self.goals.cancel_check(req))
         except Exception as exc:  # noqa: BLE001 - the node must survive any planner bug
-            self._finish(req, "UNKNOWN", f"goal #{req.seq}: planner error {type(exc).__name__}: {exc}")
+            self._finish(req, ResultCode.UNKNOWN, f"goal #{req.seq}: planner error {type(exc).__name__}: {exc}")
             return
         reason = self.goals.cancel_reason(req)
         if reason:  # preempted, canceled, deactivated or shutting down: the result is dropped
@@ -631,7 +632,7 @@ class PlannerNode(LifecycleNode):
         obstacles (the live layer on and fed by localization)."""
         return self.live_node is not None and self.live_node.follows()
 
-    def _finish(self, req: GoalRequest, code: str, message: str, *, result=None, path: Path | None = None,
+    def _finish(self, req: GoalRequest, code: ResultCode, message: str, *, result=None, path: Path | None = None,
                 extra: dict | None = None) -> None:
         """Answer ``req`` exactly once: log line, /diagnostics, ``done``.
 
@@ -639,18 +640,18 @@ class PlannerNode(LifecycleNode):
         brought to rest along the path it is executing (:meth:`_bring_to_rest`), and the answer
         says so. A goal refused before planning (``seq`` 0) publishes nothing.
         """
-        from ..planner import RESULT_CODES
         if not self.goals.claim_answer(req):
             return
-        value = RESULT_CODES.get(code, 200)
-        failed = code not in ("NONE", _CANCELED)
+        code = ResultCode.parse(code)
+        value = int(code)
+        failed = code not in (ResultCode.NONE, _CANCELED)
         if failed:
             path = None  # the action's result path is empty on failure
             if req.seq > 0:
                 message += f"; {self._bring_to_rest()}"
         log = self.get_logger()
         line = f"{req.source} goal #{req.seq} (stamp {req.stamp}): {code} ({value}): {message}"
-        if code == "NONE":  # one call site per severity (rclpy refuses to mix them)
+        if code == ResultCode.NONE:  # one call site per severity (rclpy refuses to mix them)
             log.info(line)
         elif code == _CANCELED:
             log.warn(line)
@@ -659,7 +660,7 @@ class PlannerNode(LifecycleNode):
         self._last_result_msg, self._last_code = message, code
         outcome = Outcome(req.seq, code, value, message, path, result, time.monotonic() - req.received)
         self._publish_diagnostics(extra={
-            "goal_stamp": req.stamp, "goal_seq": req.seq, "goal_source": req.source, "goal_code": code,
+            "goal_stamp": req.stamp, "goal_seq": req.seq, "goal_source": req.source, "goal_code": code.name,
             "goal_code_value": value, "goal_message": message,
             "goal_time_s": result.total_time_s if result is not None else 0.0, **(extra or {})})
         if req.done is not None:
@@ -747,7 +748,7 @@ class PlannerNode(LifecycleNode):
     def _publish_diagnostics(self, extra: dict | None = None) -> None:
         r = self._last_result
         planner = self.planner
-        level = 0 if self._last_code in ("NONE", _CANCELED) else 1
+        level = 0 if self._last_code in (ResultCode.NONE, _CANCELED) else 1
         if planner is None and self._configure_error:
             level = 2
         state = "active" if self._active else ("inactive" if planner is not None else "unconfigured")

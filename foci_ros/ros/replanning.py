@@ -30,6 +30,8 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable
 
+from ..result_codes import ResultCode
+
 __all__ = ["ReplanPorts", "replan_loop"]
 
 
@@ -94,15 +96,14 @@ def replan_loop(ports: ReplanPorts, seq: int, planner: Any, result: Any,
             ports.publish_diagnostics({"goal_seq": seq, **stats, **{f"live_{k}": v for k, v in
                                                                    follower.counters.items()}})
 
-    def report(code: str, message: str) -> None:
+    def report(code: ResultCode, message: str) -> None:
         """The goal's state changed after its answer (blocked, resumed, abandoned): one log line
         and /diagnostics with the code and the reason."""
-        from ..planner import RESULT_CODES
-        if code == "NONE":  # one call site per severity (rclpy refuses to mix them)
+        if code == ResultCode.NONE:  # one call site per severity (rclpy refuses to mix them)
             log.info(message)
         else:
             log.error(message)
-        ports.publish_diagnostics({"goal_seq": seq, "goal_code": code, "goal_code_value": RESULT_CODES.get(code, 200),
+        ports.publish_diagnostics({"goal_seq": seq, "goal_code": code.name, "goal_code_value": int(code),
                                    "goal_message": message, "goal_state": stats["goal_state"]})
 
     def clock() -> float:
@@ -178,7 +179,7 @@ def replan_loop(ports: ReplanPorts, seq: int, planner: Any, result: Any,
                              + (f": {step.reason}" if step.reason else ""))
                 if step.kind == "resume" and stats["goal_state"] == "blocked":
                     stats["goal_state"] = "following"
-                    report("NONE", f"goal #{seq} resumed: a collision-free way again")
+                    report(ResultCode.NONE, f"goal #{seq} resumed: a collision-free way again")
             elif step.replan is not None and not step.replan.publishable:
                 stats["replans_rejected"] += 1
                 stats["replan_last"] = f"kept the current trajectory: {step.reason}"

@@ -156,7 +156,7 @@ def run(methods=METHODS, log: Callable[[str], None] = print) -> list[dict]:
                 wall = time.perf_counter() - t0
             finally:
                 Planner._passage_guess = plain
-            row = {"case": label, "method": method, "success": bool(r.success), "code": r.code,
+            row = {"case": label, "method": method, "success": bool(r.success), "code": str(r.code),
                    "time_s": wall, "guess_time_s": r.initial_guess_time_s, "duration_s": r.duration_s,
                    "guess": p.guess_kind, "guess_is_plan": "guess itself" in r.message,
                    "message": r.message, "load": os.getloadavg()[0]}

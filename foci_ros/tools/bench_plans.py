@@ -94,7 +94,7 @@ def bench_plan(label: str, gscene, start: np.ndarray, goal: np.ndarray, *, devic
         rec[k] = None if rec[k] is None else float(rec[k])
     last = results[-1]
     rec.update(success=all(r.success for r in results), collision_free=all(r.collision_free for r in results),
-               code=last.code, message=last.message, warmup_success=bool(warm.success),
+               code=str(last.code), message=last.message, warmup_success=bool(warm.success),
                min_clearance_m=None if not math.isfinite(last.min_clearance_m) else last.min_clearance_m,
                path_length_m=last.path_length_m, duration_s=last.duration_s, samples=samples)
     if device.startswith("cuda"):

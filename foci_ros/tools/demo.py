@@ -71,8 +71,8 @@ def main(argv: list[str] | None = None) -> int:
             if result is None:
                 print(f"demo: no action result within {args.timeout} s; see {log}")
                 return 1
-            from ..planner import RESULT_CODES
-            names = {v: k for k, v in RESULT_CODES.items()}
+            from ..result_codes import ResultCode
+            names = {int(c): c.name for c in ResultCode}
             print(f"demo: action result: error_code {result.error_code} "
                   f"({names.get(result.error_code, '?')}), status {goal_status_name(status)}, planning_time "
                   f"{result.planning_time.sec + 1e-9 * result.planning_time.nanosec:.2f} s: {result.error_msg}")

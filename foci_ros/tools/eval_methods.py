@@ -45,6 +45,7 @@ from ..check import ClearanceChecker, densify
 from ..geometry import wrap_angle
 from ..guess import GuessError, path_yaw, plan_path
 from .eval_common import CHECK_SPACING_M, CHECK_SPACING_RAD, GOAL_TOLERANCE_M, Query, SceneSetup
+from ..result_codes import ResultCode
 
 __all__ = ["judge", "yaw_rate_at_speed", "run_foci", "run_astar", "run_rrtstar", "ompl_version",
            "unavailable_row"]
@@ -98,7 +99,7 @@ def judge(checker: ClearanceChecker, poses: np.ndarray, goal: np.ndarray) -> dic
 
 
 def _row(setup: SceneSetup, q: Query, method: str, claimed: bool, poses: np.ndarray,
-         solve_time: float, code: str, message: str, yaw_rate: float,
+         solve_time: float, code: ResultCode | str, message: str, yaw_rate: float,
          **extra: Any) -> dict[str, Any]:
     """One JSON row: the method's own claim plus the independent verdict."""
     j = judge(setup.checker, poses, q.goal)
@@ -113,7 +114,7 @@ def _row(setup: SceneSetup, q: Query, method: str, claimed: bool, poses: np.ndar
     row = {"scene": q.scene, "method": method, "query": q.index,
            "start": [round(float(v), 6) for v in q.start],
            "goal": [round(float(v), 6) for v in q.goal],
-           "success": success, "claimed_success": bool(claimed), "code": code, "message": message,
+           "success": success, "claimed_success": bool(claimed), "code": str(code), "message": message,
            "solve_time_s": float(solve_time), "path_length_m": j["path_length_m"],
            "path_length_rel": j["path_length_m"] / setup.diagonal_m,
            "min_clearance_m": j["min_clearance_m"], "max_yaw_rate_rps": float(yaw_rate),
@@ -150,7 +151,7 @@ def run_astar(setup: SceneSetup, q: Query) -> dict[str, Any]:
     yaw = path_yaw(path, float(q.start[3]), float(q.goal[3]))
     elapsed = time.perf_counter() - t0
     poses = np.c_[path[:, :2], np.full(len(path), setup.height), yaw]
-    return _row(setup, q, "astar", True, poses, elapsed, "NONE", "A* path",
+    return _row(setup, q, "astar", True, poses, elapsed, ResultCode.NONE, "A* path",
                 yaw_rate_at_speed(poses, setup.nominal_speed), nominal_speed_mps=setup.nominal_speed)
 
 
@@ -241,10 +242,10 @@ def run_rrtstar(setup: SceneSetup, q: Query, budget_s: float, method: str,
         xyyaw = np.array([[s.getX(), s.getY(), s.getYaw()] for s in path.getStates()])
         poses = np.c_[xyyaw[:, :2], np.full(len(xyyaw), h), np.unwrap(xyyaw[:, 2])]
         extra["ompl_cost"] = float(path.length())
-        row = _row(setup, q, method, True, poses, elapsed, "NONE", "exact solution",
+        row = _row(setup, q, method, True, poses, elapsed, ResultCode.NONE, "exact solution",
                    yaw_rate_at_speed(poses, setup.nominal_speed), **extra)
     else:
-        row = _row(setup, q, method, False, np.zeros((0, 4)), elapsed, "TIMEOUT",
+        row = _row(setup, q, method, False, np.zeros((0, 4)), elapsed, ResultCode.TIMEOUT,
                    f"no exact solution in {budget_s:.2f} s", math.nan, **extra)
     del planner, pdef, mv, si, space
     gc.collect()
