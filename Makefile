@@ -2,7 +2,7 @@
 #
 #   make setup   Debian libs for open3d, .venv from requirements.txt, colcon build into install/
 #   make test    pytest on test/ (ROS on localhost only, private domain)
-#   make test-fast  the same without the tests marked slow (each >= ~0.6 s: node runs, subprocesses, bench, eval, soak, colcon)
+#   make test-fast  the same without the tests marked slow (each >= ~0.3 s: node runs, subprocesses, bench, eval, soak, colcon)
 #   make demo    python -m foci_ros.tools.demo (installed planner + config/planner.yaml + an action goal)
 #   make interfaces  test-only nav2_msgs (ComputePathToPose) into test_ws/ (never into install/)
 #   make bench   foci bench (the installed CLI); pass options with BENCH_ARGS="..."

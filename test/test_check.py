@@ -117,6 +117,7 @@ def test_matches_brute_force_random(seed):
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 300), n_large=st.integers(0, 5),
        s=st.integers(1, 20))
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_matches_brute_force_hypothesis(seed, n, n_large, s):
     rng = np.random.default_rng(seed)
     scene = random_scene(rng, n, n_large=min(n_large, n))
@@ -213,6 +214,7 @@ def test_densify_spacing():
     assert densify(poses[:1], 0.1).shape == (1, 4)
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_check_time_many_poses():
     """500 poses against 200k Gaussians (timing target lives in the benchmarks)."""
     rng = np.random.default_rng(0)
@@ -273,6 +275,7 @@ def test_mahalanobis_to_box_satisfies_the_kkt_conditions():
                 assert g[ax] >= -1e-5 * scale
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_exact_sign_clearance_is_sound_and_tighter():
     rng = np.random.default_rng(21)
     mu, cov, cov6, smin, centre, yaw = _pairs(rng, 300)

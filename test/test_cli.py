@@ -29,6 +29,7 @@ def test_plan_writes_json_and_plot(tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_scene_export_and_plan_from_ply(tmp_path):
     ply = tmp_path / "c.ply"
     assert main(["scene", "corridor", "--out", str(ply)]) == 0

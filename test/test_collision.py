@@ -57,6 +57,7 @@ def test_value_matches_numpy_reference(seed, brute):
     np.testing.assert_allclose(field.per_point(pts), ref_pp, rtol=1e-4, atol=1e-9 * ref)
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 @pytest.mark.parametrize("seed", [3, 4])
 def test_gradient_matches_central_differences(seed):
     rng = np.random.default_rng(seed)

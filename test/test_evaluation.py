@@ -95,6 +95,7 @@ def test_successes_pass_an_independent_recheck(quick_run, builtin_scene):
     assert n_checked >= 4
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_queries_are_free_far_apart_and_through_the_door(builtin_scene):
     cfg = FociConfig()
     setup = setup_scene("corridor", builtin_scene("corridor").scene, cfg)
@@ -256,6 +257,7 @@ def test_offender_classes(builtin_scene):
     (["--measures", "nonsense"], "nonsense"),
     (["corridor"], "not both"),
 ])
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_scene_mode_errors(prepared_corridor, capsys, extra, needle):
     assert ev.eval_cli(["--scene", prepared_corridor["output"], *extra]) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -83,6 +83,7 @@ def euler_integrate(T, twist, dt, n=20000):
     return T
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_integrate_twist_straight_and_arc():
     T0 = xyzyaw_to_matrix([1.0, 2.0, 0.5, math.pi / 2])
     # straight: 0.5 m/s along the body x (= map +y at yaw 90 deg) for 0.74 s

@@ -313,6 +313,7 @@ def test_geometry_helpers_are_defined_once_by_name():
     assert not bad, bad
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_geometry_helpers_are_defined_once_by_body():
     geo = {normalised_body(fn): name for name, fn in geometry_functions().items()}
     shapes = {_shape(fn) for fn in geometry_functions().values()}
@@ -430,6 +431,7 @@ def _calls(module: str, name: str) -> list[int]:
     return out
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 @pytest.mark.parametrize("name", ["judge", "guess_path", "fit_guess"])
 def test_the_judge_and_the_guess_builder_exist_once(name):
     """The verdict on a solved trajectory (check, limits, goal: ``Planner.judge``) and the guess

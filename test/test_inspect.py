@@ -49,6 +49,7 @@ def test_inspect_a_map_frame_scene(corridor_ply, tmp_path, builtin_scene):
     assert not np.any((np.abs(poses[:, 0]) < 0.1) & (np.abs(poses[:, 1]) > 0.6))
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_inspect_refuses_a_capture_without_ground(tmp_path, capsys):
     rng = np.random.default_rng(0)
     n = 3000

@@ -53,6 +53,7 @@ def test_launch_arguments(tree):
     assert "generate_launch_description" in {n.name for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)}
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_launch_names_the_installed_executable_and_config(tree):
     from test_packaging import _distribution
     consts = _constants(tree)

@@ -166,6 +166,7 @@ def random_scan(rng, o, n=4000):
     return pts.astype(np.float32)
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 @needs_warp
 def test_warp_classification_equals_numpy():
     rng = np.random.default_rng(12)

@@ -157,6 +157,7 @@ def test_converges_from_half_metre_ten_degrees(corridor, offset):
     assert np.sqrt(res.covariance[0, 0]) < 0.01
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_methods_agree(pillars):
     """The Gauss-Newton loop over the prebuilt NNS index and Open3D's registration_icp agree."""
     b, sim = pillars
@@ -233,6 +234,7 @@ def test_extrinsic_with_rotation(corridor):
 
 
 # ----------------------------------------------------------------------------- gate
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_scan_of_another_scene_is_rejected_and_pose_kept(corridor, pillars):
     bc, simc = corridor
     bp, simp = pillars
@@ -303,6 +305,7 @@ RVIZ_COV = np.diag([0.25, 0.25, 0.0, 0.0, 0.0, math.radians(15.0) ** 2])
 NO_PRIOR = np.eye(6) * 1e6
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_symmetric_corridor_is_ambiguous_without_a_prior_and_resolved_by_an_initialpose(corridor):
     """The corridor is symmetric under a half turn about its centre: a scan at the default start
     fits equally at its twin (1.5, 0, -90 deg). From a seed that says nothing, both are
@@ -334,6 +337,7 @@ def test_symmetric_corridor_is_ambiguous_without_a_prior_and_resolved_by_an_init
     assert not runner["plausible"] and np.linalg.norm(np.array(runner["pose"][:2]) - twin[:2]) < 0.05
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 @pytest.mark.parametrize("cov", [RVIZ_COV, None], ids=["initialpose", "no_covariance"])
 def test_a_wrong_seed_4m_away_is_not_accepted(corridor, cov):
     """Seeded 4 m from where the scan was taken (the other half of the corridor): ICP from the
@@ -373,6 +377,7 @@ def test_planar_search_finds_the_pose_from_far_away(corridor):
     assert any(t < 0.3 and r < 8.0 for t, r in errs), errs
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_foreign_scan_rejected_without_odometry(corridor, pillars):
     bc, _ = corridor
     bp, simp = pillars
@@ -396,6 +401,7 @@ def test_too_few_points_rejected(corridor):
         loc.update(np.zeros((10, 2)))
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_deskew_path_with_timestamps(corridor):
     """deskew=True hands per-point times to KISS-ICP and aligns its motion-compensated frame."""
     b, sim = corridor
@@ -439,6 +445,7 @@ def test_map_target_prepared_once(corridor):
         MapLocalizer(b.scene.subset(np.arange(5)), LocalizationConfig())
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_isotropic_gaussians_get_estimated_normals(corridor):
     """Point-only splats (isotropic Gaussians) have no meaningful smallest axis: normals are
     estimated from the neighbours, and localization still works."""
@@ -547,6 +554,7 @@ def test_cli_accepts(scan_files, tmp_path, capsys):
     assert np.array(doc["pose"]).shape == (4, 4) and np.array(doc["covariance"]).shape == (6, 6)
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_cli_reads_the_node_parameter_file(scan_files, tmp_path, capsys):
     """``foci localize --config YAML`` reads the node's parameter file (config.load_config): its
     localization.* values apply (a strict max_rmse rejects the scan), options override them."""
@@ -583,6 +591,7 @@ def test_cli_scene_from_ply(scan_files, tmp_path, capsys):
     np.testing.assert_allclose([float(vals["x"]), float(vals["y"])], truth[:2], atol=0.05)
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_cli_rejects_foreign_scan(scan_files, tmp_path, capsys):
     truth, _, files = scan_files
     out = tmp_path / "r.json"
@@ -611,6 +620,7 @@ def test_cli_bad_input(scan_files, tmp_path, capsys):
 
 
 # ----------------------------------------------------------------------------- import hygiene
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_core_imports_without_open3d_or_kiss_icp():
     code = ("import sys, foci_ros.localization, foci_ros.scans, foci_ros.tools.lidar_sim; "
             "bad = [m for m in ('open3d', 'kiss_icp') if m in sys.modules]; "
@@ -690,6 +700,7 @@ def test_kitti_scans_accepted_and_match_kiss_icp_odometry(kitti, kiss_odometry):
         assert ev["fitness"] > 0.8 and ev["rmse_ratio"] < 0.4 and ev["conditioning"] > 0.05, ev
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_kitti_tracking_with_robot_odometry(kitti, kiss_odometry):
     """The robot's own odometry as the prediction (``odom_pose``): KISS-ICP is not run,
     map_to_odom is the correction between the map pose and that odometry."""
@@ -711,6 +722,7 @@ def test_kitti_tracking_with_robot_odometry(kitti, kiss_odometry):
     assert abs(math.degrees(matrix_to_xyzyaw(loc.map_to_odom)[3]) + 1.5) < 0.3
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_kitti_foreign_scan_rejected(kitti):
     """A real indoor scan (ScanNet room) against the KITTI street map: rejected, with the reason."""
     scans, loc = kitti
@@ -725,6 +737,7 @@ def test_kitti_foreign_scan_rejected(kitti):
     assert r.fitness < 0.5 or r.inlier_rmse / 0.5 > 0.5
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 @pytest.mark.parametrize("name", ["corridor", "pillars", "hall"])
 def test_simulated_indoor_scan_against_the_kitti_map_rejected_on_quality(kitti, builtin_scene, name):
     """A built-in scene's scan against the KITTI street map: the coarse stages find a fit with up
@@ -740,6 +753,7 @@ def test_simulated_indoor_scan_against_the_kitti_map_rejected_on_quality(kitti, 
     assert "inlier_rmse" in r.reason or "fitness" in r.reason, r.reason
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 @pytest.mark.parametrize("seed", [[0.0, 3.0, 0.0, 0.5], [10.0, -4.0, 0.0, 2.0], [5.0, 0.0, 0.0, 0.0]])
 def test_kitti_scan_in_the_wrong_place_rejected(kitti, seed):
     """Scan 2 seeded metres away from where it was taken: whatever ICP converges to is rejected,
@@ -753,6 +767,7 @@ def test_kitti_scan_in_the_wrong_place_rejected(kitti, seed):
     np.testing.assert_allclose(r.pose_xyzyaw, seed, atol=1e-9)     # the estimate stays the seed
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_single_wall_is_degenerate(corridor):
     """A scan that sees one wall only (the corridor's end wall at x = -4, no floor) fits the map
     perfectly but leaves two translations and a rotation free: rejected as degenerate."""

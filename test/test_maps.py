@@ -101,6 +101,7 @@ def test_bad_bin_layout_size_is_a_clear_error(tmp_path):
         load_configured(load_config(None, {"scene.point_layout": "scannet"}).scene, str(p))
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 @pytest.mark.skipif(not (REAL / "scannet_scene0000_00.bin").is_file(), reason="real data missing")
 def test_real_scannet_room():
     cfg = load_config(None, {"scene.point_layout": "scannet"})

@@ -82,6 +82,7 @@ def wait_running(h, timeout=10.0):
     assert h.wait_until(lambda: h.node.goals.running is not None, timeout), "the goal never started planning"
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_action_goal_returns_path_and_code(h):
     from action_msgs.msg import GoalStatus
     h.paths.clear()
@@ -105,6 +106,7 @@ def test_action_goal_returns_path_and_code(h):
     assert answer["goal_source"] == "compute_path_to_pose" and answer["goal_code"] == "NONE"
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_action_use_start(h):
     from action_msgs.msg import GoalStatus
     start = (-2.0, 1.0, 0.55, -0.4)
@@ -241,6 +243,7 @@ def test_a_moved_goal_is_reported_and_search_radius_0_turns_the_move_off(h, capf
         set_params(h, {"goal.search_radius": 0.5})
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_late_subscriber_after_failure_gets_the_stop_or_an_empty_path(h):
     """After a failed goal the latched plan is what the failure published: the stop trajectory
     along the executing path (the robot was on its way) or an empty Path, never the old plan."""
@@ -370,6 +373,7 @@ def test_configure_failure_leaves_the_node_unconfigured_with_the_reason():
 
 # ---------------------------------------------------------------------------- YAML, shutdown
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_namespaced_node_reads_the_shipped_yaml(tmp_path):
     """`-r __ns:=/anymal --params-file` with the shipped YAML's root key (a changed value)."""
     import rclpy

@@ -24,6 +24,7 @@ def path_array(msg):
                                         p.pose.orientation.z, p.pose.orientation.w)] for p in msg.poses])
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_goal_in_path_out(harness):
     node = harness.node
     start = node.builtin.start
@@ -96,6 +97,7 @@ def _pose(x=1.5, y=0.0, frame="map", quat=(0.0, 0.0, 0.0, 1.0)):
     return msg
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_goals_refused_before_planning_leave_the_executing_plan(harness):
     """Each bad goal gets one answer with its reason (INVALID_INPUT 210 for the message, TF_ERROR
     for a frame without a transform now); none preempts the running goal or publishes anything:
@@ -134,6 +136,7 @@ def test_goals_refused_before_planning_leave_the_executing_plan(harness):
     assert np.linalg.norm(path_array(harness.wait_paths(1, nonempty=True)[-1])[-1, :2] - [1.5, 0.5]) < 0.1
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_a_slightly_tilted_goal_is_planned_with_its_yaw(harness):
     # within 0.1 rad of planar (a 0.05 rad roll): accepted, the yaw is the ZYX yaw
     from scipy.spatial.transform import Rotation
@@ -212,6 +215,7 @@ def _set(harness, name, value):
     return fut.result().results[0]
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_failed_scene_reload_keeps_the_last_good_scene(harness, tmp_path):
     bad = tmp_path / "truncated.ply"
     bad.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 1000\nproperty float x\n"
@@ -249,6 +253,7 @@ def test_planted_colliding_trajectory_is_never_published(harness):
         assert _set(harness, "weights.collision", 40.0).successful
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_markers_and_initialpose_start(harness):
     from geometry_msgs.msg import PoseWithCovarianceStamped
     from rclpy.qos import DurabilityPolicy
@@ -299,6 +304,7 @@ def test_markers_and_initialpose_start(harness):
         assert harness.node.current_start()[1].startswith("the built-in scene's start")
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_published_path_starts_and_ends_at_rest(harness):
     """What a controller needs at the node: a standing start and an end at rest, on the spline
     sampled at 200 Hz (first and last 5 ms segments) and on the published Path."""

@@ -382,6 +382,7 @@ def test_tf_transforms_scans_and_broadcasts_map_to_odom(loc_harness, monkeypatch
     assert "no TF to 'lidar'" in h.scan(TRUTH, frame="camera"), h.node._loc_status
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_cleanup_releases_the_robot_state(loc_harness, monkeypatch):
     """Lifecycle cleanup drops the robot state (and its TF timer); configure builds a new one."""
     tf = FakeTF({})

@@ -62,6 +62,7 @@ def test_footprint_kernel_is_the_rotated_rectangle():
     assert ko[ro - 16, ro] and not ko[ro + 16, ro] and not ko[ro - 17, ro] and ko[ro + 4, ro]
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_configuration_space_matches_a_brute_force_reference():
     rng = np.random.default_rng(3)
     occ = rng.random((40, 30)) < 0.01
@@ -310,6 +311,7 @@ def test_a_turning_guess_that_passes_the_check_is_the_plan(wide_enough):
     assert p._guess_as_plan(bad, a, b, duration, np.zeros(4), cleared, failed) is failed
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_the_passage_search_stays_over_mapped_ground():
     # the passage scene's floor cut at x = 1: the room beyond the block is unknown space
     scene = passage_scene(0.7, CENTRE)

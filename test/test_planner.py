@@ -41,6 +41,7 @@ def assert_limits_hold(planner, result):
     np.testing.assert_allclose(dense["pose"][:, 2], planner.config.robot.planning_height, atol=1e-9)
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_corridor_turns_through_the_doorway(corridor):
     built, planner = corridor
     r = planner.plan(built.start, built.goal)
@@ -58,6 +59,7 @@ def test_corridor_turns_through_the_doorway(corridor):
     assert_limits_hold(planner, r)
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_corridor_with_yaw_frozen_is_not_collision_free(corridor):
     built, _ = corridor
     cfg = FociConfig()
@@ -173,6 +175,7 @@ def test_trajectory_starts_and_ends_at_rest(corridor):
     assert r.max_speed_mps > 0.3  # and it does move in between
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_trajectory_starts_at_the_given_velocity(corridor):
     built, planner = corridor
     v0 = np.array([0.0, 0.3, 0.0, 0.1])  # the corridor start faces +y
@@ -231,6 +234,7 @@ def _wall_scene(faint_at_start: bool = True, wall_y_max: float = 0.6):
                          np.concatenate(opac), name="wall")
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_footprint_clearing_frees_a_start_inside_a_faint_gaussian():
     from foci_ros.check import ClearanceChecker
     scene = _wall_scene()
@@ -320,6 +324,7 @@ def test_unsolvable_query_is_answered_within_the_budget():
     assert "time budget" in r.message
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_gaussians_below_check_min_opacity_are_no_obstacles():
     scene = _wall_scene()
     scene.opacities[-1] = 0.2                         # the start Gaussian: fainter than 0.3

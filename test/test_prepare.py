@@ -34,6 +34,7 @@ def _to_file(art, p_map):
     return m[:3, :3] @ np.asarray(p_map, float) + m[:3, 3]
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_recovers_rotated_scaled_tilted_scene(corridor_capture, tmp_path):
     art, raw = corridor_capture
     # scale from two file-frame points 6 m apart in the map (the room's long axis)
@@ -66,6 +67,7 @@ def test_without_level_the_tilt_stays(corridor_capture, tmp_path):
     assert rep["levelled_deg"] == 0.0
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_raw_yaml_reproduces_prepared_ply(corridor_capture, tmp_path):
     _, raw = corridor_capture
     out = tmp_path / "p.ply"
@@ -83,6 +85,7 @@ def test_raw_yaml_reproduces_prepared_ply(corridor_capture, tmp_path):
     assert text.splitlines()[-1].strip() and "/**:" in text and "ros__parameters:" in text
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_outlier_step_removes_isolated_gaussians(corridor_capture, tmp_path):
     _, raw = corridor_capture
     rep = prep.prepare(str(raw), str(tmp_path / "s.ply"), scale=5.0, log=lambda s: None)

@@ -28,6 +28,7 @@ def replanner(corridor):
     return built, planner, rp
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_trajectory_state_matches_the_plan_samples(replanner):
     _, planner, rp = replanner
     cur = rp.current
@@ -62,6 +63,7 @@ def test_shift_multipliers_drops_passed_segments():
     assert shift_multipliers(lam, lam_x, old, new, drop=3) is None
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_replan_is_continuous_and_checked(replanner):
     _, planner, rp = replanner
     before = rp.current
@@ -165,6 +167,7 @@ def test_goal_done_within_tolerance(replanner):
     assert rp.goal_reached(cur.end_time + 0.1, far)  # the executing trajectory has ended
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_drift_beyond_the_limit_resets_from_the_measured_pose(replanner):
     built, planner, rp = replanner
     t = 0.5

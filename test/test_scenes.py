@@ -101,6 +101,7 @@ def test_unknown_name() -> None:
         extra_queries("nope")
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 @pytest.mark.parametrize("name", NAMES)
 def test_deterministic_for_a_seed(name: str, built: dict[str, BuiltinScene]) -> None:
     a, b = built[name], build(name, seed=0)
@@ -115,6 +116,7 @@ def test_deterministic_for_a_seed(name: str, built: dict[str, BuiltinScene]) -> 
     assert len(c.scene) != len(a.scene) or not np.array_equal(c.scene.means, a.scene.means)
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 @pytest.mark.parametrize("name", NAMES)
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_counts_within_10_percent(name: str, seed: int, built: dict[str, BuiltinScene]) -> None:
@@ -142,6 +144,7 @@ def test_start_goal_free_and_at_planning_height(name: str,
     assert np.linalg.norm(b.goal[:2] - b.start[:2]) > 2.5
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 @pytest.mark.parametrize("name", NAMES)
 def test_extra_queries_in_free_space(name: str, built: dict[str, BuiltinScene]) -> None:
     qs = extra_queries(name)
@@ -246,6 +249,7 @@ def ellipsoid_points(b: BuiltinScene, idx: np.ndarray, k: float = 2.0) -> np.nda
     return b.scene.means[idx].astype(np.float64)[:, None, :] + np.einsum("nij,ndj->ndi", r, local)
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_pillar_gaussians_inside_cylinders(built: dict[str, BuiltinScene]) -> None:
     """Every pillar Gaussian's 2-sigma ellipsoid lies inside its (mesh) cylinder."""
     b = built["pillars"]
@@ -301,6 +305,7 @@ def test_gaussians_stay_inside_the_surfaces(name: str, built: dict[str, BuiltinS
     assert np.all(hi[floor, 2] <= TOL)
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 @pytest.mark.parametrize("name", NAMES)
 def test_mesh_matches_scene(name: str, built: dict[str, BuiltinScene]) -> None:
     b = built[name]

@@ -492,6 +492,7 @@ def _check_loaded(s: GaussianScene) -> None:
                                atol=1e-5)
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 @pytest.mark.parametrize("fmt", list(FORMATS))
 def test_every_prefix(tmp_path: Path, fmt: str) -> None:
     data = make_ply(splat_fields(3), fmt)
@@ -553,6 +554,7 @@ def _mutate(data: bytes, muts: list) -> bytes:
                     max_size=8),
     muts=st.lists(_MUTATION, max_size=4),
 )
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_fuzz_only_splat_error(fmt: str, n: int, point_only: bool, values: list[float],
                                muts: list) -> None:
     f = splat_fields(n, seed=n)

@@ -40,6 +40,7 @@ def test_odometry_extrapolated_over_the_planning_time():
                                atol=1e-9)
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_localization_estimate_expires_and_scene_change_invalidates():
     rs = RobotState(max_age=2.0)
     walking(rs, 0.0, 10.0)

@@ -31,6 +31,7 @@ def _on_path(control, xyz, n=20000):
     return d.max()
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_straight_cruise_stops_in_v2_over_2a():
     c, m = _straight(), 3.2            # 0.25 m per segment x 3.2 segments/s = 0.8 m/s
     lim = LimitsConfig()
@@ -51,6 +52,7 @@ def test_straight_cruise_stops_in_v2_over_2a():
     assert _on_path(c, r.poses[:, 1:4]) < 1e-3           # on the executing path (sampling bound)
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_a_curve_with_turning_keeps_every_limit_and_the_path():
     h = 16
     s = np.arange(h)

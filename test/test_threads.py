@@ -116,6 +116,7 @@ print("POOLS " + json.dumps({"first": first, "one": one, "back": back}))
     assert got["back"] == got["first"], got
 
 
+@pytest.mark.slow  # >= 0.3 s (test-fast stays under 40 s)
 def test_other_threads_cpu_counts_workers_not_the_caller():
     import threading
     import time
