@@ -169,6 +169,8 @@
       min_opacity: 0.3
       # Required clearance between the box and the ellipsoids, metres: the margin a robot tracking its path needs (the cost keeps it too, see collision.robot_padding; docs/evaluation.md has what it costs). [-1.0, 10.0]
       min_clearance: 0.05
+      # A full plan whose every attempt missed min_clearance but whose best trajectory keeps at least this much (and passes every other check) is published, its answer saying the margin did not fit (a doorway or a gap between furniture the body passes with less); metres, at most min_clearance (= min_clearance: no such plans). [-1.0, 10.0]
+      narrow_min_clearance: 0.0
       # Check the box every this many metres (and 3 degrees) along the path. [0.005, 1.0]
       sample_spacing: 0.05
       # Footprint clearing: Gaussians fainter than footprint_max_opacity that overlap the box at the start pose are ignored (cost, check, A*) while the robot leaves them: on the leading poses within this distance of the start that are not deeper in them; metres, 0 = off. [0.0, 10.0]

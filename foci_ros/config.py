@@ -233,6 +233,11 @@ class CheckConfig:
                                  "margin a robot tracking its path needs (the cost keeps it too, see "
                                  "collision.robot_padding; docs/evaluation.md has what it costs).",
                                  lo=-1.0, hi=10.0)
+    narrow_min_clearance: float = param(0.0, "A full plan whose every attempt missed min_clearance but whose best "
+                                        "trajectory keeps at least this much (and passes every other check) is "
+                                        "published, its answer saying the margin did not fit (a doorway or a "
+                                        "gap between furniture the body passes with less); metres, at most "
+                                        "min_clearance (= min_clearance: no such plans).", lo=-1.0, hi=10.0)
     sample_spacing: float = param(0.05, "Check the box every this many metres (and 3 degrees) along the path.",
                                   lo=0.005, hi=1.0)
     footprint_distance: float = param(1.0, "Footprint clearing: Gaussians fainter than footprint_max_opacity "
@@ -243,6 +248,13 @@ class CheckConfig:
     footprint_max_opacity: float = param(0.5, "Only Gaussians with opacity below this are cleared from the "
                                          "start footprint (an opaque one is a wall: START_OCCUPIED).",
                                          lo=0.0, hi=1.01)
+
+    def validate(self) -> None:
+        """Check every field and the cross-field rules; raises ConfigError naming the field."""
+        _validate_group("check", self)
+        if self.narrow_min_clearance > self.min_clearance:
+            raise ConfigError(f"check.narrow_min_clearance ({self.narrow_min_clearance}) must be at most "
+                              f"check.min_clearance ({self.min_clearance})")
 
 
 @dataclass

@@ -90,6 +90,8 @@ class PlanResult:
     goal_shift_m: float = 0.0
     #: progress s0 in [0, 1) at which the trajectory starts on ``control`` (replans; 0 otherwise)
     start_progress: float = 0.0
+    #: every check but the margin passed, with a clearance of at least check.narrow_min_clearance
+    narrow_ok: bool = False
     #: speed (m/s) and |yaw rate| (rad/s) at t = 0 and at t = T, on the spline
     start_speed_mps: float = float("nan")
     end_speed_mps: float = float("nan")
@@ -581,6 +583,7 @@ class Planner:
         attempt = 0
         emphasis = np.zeros(0, dtype=np.int64)
         initial = guess_control
+        narrow: PlanResult | None = None
         for attempt in range(1, cfg.planning.max_attempts + 1):
             # a passage guess is retried turning at once; an A* guess first by the plain retry
             turn_now = attempt == (2 if self.guess_kind == "passage" else max(2, cfg.planning.max_attempts))
@@ -644,6 +647,8 @@ class Planner:
                 result = PlanResult(False, ResultCode.TIMEOUT, f"time budget {budget} s spent before the check of the "
                                     f"trajectory finished ({exc}); the trajectory is not returned", start, goal)
             self.attempt_log.append((n_control, n_samples, weight, sol.status, sol.iterations, result.message))
+            if result.narrow_ok and (narrow is None or result.min_clearance_m > narrow.min_clearance_m):
+                narrow = result          # the best trajectory that misses only the margin
             # another attempt needs time for a solver build, some iterations and its check
             if result.success or result.code == ResultCode.TIMEOUT or \
                     solve_deadline - time.perf_counter() < max(0.1 * budget, MIN_ATTEMPT_S):
@@ -651,6 +656,14 @@ class Planner:
         assert result is not None
         if not result.success and self.guess_kind == "passage_turning":
             result = self._guess_as_plan(first_guess, start, goal, first_duration, v0, cleared, result)
+        if not result.success and narrow is not None:
+            # the margin does not fit here (a doorway, a gap between furniture): the best
+            # trajectory that passes every other check, and the answer says so
+            result = narrow
+            result.success, result.code, result.collision_free = True, ResultCode.NONE, True
+            result.message = (f"collision-free trajectory, clearance {result.min_clearance_m:.3f} m: the "
+                              f"{cfg.check.min_clearance:g} m margin (check.min_clearance) does not fit here "
+                              f"({result.message}; check.narrow_min_clearance {cfg.check.narrow_min_clearance:g} m)")
         result.attempts = attempt
         result.goal_shift_m = goal_shift
         if goal_shift > 0:
@@ -787,7 +800,10 @@ class Planner:
         reached = (goal_err <= cfg.goal.position_tolerance * 1.05
                    and yaw_err <= cfg.goal.yaw_tolerance * 1.05 + (math.pi if cfg.collision.freeze_yaw else 0))
         state_ok = start_vel_err < 1e-2 and end_vel < 1e-3
-        ok = clearance.collision_free and limits_ok and reached and start_err < 1e-3 and state_ok
+        rest_ok = limits_ok and reached and start_err < 1e-3 and state_ok
+        ok = clearance.collision_free and rest_ok
+        narrow_ok = bool(not ok and rest_ok and clearance.min_clearance_m >= cfg.check.narrow_min_clearance
+                         and cfg.check.narrow_min_clearance < cfg.check.min_clearance)
         if ok:
             code, msg = ResultCode.NONE, "collision-free trajectory"
         else:
@@ -815,7 +831,7 @@ class Planner:
             max_yaw_accel_rps2=float(np.abs(acc[:, 3]).max()),
             goal_error_m=goal_err, goal_yaw_error_rad=yaw_err, limits_ok=limits_ok,
             objective=sol.objective, footprint_cleared=int(len(cleared)), start_progress=sol.start_progress,
-            start_speed_mps=float(speed[0]), end_speed_mps=float(speed[-1]))
+            start_speed_mps=float(speed[0]), end_speed_mps=float(speed[-1]), narrow_ok=narrow_ok)
 
     def _start_velocity(self, start_velocity: np.ndarray | None) -> np.ndarray:
         """(4,) start velocity clipped to the limits (vz = 0 for legged robots); raises ValueError

@@ -325,3 +325,21 @@ def test_the_passage_search_stays_over_mapped_ground():
     q = Planner(scene.subset(cut), cfg)
     path, _ = q._passage_guess(START, GOAL, np.zeros(0, dtype=np.int64))
     assert path[-1, 0] == GOAL[0]
+
+
+@pytest.mark.slow
+def test_a_margin_that_does_not_fit_the_passage_is_said_not_hidden():
+    """The 0.7 m passage leaves the body ~0.08 m a side at its centre line: a 0.12 m margin
+    cannot be kept there. With check.narrow_min_clearance 0 the best trajectory that passes
+    every other check is the plan, collision-free by a fresh checker, and its answer says the
+    margin did not fit; with narrow_min_clearance = min_clearance there is no plan."""
+    cfg = FociConfig().updated({"check.min_clearance": 0.12, "check.narrow_min_clearance": 0.0})
+    p = Planner(passage_scene(0.7, CENTRE), cfg)
+    r = p.plan(START, GOAL)
+    assert r.success and r.code == ResultCode.NONE, r.message
+    assert "margin (check.min_clearance) does not fit here" in r.message and 0.0 <= r.min_clearance_m < 0.12
+    fresh = ClearanceChecker(p.scene, p.robot, sigma_extent=2.0, min_opacity=0.1)
+    assert fresh.check(densify(r.poses[:, 1:5], 0.02)).collision_free
+    strict = Planner(passage_scene(0.7, CENTRE), cfg.updated({"check.narrow_min_clearance": 0.12}))
+    r2 = strict.plan(START, GOAL)
+    assert not r2.success and r2.code in (ResultCode.NO_VALID_PATH, ResultCode.TIMEOUT), r2.message

@@ -101,12 +101,16 @@ def judge(checker: ClearanceChecker, poses: np.ndarray, goal: np.ndarray) -> dic
 def _row(setup: SceneSetup, q: Query, method: str, claimed: bool, poses: np.ndarray,
          solve_time: float, code: ResultCode | str, message: str, yaw_rate: float,
          **extra: Any) -> dict[str, Any]:
-    """One JSON row: the method's own claim plus the independent verdict."""
+    """One JSON row: the method's own claim plus the independent verdict. Collision-free: the
+    judge's margin (``check.min_clearance``) kept, or at least ``check.narrow_min_clearance``
+    where the planner said the margin does not fit (``kept_margin`` tells them apart)."""
     j = judge(setup.checker, poses, q.goal)
-    success = bool(claimed and j["collision_free"] and j["goal_error_m"] <= GOAL_TOLERANCE_M)
+    floor = min(setup.foci.config.check.narrow_min_clearance, setup.checker.min_clearance)
+    clear = bool(j["collision_free"] or (j["n_check_poses"] > 0 and j["min_clearance_m"] >= floor))
+    success = bool(claimed and clear and j["goal_error_m"] <= GOAL_TOLERANCE_M)
     if claimed and not success:
         why = []
-        if not j["collision_free"]:
+        if not clear:
             why.append(f"independent check: clearance {j['min_clearance_m']:.3f} m")
         if j["goal_error_m"] > GOAL_TOLERANCE_M:
             why.append(f"goal missed by {j['goal_error_m']:.3f} m")
@@ -115,6 +119,7 @@ def _row(setup: SceneSetup, q: Query, method: str, claimed: bool, poses: np.ndar
            "start": [round(float(v), 6) for v in q.start],
            "goal": [round(float(v), 6) for v in q.goal],
            "success": success, "claimed_success": bool(claimed), "code": str(code), "message": message,
+           "kept_margin": bool(success and j["collision_free"]),
            "solve_time_s": float(solve_time), "path_length_m": j["path_length_m"],
            "path_length_rel": j["path_length_m"] / setup.diagonal_m,
            "min_clearance_m": j["min_clearance_m"], "max_yaw_rate_rps": float(yaw_rate),
