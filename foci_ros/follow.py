@@ -326,9 +326,7 @@ class GoalFollower:
         if not tick:
             return Step(t_s=t_s)
         prev = self.rp.current
-        w0 = time.perf_counter()
-        res = self.rp.replan(t_s, pose, vel, cancel=cancel)
-        self._warm_times.append(time.perf_counter() - w0)
+        res = self._warm_replan(t_s, pose, vel, cancel)
         if res.goal_reached:
             return Step("finish", "goal", t_s=t_s, reason="goal reached", replan=res)
         if not res.publishable or res.plan is None:
@@ -367,6 +365,13 @@ class GoalFollower:
             ref_pose, ref_vel = pose, (vel if vel is not None else ref_vel)
         return ref_pose, (ref_vel if np.any(np.abs(ref_vel) > 1e-4) else None)
 
+    def _warm_replan(self, t_s: float, pose: np.ndarray, vel: np.ndarray, cancel):
+        """One warm replan from the executing trajectory at ``t_s`` (its wall time recorded)."""
+        w0 = time.perf_counter()
+        res = self.rp.replan(t_s, pose, vel, cancel=cancel)
+        self._warm_times.append(time.perf_counter() - w0)
+        return res
+
     def _react(self, clock, now: float, t_s: float, pose, vel, collision, cancel) -> Step:
         self.counters["reactions"] += 1
         traj = self.executing
@@ -380,9 +385,7 @@ class GoalFollower:
         # ahead stays blocked: it failed on this obstacle)
         if not self._ahead_blocked:
             prev = self.rp.current
-            w0 = time.perf_counter()
-            res = self.rp.replan(t_s, pose, vel, cancel=cancel)
-            self._warm_times.append(time.perf_counter() - w0)
+            res = self._warm_replan(t_s, pose, vel, cancel)
             if res.goal_reached:
                 return Step("finish", "goal", t_s=t_s, reason="goal reached", replan=res)
             if res.publishable and res.plan is not None:

@@ -510,12 +510,17 @@ def _segments_clear(blocked: np.ndarray, origin: np.ndarray, voxel: float,
 
 
 def _shortcut(grid: OccupancyGrid, pts: np.ndarray, window: int = 48) -> np.ndarray:
-    """Greedy line-of-sight shortcutting of a polyline ``(P, ndim)`` on the blocked grid.
+    """Greedy line-of-sight shortcutting of a polyline ``(P, ndim)`` on the blocked grid
+    (:func:`greedy_shortcut` with :meth:`OccupancyGrid.segments_clear`)."""
+    return greedy_shortcut(pts, grid.segments_clear, window)
 
-    From each anchor, jump to the farthest later vertex visible from it (searched in windows of
-    ``window`` vertices, continuing while the window's last vertex is visible). A segment that
-    is not visible even to the next vertex (e.g. a start inside the inflated zone) is kept.
-    """
+
+def greedy_shortcut(pts: np.ndarray, visible, window: int = 48) -> np.ndarray:
+    """Greedy shortcutting of a polyline ``pts`` (P, D): from each anchor, jump to the farthest
+    later vertex visible from it, ``visible(a (K, D), b (K, D)) -> (K,) bool`` deciding a batch
+    of segments (searched in windows of ``window`` vertices, continuing while the window's last
+    vertex is visible). A segment that is not visible even to the next vertex (e.g. a start
+    inside the inflated zone) is kept. Returns the kept vertices (Q, D)."""
     p = len(pts)
     if p <= 2:
         return pts
@@ -527,7 +532,7 @@ def _shortcut(grid: OccupancyGrid, pts: np.ndarray, window: int = 48) -> np.ndar
         while lo < p:
             hi = min(lo + window, p)
             js = np.arange(lo, hi)
-            vis = grid.segments_clear(np.repeat(pts[i:i + 1], len(js), axis=0), pts[js])
+            vis = visible(np.repeat(pts[i:i + 1], len(js), axis=0), pts[js])
             if vis.any():
                 best = max(best, int(js[np.flatnonzero(vis)[-1]]))
             if not vis[-1]:

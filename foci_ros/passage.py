@@ -32,7 +32,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from .geometry import wrap_angle
-from .guess import GuessError, mapped_ground, mark_occupancy
+from .guess import GuessError, greedy_shortcut, mapped_ground, mark_occupancy
 from .spline import fit_control_points
 from .result_codes import ResultCode
 
@@ -366,26 +366,7 @@ def _free_along(free: np.ndarray, grid: PassageGrid, a: np.ndarray, b: np.ndarra
 
 def _shortcut(free: np.ndarray, grid: PassageGrid, pts: np.ndarray, window: int = 64) -> np.ndarray:
     """Greedy shortcutting of a lattice path (P, 3) by free straight segments in (x, y, yaw)."""
-    p = len(pts)
-    if p <= 2:
-        return pts
-    keep = [0]
-    i = 0
-    while i < p - 1:
-        best = i + 1
-        lo = i + 1
-        while lo < p:
-            hi = min(lo + window, p)
-            js = np.arange(lo, hi)
-            vis = _free_along(free, grid, np.repeat(pts[i:i + 1], len(js), axis=0), pts[js])
-            if vis.any():
-                best = max(best, int(js[np.flatnonzero(vis)[-1]]))
-            if not vis[-1]:
-                break
-            lo = hi
-        keep.append(best)
-        i = best
-    return pts[keep]
+    return greedy_shortcut(pts, lambda a, b: _free_along(free, grid, a, b), window)
 
 
 def lattice_path(free: np.ndarray, grid: PassageGrid, start: np.ndarray, goal: np.ndarray, *,
