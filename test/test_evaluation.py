@@ -87,7 +87,10 @@ def test_successes_pass_an_independent_recheck(quick_run, builtin_scene):
         assert np.allclose(poses[:, 2], cfg.robot.planning_height)
         dense = densify(poses, 0.05, math.radians(3))
         rep = checkers[r["scene"]].check(dense)              # every Gaussian, the floor included
-        assert rep.collision_free, (r["scene"], r["query"], r["method"], rep.min_clearance_m)
+        # the margin, or where the planner said it does not fit, check.narrow_min_clearance
+        need = cfg.check.min_clearance if r["kept_margin"] else cfg.check.narrow_min_clearance
+        assert rep.min_clearance_m >= need - 1e-9, (r["scene"], r["query"], r["method"], rep.min_clearance_m)
+        assert r["kept_margin"] == rep.collision_free
         # the judge leaves the floor out (terrain): over the same obstacles the same clearance
         assert rep.min_clearance_m <= r["min_clearance_m"] + 2e-3
         assert obstacles[r["scene"]].check(dense).min_clearance_m == pytest.approx(r["min_clearance_m"], abs=2e-3)
