@@ -566,7 +566,7 @@ class World:
         rep = self.check(start[None])
         if rep.collision_free:
             return np.zeros(0, dtype=np.int64), ""
-        msg = f"start pose collides (box clearance {rep.min_clearance_m:.3f} m)"
+        msg = f"start pose {np.round(start, 3).tolist()} collides (box clearance {rep.min_clearance_m:.3f} m)"
         idx, _ = self.footprint(start)
         if cc.footprint_distance <= 0 or len(idx) == 0:
             return None, msg
