@@ -343,7 +343,8 @@ def read_vertex_columns(path: str | os.PathLike[str], fields: Sequence[str],
                 raise SplatError(f"{path}: vertex count mismatch between header parsers "
                                  f"({vert.count} vs {n})")
             data = vert.data
-            cols = {fname: np.array(data[fname], dtype=np.float64) for fname in fields}
+            with np.errstate(all="ignore"):  # the same values as float64 (non-finite: checked below)
+                cols = {fname: np.array(data[fname], dtype=np.float64) for fname in fields}
             del data, vert, ply
     except SplatError:
         raise
