@@ -54,8 +54,11 @@ def test_continuation_follows_the_plan_while_the_robot_does():
     # the robot is elsewhere (pushed off, or another plan's robot): measured, not continued
     assert ex.continuation(t_start, now, on_path + np.array([0.4, 0.0, 0.0, 0.0]), 0.25) is None
     assert ex.continuation(t_start, now, on_path + np.array([0.0, 0.0, 0.0, 0.5]), 0.25) is None
-    # after the end, or on a stop trajectory: no continuation
-    assert ex.continuation(109.0, 108.5, cur.state(108.5)[0], 0.25) is None
+    # after the end: the end, at rest (not the odometry run on past it)
+    end, end_vel = ex.continuation(109.0, 107.5, cur.state(107.5)[0], 0.25)
+    np.testing.assert_allclose(end, spline.evaluate(q, np.array([q.shape[0] - 3.0]), 0)[0], atol=1e-9)
+    assert np.abs(end_vel).max() < 1e-9
+    # on a stop trajectory: no continuation
     ex.stop(103.0, LimitsConfig(), legged=True)
     assert ex.continuation(103.5, 103.2, on_path, 0.25) is None
     assert math.isfinite(cur.time_scale)

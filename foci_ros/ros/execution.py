@@ -98,13 +98,15 @@ class Execution:
                      max_drift: float) -> tuple[np.ndarray, np.ndarray] | None:
         """The start of a new plan that takes over the executing one at ``t_start``: its state
         there, when the robot follows it (the measured pose (4,) at ``now`` within ``max_drift``
-        metres and 0.2 rad of the plan's pose then) and it is still on its way; else None.
+        metres and 0.2 rad of the plan's pose then); else None. A plan that ends before
+        ``t_start`` gives its end, at rest.
 
         A robot tracking a plan is where the plan says, better than its odometry extrapolated
         over the planning time (a linear extrapolation leaves a curving path: near a doorway,
-        into the jamb), and the new plan then continues the executing one smoothly."""
+        into the jamb; and it runs on past a plan's end: a robot braking into its goal while a
+        loaded machine plans for 2 s was extrapolated 1.3 m through the wall behind it)."""
         cur = self.current()
-        if cur is None or not cur.moving_at(t_start):
+        if cur is None:
             return None
         here = cur.state(now)
         if here is None:
