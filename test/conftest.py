@@ -208,12 +208,17 @@ class NodeHarness:
         return value
 
     def close(self):
+        from foci_ros.ros.process import drain_executor
+
         if self.executor is not None:
             self.executor.shutdown()
             self.thread.join(timeout=10)
+            drain_executor(self.executor, 10.0)  # no callback may outlive its node (see there)
         for n in (self.node, self.client):
             if n is not None:
                 n.destroy_node()
+        if self.executor is not None:
+            drain_executor(self.executor, 0.0)
         self.ctx.try_shutdown()
 
 

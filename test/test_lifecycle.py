@@ -254,3 +254,59 @@ def test_a_busy_planner_thread_is_not_waited_for_and_its_goal_is_answered():
     finally:
         release.set()
         lc.close()
+
+
+def test_a_callback_in_flight_at_teardown_is_waited_for_and_its_exception_retrieved(capfd):
+    """rclpy's ``Executor.shutdown`` returns while a callback still runs; destroying the node
+    under it made the callback raise into a task nobody read, and rclpy printed "The following
+    exception was never retrieved" whenever the garbage collector met it (CI: in an unrelated
+    later test's stderr). :func:`drain_executor` waits for the callback and retrieves what it
+    raised, so destroying the node afterwards leaves nothing to print."""
+    import gc
+    import threading
+
+    import rclpy
+    from rclpy.executors import MultiThreadedExecutor
+    from std_msgs.msg import Empty
+
+    from foci_ros.ros.process import drain_executor
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=ros_domain_id())
+    node = rclpy.create_node("teardown_probe", context=ctx)
+    pub = node.create_publisher(Empty, "teardown_probe", 1)
+    started, release, finished = threading.Event(), threading.Event(), threading.Event()
+
+    def callback():
+        if started.is_set():
+            return
+        started.set()
+        release.wait(30)
+        try:
+            pub.publish(Empty())  # the node is being torn down: this may raise
+            raise RuntimeError("callback ended during teardown")
+        finally:
+            finished.set()
+
+    node.create_timer(0.01, callback)
+    executor = MultiThreadedExecutor(num_threads=2, context=ctx)
+    executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    try:
+        assert started.wait(30), "the timer callback never ran"
+        assert executor.shutdown(timeout_sec=0.5)  # returns at once though the callback runs
+        spinner.join(10)
+        assert not finished.is_set(), "shutdown waited after all: the premise of the helper"
+        threading.Timer(0.2, release.set).start()
+        raised = drain_executor(executor, 30.0)
+        assert finished.is_set(), "drain_executor returned before the callback ended"
+        assert [str(e) for e in raised] == ["callback ended during teardown"]
+    finally:
+        release.set()
+        node.destroy_node()
+        drain_executor(executor, 0.0)
+        ctx.try_shutdown()
+    del executor, spinner
+    gc.collect()
+    assert "never retrieved" not in capfd.readouterr().err

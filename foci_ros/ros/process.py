@@ -17,7 +17,7 @@ from typing import Any, Callable
 import rclpy
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 
-__all__ = ["SHUTDOWN_TIMEOUT_S", "WORKER_JOIN_TIMEOUT_S", "run"]
+__all__ = ["SHUTDOWN_TIMEOUT_S", "WORKER_JOIN_TIMEOUT_S", "drain_executor", "run"]
 
 #: the longest a shutdown may take (signal, lifecycle shutdown) before the process exits anyway
 SHUTDOWN_TIMEOUT_S = 2.5
@@ -35,6 +35,35 @@ def _spin(executor, stop: threading.Event) -> None:
         print(f"planner: executor stopped: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
     finally:
         stop.set()
+
+
+def drain_executor(executor, timeout_s: float) -> list[BaseException]:
+    """Wait up to ``timeout_s`` seconds for the callbacks a ``MultiThreadedExecutor`` still
+    runs, and retrieve what they raised; returns those exceptions (the still-running callbacks
+    are left alone after the timeout).
+
+    rclpy Jazzy's ``Executor.shutdown(timeout_sec)`` does not wait for callbacks in flight (it
+    sets its shut-down flag and then skips the wait that tests the same flag), and the
+    multi-threaded executor only retrieves a callback's exception on its next spin. A callback
+    still running when its node is destroyed raises "cannot use Destroyable because destruction
+    was requested" into a task nobody reads, and rclpy prints "The following exception was never
+    retrieved" to stderr whenever the garbage collector meets that task, possibly much later and
+    in unrelated code. Call this after ``shutdown`` and before destroying the nodes, and once
+    more after destroying them.
+    """
+    import time
+
+    tasks = list(getattr(executor, "_futures", ()))  # rclpy's own list of submitted callbacks
+    deadline = time.monotonic() + max(0.0, timeout_s)
+    while any(not t.done() for t in tasks) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    raised = []
+    for t in tasks:
+        if t.done():
+            exc = t.exception()  # marks it retrieved
+            if exc is not None:
+                raised.append(exc)
+    return raised
 
 
 def _force_exit(code: int) -> None:
@@ -99,8 +128,12 @@ def run(make_node: Callable[[Callable[[], None]], Any], args: list[str] | None =
             executor.shutdown(timeout_sec=0.5)
         if spinner is not None:
             spinner.join(timeout=0.5)  # a thread still in rcl_wait at exit can abort the process
+        if executor is not None:
+            drain_executor(executor, 0.5)
         if node is not None:
             node.destroy_node()
+        if executor is not None:
+            drain_executor(executor, 0.0)
         rclpy.try_shutdown()  # also finalizes ROS logging
         watchdog.cancel()
         if node is not None and any(t.is_alive() for t in node.abandoned_workers):
