@@ -220,6 +220,8 @@ class NodeHarness:
         if self.executor is not None:
             drain_executor(self.executor, 0.0)
         self.ctx.try_shutdown()
+        import gc
+        gc.collect()  # whatever rclpy prints of this harness's tasks lands in this test's output
 
 
 @pytest.fixture(scope="module")
