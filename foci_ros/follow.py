@@ -58,6 +58,13 @@ __all__ = ["GoalFollower", "Step", "StopTrajectory", "plan_gated", "stop_plan"]
 
 #: lead of a full plan's switch time before any full plan was timed, seconds
 _FIRST_FULL_LEAD_S = 0.5
+#: a reaction's warm replan gets this many times the median warm replan (at least
+#: _REACT_WARM_MIN_S, at most planning.replan_time_budget): one that pushes the executing
+#: trajectory off an obstacle converges in about a tick's replan or not at all, and the full plan
+#: or the stop that comes next must not wait for the whole replan budget (measured: a map
+#: change's box through the path cost the 0.5 s budget, then the full plan)
+_REACT_WARM_FACTOR = 3.0
+_REACT_WARM_MIN_S = 0.05
 
 
 def plan_gated(planner, live, start: np.ndarray, goal: np.ndarray, t_start: float, *,
@@ -342,10 +349,12 @@ class GoalFollower:
     # ------------------------------------------------------------------ pieces
     def _collision(self, now: float):
         """The executing trajectory's first collision from now on with the live obstacles (the
-        live world's re-check) and, after a map change, with the whole new World."""
+        live world's re-check) and, after a map change, with the whole new World: checked at
+        every step until it is found free or a published trajectory replaces it (a reaction that
+        found no way yet retries; the map's obstacle must not be forgotten after one look, as the
+        live world's re-check never forgets a live one)."""
         from .live_world import Collision
         if self._world_changed:
-            self._world_changed = False
             times, poses = self._samples(self.executing)
             keep = np.flatnonzero(times >= now - 1e-9)
             if len(keep):
@@ -354,6 +363,7 @@ class GoalFollower:
                 if not rep.collision_free:
                     k = int(np.flatnonzero(rep.clearances <= world.checker.min_clearance)[0])
                     return Collision(float(times[keep[k]]), poses[keep[k]].copy(), float(rep.clearances[k]))
+            self._world_changed = False
         return self.live.collision(now) if self.live is not None else None
 
     def _start_state(self, t: float, pose: np.ndarray, vel: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
@@ -365,12 +375,20 @@ class GoalFollower:
             ref_pose, ref_vel = pose, (vel if vel is not None else ref_vel)
         return ref_pose, (ref_vel if np.any(np.abs(ref_vel) > 1e-4) else None)
 
-    def _warm_replan(self, t_s: float, pose: np.ndarray, vel: np.ndarray, cancel):
-        """One warm replan from the executing trajectory at ``t_s`` (its wall time recorded)."""
+    def _warm_replan(self, t_s: float, pose: np.ndarray, vel: np.ndarray, cancel, budget: float | None = None):
+        """One warm replan from the executing trajectory at ``t_s`` (its wall time recorded, but
+        for one cut short by ``budget``)."""
         w0 = time.perf_counter()
-        res = self.rp.replan(t_s, pose, vel, cancel=cancel)
-        self._warm_times.append(time.perf_counter() - w0)
+        res = self.rp.replan(t_s, pose, vel, cancel=cancel, budget=budget)
+        took = time.perf_counter() - w0
+        if budget is None or took < budget:
+            self._warm_times.append(took)
         return res
+
+    def _react_warm_budget(self) -> float:
+        """Seconds a reaction's warm replan may take (see ``_REACT_WARM_FACTOR``)."""
+        full = self.planner.config.planning.replan_time_budget
+        return min(full, max(_REACT_WARM_MIN_S, _REACT_WARM_FACTOR * statistics.median(self._warm_times)))
 
     def _react(self, clock, now: float, t_s: float, pose, vel, collision, cancel) -> Step:
         self.counters["reactions"] += 1
@@ -385,7 +403,7 @@ class GoalFollower:
         # ahead stays blocked: it failed on this obstacle)
         if not self._ahead_blocked:
             prev = self.rp.current
-            res = self._warm_replan(t_s, pose, vel, cancel)
+            res = self._warm_replan(t_s, pose, vel, cancel, budget=self._react_warm_budget())
             if res.goal_reached:
                 return Step("finish", "goal", t_s=t_s, reason="goal reached", replan=res)
             if res.publishable and res.plan is not None:
@@ -548,6 +566,7 @@ class GoalFollower:
     def _publish(self, step: Step) -> Step:
         """The step publishes :attr:`Replanner.current` (adopted): it is what executes now."""
         self.executing = self.rp.current
+        self._world_changed = False      # judged in the planner's (new) World
         self._register(step.plan.poses, step.t_s)
         return step
 

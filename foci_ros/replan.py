@@ -219,7 +219,7 @@ class Replanner:
     # ------------------------------------------------------------------ replan
     def replan(self, t: float, pose: np.ndarray, velocity: np.ndarray | None = None, *,
                warm: bool = True, multipliers: bool = True,
-               cancel: Callable[[], bool] | None = None) -> ReplanResult:
+               cancel: Callable[[], bool] | None = None, budget: float | None = None) -> ReplanResult:
         """Replan the remaining horizon from switch time ``t``.
 
         Args:
@@ -230,14 +230,17 @@ class Replanner:
                 cold start the benchmark compares against).
             multipliers: with ``warm``, also warm-start the multipliers (IPOPT warm_start_init_point).
             cancel: polled after every IPOPT iteration; True stops the solve (not publishable).
+            budget: wall seconds for the call, a solver build included (default
+                ``planning.replan_time_budget``); a solve stopped by it is not publishable.
         Returns:
             :class:`ReplanResult`; when publishable, :attr:`current` is the new trajectory.
         """
         with self.planner.world.lock:
-            return self._replan(t, pose, velocity, warm, multipliers, cancel or (lambda: False))
+            return self._replan(t, pose, velocity, warm, multipliers, cancel or (lambda: False),
+                                self.planner.config.planning.replan_time_budget if budget is None else budget)
 
     def _replan(self, t: float, pose: np.ndarray, velocity: np.ndarray | None, warm: bool,
-                multipliers: bool, canceled: Callable[[], bool]) -> ReplanResult:
+                multipliers: bool, canceled: Callable[[], bool], budget: float) -> ReplanResult:
         t_call = time.perf_counter()
         cur = self.current
         if cur is None:
@@ -306,7 +309,7 @@ class Replanner:
             planner.world.set_cost_clearing(cleared, planner.near_samples(k_new, remaining, s0 / (n_new - 3)))
         else:
             planner.world.set_cost_clearing(None)
-        budget_end = time.perf_counter() + cfg.planning.replan_time_budget
+        budget_end = t_call + budget  # the solver build and the guess count too
         try:
             sol = opt.solve(initial, ref_pose, cur.goal, n_samples=k_new, start_velocity=ref_vel,
                             start_acceleration=ref_acc, time_scale=cur.time_scale, start_progress=s0,
@@ -326,7 +329,7 @@ class Replanner:
         if canceled():
             why.append("canceled")
         if time.perf_counter() > budget_end:
-            why.append(f"over the replan budget ({cfg.planning.replan_time_budget} s)")
+            why.append(f"over the replan budget ({budget:.3g} s)")
         if not ev.success:
             why.append(ev.message)
         if not continuous:

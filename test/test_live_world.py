@@ -275,3 +275,34 @@ def test_obstacles_have_a_shadow_behind_their_seen_face(corridor):
     live0 = LiveWorld(World(corridor.scene, load_robot(cfg0.robot.model_file), cfg0), cfg0, prepare=False)
     live0.on_scan(face, o, 0.0)
     assert np.all(live0.obstacles().ids >= 0)
+
+
+@pytest.mark.slow
+def test_a_map_obstacle_is_not_forgotten_when_the_first_reaction_finds_no_way(corridor):
+    """No live world (the map alone): the first step after the map change finds no way in its
+    budgets (the node under load); every later step still sees the map's box on the executing
+    trajectory, and the robot is brought to rest before it (the one-time check forgot it and the
+    robot walked through the box)."""
+    cfg = config()
+    planner = Planner(corridor.scene, cfg)
+    r = planner.plan(START, GOAL)
+    f = follow(planner, None, r, rate=0.0)
+    wall = box((1.6, 0.0), size=(0.4, 0.6, 1.2))
+    starved = config(full_plan_budget=0.05)
+    starved.planning.replan_time_budget = 1e-3                     # no warm replan, no full plan fits
+    new_map = Planner(with_obstacles(corridor.scene, [wall], 0.0), starved)
+    f.switch_world(new_map, None)
+    state = robot_state(f)
+    now = [0.8]
+    first = f.step(lambda: now[0], state, tick=False)
+    assert first.action != "publish" and first.collision is not None, (first.action, first.kind, first.reason)
+    stop = None
+    while now[0] < r.duration_s and stop is None:
+        now[0] += 0.1
+        s = f.step(lambda: now[0], state, tick=True)
+        if s.action == "publish":
+            stop = s
+        else:
+            assert s.collision is not None, f"the map's box was forgotten at t = {now[0]:.1f} s: {s.reason}"
+    assert stop is not None and stop.kind == "stop", "nothing was published before the box"
+    assert true_clear(stop.plan.poses[:, 1:], planner.robot, [wall]) > 0.0      # at rest before it

@@ -12,8 +12,9 @@ After a topic goal's first plan is published, the node's worker thread stays wit
   ``react`` event, set from the scan callback; a running tick replan is canceled by it): warm
   replan, stop, full plan, as :mod:`foci_ros.follow` says; and the follower's retries (a blocked
   goal, the way back) when due;
-* a **map change** (the node's planner replaced, same frame): the follower continues on the new
-  planner and its live world; the next step checks the executing trajectory against the new map.
+* a **map change** (the node's planner replaced, same frame): the loop wakes at once (a step in
+  flight on the old map is canceled), the follower continues on the new planner and its live
+  world, and that step checks the executing trajectory against the new map first.
 
 A goal blocked by live obstacles (a stop published) is reported on /diagnostics
 (``goal_code`` NO_VALID_PATH, ``goal_message`` with the reason, ``goal_state`` "blocked") and in
@@ -87,6 +88,7 @@ def replan_loop(ports: ReplanPorts, seq: int, planner: Any, result: Any,
     stats: dict[str, Any] = {"replans": 0, "replans_published": 0, "replans_rejected": 0, "replan_last": "",
                              "replan_time_s": 0.0, "replan_goal_reached": False, "goal_state": "following"}
     last_diag = 0.0
+    last_react_note = ""
 
     def diag(force: bool = False) -> None:
         nonlocal last_diag
@@ -110,6 +112,10 @@ def replan_loop(ports: ReplanPorts, seq: int, planner: Any, result: Any,
         r = ports.robot_state()
         return r.now() if r is not None else math.inf
 
+    def map_changed() -> bool:
+        """The host has a new planner (map) the follower does not follow yet."""
+        return ports.planner is not None and ports.planner() not in (None, follower.planner)
+
     next_tick = time.monotonic() + follower.tick_period()
     while True:
         # wait for the tick, a reaction, a retry that is due, or the end
@@ -119,7 +125,7 @@ def replan_loop(ports: ReplanPorts, seq: int, planner: Any, result: Any,
                 diag(force=True)
                 return stats
             lv = follower.live
-            if lv is not None and lv.react.is_set():
+            if (lv is not None and lv.react.is_set()) or map_changed():
                 woke = True
                 break
             now_m = time.monotonic()
@@ -145,8 +151,9 @@ def replan_loop(ports: ReplanPorts, seq: int, planner: Any, result: Any,
             pose, vel, _ = rs.state_at(t)
             return pose, vel
 
-        def cancel() -> bool:
-            return should_exit() or (tick and follower.live is not None and follower.live.react.is_set())
+        def cancel() -> bool:  # a map change stops any step: it is redone on the new map at once
+            return (should_exit() or (tick and follower.live is not None and follower.live.react.is_set())
+                    or map_changed())
 
         again = True
         while again:
@@ -186,6 +193,9 @@ def replan_loop(ports: ReplanPorts, seq: int, planner: Any, result: Any,
                 log.warn(f"goal #{seq}: replan not published: {step.reason}")
             elif step.reason:
                 stats["replan_last"] = step.reason
+                if step.collision is not None and step.reason != last_react_note:
+                    last_react_note = step.reason     # a reaction still looking for a way: said once
+                    log.warn(f"goal #{seq}: {step.reason}")
             if step.blocked:
                 stats["goal_state"] = "blocked"
                 report(step.code, f"goal #{seq} blocked: {step.reason}")

@@ -39,8 +39,15 @@ colliding pose is less than 2 s (braking + live.stop_margin + a period) after pu
 obstacles by the project's independent check over :func:`~foci_ros.tools.live_sim.obstacle_gaussians`
 and by the exact prism clearance, the scene by the planner's verdict (every published plan and
 replan passed :meth:`World.check`, static scene included: asserted per publish) and, for stop
-trajectories, by the scene's checker on their poses. ``robot_collisions``: scans at which the
-robot's box touched a true obstacle. ``reaction_time_s``: from the first scan whose update found
+trajectories, by the scene's checker on their poses. ``colliding_seen`` counts those that collide
+with the scanned parts of the true obstacles: every surface point a scan hit so far (5 cm
+voxels), carried along with a moving obstacle to where it is at publish time; what no scan has
+hit (the far stretch of a room-wide barrier beyond range or behind a pillar, the back of a box)
+is unknown space there, as it is to any planner. ``colliding_by`` tallies each colliding publish
+as (step kind / obstacle role / "scanned part" or "whole only"), ``colliding_first_hit_s`` the
+median seconds from publishing to its first colliding pose. ``robot_collisions``: scans at which the
+robot's box touched a true obstacle (``contacts_by_role``: those while moving, per obstacle
+role). ``reaction_time_s``: from the first scan whose update found
 the executing trajectory colliding with the live obstacles to the next published trajectory
 (the reaction: around, or the stop); ``avoid_time_s``: from the first scan holding 20 points of
 a true obstacle the executing trajectory meets to the first published trajectory free of the
@@ -61,6 +68,8 @@ import numpy as np
 from .live_sim import LIDAR_HEIGHT, LiveLidar, box, obstacle_clearance, obstacle_gaussians, person
 
 SCAN_PERIOD = 0.1
+#: voxel of the scanned surface kept per obstacle (the judge's "scanned parts"), metres
+SEEN_VOXEL = 0.05
 #: the query a scene is walked with where not its default one: the corridor's default (3.1 m
 #: through the doorway) has no room for three obstacles; its 6 m query through the same doorway
 QUERIES = {"corridor": ((-3.0, 0.0, 0.0), (3.0, 0.0, 0.0))}
@@ -91,6 +100,14 @@ class RunLog:
     robot_collisions: int = 0
     contacts_at_rest: int = 0
     colliding_kinds: list = field(default_factory=list)
+    #: published trajectories colliding with the scanned parts of the true obstacles (see _judge)
+    colliding_seen: int = 0
+    colliding_seen_horizon: int = 0
+    #: per colliding publish: (step kind, obstacle role, seconds to its first colliding pose,
+    #: whole obstacle / scanned part) for the record
+    collisions: list = field(default_factory=list)
+    #: moving-robot contacts per obstacle role
+    contacts_by_role: dict = field(default_factory=dict)
     min_true_clearance_m: float = math.inf
     reactions: list = field(default_factory=list)      # seconds
     avoid_times: list = field(default_factory=list)    # seconds
@@ -107,6 +124,38 @@ class RunLog:
     sim_s: float = 0.0
     wall_s: float = 0.0
     note: str = ""
+
+
+def role(ob) -> str:
+    """What an obstacle of the scenarios is: "person", "barrier", "appearing box", "vanishing box"."""
+    if ob.kind == "cylinder":
+        return "person"
+    if ob.size[1] > 2.0:
+        return "barrier"
+    return "appearing box" if math.isfinite(ob.t_on) else "vanishing box"
+
+
+def _points_in_robot(poses: np.ndarray, robot, pts: np.ndarray) -> np.ndarray:
+    """(S,) bool: the robot's box at poses (S, 4) holds one of the points (P, 3)."""
+    out = np.zeros(len(poses), dtype=bool)
+    if not len(pts):
+        return out
+    half = 0.5 * np.asarray(robot.box_size, dtype=np.float64)
+    off = np.asarray(robot.box_offset, dtype=np.float64)
+    reach = float(np.linalg.norm(half) + np.linalg.norm(off))
+    lo, hi = poses[:, :2].min(axis=0) - reach, poses[:, :2].max(axis=0) + reach
+    pts = pts[np.all((pts[:, :2] >= lo) & (pts[:, :2] <= hi), axis=1)]
+    if not len(pts):
+        return out
+    for i0 in range(0, len(poses), 64):
+        ps = poses[i0:i0 + 64]
+        c, sn = np.cos(ps[:, 3])[:, None], np.sin(ps[:, 3])[:, None]
+        rx, ry = pts[None, :, 0] - ps[:, None, 0], pts[None, :, 1] - ps[:, None, 1]
+        lx, ly = c * rx + sn * ry - off[0], -sn * rx + c * ry - off[1]
+        lz = pts[None, :, 2] - ps[:, None, 2] - off[2]
+        inside = (np.abs(lx) <= half[0]) & (np.abs(ly) <= half[1]) & (np.abs(lz) <= half[2])
+        out[i0:i0 + 64] = inside.any(axis=1)
+    return out
 
 
 def _path_xy(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -265,6 +314,9 @@ class _Scans:
         self.wall = 0.0                     # wall seconds spent here (excluded from the worker's clock)
         self.visible: dict[int, float] = {}  # obstacle -> first scan stamp holding >= 20 of its points
         self.seen = [0] * len(obstacles)     # points of each obstacle scanned so far
+        #: per obstacle: its scanned surface so far, (P, 3) voxel centres (SEEN_VOXEL) relative to
+        #: its footprint centre (they move with it)
+        self.seen_local = [np.zeros((0, 3)) for _ in obstacles]
         self.react_scan: float | None = None  # stamp of the scan that asked for a reaction
         self.react_at: float | None = None
 
@@ -318,8 +370,16 @@ class _Scans:
             run.world_times.append(up.world_time_s)
         ids = self.live.obstacles().ids
         st = lab == -1
-        for j in range(len(self.obstacles)):
-            self.seen[j] += int(np.count_nonzero(lab == j))
+        for j, ob in enumerate(self.obstacles):
+            sel = lab == j
+            n_j = int(np.count_nonzero(sel))
+            self.seen[j] += n_j
+            if n_j:
+                w = pts_l[sel] @ T_lidar[:3, :3].T + T_lidar[:3, 3]
+                w[:, :2] -= ob.centre_xy(t)
+                keys = np.unique(np.floor(w / SEEN_VOXEL).astype(np.int64), axis=0)
+                both = np.unique(np.r_[np.floor(self.seen_local[j] / SEEN_VOXEL).astype(np.int64), keys], axis=0)
+                self.seen_local[j] = (both + 0.5) * SEEN_VOXEL
         run.static_points += int(st.sum())
         if len(ids):
             keys = pack_keys(np.floor(pts[st] / planner.config.live.voxel_size).astype(np.int64))
@@ -329,6 +389,10 @@ class _Scans:
         run.robot_collisions += int(clr <= 0.0)
         if clr <= 0.0 and np.linalg.norm(self.robot.state(t)[1][:2]) < 0.05:
             run.contacts_at_rest += 1          # walked into by the person while standing
+        elif clr <= 0.0:
+            for ob in self.obstacles:
+                if float(obstacle_clearance(true_pose[None], planner.robot, [ob], t)[0]) <= 0.0:
+                    run.contacts_by_role[role(ob)] = run.contacts_by_role.get(role(ob), 0) + 1
         # reactions: an obstacle the executing trajectory meets, now seen
         ex = self.live.executing()
         for j, ob in enumerate(self.obstacles):
@@ -413,7 +477,8 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
         return _done(run, live, world, wall0, log, built, kind, seed, 0.0)
     follower = GoalFollower(planner, r, t0, goal=built.goal, live=live, replan_rate=lambda: 1.0 / period)
     robot.switch(t0, follower.executing)
-    _judge(run, r, t0, clock(), obstacles, planner, world.checker, "first", seen=scans.seen)
+    _judge(run, r, t0, clock(), obstacles, planner, world.checker, "first", seen=scans.seen,
+           seen_local=scans.seen_local)
     follower.prepare()
     next_tick = clock() + period
     rest_at = None
@@ -441,7 +506,7 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
                 run.late += int(step.late)
                 robot.switch(step.t_s, follower.executing)
                 free_of = _judge(run, step.plan, step.t_s, t_pub, obstacles, planner, world.checker, step.kind,
-                                 seen=scans.seen, debug=debug)
+                                 seen=scans.seen, debug=debug, seen_local=scans.seen_local)
                 if run.colliding_published > n_bad:
                     n_bad = run.colliding_published
                     run.colliding_kinds.append(step.kind)
@@ -502,14 +567,16 @@ def _done(run: RunLog, live, world, wall0: float, log, built, kind: str, seed: i
         log(f"    {built.description.split(':')[0]} {kind} seed {seed}: reached {run.reached}"
             f"{' (ff)' if run.fast_forwarded else ''}, stopped_safely {run.stopped_safely}, blocked "
             f"{run.reported_blocked}, publishes {run.publishes} {run.kinds}, colliding {run.colliding_published} "
-            f"{run.colliding_kinds} ({run.colliding_horizon} within {HORIZON_S:g} s), "
+            f"{run.colliding_kinds} ({run.colliding_horizon} within {HORIZON_S:g} s; {run.colliding_seen} with "
+            f"scanned parts), "
             f"contacts {run.robot_collisions} ({run.contacts_at_rest} at rest), reactions {[round(x, 3) for x in run.reactions]}, loc err "
             f"{run.loc_error_m:.3f} m, late {run.late}, sim {run.sim_s:.1f} s, wall {run.wall_s:.1f} s {run.note}")
     return run
 
 
 def _judge(run: RunLog, plan, t_s: float, t_pub: float, obstacles: list, planner, static_checker,
-           kind: str, seen: Sequence[int] | None = None, debug: bool = False) -> list[bool]:
+           kind: str, seen: Sequence[int] | None = None, debug: bool = False,
+           seen_local: Sequence[np.ndarray] | None = None) -> list[bool]:
     """Count a published trajectory that collides with the true world at its publish time:
     ``colliding_published`` over the obstacles present then that some scan before it had hit
     (``seen``: points per obstacle so far; one no scan reached, appeared after the last one or
@@ -538,6 +605,31 @@ def _judge(run: RunLog, plan, t_s: float, t_pub: float, obstacles: list, planner
     run.colliding_published += int(bad)
     if bad and t_s + plan.poses[int(np.argmax(hit)), 0] - t_pub <= HORIZON_S:
         run.colliding_horizon += 1
+    # the scanned parts: the surface points scans hit so far, where the obstacle is now (a
+    # person carries what was seen of it; an unseen stretch of a barrier counts no more than
+    # unseen space)
+    seen_hit = np.zeros(len(poses), dtype=bool)
+    for j, o in enumerate(obstacles):
+        if not o.present(t_pub):
+            continue
+        in_j = np.zeros(len(poses), dtype=bool)
+        if seen_local is not None and len(seen_local[j]):
+            pts = seen_local[j].copy()
+            pts[:, :2] += o.centre_xy(t_pub)
+            in_j = _points_in_robot(poses, planner.robot, pts)
+            seen_hit |= in_j
+        whole = obstacle_clearance(poses, planner.robot, [o], t_pub) <= 0.0
+        if (whole.any() and present and o in present) or in_j.any():
+            first = np.flatnonzero(whole | in_j)[0]
+            run.collisions.append((kind, role(o), round(float(t_s + plan.poses[first, 0] - t_pub), 2),
+                                   "scanned part" if in_j.any() else "whole only"))
+    if kind == "stop":
+        seen_hit |= static_checker.check(poses).clearances <= 0.0
+    elif not plan.collision_free:
+        seen_hit[:] = True
+    if seen_hit.any():
+        run.colliding_seen += 1
+        run.colliding_seen_horizon += int(t_s + plan.poses[int(np.argmax(seen_hit)), 0] - t_pub <= HORIZON_S)
     if bad and debug:
         per = [float(obstacle_clearance(poses, planner.robot, [o], t_pub).min()) for o in obstacles]
         print(f"      colliding {kind} published at {t_pub:.2f} (t_s {t_s:.2f}), first colliding sample "
@@ -549,6 +641,13 @@ def _judge(run: RunLog, plan, t_s: float, t_pub: float, obstacles: list, planner
 
 
 # ----------------------------------------------------------------------------- the benchmark
+def _tally(items) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for k in items:
+        out[k] = out.get(k, 0) + 1
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+
 def _pct(values: Sequence[float], q: float) -> float | None:
     vals = [v for v in values if math.isfinite(v)]
     return float(np.percentile(vals, q)) if vals else None
@@ -579,6 +678,11 @@ def scene_record(name: str, runs: list[RunLog], static: RunLog | None, machine: 
         "colliding_within_2s": sum(r.colliding_horizon for r in every),
         "colliding_published_any": sum(r.colliding_any for r in every),
         "colliding_kinds": sorted(k for r in every for k in r.colliding_kinds),
+        "colliding_seen": sum(r.colliding_seen for r in every),
+        "colliding_seen_within_2s": sum(r.colliding_seen_horizon for r in every),
+        "colliding_by": _tally(" / ".join(str(x) for x in (c[0], c[1], c[3])) for r in every for c in r.collisions),
+        "colliding_first_hit_s": _pct([c[2] for r in every for c in r.collisions], 50),
+        "contacts_by_role": _tally(k for r in every for k, n in r.contacts_by_role.items() for _ in range(n)),
         "robot_contacts": sum(r.robot_collisions - r.contacts_at_rest for r in every),
         "contacts_at_rest": sum(r.contacts_at_rest for r in every),
         "reaction_time_s": _pct(reactions, 50), "reaction_time_p95_s": _pct(reactions, 95),
@@ -652,23 +756,25 @@ def one_line(r: dict) -> str:
     return (f"  {r['scene']}: success {_f(r['success'], '{:.2f}')} of {r['runs']}, stopped safely "
             f"{_f(r['stopped_safely'], '{:.2f}')} of {r['blocked_runs']} (resumed {_f(r['resumed'], '{:.2f}')}), "
             f"colliding published {r['colliding_published']} ({r['colliding_within_2s']} within 2 s, "
-            f"{r['colliding_published_any']} with unseen obstacles), contacts "
+            f"{r['colliding_published_any']} with unseen obstacles; {r['colliding_seen']} with scanned parts, "
+            f"{r['colliding_seen_within_2s']} within 2 s), contacts "
             f"{r['robot_contacts']} moving / {r['contacts_at_rest']} at rest, reaction median "
             f"{_f(r['reaction_time_s'])} s p95 {_f(r['reaction_time_p95_s'])} s ({r['reactions_never']} never), "
             f"false {_f(r['false_obstacle_fraction'], '{:.5f}')}, update {_f(r['update_time_s'])} s")
 
 
 def markdown_table(records: Sequence[dict]) -> str:
-    lines = ["| scene | runs | success | blocked runs | stopped safely | resumed | colliding published (within 2 s; unseen too) | "
+    lines = ["| scene | runs | success | blocked runs | stopped safely | resumed | colliding published (within 2 s; unseen too) | colliding with scanned parts (within 2 s) | "
              "contacts moving / at rest | reaction median s | reaction p95 s | around the whole obstacle median s | "
              "false obstacle fraction | update median s (p95) | World update s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in records:
         if r.get("variant") != "live":
             continue
         lines.append(f"| {r['scene']} | {r['runs']} | {_f(r['success'], '{:.2f}')} | {r['blocked_runs']} | "
                      f"{_f(r['stopped_safely'], '{:.2f}')} | {_f(r['resumed'], '{:.2f}')} | "
                      f"{r['colliding_published']} ({r['colliding_within_2s']}; {r['colliding_published_any']}) | "
+                     f"{r['colliding_seen']} ({r['colliding_seen_within_2s']}) | "
                      f"{r['robot_contacts']} / "
                      f"{r['contacts_at_rest']} | {_f(r['reaction_time_s'])} | {_f(r['reaction_time_p95_s'])} | "
                      f"{_f(r['avoid_time_s'])} | "
