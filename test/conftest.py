@@ -92,6 +92,7 @@ class NodeHarness:
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
         from foci_ros.ros.planner_node import PlannerNode
+        from foci_ros.ros.process import Spinner
 
         # the built-in scene's default start stands in for a robot (as in the demo); a loaded
         # machine must not turn a plan into TIMEOUT in tests that are not about the budget
@@ -121,8 +122,7 @@ class NodeHarness:
         self.executor = MultiThreadedExecutor(num_threads=num_threads, context=self.ctx)
         self.executor.add_node(self.node)
         self.executor.add_node(self.client)
-        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self.thread.start()
+        self.spinner = Spinner(self.executor, name="test-harness", label="test harness").start()
         deadline = time.time() + 10
         while (wait_for_goal_sub and self.goal_pub.get_subscription_count() == 0
                and time.time() < deadline):
@@ -210,10 +210,8 @@ class NodeHarness:
     def close(self):
         from foci_ros.ros.process import drain_executor
 
-        if self.executor is not None:
-            self.executor.shutdown()
-            self.thread.join(timeout=10)
-            drain_executor(self.executor, 10.0)  # no callback may outlive its node (see there)
+        if self.executor is not None:  # no callback may outlive its node (see Spinner)
+            self.spinner.close(10.0)
         for n in (self.node, self.client):
             if n is not None:
                 n.destroy_node()

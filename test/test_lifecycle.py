@@ -310,3 +310,44 @@ def test_a_callback_in_flight_at_teardown_is_waited_for_and_its_exception_retrie
     del executor, spinner
     gc.collect()
     assert "never retrieved" not in capfd.readouterr().err
+
+
+def test_the_spinner_ends_before_the_executor_is_shut_down():
+    """Spinner.close stops the spin thread between steps, then shuts the executor down: no
+    "cannot use Destroyable" in the spin thread (Executor.shutdown destroys its guard
+    conditions under a thread still in spin(); the suite saw it in the client's spin thread)."""
+    import threading
+
+    import rclpy
+    from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+    from std_msgs.msg import Empty
+
+    from foci_ros.ros.process import Spinner, drain_executor
+
+    errors = []
+    old_hook = threading.excepthook
+    threading.excepthook = lambda args: errors.append(args.exc_value)
+    try:
+        for k in range(12):
+            ctx = rclpy.Context()
+            rclpy.init(context=ctx, domain_id=ros_domain_id())
+            node = rclpy.create_node(f"spinner_probe_{k}", context=ctx)
+            pub = node.create_publisher(Empty, "spinner_probe", 10)
+            ticks = []
+            node.create_timer(0.001, lambda: (ticks.append(1), pub.publish(Empty())))
+            ex = (MultiThreadedExecutor(num_threads=2, context=ctx) if k % 2 else SingleThreadedExecutor(context=ctx))
+            ex.add_node(node)
+            ended = threading.Event()
+            sp = Spinner(ex, ended.set, name=f"probe-{k}", label="probe").start()
+            deadline = time.time() + 30
+            while len(ticks) < 5 and time.time() < deadline:
+                time.sleep(0.005)
+            assert len(ticks) >= 5, "the spinner does not spin"
+            sp.close(10.0)
+            assert ended.is_set() and not sp.thread.is_alive()
+            node.destroy_node()
+            assert drain_executor(ex, 0.0) == []
+            ctx.try_shutdown()
+    finally:
+        threading.excepthook = old_hook
+    assert errors == [], [repr(e) for e in errors]

@@ -117,6 +117,8 @@ class PlanClient:
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from visualization_msgs.msg import MarkerArray
 
+        from .process import Spinner
+
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=int(domain_id if domain_id is not None
                                                      else os.environ["ROS_DOMAIN_ID"]))
@@ -135,8 +137,7 @@ class PlanClient:
             PoseStamped, "goal_pose", QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))
         self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self._thread.start()
+        self._spinner = Spinner(self.executor, name="foci-client", label="client").start()
 
     def action_client(self):
         """An ActionClient for ``compute_path_to_pose``, or None where nav2_msgs does not import."""
@@ -234,7 +235,8 @@ class PlanClient:
             return self._cv.wait_for(lambda: all(k in self.answers for k in keys), timeout)
 
     def close(self) -> None:
-        self.executor.shutdown()
-        self._thread.join(timeout=5)
+        from .process import drain_executor
+        self._spinner.close(5.0)
         self.node.destroy_node()
+        drain_executor(self.executor, 0.0)
         self.ctx.try_shutdown()

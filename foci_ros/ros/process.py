@@ -17,7 +17,7 @@ from typing import Any, Callable
 import rclpy
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 
-__all__ = ["SHUTDOWN_TIMEOUT_S", "WORKER_JOIN_TIMEOUT_S", "drain_executor", "run"]
+__all__ = ["SHUTDOWN_TIMEOUT_S", "WORKER_JOIN_TIMEOUT_S", "Spinner", "drain_executor", "run"]
 
 #: the longest a shutdown may take (signal, lifecycle shutdown) before the process exits anyway
 SHUTDOWN_TIMEOUT_S = 2.5
@@ -25,16 +25,64 @@ SHUTDOWN_TIMEOUT_S = 2.5
 WORKER_JOIN_TIMEOUT_S = 1.0
 
 
-def _spin(executor, stop: threading.Event) -> None:
-    """Spin ``executor`` until it is shut down; any end of spinning asks the process to stop."""
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception as exc:  # noqa: BLE001 - a callback raised: stop cleanly and say why
-        print(f"planner: executor stopped: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
-    finally:
-        stop.set()
+class Spinner:
+    """An executor spun on a daemon thread that is stopped *before* the executor is shut down.
+
+    rclpy Jazzy's ``Executor.shutdown`` destroys the executor's guard conditions without waiting
+    for a thread inside ``spin()``, which then raises "cannot use Destroyable because destruction
+    was requested" (seen in the suite as an unhandled exception in the client's spin thread).
+    This thread spins in short ``spin_once`` steps and ends between them when :meth:`close`
+    asks; only then is the executor shut down and its callbacks drained (:func:`drain_executor`).
+
+    Args:
+        executor: the rclpy executor (its nodes added).
+        on_end: called when spinning ends for any reason (the process: a stop request).
+        name: the thread's name; ``label``: the prefix of the one stderr line a raising
+            callback gets (a callback that raises ends the spinning, as ``spin()`` does).
+    """
+
+    #: longest a spin step waits for work, seconds (how long :meth:`close` may wait for it)
+    STEP_S = 0.05
+
+    def __init__(self, executor, on_end: Callable[[], None] | None = None, *, name: str = "foci-executor",
+                 label: str = "planner") -> None:
+        self.executor = executor
+        self._on_end = on_end
+        self._label = label
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def start(self) -> "Spinner":
+        self.thread.start()
+        return self
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                self.executor.spin_once(timeout_sec=self.STEP_S)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        except Exception as exc:  # noqa: BLE001 - a callback raised: stop cleanly and say why
+            if not self._stop.is_set():
+                print(f"{self._label}: executor stopped: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+        finally:
+            if self._on_end is not None:
+                self._on_end()
+
+    def stop(self, timeout_s: float) -> bool:
+        """End the spinning (waits up to ``timeout_s`` for the step in progress); True if it ended."""
+        self._stop.set()
+        if self.thread.is_alive() and self.thread is not threading.current_thread():
+            self.thread.join(timeout_s)
+        return not self.thread.is_alive()
+
+    def close(self, timeout_s: float) -> None:
+        """Stop spinning, shut the executor down and wait (up to ``timeout_s`` each) for the
+        callbacks still running. Destroy the nodes afterwards, then :func:`drain_executor` once
+        more with 0."""
+        self.stop(timeout_s)
+        self.executor.shutdown(timeout_sec=0)
+        drain_executor(self.executor, timeout_s)
 
 
 def drain_executor(executor, timeout_s: float) -> list[BaseException]:
@@ -107,8 +155,7 @@ def run(make_node: Callable[[Callable[[], None]], Any], args: list[str] | None =
         signal.signal(signal.SIGTERM, lambda signum, frame: stop.set())
         executor = MultiThreadedExecutor(num_threads=4)
         executor.add_node(node)
-        spinner = threading.Thread(target=_spin, args=(executor, stop), name="foci-executor", daemon=True)
-        spinner.start()
+        spinner = Spinner(executor, stop.set).start()
         while not stop.wait(0.2):  # short waits: a signal handler runs at once
             pass
     except KeyboardInterrupt:
@@ -124,12 +171,10 @@ def run(make_node: Callable[[Callable[[], None]], Any], args: list[str] | None =
         watchdog.start()
         if node is not None:  # the running goal is answered here if the worker is busy
             node.stop_worker("canceled by shutdown")
-        if executor is not None:  # callbacks in flight (an action's result) get a moment
-            executor.shutdown(timeout_sec=0.5)
-        if spinner is not None:
-            spinner.join(timeout=0.5)  # a thread still in rcl_wait at exit can abort the process
-        if executor is not None:
-            drain_executor(executor, 0.5)
+        if spinner is not None:  # callbacks in flight (an action's result) get a moment; a
+            spinner.close(0.5)   # thread still in rcl_wait at exit can abort the process
+        elif executor is not None:
+            executor.shutdown(timeout_sec=0)
         if node is not None:
             node.destroy_node()
         if executor is not None:
