@@ -211,17 +211,17 @@ def test_a_blocked_doorway_stops_the_robot_with_a_code_and_it_resumes_when_clear
 @pytest.mark.slow
 def test_a_map_change_reroutes_the_walk_and_keeps_the_robot_state(live_walk, tmp_path):
     from foci_ros.ply import save_ply
-    # the map alone decides here. At 0.3 m/s: under load (two busy loops beside the suite) the
-    # new map took 1.2-2.5 s to load and the first reactions on the cold new planner 4-8 s while
-    # the robot walked on; at 1 m/s (and at 0.5) it was then within braking distance of the box (a
-    # stop NOT before it, the goal blocked): this test is about the reroute
-    h = live_walk(live__enabled=False, limits__max_velocity=0.3)
+    # the map alone decides here. The plan starts 20 s after it is made (node.start_lead_time):
+    # the map changes while the robot waits to set off on it. Beside a loaded suite (two busy
+    # loops) the new map took 1.2-2.5 s to load and each reaction step on the cold new planner
+    # 3-7 s: a robot already walking (at 1, 0.5 and 0.3 m/s) was within braking distance of the
+    # box by then (a stop NOT before it, the goal blocked), and this test is about the reroute and
+    # the kept state; how fast the world reacts is bench --live's (reaction_time_s)
+    h = live_walk(live__enabled=False, node__start_lead_time=20.0)
     ob = box((1.7, 0.0))
     new_map = tmp_path / "corridor_with_box.ply"
     save_ply(with_obstacles(h.node.planner.scene, [ob], 0.0), new_map)
     h.send(*GOAL)
-    # the map changes once the robot follows its plan (the walk starts node.start_lead_time after
-    # the plan: the node takes the new map while the robot sets off)
     assert walk_until(h, lambda: any(p.poses for p in h.paths), 60.0), "no plan"
     chk = true_checker(h, [ob])
     with h.cv:

@@ -77,12 +77,13 @@ class Spinner:
         return not self.thread.is_alive()
 
     def close(self, timeout_s: float) -> None:
-        """Stop spinning, shut the executor down and wait (up to ``timeout_s`` each) for the
-        callbacks still running. Destroy the nodes afterwards, then :func:`drain_executor` once
-        more with 0."""
+        """Stop spinning, wait (up to ``timeout_s`` each) for the callbacks still running, then
+        shut the executor down (a callback that ends after its shutdown raises: the task
+        wakes the executor through a guard condition the shutdown destroyed). Destroy the nodes
+        afterwards, then :func:`drain_executor` once more with 0."""
         self.stop(timeout_s)
-        self.executor.shutdown(timeout_sec=0)
         drain_executor(self.executor, timeout_s)
+        self.executor.shutdown(timeout_sec=0)
 
 
 def drain_executor(executor, timeout_s: float) -> list[BaseException]:
