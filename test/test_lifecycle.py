@@ -256,6 +256,7 @@ def test_a_busy_planner_thread_is_not_waited_for_and_its_goal_is_answered():
         lc.close()
 
 
+@pytest.mark.slow  # a node and its executor, ~2 s
 def test_a_callback_in_flight_at_teardown_is_waited_for_and_its_exception_retrieved(capfd):
     """rclpy's ``Executor.shutdown`` returns while a callback still runs; destroying the node
     under it made the callback raise into a task nobody read, and rclpy printed "The following
@@ -312,6 +313,7 @@ def test_a_callback_in_flight_at_teardown_is_waited_for_and_its_exception_retrie
     assert "never retrieved" not in capfd.readouterr().err
 
 
+@pytest.mark.slow  # a node and its executor, ~2 s
 def test_the_spinner_ends_before_the_executor_is_shut_down():
     """Spinner.close stops the spin thread between steps, then shuts the executor down: no
     "cannot use Destroyable" in the spin thread (Executor.shutdown destroys its guard

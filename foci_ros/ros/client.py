@@ -167,19 +167,40 @@ class PlanClient:
                                      frame, self.node.get_clock().now().to_msg())
         req.planner_id = planner_id
         deadline = time.time() + timeout
-        fut = client.send_goal_async(req)
-        while not fut.done() and time.time() < deadline:
+        fut = self._on_executor(lambda: client.send_goal_async(req), deadline)
+        while fut is not None and not fut.done() and time.time() < deadline:
             time.sleep(0.02)
-        handle = fut.result() if fut.done() else None
+        handle = fut.result() if fut is not None and fut.done() else None
         if handle is None or not handle.accepted:
             return None, None
-        res_fut = handle.get_result_async()
+        res_fut = self._on_executor(handle.get_result_async, deadline)
+        if res_fut is None:
+            return None, None
         while not res_fut.done() and time.time() < deadline:
             time.sleep(0.02)
         if not res_fut.done():
             return None, None
         res = res_fut.result()
         return res.status, res.result
+
+    def _on_executor(self, call, deadline: float):
+        """``call()`` run on the executor's thread; its return value (None past ``deadline``).
+
+        rclpy Jazzy's ActionClient sends a goal (or result) request and only then records its
+        sequence number, unlocked: an executor on another thread that takes the server's quick
+        answer in between drops it ("Ignoring unexpected goal response") and the future never
+        completes (seen once in the loaded suite). On the executor's own thread nothing is taken
+        until the call has returned."""
+        box: dict = {}
+
+        def run():
+            box["value"] = call()
+        task = self.executor.create_task(run)
+        while not task.done() and time.time() < deadline:
+            time.sleep(0.005)
+        if task.done():
+            task.result()  # raises what the call raised
+        return box.get("value")
 
     def _on_path(self, msg) -> None:
         with self._cv:
