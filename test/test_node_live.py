@@ -51,6 +51,7 @@ class LiveHarness(NodeHarness):
         self.diags_all = []
         self.track = None
         self.track_poses = []
+        self.scan_delays = []
         self._stop = threading.Event()
         self.odom_pub = c.create_publisher(Odometry, "odom", 50)
         self.scan_pub = c.create_publisher(PointCloud2, "points", qos_profile_sensor_data)
@@ -82,11 +83,11 @@ class LiveHarness(NodeHarness):
                 nonempty = [p for p in self.paths if p.poses]
                 if nonempty:
                     self.track = stamped(nonempty[-1])
-            pose, vel = self.pose()
+            stamp = self.client.get_clock().now()
+            pose, vel = self.pose(stamp.nanoseconds * 1e-9)
             c, s = math.cos(pose[3]), math.sin(pose[3])
             twist = [c * vel[0] + s * vel[1], -s * vel[0] + c * vel[1], 0.0, 0.0, 0.0, vel[3]]
-            msg = make_odometry(*[float(v) for v in pose], None, "odom", self.client.get_clock().now().to_msg(),
-                                "base", twist=twist)
+            msg = make_odometry(*[float(v) for v in pose], None, "odom", stamp.to_msg(), "base", twist=twist)
             try:
                 self.odom_pub.publish(msg)
             except Exception:  # noqa: BLE001 - shutting down
@@ -102,14 +103,20 @@ class LiveHarness(NodeHarness):
     def _scans(self):
         k = 0
         while not self._stop.is_set():
-            t = self.now()
+            stamp = self.client.get_clock().now()
+            t = stamp.nanoseconds * 1e-9
             pose, vel = self.pose(t)
             self.track_poses.append((t, pose, np.linalg.norm(vel[:2])))
             self.sim.obstacles = list(self.obstacles)
             pts = self.sim.scan(xyzyaw_to_matrix(pose), t, seed=k)
             k += 1
+            # stamped at the pose it was taken at, as a LiDAR driver stamps its sweep: stamped
+            # after the ray casting (40-200 ms on a busy 2-core machine, the node shares the GIL)
+            # the walking robot's scans were localized up to 0.13 m behind their stamp, the box
+            # went into the layer displaced and a plan clear of it clipped the true one (CI)
+            self.scan_delays.append(self.now() - t)
             try:
-                self.scan_pub.publish(xyz_to_pointcloud2(pts, "lidar", self.client.get_clock().now().to_msg()))
+                self.scan_pub.publish(xyz_to_pointcloud2(pts, "lidar", stamp.to_msg()))
             except Exception:  # noqa: BLE001 - shutting down
                 return
             time.sleep(max(0.0, 0.1 - (self.now() - t)))
@@ -179,7 +186,10 @@ def test_an_obstacle_appearing_ahead_is_avoided(live_walk):
     # every path published once the box had been in the layer for a second avoids it
     t_known = t_seen + 1.5
     later = paths_after(h, t_known)
-    assert later and all(chk.check(densify(p[:, 1:], 0.02)).collision_free for p in later)
+    reports = [chk.check(densify(p[:, 1:], 0.02)) for p in later]
+    assert later and all(r.collision_free for r in reports), [
+        (round(p[0, 0] - t_seen, 2), round(r.min_clearance_m, 3), np.round(r.worst_pose, 2).tolist(),
+         round(float(r.worst_sample) * 0.02, 2)) for p, r in zip(later, reports) if not r.collision_free]
     assert walk_until(h, lambda: np.linalg.norm(h.pose()[0][:2] - GOAL[:2]) < 0.1, 90.0), "goal not reached"
     assert h.contact([ob]) > 0.0
 
