@@ -696,5 +696,8 @@ def test_bench_live_walk_records():
     assert 0.0 <= r["false_obstacle_fraction"] <= 0.005          # the static walk
     assert r["update_time_s"] > 0 and r["scan_points"] > 10_000
     assert r["publishes"].get("replan", 0) > 0
+    # the judge's narrowing: what the layer had evidence of is a part of what was scanned
+    assert 0 <= r["colliding_known"] <= r["colliding_seen"] <= r["colliding_published"] + r["colliding_published_any"]
+    assert sum(v[0] for v in r["reaction_by_kind"].values()) == r["reactions"] >= r["reactions_near"]
     assert any("static" in line for line in logs) and any("free" in line for line in logs)
     assert "| corridor | 1 |" in W.markdown_table(recs)

@@ -43,13 +43,18 @@ trajectories, by the scene's checker on their poses. ``colliding_seen`` counts t
 with the scanned parts of the true obstacles: every surface point a scan hit so far (5 cm
 voxels), carried along with a moving obstacle to where it is at publish time; what no scan has
 hit (the far stretch of a room-wide barrier beyond range or behind a pillar, the back of a box)
-is unknown space there, as it is to any planner. ``colliding_by`` tallies each colliding publish
-as (step kind / obstacle role / "scanned part" or "whole only"), ``colliding_first_hit_s`` the
+is unknown space there, as it is to any planner. ``colliding_known`` narrows that to the parts
+the live layer had evidence of at publish time: hit within ``live.max_range`` no longer than
+``live.decay_time`` ago (beyond, points are no evidence by design; older, they decayed): a
+collision there is the planner's to answer for. ``colliding_by`` tallies each colliding publish
+as (step kind / obstacle role / "known part", "scanned part" or "whole only"), ``colliding_first_hit_s`` the
 median seconds from publishing to its first colliding pose. ``robot_collisions``: scans at which the
 robot's box touched a true obstacle (``contacts_by_role``: those while moving, per obstacle
 role). ``reaction_time_s``: from the first scan whose update found
 the executing trajectory colliding with the live obstacles to the next published trajectory
-(the reaction: around, or the stop); ``avoid_time_s``: from the first scan holding 20 points of
+(the reaction: around, or the stop; ``reaction_by_kind``: [count, median, p95] per kind of what
+answered; ``reaction_near_p95_s``: the reactions to a collision found at most REACT_NEAR_S ahead,
+where the answer's speed matters); ``avoid_time_s``: from the first scan holding 20 points of
 a true obstacle the executing trajectory meets to the first published trajectory free of the
 whole true obstacle (its unseen sides included).
 ``false_obstacle_fraction``: scan points of the static scene inside a live obstacle voxel after
@@ -76,6 +81,9 @@ QUERIES = {"corridor": ((-3.0, 0.0, 0.0), (3.0, 0.0, 0.0))}
 #: the part of a published trajectory ``colliding_horizon`` judges: braking (0.7 s from 0.7 m/s at
 #: 1 m/s^2) + live.stop_margin (1 s) + a replanning period, rounded up, seconds
 HORIZON_S = 2.0
+#: a reaction to a collision found at most this far ahead (seconds of the executing trajectory)
+#: is one whose speed the robot needs: braking + live.stop_margin + a full plan, rounded up
+REACT_NEAR_S = 3.0
 #: odometry drift per scan (random walk): metres per axis, degrees of yaw
 ODOM_DRIFT_M, ODOM_DRIFT_DEG = 0.005, 0.1
 
@@ -103,6 +111,8 @@ class RunLog:
     #: published trajectories colliding with the scanned parts of the true obstacles (see _judge)
     colliding_seen: int = 0
     colliding_seen_horizon: int = 0
+    colliding_known: int = 0
+    colliding_known_horizon: int = 0
     #: per colliding publish: (step kind, obstacle role, seconds to its first colliding pose,
     #: whole obstacle / scanned part) for the record
     collisions: list = field(default_factory=list)
@@ -110,6 +120,9 @@ class RunLog:
     contacts_by_role: dict = field(default_factory=dict)
     min_true_clearance_m: float = math.inf
     reactions: list = field(default_factory=list)      # seconds
+    #: per reaction: (seconds, the kind of step published, seconds from the detecting scan to
+    #: the executing trajectory's collision)
+    reaction_log: list = field(default_factory=list)
     avoid_times: list = field(default_factory=list)    # seconds
     kinds: dict = field(default_factory=dict)
     update_times: list = field(default_factory=list)
@@ -317,8 +330,13 @@ class _Scans:
         #: per obstacle: its scanned surface so far, (P, 3) voxel centres (SEEN_VOXEL) relative to
         #: its footprint centre (they move with it)
         self.seen_local = [np.zeros((0, 3)) for _ in obstacles]
+        #: per obstacle: the part the live layer had evidence of, surface voxels (SEEN_VOXEL keys
+        #: (K, 3) relative to its footprint centre) hit within live.max_range, and when last
+        self.known_keys = [np.zeros((0, 3), dtype=np.int64) for _ in obstacles]
+        self.known_t = [np.zeros(0) for _ in obstacles]
         self.react_scan: float | None = None  # stamp of the scan that asked for a reaction
         self.react_at: float | None = None
+        self.react_ahead: float = math.inf    # seconds from that scan to the collision it found
 
     @property
     def next_stamp(self) -> float:
@@ -332,6 +350,12 @@ class _Scans:
             if stop_on_react and self.live.react.is_set():
                 return done
         return None
+
+    def known_local(self, t: float) -> list[np.ndarray]:
+        """Per obstacle: (K, 3) voxel centres (relative to its footprint centre) hit within
+        live.max_range no longer than live.decay_time before t: what the layer had evidence of."""
+        keep = self.planner.config.live.decay_time
+        return [(k[tk >= t - keep] + 0.5) * SEEN_VOXEL for k, tk in zip(self.known_keys, self.known_t)]
 
     def _one(self) -> float:
         from ..geometry import wrap_angle, xyzyaw_to_matrix
@@ -363,6 +387,7 @@ class _Scans:
         up = self.live.on_scan(pts, T_est[:3, 3], t, base_pose=est)
         if up.collision is not None and self.react_scan is None:
             self.react_scan = t               # the first scan whose obstacles meet the executing trajectory
+            self.react_ahead = float(up.collision.time) - t
         chain = time.perf_counter() - w1
         run.update_times.append(up.time_s)
         run.scan_points.append(len(pts))
@@ -380,6 +405,13 @@ class _Scans:
                 keys = np.unique(np.floor(w / SEEN_VOXEL).astype(np.int64), axis=0)
                 both = np.unique(np.r_[np.floor(self.seen_local[j] / SEEN_VOXEL).astype(np.int64), keys], axis=0)
                 self.seen_local[j] = (both + 0.5) * SEEN_VOXEL
+                near = np.linalg.norm(pts_l[sel], axis=1) <= planner.config.live.max_range
+                if near.any():
+                    kn = np.unique(np.floor(w[near] / SEEN_VOXEL).astype(np.int64), axis=0)
+                    u, inv = np.unique(np.r_[self.known_keys[j], kn], axis=0, return_inverse=True)
+                    tt = np.full(len(u), -math.inf)
+                    np.maximum.at(tt, inv.reshape(-1), np.r_[self.known_t[j], np.full(len(kn), t)])
+                    self.known_keys[j], self.known_t[j] = u, tt
         run.static_points += int(st.sum())
         if len(ids):
             keys = pack_keys(np.floor(pts[st] / planner.config.live.voxel_size).astype(np.int64))
@@ -478,7 +510,7 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
     follower = GoalFollower(planner, r, t0, goal=built.goal, live=live, replan_rate=lambda: 1.0 / period)
     robot.switch(t0, follower.executing)
     _judge(run, r, t0, clock(), obstacles, planner, world.checker, "first", seen=scans.seen,
-           seen_local=scans.seen_local)
+           seen_local=scans.seen_local, known_local=scans.known_local(clock()))
     follower.prepare()
     next_tick = clock() + period
     rest_at = None
@@ -506,12 +538,14 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
                 run.late += int(step.late)
                 robot.switch(step.t_s, follower.executing)
                 free_of = _judge(run, step.plan, step.t_s, t_pub, obstacles, planner, world.checker, step.kind,
-                                 seen=scans.seen, debug=debug, seen_local=scans.seen_local)
+                                 seen=scans.seen, debug=debug, seen_local=scans.seen_local,
+                                 known_local=scans.known_local(t_pub))
                 if run.colliding_published > n_bad:
                     n_bad = run.colliding_published
                     run.colliding_kinds.append(step.kind)
                 if scans.react_scan is not None:     # the reaction: the first publish after it
                     run.reactions.append(t_pub - scans.react_scan)
+                    run.reaction_log.append((t_pub - scans.react_scan, step.kind, scans.react_ahead))
                     scans.react_scan = None
                 for j, t_seen in list(scans.visible.items()):
                     if t_seen is not None and free_of[j]:
@@ -555,6 +589,7 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
     run.avoid_times += [math.inf for v in scans.visible.values() if v is not None]    # never avoided
     if scans.react_scan is not None:
         run.reactions.append(math.inf)                                                # never answered
+        run.reaction_log.append((math.inf, "", scans.react_ahead))
     return _done(run, live, world, wall0, log, built, kind, seed, t)
 
 
@@ -576,7 +611,8 @@ def _done(run: RunLog, live, world, wall0: float, log, built, kind: str, seed: i
 
 def _judge(run: RunLog, plan, t_s: float, t_pub: float, obstacles: list, planner, static_checker,
            kind: str, seen: Sequence[int] | None = None, debug: bool = False,
-           seen_local: Sequence[np.ndarray] | None = None) -> list[bool]:
+           seen_local: Sequence[np.ndarray] | None = None,
+           known_local: Sequence[np.ndarray] | None = None) -> list[bool]:
     """Count a published trajectory that collides with the true world at its publish time:
     ``colliding_published`` over the obstacles present then that some scan before it had hit
     (``seen``: points per obstacle so far; one no scan reached, appeared after the last one or
@@ -609,8 +645,12 @@ def _judge(run: RunLog, plan, t_s: float, t_pub: float, obstacles: list, planner
     # person carries what was seen of it; an unseen stretch of a barrier counts no more than
     # unseen space)
     seen_hit = np.zeros(len(poses), dtype=bool)
+    known_hit = np.zeros(len(poses), dtype=bool)
+    # per obstacle present: the exact clearance of every pose (S,), computed once
+    per_ob = {j: obstacle_clearance(poses, planner.robot, [o], t_pub) for j, o in enumerate(obstacles)
+              if o.present(t_pub)}
     for j, o in enumerate(obstacles):
-        if not o.present(t_pub):
+        if j not in per_ob:
             continue
         in_j = np.zeros(len(poses), dtype=bool)
         if seen_local is not None and len(seen_local[j]):
@@ -618,11 +658,17 @@ def _judge(run: RunLog, plan, t_s: float, t_pub: float, obstacles: list, planner
             pts[:, :2] += o.centre_xy(t_pub)
             in_j = _points_in_robot(poses, planner.robot, pts)
             seen_hit |= in_j
-        whole = obstacle_clearance(poses, planner.robot, [o], t_pub) <= 0.0
+        kn_j = np.zeros(len(poses), dtype=bool)
+        if known_local is not None and len(known_local[j]) and in_j.any():
+            pts = known_local[j].copy()
+            pts[:, :2] += o.centre_xy(t_pub)
+            kn_j = _points_in_robot(poses, planner.robot, pts)
+            known_hit |= kn_j
+        whole = per_ob[j] <= 0.0
         if (whole.any() and present and o in present) or in_j.any():
             first = np.flatnonzero(whole | in_j)[0]
             run.collisions.append((kind, role(o), round(float(t_s + plan.poses[first, 0] - t_pub), 2),
-                                   "scanned part" if in_j.any() else "whole only"))
+                                   "known part" if kn_j.any() else "scanned part" if in_j.any() else "whole only"))
     if kind == "stop":
         seen_hit |= static_checker.check(poses).clearances <= 0.0
     elif not plan.collision_free:
@@ -630,14 +676,19 @@ def _judge(run: RunLog, plan, t_s: float, t_pub: float, obstacles: list, planner
     if seen_hit.any():
         run.colliding_seen += 1
         run.colliding_seen_horizon += int(t_s + plan.poses[int(np.argmax(seen_hit)), 0] - t_pub <= HORIZON_S)
+    if kind == "stop":
+        known_hit |= static_checker.check(poses).clearances <= 0.0
+    elif not plan.collision_free:
+        known_hit[:] = True
+    if known_hit.any():
+        run.colliding_known += 1
+        run.colliding_known_horizon += int(t_s + plan.poses[int(np.argmax(known_hit)), 0] - t_pub <= HORIZON_S)
     if bad and debug:
-        per = [float(obstacle_clearance(poses, planner.robot, [o], t_pub).min()) for o in obstacles]
+        per = [float(per_ob[j].min()) if j in per_ob else math.inf for j in range(len(obstacles))]
         print(f"      colliding {kind} published at {t_pub:.2f} (t_s {t_s:.2f}), first colliding sample "
               f"{t_s + plan.poses[int(np.argmax(hit)), 0] - t_pub:.2f} s later: clearance per obstacle "
               f"{np.round(per, 3)}, planner's verdict collision-free {plan.collision_free}")
-    free = [not o.present(t_pub) or float(obstacle_clearance(poses, planner.robot, [o], t_pub).min()) > 0.0
-            for o in obstacles]
-    return free
+    return [j not in per_ob or float(per_ob[j].min()) > 0.0 for j in range(len(obstacles))]
 
 
 # ----------------------------------------------------------------------------- the benchmark
@@ -646,6 +697,13 @@ def _tally(items) -> dict[str, int]:
     for k in items:
         out[k] = out.get(k, 0) + 1
     return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+
+def _group(pairs) -> dict[str, list[float]]:
+    out: dict[str, list[float]] = {}
+    for k, x in pairs:
+        out.setdefault(k or "never", []).append(x)
+    return out
 
 
 def _pct(values: Sequence[float], q: float) -> float | None:
@@ -680,6 +738,8 @@ def scene_record(name: str, runs: list[RunLog], static: RunLog | None, machine: 
         "colliding_kinds": sorted(k for r in every for k in r.colliding_kinds),
         "colliding_seen": sum(r.colliding_seen for r in every),
         "colliding_seen_within_2s": sum(r.colliding_seen_horizon for r in every),
+        "colliding_known": sum(r.colliding_known for r in every),
+        "colliding_known_within_2s": sum(r.colliding_known_horizon for r in every),
         "colliding_by": _tally(" / ".join(str(x) for x in (c[0], c[1], c[3])) for r in every for c in r.collisions),
         "colliding_first_hit_s": _pct([c[2] for r in every for c in r.collisions], 50),
         "contacts_by_role": _tally(k for r in every for k, n in r.contacts_by_role.items() for _ in range(n)),
@@ -687,6 +747,12 @@ def scene_record(name: str, runs: list[RunLog], static: RunLog | None, machine: 
         "contacts_at_rest": sum(r.contacts_at_rest for r in every),
         "reaction_time_s": _pct(reactions, 50), "reaction_time_p95_s": _pct(reactions, 95),
         "reactions": len(reactions), "reactions_never": sum(not math.isfinite(x) for x in reactions),
+        # what answered the reactions: kind -> [count, median s, p95 s]; and the reactions to a
+        # collision found within REACT_NEAR_S of its scan (where the answer's speed matters)
+        "reaction_by_kind": {k: [len(v), _pct(v, 50), _pct(v, 95)] for k, v in _group(
+            (k, x) for r in runs for x, k, _ in r.reaction_log).items()},
+        "reaction_near_p95_s": _pct([x for r in runs for x, _, a in r.reaction_log if a <= REACT_NEAR_S], 95),
+        "reactions_near": sum(a <= REACT_NEAR_S for r in runs for _, _, a in r.reaction_log),
         "avoid_time_s": _pct(avoids, 50), "avoid_time_p95_s": _pct(avoids, 95),
         "avoid_never": sum(not math.isfinite(x) for x in avoids),
         "false_obstacle_fraction": (static.false_points / max(static.static_points, 1)) if static else None,
@@ -757,9 +823,11 @@ def one_line(r: dict) -> str:
             f"{_f(r['stopped_safely'], '{:.2f}')} of {r['blocked_runs']} (resumed {_f(r['resumed'], '{:.2f}')}), "
             f"colliding published {r['colliding_published']} ({r['colliding_within_2s']} within 2 s, "
             f"{r['colliding_published_any']} with unseen obstacles; {r['colliding_seen']} with scanned parts, "
-            f"{r['colliding_seen_within_2s']} within 2 s), contacts "
+            f"{r['colliding_seen_within_2s']} within 2 s; {r.get('colliding_known', 0)} with parts in the layer's "
+            f"reach, {r.get('colliding_known_within_2s', 0)} within 2 s), contacts "
             f"{r['robot_contacts']} moving / {r['contacts_at_rest']} at rest, reaction median "
-            f"{_f(r['reaction_time_s'])} s p95 {_f(r['reaction_time_p95_s'])} s ({r['reactions_never']} never), "
+            f"{_f(r['reaction_time_s'])} s p95 {_f(r['reaction_time_p95_s'])} s ({r['reactions_never']} never; "
+            f"{r.get('reactions_near', 0)} within {REACT_NEAR_S:g} s: p95 {_f(r.get('reaction_near_p95_s'))} s), "
             f"false {_f(r['false_obstacle_fraction'], '{:.5f}')}, update {_f(r['update_time_s'])} s")
 
 
