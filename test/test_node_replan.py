@@ -104,15 +104,15 @@ class WalkHarness(NodeHarness):
                 nonempty = [p for p in self.paths if p.poses]
                 if nonempty:
                     self.track = stamped(nonempty[-1])
-            t = self.now()
+            stamp = self.client.get_clock().now()     # the pose's own time (as test_node_live)
+            t = stamp.nanoseconds * 1e-9
             if self.track is None:
                 pose, vel = self.start.copy(), np.zeros(4)
             else:
                 pose, vel = interpolate(self.track, t)
             c, s = math.cos(pose[3]), math.sin(pose[3])
             twist = [c * vel[0] + s * vel[1], -s * vel[0] + c * vel[1], 0.0, 0.0, 0.0, vel[3]]
-            msg = make_odometry(*[float(v) for v in pose], None, "odom",
-                                self.client.get_clock().now().to_msg(), "base", twist=twist)
+            msg = make_odometry(*[float(v) for v in pose], None, "odom", stamp.to_msg(), "base", twist=twist)
             try:
                 self.odom_pub.publish(msg)
             except Exception:  # noqa: BLE001 - shutting down
