@@ -45,8 +45,9 @@ voxels), carried along with a moving obstacle to where it is at publish time; wh
 hit (the far stretch of a room-wide barrier beyond range or behind a pillar, the back of a box)
 is unknown space there, as it is to any planner. ``colliding_known`` narrows that to the parts
 the live layer had evidence of at publish time: hit within ``live.max_range`` no longer than
-``live.decay_time`` ago (beyond, points are no evidence by design; older, they decayed): a
-collision there is the planner's to answer for. ``colliding_by`` tallies each colliding publish
+``live.decay_time`` ago (beyond, points are no evidence by design; older, they decayed), of
+standing obstacles (the layer holds where a walking person was, not where it is): a collision
+there is the planner's to answer for. ``colliding_by`` tallies each colliding publish
 as (step kind / obstacle role / "known part", "scanned part" or "whole only"), ``colliding_first_hit_s`` the
 median seconds from publishing to its first colliding pose. ``robot_collisions``: scans at which the
 robot's box touched a true obstacle (``contacts_by_role``: those while moving, per obstacle
@@ -352,10 +353,12 @@ class _Scans:
         return None
 
     def known_local(self, t: float) -> list[np.ndarray]:
-        """Per obstacle: (K, 3) voxel centres (relative to its footprint centre) hit within
-        live.max_range no longer than live.decay_time before t: what the layer had evidence of."""
+        """Per standing obstacle: (K, 3) voxel centres (relative to its footprint centre) hit
+        within live.max_range no longer than live.decay_time before t: what the layer had
+        evidence of. A moving one's is empty: the layer holds where it was seen, not where it is."""
         keep = self.planner.config.live.decay_time
-        return [(k[tk >= t - keep] + 0.5) * SEEN_VOXEL for k, tk in zip(self.known_keys, self.known_t)]
+        return [(k[tk >= t - keep] + 0.5) * SEEN_VOXEL if not any(ob.velocity) else np.zeros((0, 3))
+                for k, tk, ob in zip(self.known_keys, self.known_t, self.obstacles)]
 
     def _one(self) -> float:
         from ..geometry import wrap_angle, xyzyaw_to_matrix
