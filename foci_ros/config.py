@@ -473,6 +473,15 @@ class LiveConfig:
                                "less than the braking time + this ahead (farther: it keeps going and "
                                "retries); also the margin of braking at once while a full plan runs, "
                                "seconds.", lo=0.0, hi=60.0)
+    brake_first: float = param(10.0, "A reaction brakes at once (the stop along the executing path is "
+                               "published first, then a full plan runs from the braking state and resumes "
+                               "the goal) when the collision is less than the braking time + stop_margin + "
+                               "this ahead; farther, a warm replan is tried first and the robot keeps going "
+                               "while a full plan runs; 0 = only when too near to plan first, seconds "
+                               "(measured, bench --live, 8 + 2 walks per scene: 10 s took the reaction p95 "
+                               "from 0.90 / 1.26 / 2.51 s to 0.17 / 0.15 / 0.75 s on corridor / pillars / "
+                               "hall, the walks 1 / 7 / 18 % longer).",
+                               lo=0.0, hi=600.0)
     full_plan_budget: float = param(1.0, "Wall-clock budget of the full plans a followed goal makes while "
                                     "it moves (reactions, the way back), seconds: a plan that comes later "
                                     "than the robot can wait for is no reaction; it also bounds how far "

@@ -15,7 +15,10 @@ trajectory takes over; the robot's state there comes from the caller's ``state_a
    obstacles were removed since the last full plan (at most every ``live.full_replan_period``) a
    full plan from the reference state at ``t_s`` replaces the executing trajectory if it arrives
    at least ``live.shorter_margin`` earlier: the way back after an obstacle left.
-   A collision: **react** - a warm replan first; then, if the collision is near enough that a
+   A collision: **react** - when it is within the braking time + ``live.stop_margin`` +
+   ``live.brake_first`` of ``t_s`` (or too near for a warm replan and a full plan), the stop
+   trajectory at once and a full plan from its braking state (a *resume*); farther, a warm
+   replan first; then, if the collision is near enough that a
    full plan might come too late (within the braking time + the full plan's lead +
    ``live.stop_margin`` of ``t_s``), the stop trajectory at once; then a full plan from the
    state at its switch time. Nothing collision-free: the stop trajectory when the collision is
@@ -395,10 +398,15 @@ class GoalFollower:
         traj = self.executing
         cfg = self.planner.config.live
         tried: list[str] = []
-        # 0. too near for what the reaction may cost: brake now, plan from the braking state
+        # 0. too near for what the reaction may cost, or within live.brake_first: brake now,
+        # plan from the braking state
         stop = self._stop_near(traj, now, collision, lead=self._warm_lead() + self.full_lead())
         if stop is not None:
             return self._stop(stop, traj, collision, ["too near to plan first"], now, blocked=False)
+        stop = self._stop_near(traj, now, collision, lead=cfg.brake_first) if cfg.brake_first > 0 else None
+        if stop is not None:
+            return self._stop(stop, traj, collision, [f"braking first (live.brake_first {cfg.brake_first:g} s)"],
+                              now, blocked=False)
         # 1. warm: the executing trajectory pushed off the obstacle (not again while the way
         # ahead stays blocked: it failed on this obstacle)
         if not self._ahead_blocked:

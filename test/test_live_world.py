@@ -134,7 +134,7 @@ def robot_state(f):
 
 @pytest.mark.slow
 def test_the_follower_goes_around_a_box_that_appears(corridor):
-    planner = Planner(corridor.scene, config())
+    planner = Planner(corridor.scene, config(brake_first=0.0))     # warm replan, then full plan
     live = LiveWorld(planner.world, planner.config, prepare=False)
     r = planner.plan(START, GOAL)
     f = follow(planner, live, r)
@@ -152,6 +152,31 @@ def test_the_follower_goes_around_a_box_that_appears(corridor):
     np.testing.assert_allclose(poses[-1, :2], GOAL[:2], atol=0.05)
     assert live.collision(now[0]) is None                             # the new one is registered
     assert f.counters["reactions"] == 1
+
+
+def test_brake_first_stops_at_once_then_goes_around(corridor):
+    """live.brake_first: the reaction's first publish is the stop along the path (no warm replan
+    tried), the next step's full plan from the braking state goes around the true box."""
+    planner = Planner(corridor.scene, config(brake_first=10.0))
+    live = LiveWorld(planner.world, planner.config, prepare=False)
+    r = planner.plan(START, GOAL)
+    f = follow(planner, live, r)
+    ob = box((1.6, 0.0))
+    now = [1.0]
+    pose, _ = robot_state(f)(now[0])
+    assert see(live, ob, pose, now[0]).collision is not None
+    first = f.step(lambda: now[0], robot_state(f), tick=False)
+    assert first.action == "publish" and first.kind == "stop" and first.again and not first.blocked, first.reason
+    assert first.replan is None and "braking first" in first.tried[0]          # no warm replan waited for
+    st = f.executing
+    assert isinstance(st, StopTrajectory) and st.stop.stops_before and st.stop.limits_ok
+    assert true_clear(first.plan.poses[:, 1:], planner.robot, [ob]) > 0.0
+    nxt = f.step(lambda: now[0], robot_state(f), tick=False)
+    assert nxt.action == "publish" and nxt.kind == "resume", (nxt.kind, nxt.reason)
+    poses = nxt.plan.poses[:, 1:]
+    assert true_clear(poses, planner.robot, [ob]) > 0.0 and planner.world.check(poses).collision_free
+    np.testing.assert_allclose(poses[-1, :2], GOAL[:2], atol=0.05)
+    assert not f.stopped and f.counters["stops"] == 1 and f.counters["resumed"] == 1
 
 
 @pytest.mark.slow
@@ -288,7 +313,7 @@ def test_a_map_obstacle_is_not_forgotten_when_the_first_reaction_finds_no_way(co
     r = planner.plan(START, GOAL)
     f = follow(planner, None, r, rate=0.0)
     wall = box((1.6, 0.0), size=(0.4, 0.6, 1.2))
-    starved = config(full_plan_budget=0.05)
+    starved = config(full_plan_budget=0.05, brake_first=0.0)        # keeps going while it retries
     starved.planning.replan_time_budget = 1e-3                     # no warm replan, no full plan fits
     new_map = Planner(with_obstacles(corridor.scene, [wall], 0.0), starved)
     f.switch_world(new_map, None)
