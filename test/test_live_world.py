@@ -133,16 +133,21 @@ def robot_state(f):
 
 
 @pytest.mark.slow
-def test_the_follower_goes_around_a_box_that_appears(corridor):
-    planner = Planner(corridor.scene, config(brake_first=0.0))     # warm replan, then full plan
-    live = LiveWorld(planner.world, planner.config, prepare=False)
-    r = planner.plan(START, GOAL)
-    f = follow(planner, live, r)
+def box_appears(corridor, **live):
+    """A follower on the corridor's plan and a box that a scan at t = 1 s shows on its way:
+    (planner, live world, follower, box, [now])."""
+    planner = Planner(corridor.scene, config(**live))
+    lw = LiveWorld(planner.world, planner.config, prepare=False)
+    f = follow(planner, lw, planner.plan(START, GOAL))
     ob = box((1.6, 0.0))
     now = [1.0]
     pose, _ = robot_state(f)(now[0])
-    up = see(live, ob, pose, now[0])
-    assert up.collision is not None
+    assert see(lw, ob, pose, now[0]).collision is not None
+    return planner, lw, f, ob, now
+
+
+def test_the_follower_goes_around_a_box_that_appears(corridor):
+    planner, live, f, ob, now = box_appears(corridor, brake_first=0.0)   # warm replan, then full plan
     step = f.step(lambda: now[0], robot_state(f), tick=False)
     assert step.action == "publish" and step.kind in ("avoid", "full"), (step.kind, step.reason, step.tried)
     assert step.collision is not None and step.t_s > now[0]
@@ -157,14 +162,7 @@ def test_the_follower_goes_around_a_box_that_appears(corridor):
 def test_brake_first_stops_at_once_then_goes_around(corridor):
     """live.brake_first: the reaction's first publish is the stop along the path (no warm replan
     tried), the next step's full plan from the braking state goes around the true box."""
-    planner = Planner(corridor.scene, config(brake_first=10.0))
-    live = LiveWorld(planner.world, planner.config, prepare=False)
-    r = planner.plan(START, GOAL)
-    f = follow(planner, live, r)
-    ob = box((1.6, 0.0))
-    now = [1.0]
-    pose, _ = robot_state(f)(now[0])
-    assert see(live, ob, pose, now[0]).collision is not None
+    planner, live, f, ob, now = box_appears(corridor, brake_first=10.0)
     first = f.step(lambda: now[0], robot_state(f), tick=False)
     assert first.action == "publish" and first.kind == "stop" and first.again and not first.blocked, first.reason
     assert first.replan is None and "braking first" in first.tried[0]          # no warm replan waited for

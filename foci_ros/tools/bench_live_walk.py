@@ -672,20 +672,17 @@ def _judge(run: RunLog, plan, t_s: float, t_pub: float, obstacles: list, planner
             first = np.flatnonzero(whole | in_j)[0]
             run.collisions.append((kind, role(o), round(float(t_s + plan.poses[first, 0] - t_pub), 2),
                                    "known part" if kn_j.any() else "scanned part" if in_j.any() else "whole only"))
+    # the scene's part (a stop by the scene's checker, a plan by the planner's verdict) counts
+    # in every narrowing
     if kind == "stop":
-        seen_hit |= static_checker.check(poses).clearances <= 0.0
-    elif not plan.collision_free:
-        seen_hit[:] = True
-    if seen_hit.any():
-        run.colliding_seen += 1
-        run.colliding_seen_horizon += int(t_s + plan.poses[int(np.argmax(seen_hit)), 0] - t_pub <= HORIZON_S)
-    if kind == "stop":
-        known_hit |= static_checker.check(poses).clearances <= 0.0
-    elif not plan.collision_free:
-        known_hit[:] = True
-    if known_hit.any():
-        run.colliding_known += 1
-        run.colliding_known_horizon += int(t_s + plan.poses[int(np.argmax(known_hit)), 0] - t_pub <= HORIZON_S)
+        scene_hit = static_checker.check(poses).clearances <= 0.0
+    else:
+        scene_hit = np.full(len(poses), not plan.collision_free)
+    for name, h in (("seen", seen_hit | scene_hit), ("known", known_hit | scene_hit)):
+        if h.any():
+            setattr(run, f"colliding_{name}", getattr(run, f"colliding_{name}") + 1)
+            late = t_s + plan.poses[int(np.argmax(h)), 0] - t_pub <= HORIZON_S
+            setattr(run, f"colliding_{name}_horizon", getattr(run, f"colliding_{name}_horizon") + int(late))
     if bad and debug:
         per = [float(per_ob[j].min()) if j in per_ob else math.inf for j in range(len(obstacles))]
         print(f"      colliding {kind} published at {t_pub:.2f} (t_s {t_s:.2f}), first colliding sample "
@@ -836,9 +833,9 @@ def one_line(r: dict) -> str:
 
 def markdown_table(records: Sequence[dict]) -> str:
     lines = ["| scene | runs | success | blocked runs | stopped safely | resumed | colliding published (within 2 s; unseen too) | colliding with scanned parts (within 2 s) | "
-             "contacts moving / at rest | reaction median s | reaction p95 s | around the whole obstacle median s | "
+             "colliding with known parts (within 2 s) | contacts moving / at rest | reaction median s | reaction p95 s | around the whole obstacle median s | "
              "false obstacle fraction | update median s (p95) | World update s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in records:
         if r.get("variant") != "live":
             continue
@@ -846,6 +843,7 @@ def markdown_table(records: Sequence[dict]) -> str:
                      f"{_f(r['stopped_safely'], '{:.2f}')} | {_f(r['resumed'], '{:.2f}')} | "
                      f"{r['colliding_published']} ({r['colliding_within_2s']}; {r['colliding_published_any']}) | "
                      f"{r['colliding_seen']} ({r['colliding_seen_within_2s']}) | "
+                     f"{r.get('colliding_known', '-')} ({r.get('colliding_known_within_2s', '-')}) | "
                      f"{r['robot_contacts']} / "
                      f"{r['contacts_at_rest']} | {_f(r['reaction_time_s'])} | {_f(r['reaction_time_p95_s'])} | "
                      f"{_f(r['avoid_time_s'])} | "
