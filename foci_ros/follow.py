@@ -400,13 +400,12 @@ class GoalFollower:
         tried: list[str] = []
         # 0. too near for what the reaction may cost, or within live.brake_first: brake now,
         # plan from the braking state
-        stop = self._stop_near(traj, now, collision, lead=self._warm_lead() + self.full_lead())
+        planning = self._warm_lead() + self.full_lead()
+        stop = self._stop_near(traj, now, collision, lead=max(planning, cfg.brake_first))
         if stop is not None:
-            return self._stop(stop, traj, collision, ["too near to plan first"], now, blocked=False)
-        stop = self._stop_near(traj, now, collision, lead=cfg.brake_first) if cfg.brake_first > 0 else None
-        if stop is not None:
-            return self._stop(stop, traj, collision, [f"braking first (live.brake_first {cfg.brake_first:g} s)"],
-                              now, blocked=False)
+            near = collision.time - stop.t_switch <= stop.stop_time_s + cfg.stop_margin + planning
+            why = "too near to plan first" if near else f"braking first (live.brake_first {cfg.brake_first:g} s)"
+            return self._stop(stop, traj, collision, [why], now, blocked=False)
         # 1. warm: the executing trajectory pushed off the obstacle (not again while the way
         # ahead stays blocked: it failed on this obstacle)
         if not self._ahead_blocked:
