@@ -42,10 +42,12 @@ import numpy as np
 a = np.random.default_rng(0).random((400, 400))
 threads.limit(1)
 a @ a
-c0, w0 = time.process_time(), time.perf_counter()
-for _ in range(20):
+time.sleep(0.5)  # OpenBLAS's pool threads spin a while after start-up before they sleep
+c0, t0, w0 = time.process_time(), time.thread_time(), time.perf_counter()
+for _ in range(40):
     a @ a
-print("GEMM " + json.dumps({"cpu": time.process_time() - c0, "wall": time.perf_counter() - w0,
+print("GEMM " + json.dumps({"cpu": time.process_time() - c0, "mine": time.thread_time() - t0,
+                            "wall": time.perf_counter() - w0,
                             "pools": [p.threads for p in threads.pools() if p.kind == "openblas"]}))
 """
 
@@ -93,8 +95,10 @@ def test_solver_build_limits_every_openblas_pool_to_the_parameter():
 def test_limit_one_runs_blas_on_the_calling_thread_only():
     got = _run(_GEMM, env={"OPENBLAS_NUM_THREADS": "2"})
     assert set(got["pools"]) == {1}, got
-    # a second worker would add its CPU time to this process's (a 400^3 product is split)
-    assert got["cpu"] <= got["wall"] * 1.05 + 0.01, got
+    # a second worker would take about half of each 400^3 product: its CPU time, the process's
+    # less the calling thread's, would be about the caller's (measured by CPU time, not against
+    # the wall clock: cpu 0.085 s in 0.059 s wall failed once on a quiet machine)
+    assert got["cpu"] - got["mine"] <= 0.25 * got["mine"] + 0.005, got
 
 
 @pytest.mark.slow
