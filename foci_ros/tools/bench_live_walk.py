@@ -120,7 +120,6 @@ class RunLog:
     #: moving-robot contacts per obstacle role
     contacts_by_role: dict = field(default_factory=dict)
     min_true_clearance_m: float = math.inf
-    reactions: list = field(default_factory=list)      # seconds
     #: per reaction: (seconds, the kind of step published, seconds from the detecting scan to
     #: the executing trajectory's collision)
     reaction_log: list = field(default_factory=list)
@@ -138,6 +137,11 @@ class RunLog:
     sim_s: float = 0.0
     wall_s: float = 0.0
     note: str = ""
+
+    @property
+    def reactions(self) -> list[float]:
+        """Seconds of each reaction (inf: never answered), from :attr:`reaction_log`."""
+        return [x for x, _, _ in self.reaction_log]
 
 
 def role(ob) -> str:
@@ -547,7 +551,6 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
                     n_bad = run.colliding_published
                     run.colliding_kinds.append(step.kind)
                 if scans.react_scan is not None:     # the reaction: the first publish after it
-                    run.reactions.append(t_pub - scans.react_scan)
                     run.reaction_log.append((t_pub - scans.react_scan, step.kind, scans.react_ahead))
                     scans.react_scan = None
                 for j, t_seen in list(scans.visible.items()):
@@ -591,8 +594,7 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
     run.resumed = run.reached if kind == "blocked" else None
     run.avoid_times += [math.inf for v in scans.visible.values() if v is not None]    # never avoided
     if scans.react_scan is not None:
-        run.reactions.append(math.inf)                                                # never answered
-        run.reaction_log.append((math.inf, "", scans.react_ahead))
+        run.reaction_log.append((math.inf, "", scans.react_ahead))                    # never answered
     return _done(run, live, world, wall0, log, built, kind, seed, t)
 
 
