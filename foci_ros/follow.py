@@ -24,8 +24,9 @@ trajectory takes over; the robot's state there comes from the caller's ``state_a
    state at its switch time. Nothing collision-free: the stop trajectory when the collision is
    near (the goal is then *blocked*: answered NO_VALID_PATH with the reason, once), else the
    robot keeps going and the full plan is retried every ``live.full_replan_period``.
-3. **Stopped** (blocked): a full plan from the stop's state every ``live.full_replan_period``;
-   it resumes the goal when one is free; after ``live.blocked_timeout`` seconds the goal is
+3. **Stopped** (blocked): a full plan from the stop's state every ``live.full_replan_period``
+   (and at once when a live obstacle appears on the braking path: the stop brakes as hard as the
+   limits allow, so only a way around answers it); it resumes the goal when one is free; after ``live.blocked_timeout`` seconds the goal is
    abandoned (the step finishes it NO_VALID_PATH; the robot stays at rest).
 
 Every trajectory a step returns for publishing passed the planner's verdict (the independent
@@ -217,6 +218,7 @@ class GoalFollower:
         self._ahead_blocked = False
         self._blocked_reported = False
         self._last_full_reason = ""
+        self._stop_hit = False          # the executing stop was found colliding and replanned at once
         self.counters = {"reactions": 0, "avoided_warm": 0, "avoided_full": 0, "stops": 0, "resumed": 0,
                          "shorter": 0, "full_plans": 0, "gate_rejections": 0, "late": 0}
         self._register(result.poses, t0)
@@ -306,13 +308,15 @@ class GoalFollower:
             self.counters["late"] += int(out.late)
         return out
 
-    def prepare(self) -> float:
+    def prepare(self, stop: Callable[[], bool] | None = None) -> float:
         """Build the solver the next segments' replans need (:meth:`Replanner.prepare_next`);
-        call it after publishing a step, in the idle time before the next. Returns seconds."""
+        call it after publishing a step, in the idle time before the next. ``stop`` is asked
+        before each build (default: the live world's reaction event). Returns seconds."""
         if self.stopped:
             return 0.0
-        react = self.live.react if self.live is not None else None
-        return self.rp.prepare_next(stop=react.is_set if react is not None else None)
+        if stop is None and self.live is not None:
+            stop = self.live.react.is_set
+        return self.rp.prepare_next(stop=stop)
 
     def _step(self, clock, now: float, state_at, tick: bool, cancel) -> Step:
         t_s = now + self._tick_lead()
@@ -471,6 +475,7 @@ class GoalFollower:
                                 + ("" if stop.stops_before else " (NOT before the obstacle)"))
         self._blocked_since = now
         self._blocked_reported = blocked
+        self._stop_hit = False
         self._last_full_try = -math.inf if not blocked else now
         plan = stop_plan(stop)
         self._register(plan.poses, stop.t_switch)
@@ -480,7 +485,11 @@ class GoalFollower:
 
     def _while_stopped(self, clock, now: float, pose, vel, cancel) -> Step:
         cfg = self.planner.config.live
-        if now - self._last_full_try < cfg.full_replan_period:
+        # an obstacle seen on the braking path (a person stepping in): the stop brakes as hard as
+        # the limits allow already, so the answer is a way around - looked for at once, once per stop
+        hit = (not self._stop_hit and self.live is not None and self.live.collision(now) is not None)
+        self._stop_hit |= hit
+        if now - self._last_full_try < cfg.full_replan_period and not hit:
             return Step(t_s=now, code=ResultCode.NO_VALID_PATH if self._blocked_reported else ResultCode.NONE,
                         reason=self._blocked_reason)
         full = self._full(clock, pose, vel, cancel)

@@ -184,7 +184,7 @@ class LiveWorld:
 
     # ------------------------------------------------------------------ scans
     def on_scan(self, points: np.ndarray, origin: np.ndarray, stamp: float,
-                base_pose: np.ndarray | None = None, now: float | None = None) -> ScanUpdate:
+                base_pose: np.ndarray | None = None, now: float | None = None, apply: bool = True) -> ScanUpdate:
         """Insert one accepted scan; re-check, stage and (when the World is free) apply.
 
         Args:
@@ -193,6 +193,9 @@ class LiveWorld:
             stamp: scan time, seconds.
             base_pose: (4,) [x, y, z, yaw] of the base at the scan (the self filter), or None.
             now: the time from which the executing trajectory is re-checked (default: stamp).
+            apply: False: stage only. For a caller on the planning thread (a simulation): the
+                World's lock is reentrant, so a solve running on that thread would not keep the
+                change out.
         Raises:
             ValueError: malformed input (the layer is unchanged).
         """
@@ -227,7 +230,7 @@ class LiveWorld:
         if collision is not None:
             c.collisions += 1
             self.react.set()
-        if ch.changed:
+        if ch.changed and apply:
             t2 = time.perf_counter()
             up.applied = self.apply_pending(blocking=False)
             if up.applied:

@@ -218,6 +218,39 @@ def test_the_follower_stops_before_a_blocked_doorway_and_resumes(corridor):
 
 
 @pytest.mark.slow
+def test_an_obstacle_on_the_braking_path_is_replanned_at_once(corridor):
+    """Braking before a blocked doorway, a second obstacle is seen on the braking path (a person
+    stepping in): the full plan is tried at once, not after live.full_replan_period, and only
+    once per stop."""
+    planner = Planner(corridor.scene, config(blocked_timeout=60.0, full_replan_period=30.0))
+    live = LiveWorld(planner.world, planner.config, prepare=False)
+    f = follow(planner, live, planner.plan(START, GOAL))
+    door = box((0.0, 0.0), size=(0.3, 0.9, 1.2))
+    now = [1.2]
+    see(live, door, robot_state(f)(now[0])[0], now[0])
+    s = f.step(lambda: now[0], robot_state(f), tick=False)
+    while s.again:
+        s = f.step(lambda: now[0], robot_state(f), tick=False)
+    assert f.stopped and s.code == ResultCode.NO_VALID_PATH, s.reason
+    st = f.executing
+    tries = f.counters["full_plans"]
+    now[0] = st.t_switch + 0.05                    # still braking
+    s = f.step(lambda: now[0], robot_state(f), tick=True)
+    assert f.counters["full_plans"] == tries       # nothing new: the retry waits for the period
+    # a person steps onto the braking path: where the robot's front comes to rest
+    rest, _, _ = st.state(st.end_time)
+    front = rest[:2] + 0.6 * np.array([np.cos(rest[3]), np.sin(rest[3])])
+    person = box((float(front[0]), float(front[1])), size=(0.3, 0.3, 1.2))
+    see(live, person, robot_state(f)(now[0])[0], now[0])
+    assert live.collision(now[0]) is not None
+    s = f.step(lambda: now[0], robot_state(f), tick=False)
+    assert f.counters["full_plans"] == tries + 1, (s.kind, s.reason)     # at once
+    assert f.stopped and s.action == "none" and s.code == ResultCode.NO_VALID_PATH
+    s = f.step(lambda: now[0], robot_state(f), tick=False)
+    assert f.counters["full_plans"] == tries + 1                         # once per stop
+
+
+@pytest.mark.slow
 def test_a_blocked_goal_is_abandoned_after_the_timeout(corridor):
     planner = Planner(corridor.scene, config(blocked_timeout=0.0, full_replan_period=0.1))
     live = LiveWorld(planner.world, planner.config, prepare=False)

@@ -14,7 +14,9 @@ calls the planner node makes in its scan callback and replanning loop.
 Clock: simulated. A step runs on a clock that starts at the scan time and advances with the wall
 time of the scan's processing, so its switch time, lateness and the reaction time are in wall
 seconds; the robot moves on simulated time (scans stay 0.1 s apart whatever the computing took:
-the node computes while the robot walks).
+the node computes while the robot walks). The scans that fall due while a step computes are
+processed as they fall due - in the solves' cancel checks, the live gate and between solver builds
+(the node's scan thread) - so a reaction cancels a tick's replan and a build waits as in the node.
 
 Runs per scene (randomized: positions, timing, seeds):
 
@@ -48,7 +50,9 @@ the live layer had evidence of at publish time: hit within ``live.max_range`` no
 ``live.decay_time`` ago (beyond, points are no evidence by design; older, they decayed), of
 standing obstacles (the layer holds where a walking person was, not where it is): a collision
 there is the planner's to answer for. ``colliding_by`` tallies each colliding publish
-as (step kind / obstacle role / "known part", "scanned part" or "whole only"), ``colliding_first_hit_s`` the
+as (step kind / obstacle role / "known part", "scanned part", "scanned part, out of view" - a
+walking person the last scan did not hit, its scanned surface carried to where it is now - or
+"whole only"), ``colliding_first_hit_s`` the
 median seconds from publishing to its first colliding pose. ``robot_collisions``: scans at which the
 robot's box touched a true obstacle (``contacts_by_role``: those while moving, per obstacle
 role). ``reaction_time_s``: from the first scan whose update found
@@ -332,6 +336,7 @@ class _Scans:
         self.wall = 0.0                     # wall seconds spent here (excluded from the worker's clock)
         self.visible: dict[int, float] = {}  # obstacle -> first scan stamp holding >= 20 of its points
         self.seen = [0] * len(obstacles)     # points of each obstacle scanned so far
+        self.in_view = [False] * len(obstacles)  # the last scan hit it
         #: per obstacle: its scanned surface so far, (P, 3) voxel centres (SEEN_VOXEL) relative to
         #: its footprint centre (they move with it)
         self.seen_local = [np.zeros((0, 3)) for _ in obstacles]
@@ -347,11 +352,13 @@ class _Scans:
     def next_stamp(self) -> float:
         return self.k * SCAN_PERIOD
 
-    def until(self, t: float, stop_on_react: bool = True) -> float | None:
+    def until(self, t: float, stop_on_react: bool = True, apply: bool = True) -> float | None:
         """Process every scan stamped <= t; with ``stop_on_react`` stop after the first that sets
-        the live world's react event and return when its processing ended (stamp + chain)."""
+        the live world's react event and return when its processing ended (stamp + chain).
+        ``apply`` False: the obstacles are staged only (called inside a step: the World's lock is
+        reentrant, and the node's scan thread could not apply them under a running solve)."""
         while self.next_stamp <= t + 1e-9:
-            done = self._one()
+            done = self._one(apply)
             if stop_on_react and self.live.react.is_set():
                 return done
         return None
@@ -364,7 +371,7 @@ class _Scans:
         return [(k[tk >= t - keep] + 0.5) * SEEN_VOXEL if not any(ob.velocity) else np.zeros((0, 3))
                 for k, tk, ob in zip(self.known_keys, self.known_t, self.obstacles)]
 
-    def _one(self) -> float:
+    def _one(self, apply: bool = True) -> float:
         from ..geometry import wrap_angle, xyzyaw_to_matrix
         from ..live_static import pack_keys
         w0 = time.perf_counter()
@@ -391,7 +398,7 @@ class _Scans:
         run.loc_error_m = max(run.loc_error_m, float(np.linalg.norm(err[:2])))
         T_est = xyzyaw_to_matrix(est) @ self.T_bl
         pts = pts_l @ T_est[:3, :3].T + T_est[:3, 3]
-        up = self.live.on_scan(pts, T_est[:3, 3], t, base_pose=est)
+        up = self.live.on_scan(pts, T_est[:3, 3], t, base_pose=est, apply=apply)
         if up.collision is not None and self.react_scan is None:
             self.react_scan = t               # the first scan whose obstacles meet the executing trajectory
             self.react_ahead = float(up.collision.time) - t
@@ -406,6 +413,7 @@ class _Scans:
             sel = lab == j
             n_j = int(np.count_nonzero(sel))
             self.seen[j] += n_j
+            self.in_view[j] = n_j > 0
             if n_j:
                 w = pts_l[sel] @ T_lidar[:3, :3].T + T_lidar[:3, 3]
                 w[:, :2] -= ob.centre_xy(t)
@@ -468,7 +476,7 @@ def _catch_up_live(live, scans_ref: list, clock_ref: list):
 
     def caught_up_gate(times, poses):
         if scans_ref and clock_ref:
-            scans_ref[0].until(clock_ref[0](), stop_on_react=False)
+            scans_ref[0].until(clock_ref[0](), stop_on_react=False, apply=False)
         return gate(times, poses)
 
     live.gate = caught_up_gate
@@ -517,26 +525,35 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
     follower = GoalFollower(planner, r, t0, goal=built.goal, live=live, replan_rate=lambda: 1.0 / period)
     robot.switch(t0, follower.executing)
     _judge(run, r, t0, clock(), obstacles, planner, world.checker, "first", seen=scans.seen,
-           seen_local=scans.seen_local, known_local=scans.known_local(clock()))
+           seen_local=scans.seen_local, known_local=scans.known_local(clock()), in_view=scans.in_view)
     follower.prepare()
     next_tick = clock() + period
     rest_at = None
     t = clock()
     step = None
     n_bad = run.colliding_published
+    def poll() -> bool:
+        """The node's scan thread while the worker computes: the scans stamped by the worker's
+        now are processed (they stage obstacles and may ask for a reaction); True when one did."""
+        scans.until(clock(), stop_on_react=True, apply=False)
+        return live.react.is_set()
+
     while True:
-        woke = scans.until(next_tick)               # idle until the tick or a reaction
+        if live.react.is_set():                     # asked while the last step ran: at once
+            woke = t
+        else:
+            woke = scans.until(next_tick)           # idle until the tick or a reaction
         tick = woke is None
         t = max(next_tick if tick else woke, t)     # the worker's time never runs back
         clock.start(t)
         again = True
         while again:
-            step = follower.step(clock, measured, tick=tick,
-                                 cancel=lambda: tick and live.react.is_set())
+            step = follower.step(clock, measured, tick=tick, cancel=lambda: poll() and tick)
             again = step.again
             run.step_times.append(step.time_s)
             if debug:
                 print(f"      t {t:5.2f} {step.action:7} {step.kind:7} {step.code} {clock() - t:.3f}s "
+                      f"[live {live.layer.size()}] "
                       f"{'late ' if step.late else ''}{step.reason[:150]} {' | '.join(step.tried)[:200]}")
             if step.action == "publish":
                 t_pub = clock()
@@ -546,7 +563,7 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
                 robot.switch(step.t_s, follower.executing)
                 free_of = _judge(run, step.plan, step.t_s, t_pub, obstacles, planner, world.checker, step.kind,
                                  seen=scans.seen, debug=debug, seen_local=scans.seen_local,
-                                 known_local=scans.known_local(t_pub))
+                                 known_local=scans.known_local(t_pub), in_view=scans.in_view)
                 if run.colliding_published > n_bad:
                     n_bad = run.colliding_published
                     run.colliding_kinds.append(step.kind)
@@ -565,7 +582,7 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
             run.reached = step.kind == "goal"
             run.abandoned = step.kind == "stop"
             break
-        follower.prepare()                           # the worker builds the next solver now
+        follower.prepare(stop=poll)                  # the worker builds the next solver now
         t = clock()
         next_tick = max(next_tick + period, t) if tick else max(next_tick, t)
         # blocked runs: the barrier leaves 3 s after the robot came to rest
@@ -617,12 +634,15 @@ def _done(run: RunLog, live, world, wall0: float, log, built, kind: str, seed: i
 def _judge(run: RunLog, plan, t_s: float, t_pub: float, obstacles: list, planner, static_checker,
            kind: str, seen: Sequence[int] | None = None, debug: bool = False,
            seen_local: Sequence[np.ndarray] | None = None,
-           known_local: Sequence[np.ndarray] | None = None) -> list[bool]:
+           known_local: Sequence[np.ndarray] | None = None,
+           in_view: Sequence[bool] | None = None) -> list[bool]:
     """Count a published trajectory that collides with the true world at its publish time:
     ``colliding_published`` over the obstacles present then that some scan before it had hit
     (``seen``: points per obstacle so far; one no scan reached, appeared after the last one or
-    occluded, is no planner's to avoid), ``colliding_any`` over every obstacle present. Returns,
-    per obstacle, whether the trajectory is free of it."""
+    occluded, is no planner's to avoid), ``colliding_any`` over every obstacle present.
+    ``in_view``: per obstacle, the last scan hit it (a walking person out of view is tallied
+    "out of view": its scanned surface is carried to where it is now, which no sensor shows).
+    Returns, per obstacle, whether the trajectory is free of it."""
     from ..check import ClearanceChecker
     poses = plan.poses[:, 1:]
     present_any = [o for o in obstacles if o.present(t_pub)]
@@ -673,7 +693,9 @@ def _judge(run: RunLog, plan, t_s: float, t_pub: float, obstacles: list, planner
         if (whole.any() and present and o in present) or in_j.any():
             first = np.flatnonzero(whole | in_j)[0]
             run.collisions.append((kind, role(o), round(float(t_s + plan.poses[first, 0] - t_pub), 2),
-                                   "known part" if kn_j.any() else "scanned part" if in_j.any() else "whole only"))
+                                   "known part" if kn_j.any() else
+                                   ("scanned part" if in_view is None or in_view[j] or not any(o.velocity)
+                                    else "scanned part, out of view") if in_j.any() else "whole only"))
     # the scene's part (a stop by the scene's checker, a plan by the planner's verdict) counts
     # in every narrowing
     if kind == "stop":
