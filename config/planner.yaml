@@ -318,7 +318,7 @@
       stop_margin: 1.0
       # A reaction brakes at once (the stop along the executing path is published first, then a full plan runs from the braking state and resumes the goal) when the collision is less than the braking time + stop_margin + this ahead; farther, a warm replan is tried first and the robot keeps going while a full plan runs; 0 = only when too near to plan first, seconds (measured, bench --live, 8 + 2 walks per scene: 10 s took the reaction p95 from 0.90 / 1.26 / 2.51 s to 0.17 / 0.15 / 0.75 s on corridor / pillars / hall, the walks 1 / 7 / 18 % longer). [0.0, 600.0]
       brake_first: 10.0
-      # Wall-clock budget of the full plans a followed goal makes while it moves (reactions, the way back), seconds: a plan that comes later than the robot can wait for is no reaction; it also bounds how far ahead their switch time is put. Stopped (a blocked goal's retries), planning.time_budget applies. [0.05, 600.0]
+      # Wall-clock budget of the full plans a followed goal makes while it moves (reactions, the way back, and the plan from a braking state), seconds: a plan that comes later than the robot can wait for is no reaction; it also bounds how far ahead their switch time is put. At rest (a blocked goal's retries), planning.time_budget applies. [0.05, 600.0]
       full_plan_budget: 1.0
       # Least seconds between full plans from the current state: retries of a blocked goal, and the way back after live obstacles went away. [0.05, 600.0]
       full_replan_period: 1.0

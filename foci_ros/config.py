@@ -483,10 +483,11 @@ class LiveConfig:
                                "hall, the walks 1 / 7 / 18 % longer).",
                                lo=0.0, hi=600.0)
     full_plan_budget: float = param(1.0, "Wall-clock budget of the full plans a followed goal makes while "
-                                    "it moves (reactions, the way back), seconds: a plan that comes later "
-                                    "than the robot can wait for is no reaction; it also bounds how far "
-                                    "ahead their switch time is put. Stopped (a blocked goal's retries), "
-                                    "planning.time_budget applies.", lo=0.05, hi=600.0)
+                                    "it moves (reactions, the way back, and the plan from a braking state), "
+                                    "seconds: a plan that comes later than the robot can wait for is no "
+                                    "reaction; it also bounds how far ahead their switch time is put. At "
+                                    "rest (a blocked goal's retries), planning.time_budget applies.",
+                                    lo=0.05, hi=600.0)
     full_replan_period: float = param(1.0, "Least seconds between full plans from the current state: "
                                       "retries of a blocked goal, and the way back after live obstacles "
                                       "went away.", lo=0.05, hi=600.0)

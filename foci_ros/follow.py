@@ -541,8 +541,9 @@ class GoalFollower:
         """A full plan switching at now + :meth:`full_lead`, from :meth:`_start_state`: the step
         that publishes it (adopted with ``adopt``), or None (why in ``_last_full_reason``). A plan
         that meets a live obstacle staged while it ran is planned once more in the updated world
-        (a walking person moves into the way it found). While moving it has
-        ``live.full_plan_budget``; stopped, ``planning.time_budget`` (the robot can wait)."""
+        (a walking person moves into the way it found). While moving (braking included: an
+        obstacle may have stepped onto the braking path) it has ``live.full_plan_budget``; at
+        rest, ``planning.time_budget`` (the robot can wait)."""
         self._last_full_try = clock()
         self.counters["full_plans"] += 1
         for attempt in range(2):
@@ -552,7 +553,7 @@ class GoalFollower:
             start, v0 = self._start_state(t_s, pose, vel)
             r, coll = plan_gated(self.planner, self.live, start, self.goal, t_s, start_velocity=v0,
                                  cancel=cancel, timings=self._full_times,
-                                 budget=None if self.stopped else self.planner.config.live.full_plan_budget)
+                                 budget=None if self._at_rest(clock()) else self.planner.config.live.full_plan_budget)
             self.counters["gate_rejections"] += int(coll is not None)
             if cancel():
                 self._last_full_reason = "canceled"
@@ -570,6 +571,10 @@ class GoalFollower:
                 return self._publish(step)
             self._last_full_reason = f"collides with a live obstacle staged meanwhile (t = {coll.time:.2f} s)"
         return None
+
+    def _at_rest(self, now: float) -> bool:
+        """The robot is at rest on its stop trajectory (a blocked goal's retries may take long)."""
+        return self.stopped and now >= self.executing.end_time
 
     def _gate(self, plan: PlanResult, t_s: float):
         """The live gate on a trajectory to publish (None: free of the live obstacles of now)."""

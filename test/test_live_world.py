@@ -26,6 +26,7 @@ def config(**live):
     cfg = FociConfig()
     cfg.planning.time_budget = 60.0          # not about timing: a loaded machine must not fail plans
     cfg.planning.replan_time_budget = 60.0
+    cfg.live.full_plan_budget = 60.0
     cfg.live.min_hits = 1
     cfg.live.prepare = False
     cfg.live.max_unexplained_fraction = 1.0   # the synthetic scans hold the obstacles alone
