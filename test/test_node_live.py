@@ -77,6 +77,12 @@ class LiveHarness(NodeHarness):
     def now(self):
         return self.client.get_clock().now().nanoseconds * 1e-9
 
+    def _on_path(self, msg):
+        """Every plan with the node-clock time it arrived (a plan's first pose can lie seconds
+        after its publishing: the first plan of a goal starts node.start_lead_time later)."""
+        self.__dict__.setdefault("received", {})[id(msg)] = self.now()
+        super()._on_path(msg)
+
     def _odometry(self):
         while not self._stop.is_set():
             with self.cv:
@@ -160,9 +166,10 @@ def true_checker(h, obstacles):
 
 
 def paths_after(h, t):
-    """Non-empty plans stamped after node-clock time t, as stamped tracks."""
+    """Non-empty plans published after node-clock time t (by when they arrived, not by their
+    stamps: the goal's first plan, published before t, starts 4 s after it), as stamped tracks."""
     with h.cv:
-        return [stamped(p) for p in h.paths if p.poses and stamped(p)[0, 0] > t]
+        return [stamped(p) for p in h.paths if p.poses and h.received.get(id(p), -math.inf) > t]
 
 
 @pytest.mark.slow
@@ -183,6 +190,7 @@ def test_an_obstacle_appearing_ahead_is_avoided(live_walk):
                 and np.linalg.norm(p[-1, 1:3] - GOAL[:2]) < 0.05]
     assert walk_until(h, avoiding, 60.0), "no published path avoids the box"
     assert any(len(c) and np.min(np.linalg.norm(c[:, :2] - ob.xy, axis=1)) < 0.5 for c in h.clouds)  # live_obstacles
+    assert walk_until(h, lambda: np.linalg.norm(h.pose()[0][:2] - GOAL[:2]) < 0.1, 90.0), "goal not reached"
     # every path published once the box had been in the layer for a second avoids it
     t_known = t_seen + 1.5
     later = paths_after(h, t_known)
@@ -190,7 +198,6 @@ def test_an_obstacle_appearing_ahead_is_avoided(live_walk):
     assert later and all(r.collision_free for r in reports), [
         (round(p[0, 0] - t_seen, 2), round(r.min_clearance_m, 3), np.round(r.worst_pose, 2).tolist(),
          round(float(r.worst_sample) * 0.02, 2)) for p, r in zip(later, reports) if not r.collision_free]
-    assert walk_until(h, lambda: np.linalg.norm(h.pose()[0][:2] - GOAL[:2]) < 0.1, 90.0), "goal not reached"
     assert h.contact([ob]) > 0.0
 
 
