@@ -26,8 +26,9 @@ trajectory takes over; the robot's state there comes from the caller's ``state_a
    robot keeps going and the full plan is retried every ``live.full_replan_period``.
 3. **Stopped** (blocked): a full plan from the stop's state every ``live.full_replan_period``
    (and at once when a live obstacle appears on the braking path: the stop brakes as hard as the
-   limits allow, so only a way around answers it); it resumes the goal when one is free; after ``live.blocked_timeout`` seconds the goal is
-   abandoned (the step finishes it NO_VALID_PATH; the robot stays at rest).
+   limits allow, so only a way around answers it); it resumes the goal when one is free; after
+   ``live.blocked_timeout`` seconds the goal is abandoned (the step finishes it NO_VALID_PATH;
+   the robot stays at rest).
 
 Every trajectory a step returns for publishing passed the planner's verdict (the independent
 check against the World) and the live gate (the obstacles of now, staged ones included); a stop

@@ -532,9 +532,11 @@ def walk(planner, built, obstacles: list, *, kind: str, seed: int, shared_static
     t = clock()
     step = None
     n_bad = run.colliding_published
+
     def poll() -> bool:
         """The node's scan thread while the worker computes: the scans stamped by the worker's
-        now are processed (they stage obstacles and may ask for a reaction); True when one did."""
+        now are processed (they stage obstacles and may ask for a reaction); True while a
+        reaction is asked."""
         scans.until(clock(), stop_on_react=True, apply=False)
         return live.react.is_set()
 
