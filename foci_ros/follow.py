@@ -31,7 +31,9 @@ trajectory takes over; the robot's state there comes from the caller's ``state_a
    the robot stays at rest).
 
 Every trajectory a step returns for publishing passed the planner's verdict (the independent
-check against the World) and the live gate (the obstacles of now, staged ones included); a stop
+check against the World) and the live gate (the obstacles of now, staged ones included; a
+narrow plan held to ``check.narrow_min_clearance``, as the planner accepted it: see
+:func:`foci_ros.live_world.held_to`); a stop
 trajectory keeps to poses the executing trajectory had passed the check with, up to its rest.
 
 A map change (:meth:`GoalFollower.switch_world`) follows the same rule: the executing trajectory
@@ -58,6 +60,7 @@ from .replan import ReplanResult, Replanner, Trajectory
 from .state import NoStateError
 from .stop import StopResult, stop_along
 from .result_codes import ResultCode
+from .live_world import held_to
 
 __all__ = ["GoalFollower", "Step", "StopTrajectory", "plan_gated", "stop_plan"]
 
@@ -93,7 +96,7 @@ def plan_gated(planner, live, start: np.ndarray, goal: np.ndarray, t_start: floa
         timings.append(time.perf_counter() - w0)
     if not r.success or live is None:
         return r, None
-    return r, live.gate(t_start + r.poses[:, 0], r.poses[:, 1:])
+    return r, live.gate(t_start + r.poses[:, 0], r.poses[:, 1:], held_to(planner.config, r))
 
 
 def stop_plan(stop: StopResult) -> PlanResult:
@@ -220,6 +223,7 @@ class GoalFollower:
         self._blocked_reported = False
         self._last_full_reason = ""
         self._stop_hit = False          # the executing stop was found colliding and replanned at once
+        self._held = held_to(planner.config, result)   # the clearance the executing path was accepted with
         self.counters = {"reactions": 0, "avoided_warm": 0, "avoided_full": 0, "stops": 0, "resumed": 0,
                          "shorter": 0, "full_plans": 0, "gate_rejections": 0, "late": 0}
         self._register(result.poses, t0)
@@ -263,7 +267,7 @@ class GoalFollower:
         self.live = live
         self._removals_seen = live.removals
         times, poses = self._samples(self.executing)
-        live.set_executing(times, poses, "executing")
+        live.set_executing(times, poses, "executing", self._held)
 
     # ------------------------------------------------------------------ map changes
     def switch_world(self, planner, live=None) -> None:
@@ -280,7 +284,7 @@ class GoalFollower:
         self._world_changed = True
         times, poses = self._samples(self.executing)
         if live is not None:
-            live.set_executing(times, poses, "executing")
+            live.set_executing(times, poses, "executing", self._held)
 
     # ------------------------------------------------------------------ the step
     def step(self, clock: Callable[[], float], state_at: Callable[[float], tuple[np.ndarray, np.ndarray]],
@@ -368,8 +372,10 @@ class GoalFollower:
             if len(keep):
                 world = self.planner.world
                 rep = world.check(poses[keep])
-                if not rep.collision_free:
-                    k = int(np.flatnonzero(rep.clearances <= world.checker.min_clearance)[0])
+                thr = world.checker.min_clearance if self._held is None else min(self._held, world.checker.min_clearance)
+                bad = np.flatnonzero(rep.clearances <= thr)
+                if len(bad):
+                    k = int(bad[0])
                     return Collision(float(times[keep[k]]), poses[keep[k]].copy(), float(rep.clearances[k]))
             self._world_changed = False
         return self.live.collision(now) if self.live is not None else None
@@ -581,7 +587,7 @@ class GoalFollower:
         """The live gate on a trajectory to publish (None: free of the live obstacles of now)."""
         if self.live is None:
             return None
-        coll = self.live.gate(t_s + plan.poses[:, 0], plan.poses[:, 1:])
+        coll = self.live.gate(t_s + plan.poses[:, 0], plan.poses[:, 1:], held_to(self.planner.config, plan))
         self.counters["gate_rejections"] += int(coll is not None)
         return coll
 
@@ -589,12 +595,15 @@ class GoalFollower:
         """The step publishes :attr:`Replanner.current` (adopted): it is what executes now."""
         self.executing = self.rp.current
         self._world_changed = False      # judged in the planner's (new) World
+        self._held = held_to(self.planner.config, step.plan)
         self._register(step.plan.poses, step.t_s)
         return step
 
     def _register(self, poses: np.ndarray, t0: float) -> None:
+        """The executing trajectory (a stop: along the path it stops on, held to the same
+        clearance) into the live world's re-check."""
         if self.live is not None:
-            self.live.set_executing(t0 + poses[:, 0], poses[:, 1:], "executing")
+            self.live.set_executing(t0 + poses[:, 0], poses[:, 1:], "executing", self._held)
 
     def _samples(self, ex) -> tuple[np.ndarray, np.ndarray]:
         """(times, poses) of an executing trajectory (20 Hz)."""

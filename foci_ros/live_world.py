@@ -40,7 +40,7 @@ from .config import FociConfig
 from .live import LiveChanges, LiveGaussians, LiveLayer, StaticExplainer, _empty_gaussians, pack_keys, unpack_keys
 from .world import World
 
-__all__ = ["LiveWorld", "ScanUpdate", "Collision", "TIME_JUMP_S"]
+__all__ = ["LiveWorld", "ScanUpdate", "Collision", "TIME_JUMP_S", "held_to"]
 
 #: a scan this much older than the last one is a time jump (a restarted simulation, a looped
 #: bag): the layer is cleared; a less old one is out of order and dropped, seconds
@@ -93,6 +93,7 @@ class _Executing:
     times: np.ndarray            # (S,) absolute seconds
     poses: np.ndarray            # (S, 4) densified
     label: str = ""
+    min_clearance: float | None = None   # the clearance it was accepted with (None: check.min_clearance)
 
 
 @dataclass
@@ -323,15 +324,18 @@ class LiveWorld:
 
     # ------------------------------------------------------------------ trajectories
     def set_executing(self, times: np.ndarray | None, poses: np.ndarray | None = None,
-                      label: str = "") -> None:
+                      label: str = "", min_clearance: float | None = None) -> None:
         """Register what the robot executes now: (S,) absolute times, (S, 4) poses, map frame
-        (densified to ``check.sample_spacing`` here); None: nothing (an empty Path)."""
+        (densified to ``check.sample_spacing`` here); None: nothing (an empty Path).
+        ``min_clearance``: the clearance it was accepted with, metres (:func:`held_to`; a narrow
+        plan's ``check.narrow_min_clearance``); the re-check holds it to that, not more."""
         if times is None or poses is None or len(times) == 0:
             with self._lock:
                 self._executing = None
             return
         ex = _dense(np.asarray(times, dtype=np.float64), np.asarray(poses, dtype=np.float64),
                     self.config.check.sample_spacing, label)
+        ex.min_clearance = min_clearance
         with self._lock:
             self._executing = ex
 
@@ -350,17 +354,19 @@ class LiveWorld:
         ex, chk = self._executing, self._checker
         if ex is None or chk is None:
             return None
-        return _first_collision(chk, ex.times, ex.poses, now)
+        return _first_collision(chk, ex.times, ex.poses, now, ex.min_clearance)
 
-    def gate(self, times: np.ndarray, poses: np.ndarray) -> Collision | None:
+    def gate(self, times: np.ndarray, poses: np.ndarray, min_clearance: float | None = None) -> Collision | None:
         """The first collision of a trajectory about to be published ((S,) times, (S, 4) poses)
-        with the live obstacles of now (staged ones included); None: it may be published."""
+        with the live obstacles of now (staged ones included); None: it may be published.
+        ``min_clearance``: the clearance the planner accepted it with (:func:`held_to`), metres;
+        None: ``check.min_clearance``."""
         with self._lock:
             chk = self._checker
         if chk is None or len(times) == 0:
             return None
         ex = _dense(np.asarray(times, float), np.asarray(poses, float), self.config.check.sample_spacing, "")
-        return _first_collision(chk, ex.times, ex.poses, -math.inf)
+        return _first_collision(chk, ex.times, ex.poses, -math.inf, min_clearance)
 
     # ------------------------------------------------------------------ what to show
     def obstacles(self) -> LiveGaussians:
@@ -404,14 +410,23 @@ def _dense(times: np.ndarray, poses: np.ndarray, spacing: float, label: str) -> 
     return _Executing(out_t, out_p, label)
 
 
+def held_to(config, plan) -> float | None:
+    """The clearance a published trajectory was accepted with, metres: a narrow plan's
+    ``check.narrow_min_clearance`` (:attr:`PlanResult.narrow_ok`: the margin did not fit, the
+    body does), else None (``check.min_clearance``). The live gate and re-check hold a
+    trajectory to it: stricter, they refuse or re-plan every narrow way the planner finds."""
+    return float(config.check.narrow_min_clearance) if getattr(plan, "narrow_ok", False) else None
+
+
 def _first_collision(chk: ClearanceChecker, times: np.ndarray, poses: np.ndarray,
-                     now: float) -> Collision | None:
+                     now: float, min_clearance: float | None = None) -> Collision | None:
     sel = np.flatnonzero(times >= now - 1e-9)
     if len(sel) == 0:
         return None
     rep = chk.check(poses[sel])
-    if rep.collision_free:
+    thr = chk.min_clearance if min_clearance is None else min(float(min_clearance), chk.min_clearance)
+    bad = np.flatnonzero(rep.clearances <= thr)
+    if len(bad) == 0:
         return None
-    bad = np.flatnonzero(rep.clearances <= chk.min_clearance)
     k = int(sel[bad[0]])
     return Collision(float(times[k]), poses[k].copy(), float(rep.clearances[bad[0]]))

@@ -121,6 +121,39 @@ def test_the_executing_trajectory_is_rechecked_and_the_gate_holds(corridor):
     assert live.clear() > 0 and live.layer.size() == 0
 
 
+@pytest.mark.slow
+def test_a_narrow_trajectory_is_held_to_the_clearance_it_was_accepted_with(corridor):
+    """A plan accepted as narrow (check.narrow_min_clearance: the margin does not fit, the body
+    does) passes the gate and the re-check at that clearance; held to check.min_clearance they
+    refused every narrow way (the real ScanNet room: the follower stood blocked where a way
+    existed)."""
+    from foci_ros.live_world import held_to
+    from types import SimpleNamespace
+    planner = Planner(corridor.scene, config())
+    live = LiveWorld(planner.world, planner.config, prepare=False)
+    ob = box((1.6, 0.0))
+    see(live, ob, START, 0.0)
+    cc = planner.config.check
+    assert cc.narrow_min_clearance < cc.min_clearance
+    # a pose beside the box, between the two clearances from it
+    for y in np.arange(1.2, 0.3, -0.005):
+        pose = np.array([[1.6, y, 0.55, 0.0]])
+        c = live.gate(np.array([5.0]), pose)
+        if c is not None:
+            break
+    assert c is not None and cc.narrow_min_clearance < c.clearance_m <= cc.min_clearance, c
+    narrow = held_to(planner.config, SimpleNamespace(narrow_ok=True))
+    assert narrow == cc.narrow_min_clearance and held_to(planner.config, SimpleNamespace(narrow_ok=False)) is None
+    assert live.gate(np.array([5.0]), pose, narrow) is None
+    live.set_executing(np.array([5.0, 6.0]), np.repeat(pose, 2, axis=0), "executing")
+    assert live.collision(4.0) is not None
+    live.set_executing(np.array([5.0, 6.0]), np.repeat(pose, 2, axis=0), "executing", narrow)
+    assert live.collision(4.0) is None
+    # nearer than the narrow clearance it is refused either way
+    inside = np.array([[1.6, 0.0, 0.55, 0.0]])
+    assert live.gate(np.array([5.0]), inside, narrow) is not None
+
+
 def follow(planner, live, result, t0=0.0, rate=10.0):
     f = GoalFollower(planner, result, t0, goal=GOAL, live=live, replan_rate=lambda: rate)
     return f

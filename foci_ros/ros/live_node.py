@@ -34,6 +34,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2
 
 from ..geometry import matrix_to_xyzyaw
+from ..live_world import held_to
 from . import conversions as conv
 from .pointcloud import xyz_to_pointcloud2
 from ..result_codes import ResultCode
@@ -185,7 +186,8 @@ class LiveNode:
 
     @staticmethod
     def _register(live, t0: float, result: Any) -> None:
-        live.set_executing(t0 + result.poses[:, 0], result.poses[:, 1:], "latched")
+        live.set_executing(t0 + result.poses[:, 0], result.poses[:, 1:], "latched",
+                           held_to(live.config, result))
 
     def plan_for(self, planner: Any, t_start: float | None) -> Callable:
         """The first plan of a goal in the live world: ``plan(start, goal, start_velocity=,

@@ -474,10 +474,10 @@ def _catch_up_live(live, scans_ref: list, clock_ref: list):
     node's scan thread runs meanwhile)."""
     gate = live.gate
 
-    def caught_up_gate(times, poses):
+    def caught_up_gate(times, poses, min_clearance=None):
         if scans_ref and clock_ref:
             scans_ref[0].until(clock_ref[0](), stop_on_react=False, apply=False)
-        return gate(times, poses)
+        return gate(times, poses, min_clearance)
 
     live.gate = caught_up_gate
     return live
