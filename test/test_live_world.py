@@ -166,7 +166,6 @@ def robot_state(f):
     return state_at
 
 
-@pytest.mark.slow
 def box_appears(corridor, **live):
     """A follower on the corridor's plan and a box that a scan at t = 1 s shows on its way:
     (planner, live world, follower, box, [now])."""
@@ -180,6 +179,7 @@ def box_appears(corridor, **live):
     return planner, lw, f, ob, now
 
 
+@pytest.mark.slow
 def test_the_follower_goes_around_a_box_that_appears(corridor):
     planner, live, f, ob, now = box_appears(corridor, brake_first=0.0)   # warm replan, then full plan
     step = f.step(lambda: now[0], robot_state(f), tick=False)
@@ -193,6 +193,7 @@ def test_the_follower_goes_around_a_box_that_appears(corridor):
     assert f.counters["reactions"] == 1
 
 
+@pytest.mark.slow
 def test_brake_first_stops_at_once_then_goes_around(corridor):
     """live.brake_first: the reaction's first publish is the stop along the path (no warm replan
     tried), the next step's full plan from the braking state goes around the true box."""

@@ -42,6 +42,7 @@ class LiveHarness(NodeHarness):
         params = {"localization.enabled": True, "node.start_source": "auto", "planning.replan_rate": 5.0,
                   "live.decay_time": 2.0, "node.start_lead_time": 4.0}   # the walk starts after the plan
         params.update(parameters or {})
+        self.received = {}                 # id(plan message) -> node-clock time it arrived
         super().__init__(params)
         c = self.client
         built = self.node.builtin
@@ -80,7 +81,7 @@ class LiveHarness(NodeHarness):
     def _on_path(self, msg):
         """Every plan with the node-clock time it arrived (a plan's first pose can lie seconds
         after its publishing: the first plan of a goal starts node.start_lead_time later)."""
-        self.__dict__.setdefault("received", {})[id(msg)] = self.now()
+        self.received[id(msg)] = self.now()
         super()._on_path(msg)
 
     def _odometry(self):
